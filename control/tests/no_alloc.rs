@@ -1,0 +1,76 @@
+//! The controller step must not allocate (DESIGN.md §5): a counting global allocator around
+//! thousands of steps in every mode, through saturation, recovery and the end of the move.
+
+use scarad_control::controller::{Controller, ControllerConfig, Mode};
+use scarad_control::dob::DobConfig;
+use scarad_control::kinematics::{Elbow, TwoLink};
+use scarad_control::modifier::RecoveryGains;
+use scarad_control::pd::PdGains;
+use scarad_control::trajectory::LineTrajectory;
+use scarad_control::{Cartesian, JointVector};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn controller_step_does_not_allocate() {
+    let kin = TwoLink { l1: 0.45, l2: 0.45 };
+    let trajectory =
+        LineTrajectory::new(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8, 2.0, 82.0).unwrap();
+    for mode in Mode::ALL {
+        let config = ControllerConfig {
+            mode,
+            kinematics: kin,
+            elbow: Elbow::Up,
+            torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
+            dob: DobConfig {
+                nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
+                bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
+                order: 2,
+            },
+            gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
+            velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
+            recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 400.0 },
+            pd_rate_hz: 10_000.0,
+            modifier_rate_hz: 1_000.0,
+        };
+        let q0 = kin.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap();
+        let mut controller = Controller::new(config, q0).unwrap();
+        controller.start(trajectory);
+        // A crude stand-in for the arm: the measured position follows the setpoint one step
+        // late, so the controller sees motion, saturation and the end of the move.
+        let mut q = q0;
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let mut saturated = 0;
+        for _ in 0..6_000 {
+            let out = controller.step(&q);
+            saturated += usize::from(out.modification.is_saturated());
+            q = out.setpoint.position;
+        }
+        let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        assert_eq!(allocations, 0, "{mode}: {allocations} allocations in 6000 steps");
+        if mode == Mode::Proposed {
+            assert!(saturated > 0, "the run must exercise the modifier's saturated branch");
+        }
+    }
+}

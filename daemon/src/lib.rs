@@ -1,0 +1,1 @@
+//! The scarad daemon and scaractl (not yet implemented: see issue 5).

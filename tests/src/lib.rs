@@ -1,0 +1,1 @@
+//! Harness for the vcan integration tests (not yet implemented: see issue 6).

@@ -1,0 +1,120 @@
+//! Offline experiments: a controller on the simulated arm with no bus in between, one PD
+//! period at a time, measured on the true plant state.
+
+use crate::plant::{Encoder, Plant};
+use crate::scenario::Scenario;
+use scarad_control::controller::{Controller, Mode};
+use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
+use scarad_control::modifier::Modification;
+use scarad_control::{Cartesian, JointVector};
+
+/// One PD period of a run: the true state at the sample instant and what the controller did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Record {
+    /// Time since motion start (s).
+    pub t_s: f64,
+    /// True joint positions (rad).
+    pub q_rad: [f64; 2],
+    /// True joint velocities (rad/s).
+    pub qd_rad_s: [f64; 2],
+    /// Torque commanded by the controller (N m).
+    pub tau_cmd_nm: [f64; 2],
+    /// Torque the amplifiers applied (N m).
+    pub tau_applied_nm: [f64; 2],
+    /// DOB estimate δ̂ (N m).
+    pub disturbance_nm: [f64; 2],
+    /// True tip position (m).
+    pub tip_m: [f64; 2],
+    /// True tip velocity (m/s).
+    pub tip_velocity_m_s: [f64; 2],
+    /// Nominal reference p_r (m).
+    pub reference_m: [f64; 2],
+    /// Nominal reference speed |ṗ_r| (m/s).
+    pub reference_speed_m_s: f64,
+    /// Modified reference p_m (m).
+    pub modified_m: [f64; 2],
+    /// Modified reference speed |ṗ_m| (m/s).
+    pub modified_speed_m_s: f64,
+    /// Distance of the true tip from the path (mm).
+    pub deviation_mm: f64,
+    /// Distance of the true tip's projection along the path (m).
+    pub along_m: f64,
+    /// The modifier's α.
+    pub alpha: f64,
+    /// Whether the modifier was limiting.
+    pub saturated: bool,
+    /// Joints whose command sat at the torque limit.
+    pub at_limit: [bool; 2],
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The controller mode.
+    pub mode: Mode,
+    /// Every PD period.
+    pub records: Vec<Record>,
+    /// DESIGN.md §3's metrics.
+    pub metrics: PathMetrics,
+    /// The first admissible acceleration the modifier computed (`proposed` only; m/s²).
+    pub start_accel_max: Option<Cartesian>,
+}
+
+fn pair(v: &JointVector<2>) -> [f64; 2] {
+    [v[0], v[1]]
+}
+
+/// Runs `mode` through `scenario` from rest at the path's start.
+pub fn run(scenario: &Scenario, mode: Mode) -> Run {
+    let model = scenario.arm_model();
+    let kin = model.kinematics();
+    let trajectory = scenario.trajectory();
+    let limit = JointVector::<2>::from(scenario.arm.amplifier_limit_nm);
+    let mut plant = Plant::new(
+        model,
+        limit,
+        Encoder::new(scenario.encoder.counts_per_rev),
+        scenario.rates.plant_substep_s,
+        scenario.start_configuration(),
+    );
+    let mut controller = Controller::new(scenario.controller_config(mode), plant.measured_position())
+        .expect("scenario validated when loaded");
+    controller.start(trajectory);
+
+    let period = 1.0 / scenario.rates.pd_hz;
+    let steps = (scenario.run.duration_s * scenario.rates.pd_hz).round() as usize;
+    let mut records = Vec::with_capacity(steps);
+    let mut start_accel_max = None;
+    for k in 0..steps {
+        let truth = *plant.state();
+        let out = controller.step(&plant.measured_position());
+        if let (None, Modification::Scaled { .. }) = (start_accel_max, out.modification) {
+            start_accel_max = Some(out.modified.acceleration);
+        }
+        let applied = plant.advance(&out.torque_nm, period);
+        let tip = kin.forward(&truth.position);
+        records.push(Record {
+            t_s: k as f64 * period,
+            q_rad: pair(&truth.position),
+            qd_rad_s: pair(&truth.velocity),
+            tau_cmd_nm: pair(&out.torque_nm),
+            tau_applied_nm: pair(&applied),
+            disturbance_nm: pair(&out.disturbance_nm),
+            tip_m: pair(&tip),
+            tip_velocity_m_s: pair(&(kin.jacobian(&truth.position) * truth.velocity)),
+            reference_m: pair(&out.reference.position),
+            reference_speed_m_s: out.reference.velocity.norm(),
+            modified_m: pair(&out.modified.position),
+            modified_speed_m_s: out.modified.velocity.norm(),
+            deviation_mm: trajectory.line.distance(&tip) * 1e3,
+            along_m: trajectory.line.along(&tip),
+            alpha: out.modification.alpha(),
+            saturated: out.modification.is_saturated(),
+            at_limit: out.at_limit,
+        });
+    }
+    let samples: Vec<MetricSample> =
+        records.iter().map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit }).collect();
+    let metrics = evaluate(&trajectory.line, &samples, period);
+    Run { mode, records, metrics, start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None } }
+}

@@ -1,0 +1,141 @@
+//! SVG plots of offline runs: the tip path against the line, deviation along the path for
+//! all controllers (the paper's Fig. 10), and per controller the speed along the path and the
+//! joint torques with their limits (Fig. 7–9).
+
+use crate::offline::Run;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use scarad_control::trajectory::Line;
+use std::path::Path;
+
+/// One curve of a chart.
+struct Series {
+    label: String,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    width: u32,
+}
+
+/// One chart: titles, axis labels and its curves.
+struct Chart<'a> {
+    title: &'a str,
+    x_label: &'a str,
+    y_label: &'a str,
+    series: Vec<Series>,
+}
+
+const PALETTE: [RGBColor; 5] = [
+    RGBColor(0xd6, 0x27, 0x28),
+    RGBColor(0x1f, 0x77, 0xb4),
+    RGBColor(0x2c, 0xa0, 0x2c),
+    RGBColor(0x94, 0x67, 0xbd),
+    RGBColor(0xff, 0x7f, 0x0e),
+];
+const REFERENCE: RGBColor = RGBColor(0x40, 0x40, 0x40);
+const LIMIT: RGBColor = RGBColor(0x99, 0x99, 0x99);
+
+type PlotResult = Result<(), Box<dyn std::error::Error>>;
+
+fn range(values: impl Iterator<Item = f64> + Clone) -> std::ops::Range<f64> {
+    let lo = values.clone().fold(f64::INFINITY, f64::min);
+    let hi = values.fold(f64::NEG_INFINITY, f64::max);
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad)..(hi + pad)
+}
+
+fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart) -> PlotResult {
+    let all = chart.series.iter().flat_map(|s| s.points.iter());
+    let x = range(all.clone().map(|p| p.0));
+    let y = range(all.map(|p| p.1));
+    let mut ctx = ChartBuilder::on(area)
+        .caption(chart.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, y)?;
+    ctx.configure_mesh().x_desc(chart.x_label).y_desc(chart.y_label).draw()?;
+    for s in &chart.series {
+        let style = ShapeStyle::from(&s.color).stroke_width(s.width);
+        let drawn = ctx.draw_series(LineSeries::new(s.points.iter().copied(), style))?;
+        if !s.label.is_empty() {
+            drawn.label(s.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+        }
+    }
+    ctx.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).position(SeriesLabelPosition::UpperRight).draw()?;
+    Ok(())
+}
+
+fn save(file: &Path, size: (u32, u32), charts: &[Chart]) -> PlotResult {
+    let root = SVGBackend::new(file, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((charts.len(), 1));
+    for (area, chart) in areas.iter().zip(charts) {
+        draw(area, chart)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn series(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Series {
+    Series { label: label.into(), points, color, width: 2 }
+}
+
+fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
+    [1.0, -1.0].map(|sign| Series {
+        label: if sign > 0.0 { "±limit".into() } else { String::new() },
+        points: vec![(0.0, sign * limit), (t_end, sign * limit)],
+        color: LIMIT,
+        width: 1,
+    })
+}
+
+/// Writes `path.svg`, `deviation.svg` and `<mode>-speed.svg`, `<mode>-torque.svg` for each run.
+pub fn write_all(dir: &Path, line: &Line, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
+    let (start, end) = (line.start(), line.end());
+    let mut path_series = vec![series("desired path", REFERENCE, vec![(start.x, start.y), (end.x, end.y)])];
+    let mut deviation_series = Vec::new();
+    for (run, color) in runs.iter().zip(PALETTE.iter().cycle()) {
+        path_series.push(series(run.mode.name(), *color, run.records.iter().map(|r| (r.tip_m[0], r.tip_m[1])).collect()));
+        deviation_series.push(series(run.mode.name(), *color, run.records.iter().map(|r| (r.along_m, r.deviation_mm)).collect()));
+    }
+    save(&dir.join("path.svg"), (800, 800), &[Chart { title: "Tip path", x_label: "x (m)", y_label: "y (m)", series: path_series }])?;
+    save(
+        &dir.join("deviation.svg"),
+        (900, 500),
+        &[Chart { title: "Deviation from the path", x_label: "distance along the path (m)", y_label: "deviation (mm)", series: deviation_series }],
+    )?;
+
+    for run in runs {
+        let name = run.mode.name();
+        let t_end = run.records.last().map_or(1.0, |r| r.t_s);
+        let time_series = |f: &dyn Fn(&crate::offline::Record) -> f64| run.records.iter().map(|r| (r.t_s, f(r))).collect::<Vec<_>>();
+        let speed = Chart {
+            title: &format!("{name}: speed along the path"),
+            x_label: "time (s)",
+            y_label: "speed (m/s)",
+            series: vec![
+                series("reference |ṗr|", REFERENCE, time_series(&|r| r.reference_speed_m_s)),
+                series("modified |ṗm|", PALETTE[1], time_series(&|r| r.modified_speed_m_s)),
+                series("tip", PALETTE[0], time_series(&|r| r.tip_velocity_m_s[0].hypot(r.tip_velocity_m_s[1]))),
+            ],
+        };
+        save(&dir.join(format!("{name}-speed.svg")), (900, 450), &[speed])?;
+        let torque = |j: usize, title: &str| {
+            let mut s = vec![series(format!("τ{} commanded", j + 1), PALETTE[j], time_series(&|r| r.tau_cmd_nm[j]))];
+            s.extend(limit_lines(limits_nm[j], t_end));
+            let title = format!("{name}: {title}");
+            (title, s)
+        };
+        let (t1, s1) = torque(0, "joint 1 torque");
+        let (t2, s2) = torque(1, "joint 2 torque");
+        save(
+            &dir.join(format!("{name}-torque.svg")),
+            (900, 700),
+            &[
+                Chart { title: &t1, x_label: "time (s)", y_label: "torque (N m)", series: s1 },
+                Chart { title: &t2, x_label: "time (s)", y_label: "torque (N m)", series: s2 },
+            ],
+        )?;
+    }
+    Ok(())
+}

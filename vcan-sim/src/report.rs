@@ -1,0 +1,116 @@
+//! What an offline run prints and writes: the metrics table, the JSON report, and the
+//! per-controller CSV time series.
+
+use crate::offline::{Record, Run};
+use scarad_control::metrics::PathMetrics;
+use serde::Serialize;
+use std::io::Write;
+use std::path::Path;
+
+/// One controller's line of the JSON report.
+#[derive(Debug, Serialize)]
+pub struct ReportRow {
+    /// Controller mode name.
+    pub controller: &'static str,
+    /// The metrics, flattened into the row.
+    #[serde(flatten)]
+    pub metrics: PathMetrics,
+    /// The first admissible acceleration the modifier computed ([x, y] m/s²; `proposed`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_accel_max: Option<[f64; 2]>,
+}
+
+impl From<&Run> for ReportRow {
+    fn from(run: &Run) -> Self {
+        ReportRow {
+            controller: run.mode.name(),
+            metrics: run.metrics,
+            start_accel_max: run.start_accel_max.map(|a| [a.x, a.y]),
+        }
+    }
+}
+
+/// The metrics of every run as a text table.
+pub fn table(runs: &[Run]) -> String {
+    let mut out = format!(
+        "{:<10} {:>10} {:>10} {:>10} {:>12} {:>10} {:>9} {:>9}  {}\n",
+        "controller", "max_dev_mm", "rms_dev_mm", "end_err_mm", "overshoot_mm", "arrival_s", "sat1_s", "sat2_s", "start_accel_max"
+    );
+    for run in runs {
+        let m = &run.metrics;
+        let arrival = m.arrival_s.map_or("never".to_string(), |t| format!("{t:.4}"));
+        let accel = run.start_accel_max.map_or(String::new(), |a| format!("({:.3}, {:.3}) m/s²", a.x, a.y));
+        out.push_str(&format!(
+            "{:<10} {:>10.3} {:>10.3} {:>10.3} {:>12.3} {:>10} {:>9.4} {:>9.4}  {}\n",
+            run.mode.name(),
+            m.max_dev_mm,
+            m.rms_dev_mm,
+            m.end_err_mm,
+            m.overshoot_mm,
+            arrival,
+            m.sat_s[0],
+            m.sat_s[1],
+            accel
+        ));
+    }
+    out
+}
+
+/// The JSON array of DESIGN.md §3's metrics, one object per controller.
+pub fn json(runs: &[Run]) -> serde_json::Result<String> {
+    let rows: Vec<ReportRow> = runs.iter().map(ReportRow::from).collect();
+    serde_json::to_string_pretty(&rows)
+}
+
+const CSV_HEADER: [&str; 28] = [
+    "t_s", "q1_rad", "q2_rad", "qd1_rad_s", "qd2_rad_s", "tau_cmd1_nm", "tau_cmd2_nm", "tau_applied1_nm",
+    "tau_applied2_nm", "dhat1_nm", "dhat2_nm", "tip_x_m", "tip_y_m", "tip_vx_m_s", "tip_vy_m_s", "ref_x_m",
+    "ref_y_m", "ref_speed_m_s", "mod_x_m", "mod_y_m", "mod_speed_m_s", "deviation_mm", "along_m", "alpha",
+    "saturated", "at_limit1", "at_limit2", "tip_speed_m_s",
+];
+
+fn csv_row(r: &Record) -> [String; 28] {
+    let speed = r.tip_velocity_m_s[0].hypot(r.tip_velocity_m_s[1]);
+    let values = [
+        r.t_s,
+        r.q_rad[0],
+        r.q_rad[1],
+        r.qd_rad_s[0],
+        r.qd_rad_s[1],
+        r.tau_cmd_nm[0],
+        r.tau_cmd_nm[1],
+        r.tau_applied_nm[0],
+        r.tau_applied_nm[1],
+        r.disturbance_nm[0],
+        r.disturbance_nm[1],
+        r.tip_m[0],
+        r.tip_m[1],
+        r.tip_velocity_m_s[0],
+        r.tip_velocity_m_s[1],
+        r.reference_m[0],
+        r.reference_m[1],
+        r.reference_speed_m_s,
+        r.modified_m[0],
+        r.modified_m[1],
+        r.modified_speed_m_s,
+        r.deviation_mm,
+        r.along_m,
+        r.alpha,
+        f64::from(u8::from(r.saturated)),
+        f64::from(u8::from(r.at_limit[0])),
+        f64::from(u8::from(r.at_limit[1])),
+        speed,
+    ];
+    values.map(|v| v.to_string())
+}
+
+/// Writes a run's time series as CSV.
+pub fn write_csv(run: &Run, file: &Path) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_writer(std::io::BufWriter::new(std::fs::File::create(file)?));
+    w.write_record(CSV_HEADER)?;
+    for r in &run.records {
+        w.write_record(csv_row(r))?;
+    }
+    w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?.flush()?;
+    Ok(())
+}

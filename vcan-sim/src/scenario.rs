@@ -1,0 +1,416 @@
+//! Scenario files (TOML): the true arm, the encoders, the path and its profile, the
+//! controller's gains and nominal model, and the rates. Unknown keys, wrong types and invalid
+//! values are errors that name the file and the key.
+
+use scarad_control::controller::{Controller, ControllerConfig, Mode};
+use scarad_control::dob::DobConfig;
+use scarad_control::dynamics::{ArmModel, LinkParams};
+use scarad_control::kinematics::Elbow;
+use scarad_control::modifier::RecoveryGains;
+use scarad_control::pd::PdGains;
+use scarad_control::trajectory::LineTrajectory;
+use scarad_control::{Cartesian, JointVector};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Why a scenario could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{file}: {source}")]
+    Read {
+        /// The scenario file.
+        file: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key, a missing key or a value of the wrong type.
+    #[error("{file}: {source}")]
+    Parse {
+        /// The scenario file.
+        file: PathBuf,
+        /// toml's message: it quotes the line and names the key.
+        source: Box<toml::de::Error>,
+    },
+    /// A value is well-formed but not usable.
+    #[error("{file}: `{key}`: {message}")]
+    Invalid {
+        /// The scenario file.
+        file: PathBuf,
+        /// The offending key, dotted (`controller.kp_per_s2`).
+        key: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// A scenario as written in its file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name used in reports and file names.
+    pub name: String,
+    /// The true arm (DESIGN.md §2 by default).
+    #[serde(default)]
+    pub arm: ArmSection,
+    /// The encoders.
+    #[serde(default)]
+    pub encoder: EncoderSection,
+    /// The geometric path.
+    pub path: PathSection,
+    /// The speed profile along it.
+    pub profile: ProfileSection,
+    /// The controller under test.
+    pub controller: ControllerSection,
+    /// Sampling and integration rates.
+    pub rates: RatesSection,
+    /// How long to simulate.
+    pub run: RunSection,
+}
+
+/// `[arm]`: the true plant, which the controller does not see.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmSection {
+    /// Shoulder link.
+    pub link1: LinkParams,
+    /// Elbow link.
+    pub link2: LinkParams,
+    /// Point payload at the tip (kg).
+    pub payload_kg: f64,
+    /// Coulomb friction smoothing velocity (rad/s).
+    pub coulomb_smoothing_rad_s: f64,
+    /// The amplifiers' clip (N m).
+    pub amplifier_limit_nm: [f64; 2],
+}
+
+impl Default for ArmSection {
+    fn default() -> Self {
+        let arm = ArmModel::cicese();
+        ArmSection {
+            link1: arm.links[0],
+            link2: arm.links[1],
+            payload_kg: arm.payload_kg,
+            coulomb_smoothing_rad_s: arm.coulomb_smoothing_rad_s,
+            amplifier_limit_nm: [115.0, 15.0],
+        }
+    }
+}
+
+/// `[encoder]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderSection {
+    /// Counts per joint revolution.
+    pub counts_per_rev: u32,
+}
+
+impl Default for EncoderSection {
+    fn default() -> Self {
+        EncoderSection { counts_per_rev: 1 << 20 }
+    }
+}
+
+/// `[path]`: a straight line.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSection {
+    /// Start point (m).
+    pub start_m: [f64; 2],
+    /// Direction (any length).
+    pub direction: [f64; 2],
+    /// Length (m).
+    pub length_m: f64,
+    /// Elbow the line is followed on.
+    pub elbow: Elbow,
+    /// Every point of the path must keep the elbow this far from 0° and ±180° (degrees).
+    #[serde(default = "default_singularity_margin_deg")]
+    pub singularity_margin_deg: f64,
+}
+
+fn default_singularity_margin_deg() -> f64 {
+    5.0
+}
+
+/// `[profile]`: trapezoidal speed profile.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSection {
+    /// Cruise speed (m/s).
+    pub speed_m_s: f64,
+    /// Acceleration and deceleration (m/s²).
+    pub accel_m_s2: f64,
+}
+
+/// `[controller]`: what the controller believes and how it is tuned.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSection {
+    /// Nominal inertias `M̂_ii` (kg m²).
+    pub nominal_inertia_kgm2: [f64; 2],
+    /// The torque limit the controller works to, `τ_lim` (N m).
+    pub torque_limit_nm: [f64; 2],
+    /// PD position gains (1/s²).
+    pub kp_per_s2: [f64; 2],
+    /// PD velocity gains (1/s).
+    pub kd_per_s: [f64; 2],
+    /// DOB Q-filter cut-offs (rad/s).
+    pub dob_bandwidth_rad_s: [f64; 2],
+    /// Binomial order of Q.
+    #[serde(default = "default_dob_order")]
+    pub dob_order: usize,
+    /// Cut-off of the velocity filter the PD and modifier use (rad/s).
+    pub velocity_filter_rad_s: [f64; 2],
+    /// Recovery gain on the velocity deficit (1/s).
+    pub recovery_kv_per_s: f64,
+    /// Recovery gain on the position deficit (1/s²); 0 is the paper's eq. 24.
+    pub recovery_kp_per_s2: f64,
+}
+
+fn default_dob_order() -> usize {
+    1
+}
+
+/// `[rates]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RatesSection {
+    /// PD/DOB rate (Hz).
+    pub pd_hz: f64,
+    /// Modifier rate (Hz).
+    pub modifier_hz: f64,
+    /// Longest plant integration step (s).
+    #[serde(default = "default_substep")]
+    pub plant_substep_s: f64,
+}
+
+fn default_substep() -> f64 {
+    1e-5
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// Simulated time from motion start (s).
+    pub duration_s: f64,
+}
+
+fn vector(v: [f64; 2]) -> JointVector<2> {
+    JointVector::<2>::new(v[0], v[1])
+}
+
+impl Scenario {
+    /// Reads, parses and validates a scenario file.
+    pub fn load(file: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(file).map_err(|source| ScenarioError::Read { file: file.into(), source })?;
+        Scenario::parse(&text, file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Scenario, ScenarioError> {
+        let scenario: Scenario =
+            toml::from_str(text).map_err(|e| ScenarioError::Parse { file: file.into(), source: Box::new(e) })?;
+        scenario.validate().map_err(|(key, message)| ScenarioError::Invalid { file: file.into(), key, message })?;
+        Ok(scenario)
+    }
+
+    /// The same scenario at other rates (`None` keeps the file's), validated again. Errors
+    /// name the keys as if they were in the file.
+    pub fn with_rates(mut self, pd_hz: Option<f64>, modifier_hz: Option<f64>) -> Result<Scenario, ScenarioError> {
+        self.rates.pd_hz = pd_hz.unwrap_or(self.rates.pd_hz);
+        self.rates.modifier_hz = modifier_hz.unwrap_or(self.rates.modifier_hz);
+        self.rates.plant_substep_s = self.rates.plant_substep_s.min(0.1 / self.rates.pd_hz);
+        self.validate().map_err(|(key, message)| ScenarioError::Invalid { file: "(command line)".into(), key, message })?;
+        Ok(self)
+    }
+
+    /// The true arm.
+    pub fn arm_model(&self) -> ArmModel {
+        ArmModel {
+            links: [self.arm.link1, self.arm.link2],
+            payload_kg: self.arm.payload_kg,
+            coulomb_smoothing_rad_s: self.arm.coulomb_smoothing_rad_s,
+        }
+    }
+
+    /// The nominal reference `p_r(t)`.
+    pub fn trajectory(&self) -> LineTrajectory {
+        self.try_trajectory().expect("validated when loaded")
+    }
+
+    fn try_trajectory(&self) -> Result<LineTrajectory, scarad_control::trajectory::TrajectoryError> {
+        let p = &self.path;
+        LineTrajectory::new(vector(p.start_m), vector(p.direction), p.length_m, self.profile.speed_m_s, self.profile.accel_m_s2)
+    }
+
+    /// The controller configuration for `mode`.
+    pub fn controller_config(&self, mode: Mode) -> ControllerConfig {
+        let c = &self.controller;
+        ControllerConfig {
+            mode,
+            kinematics: self.arm_model().kinematics(),
+            elbow: self.path.elbow,
+            torque_limit_nm: vector(c.torque_limit_nm),
+            dob: DobConfig {
+                nominal_inertia_kgm2: vector(c.nominal_inertia_kgm2),
+                bandwidth_rad_s: vector(c.dob_bandwidth_rad_s),
+                order: c.dob_order,
+            },
+            gains: PdGains { kp_per_s2: vector(c.kp_per_s2), kd_per_s: vector(c.kd_per_s) },
+            velocity_filter_rad_s: vector(c.velocity_filter_rad_s),
+            recovery: RecoveryGains { kv_per_s: c.recovery_kv_per_s, kp_per_s2: c.recovery_kp_per_s2 },
+            pd_rate_hz: self.rates.pd_hz,
+            modifier_rate_hz: self.rates.modifier_hz,
+        }
+    }
+
+    /// The joint configuration at the path's start (rad).
+    pub fn start_configuration(&self) -> JointVector<2> {
+        self.arm_model().kinematics().inverse(&vector(self.path.start_m), self.path.elbow).expect("validated when loaded")
+    }
+
+    /// Checks every value; on failure returns the dotted key and what is wrong.
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        let positive = |key: &'static str, values: &[f64]| {
+            if values.iter().all(|v| v.is_finite() && *v > 0.0) {
+                Ok(())
+            } else {
+                Err((key, format!("must be positive and finite, got {values:?}")))
+            }
+        };
+        let non_negative = |key: &'static str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err((key, format!("must be zero or positive, got {v}")))
+            }
+        };
+        for (name, link) in [("arm.link1", &self.arm.link1), ("arm.link2", &self.arm.link2)] {
+            positive(name, &[link.length_m, link.mass_kg, link.inertia_kgm2])
+                .map_err(|(_, m)| (name, format!("length_m, mass_kg and inertia_kgm2 {m}")))?;
+            for v in [link.com_m, link.viscous_nms_per_rad, link.coulomb_nm] {
+                non_negative(name, v).map_err(|(_, m)| (name, format!("com_m, viscous_nms_per_rad and coulomb_nm {m}")))?;
+            }
+        }
+        non_negative("arm.payload_kg", self.arm.payload_kg)?;
+        positive("arm.coulomb_smoothing_rad_s", &[self.arm.coulomb_smoothing_rad_s])?;
+        positive("arm.amplifier_limit_nm", &self.arm.amplifier_limit_nm)?;
+        if self.encoder.counts_per_rev == 0 {
+            return Err(("encoder.counts_per_rev", "must be at least 1".into()));
+        }
+        let c = &self.controller;
+        positive("controller.nominal_inertia_kgm2", &c.nominal_inertia_kgm2)?;
+        positive("controller.torque_limit_nm", &c.torque_limit_nm)?;
+        if (0..2).any(|j| c.torque_limit_nm[j] > self.arm.amplifier_limit_nm[j]) {
+            return Err((
+                "controller.torque_limit_nm",
+                format!(
+                    "{:?} exceeds the amplifier limit {:?}: the DOB would no longer see the applied torque",
+                    c.torque_limit_nm, self.arm.amplifier_limit_nm
+                ),
+            ));
+        }
+        positive("controller.kp_per_s2", &c.kp_per_s2)?;
+        positive("controller.kd_per_s", &c.kd_per_s)?;
+        non_negative("controller.recovery_kv_per_s", c.recovery_kv_per_s)?;
+        non_negative("controller.recovery_kp_per_s2", c.recovery_kp_per_s2)?;
+        positive("rates.plant_substep_s", &[self.rates.plant_substep_s])?;
+        if self.rates.plant_substep_s > 0.1 / self.rates.pd_hz {
+            return Err(("rates.plant_substep_s", "must be at most a tenth of the PD period".into()));
+        }
+        positive("run.duration_s", &[self.run.duration_s])?;
+        // Rates, gains, DOB: the controller's own checks, reported against [controller]/[rates].
+        Controller::new(self.controller_config(Mode::Proposed), JointVector::<2>::new(0.0, 1.0)).map_err(|e| {
+            let key = match e {
+                scarad_control::controller::ConfigError::Rates { .. } => "rates",
+                _ => "controller",
+            };
+            (key, e.to_string())
+        })?;
+        let trajectory = self.try_trajectory().map_err(|e| ("path", e.to_string()))?;
+        positive("path.singularity_margin_deg", &[self.path.singularity_margin_deg])?;
+        self.check_path_reachable(&trajectory)
+    }
+
+    /// Every millimetre of the line must be reachable on the chosen elbow and keep clear of
+    /// the singularities.
+    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), (&'static str, String)> {
+        let kin = self.arm_model().kinematics();
+        let margin = self.path.singularity_margin_deg.to_radians();
+        let line = trajectory.line;
+        let steps = (line.length_m() / 1e-3).ceil() as usize;
+        for k in 0..=steps {
+            let s = line.length_m() * k as f64 / steps as f64;
+            let p: Cartesian = line.point(s);
+            kin.inverse(&p, self.path.elbow)
+                .and_then(|q| kin.check_away_from_singularity(&q, margin))
+                .map_err(|e| ("path", format!("at {s:.3} m along the line: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_line() -> String {
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/paper-line.toml")).unwrap()
+    }
+
+    fn error_of(text: &str) -> String {
+        Scenario::parse(text, Path::new("bad.toml")).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_shipped_scenario_loads() {
+        let s = Scenario::parse(&paper_line(), Path::new("paper-line.toml")).unwrap();
+        assert_eq!(s.name, "paper-line");
+        assert!((s.trajectory().line.end() - Cartesian::new(0.5756, -0.3805)).norm() < 1e-3);
+    }
+
+    #[test]
+    fn an_unknown_key_is_named() {
+        let text = paper_line().replace("[profile]", "[profile]\nsped_m_s = 3.0");
+        let e = error_of(&text);
+        assert!(e.contains("bad.toml") && e.contains("sped_m_s"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_key_is_named() {
+        let text: String = paper_line().lines().filter(|l| !l.starts_with("accel_m_s2")).collect::<Vec<_>>().join("\n");
+        let e = error_of(&text);
+        assert!(e.contains("accel_m_s2"), "{e}");
+    }
+
+    #[test]
+    fn a_wrong_type_is_named() {
+        let text = paper_line().replace("elbow = \"up\"", "elbow = \"sideways\"");
+        let e = error_of(&text);
+        assert!(e.contains("sideways") && e.contains("elbow"), "{e}");
+    }
+
+    #[test]
+    fn invalid_values_name_their_key() {
+        let cases = [
+            ("length_m = 0.8", "length_m = 1.8", "path"),
+            ("pd_hz = 10000.0", "pd_hz = 9500.0", "rates"),
+            ("kd_per_s = [", "kd_per_s = [-1.0, ", "controller.kd_per_s"),
+            ("torque_limit_nm = [115.0, 15.0]", "torque_limit_nm = [150.0, 15.0]", "controller.torque_limit_nm"),
+            ("duration_s = 1.0", "duration_s = -1.0", "run.duration_s"),
+        ];
+        for (from, to, key) in cases {
+            let text = paper_line();
+            assert!(text.contains(from), "fixture lacks {from}");
+            let e = error_of(&text.replacen(from, to, 1));
+            assert!(e.contains(&format!("`{key}`")), "{to}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_path_outside_the_workspace_says_where() {
+        let e = error_of(&paper_line().replacen("start_m = [0.4, 0.4]", "start_m = [0.9, 0.4]", 1));
+        assert!(e.contains("outside the workspace") && e.contains("m along the line"), "{e}");
+    }
+}
