@@ -1,0 +1,135 @@
+//! The process data objects of DESIGN.md §4 (little-endian, as CANopen maps them).
+//!
+//! | PDO | COB-ID | bytes |
+//! |---|---|---|
+//! | TPDO1 | 0x180 + node | statusword 0x6041 u16, position actual 0x6064 i32, torque actual 0x6077 i16 |
+//! | RPDO1 | 0x200 + node | controlword 0x6040 u16, target torque 0x6071 i16 |
+//! | TPDO2 | 0x280 + node | velocity actual 0x606C i32 |
+
+use super::{exact, Cob, DecodeError, NodeId};
+use crate::frame::Frame;
+
+/// TPDO1, drive → master, sent on every SYNC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Tpdo1 {
+    /// Statusword 0x6041.
+    pub statusword: u16,
+    /// Position actual value 0x6064, encoder counts.
+    pub position: i32,
+    /// Torque actual value 0x6077, ‰ of rated torque.
+    pub torque: i16,
+}
+
+/// RPDO1, master → drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Rpdo1 {
+    /// Controlword 0x6040.
+    pub controlword: u16,
+    /// Target torque 0x6071, ‰ of rated torque.
+    pub target_torque: i16,
+}
+
+/// TPDO2 (optional), drive → master.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Tpdo2 {
+    /// Velocity actual value 0x606C, encoder counts per second.
+    pub velocity: i32,
+}
+
+// Checks the COB-ID kind and exact length, returning the sender node and payload.
+fn payload<const L: usize>(
+    frame: &Frame,
+    node_of: fn(Cob) -> Option<NodeId>,
+) -> Result<(NodeId, [u8; L]), DecodeError> {
+    let node = Cob::classify(frame.id()).and_then(node_of).ok_or(DecodeError::UnexpectedCobId(frame.id().raw()))?;
+    Ok((node, exact::<L>(frame)?))
+}
+
+impl Tpdo1 {
+    /// The frame `node` sends.
+    pub fn encode(&self, node: NodeId) -> Frame {
+        let [s0, s1] = self.statusword.to_le_bytes();
+        let [p0, p1, p2, p3] = self.position.to_le_bytes();
+        let [t0, t1] = self.torque.to_le_bytes();
+        Frame::with_payload(Cob::Tpdo1(node).id(), [s0, s1, p0, p1, p2, p3, t0, t1])
+    }
+
+    /// Decodes a TPDO1 frame (exactly 8 bytes).
+    pub fn decode(frame: &Frame) -> Result<(NodeId, Self), DecodeError> {
+        let (node, d) = payload::<8>(frame, |c| match c {
+            Cob::Tpdo1(n) => Some(n),
+            _ => None,
+        })?;
+        Ok((
+            node,
+            Self {
+                statusword: u16::from_le_bytes([d[0], d[1]]),
+                position: i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+                torque: i16::from_le_bytes([d[6], d[7]]),
+            },
+        ))
+    }
+}
+
+impl Rpdo1 {
+    /// The frame the master sends to `node`.
+    pub fn encode(&self, node: NodeId) -> Frame {
+        let [c0, c1] = self.controlword.to_le_bytes();
+        let [t0, t1] = self.target_torque.to_le_bytes();
+        Frame::with_payload(Cob::Rpdo1(node).id(), [c0, c1, t0, t1])
+    }
+
+    /// Decodes an RPDO1 frame (exactly 4 bytes).
+    pub fn decode(frame: &Frame) -> Result<(NodeId, Self), DecodeError> {
+        let (node, d) = payload::<4>(frame, |c| match c {
+            Cob::Rpdo1(n) => Some(n),
+            _ => None,
+        })?;
+        Ok((
+            node,
+            Self { controlword: u16::from_le_bytes([d[0], d[1]]), target_torque: i16::from_le_bytes([d[2], d[3]]) },
+        ))
+    }
+}
+
+impl Tpdo2 {
+    /// The frame `node` sends.
+    pub fn encode(&self, node: NodeId) -> Frame {
+        Frame::with_payload(Cob::Tpdo2(node).id(), self.velocity.to_le_bytes())
+    }
+
+    /// Decodes a TPDO2 frame (exactly 4 bytes).
+    pub fn decode(frame: &Frame) -> Result<(NodeId, Self), DecodeError> {
+        let (node, d) = payload::<4>(frame, |c| match c {
+            Cob::Tpdo2(n) => Some(n),
+            _ => None,
+        })?;
+        Ok((node, Self { velocity: i32::from_le_bytes(d) }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tpdo1_layout_is_little_endian_per_design() {
+        let n1 = NodeId::new(1).unwrap();
+        let t = Tpdo1 { statusword: 0x1237, position: -2, torque: 0x0102 };
+        let f = t.encode(n1);
+        assert_eq!(f.id().raw(), 0x181);
+        assert_eq!(f.data(), &[0x37, 0x12, 0xFE, 0xFF, 0xFF, 0xFF, 0x02, 0x01]);
+        assert_eq!(Tpdo1::decode(&f), Ok((n1, t)));
+    }
+
+    #[test]
+    fn rejects_wrong_cob_and_length() {
+        let r = Rpdo1 { controlword: 0x0F, target_torque: -100 }.encode(NodeId::new(2).unwrap());
+        assert_eq!(r.data(), &[0x0F, 0x00, 0x9C, 0xFF]);
+        assert_eq!(Tpdo1::decode(&r), Err(DecodeError::UnexpectedCobId(0x202)));
+        let short = Frame::from_raw(0x181, &[0; 6]).unwrap();
+        assert!(matches!(Tpdo1::decode(&short), Err(DecodeError::WrongLength { got: 6, .. })));
+        let long = Frame::from_raw(0x281, &[0; 8]).unwrap();
+        assert!(matches!(Tpdo2::decode(&long), Err(DecodeError::WrongLength { expected: 4, .. })));
+    }
+}

@@ -1,0 +1,243 @@
+//! Start-up configuration of one drive, written by SDO in pre-operational.
+
+use std::time::Duration;
+
+use thiserror::Error;
+
+use super::scaling::{PositionScale, TorqueScale};
+use crate::canopen::sdo::ObjectAddr;
+use crate::canopen::{Cob, NodeId};
+
+/// Modes of operation 0x6060 / display 0x6061: cyclic synchronous torque.
+pub const MODE_CST: i8 = 10;
+/// Modes of operation (written).
+pub const MODES_OF_OPERATION: ObjectAddr = ObjectAddr::new(0x6060, 0);
+/// Modes of operation display (read back to verify).
+pub const MODES_OF_OPERATION_DISPLAY: ObjectAddr = ObjectAddr::new(0x6061, 0);
+
+/// How the drive applies RPDO1 (0x1400:02 transmission type).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum RpdoTransmission {
+    /// Type 1: latched and applied at the next SYNC, so both axes act together (CST default).
+    #[default]
+    Synchronous,
+    /// Type 255: applied on reception.
+    Asynchronous,
+}
+
+impl RpdoTransmission {
+    const fn type_code(self) -> u8 {
+        match self {
+            RpdoTransmission::Synchronous => 1,
+            RpdoTransmission::Asynchronous => 255,
+        }
+    }
+}
+
+/// The drive consumes the master's heartbeat and goes torque-off when it stops (0x1016:01).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MasterHeartbeat {
+    /// The master's node id.
+    pub master: NodeId,
+    /// The drive's consumer time (ms resolution, at most 65535 ms).
+    pub timeout: Duration,
+}
+
+/// Everything the master configures on one drive, plus its scaling.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveConfig {
+    /// The drive's node id.
+    pub node: NodeId,
+    /// Counts ↔ rad.
+    pub position: PositionScale,
+    /// ‰ ↔ N m; also written as rated torque 0x6076 and max torque 0x6072.
+    pub torque: TorqueScale,
+    /// RPDO1 transmission type.
+    pub rpdo_transmission: RpdoTransmission,
+    /// Map TPDO2 (velocity actual 0x606C) and expect it every SYNC.
+    pub velocity_tpdo: bool,
+    /// The drive's heartbeat producer time 0x1017 (ms resolution, 1..=65535 ms).
+    pub heartbeat_period: Duration,
+    /// How long the master tolerates the drive's heartbeat missing.
+    pub heartbeat_timeout: Duration,
+    /// The drive's consumer of the master's heartbeat, if any.
+    pub master_heartbeat: Option<MasterHeartbeat>,
+}
+
+/// A configuration that cannot be written to a drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+pub enum ConfigError {
+    /// A time does not fit the object's 16-bit milliseconds.
+    #[error("{node}: {what} of {ms} ms is outside 1..=65535 ms")]
+    TimeRange {
+        /// The drive.
+        node: NodeId,
+        /// Which time.
+        what: &'static str,
+        /// The value.
+        ms: u128,
+    },
+    /// Two drives share a node id.
+    #[error("{0} is configured twice")]
+    DuplicateNode(NodeId),
+    /// The master would declare the drive lost before its next heartbeat is due.
+    #[error("{node}: heartbeat timeout must exceed the heartbeat period")]
+    TimeoutBelowPeriod {
+        /// The drive.
+        node: NodeId,
+    },
+}
+
+/// One SDO write of the start-up sequence.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SdoWrite {
+    /// The object.
+    pub addr: ObjectAddr,
+    /// Little-endian value bytes (`len` of them).
+    bytes: [u8; 4],
+    len: u8,
+}
+
+impl SdoWrite {
+    fn u8(index: u16, sub: u8, v: u8) -> Self {
+        Self { addr: ObjectAddr::new(index, sub), bytes: [v, 0, 0, 0], len: 1 }
+    }
+    fn u16(index: u16, sub: u8, v: u16) -> Self {
+        let [a, b] = v.to_le_bytes();
+        Self { addr: ObjectAddr::new(index, sub), bytes: [a, b, 0, 0], len: 2 }
+    }
+    fn u32(index: u16, sub: u8, v: u32) -> Self {
+        Self { addr: ObjectAddr::new(index, sub), bytes: v.to_le_bytes(), len: 4 }
+    }
+
+    /// The value's bytes, as sent.
+    pub fn value(&self) -> &[u8] {
+        &self.bytes[..self.len as usize]
+    }
+}
+
+// COB-ID entry bit 31: the PDO is not valid (disabled) while it is remapped.
+const PDO_INVALID: u32 = 1 << 31;
+// A mapping entry: index << 16 | sub << 8 | bit length.
+const fn map(index: u16, sub: u8, bits: u8) -> u32 {
+    (index as u32) << 16 | (sub as u32) << 8 | bits as u32
+}
+const TPDO1_MAP: [u32; 3] = [map(0x6041, 0, 16), map(0x6064, 0, 32), map(0x6077, 0, 16)];
+const RPDO1_MAP: [u32; 2] = [map(0x6040, 0, 16), map(0x6071, 0, 16)];
+const TPDO2_MAP: [u32; 1] = [map(0x606C, 0, 32)];
+// TPDO transmission type 1: sent on every SYNC.
+const TPDO_ON_EVERY_SYNC: u8 = 1;
+
+fn ms16(node: NodeId, what: &'static str, d: Duration) -> Result<u16, ConfigError> {
+    let ms = d.as_millis();
+    u16::try_from(ms).ok().filter(|&m| m > 0).ok_or(ConfigError::TimeRange { node, what, ms })
+}
+
+impl DriveConfig {
+    /// A configuration with the defaults of DESIGN.md §4: synchronous RPDO, no TPDO2, 100 ms
+    /// heartbeat, 300 ms master-side timeout, no master heartbeat consumer.
+    pub fn new(node: NodeId, position: PositionScale, torque: TorqueScale) -> Self {
+        Self {
+            node,
+            position,
+            torque,
+            rpdo_transmission: RpdoTransmission::Synchronous,
+            velocity_tpdo: false,
+            heartbeat_period: Duration::from_millis(100),
+            heartbeat_timeout: Duration::from_millis(300),
+            master_heartbeat: None,
+        }
+    }
+
+    /// The SDO writes that configure the drive, in order. PDOs are disabled (COB-ID bit 31)
+    /// and their mapping count zeroed before remapping, as CiA 301 requires, then re-enabled.
+    pub fn sdo_writes(&self) -> Result<Vec<SdoWrite>, ConfigError> {
+        let n = self.node;
+        if self.heartbeat_timeout <= self.heartbeat_period {
+            return Err(ConfigError::TimeoutBelowPeriod { node: n });
+        }
+        let period = ms16(n, "heartbeat period", self.heartbeat_period)?;
+        let mut w = Vec::with_capacity(40);
+        let mut pdo = |comm: u16, mapping: u16, cob: Cob, entries: &[u32], kind: u8| {
+            let cob_id = u32::from(cob.id().raw());
+            w.push(SdoWrite::u32(comm, 1, cob_id | PDO_INVALID));
+            w.push(SdoWrite::u8(mapping, 0, 0));
+            for (sub, e) in (1u8..).zip(entries) {
+                w.push(SdoWrite::u32(mapping, sub, *e));
+            }
+            w.push(SdoWrite::u8(mapping, 0, entries.len() as u8));
+            w.push(SdoWrite::u8(comm, 2, kind));
+            w.push(SdoWrite::u32(comm, 1, cob_id));
+        };
+        pdo(0x1800, 0x1A00, Cob::Tpdo1(n), &TPDO1_MAP, TPDO_ON_EVERY_SYNC);
+        pdo(0x1400, 0x1600, Cob::Rpdo1(n), &RPDO1_MAP, self.rpdo_transmission.type_code());
+        if self.velocity_tpdo {
+            pdo(0x1801, 0x1A01, Cob::Tpdo2(n), &TPDO2_MAP, TPDO_ON_EVERY_SYNC);
+        } else {
+            w.push(SdoWrite::u32(0x1801, 1, u32::from(Cob::Tpdo2(n).id().raw()) | PDO_INVALID));
+        }
+        w.push(SdoWrite::u16(0x1017, 0, period));
+        if let Some(hb) = self.master_heartbeat {
+            let t = ms16(n, "master heartbeat consumer time", hb.timeout)?;
+            w.push(SdoWrite::u32(0x1016, 1, u32::from(hb.master.raw()) << 16 | u32::from(t)));
+        }
+        w.push(SdoWrite::u32(0x6076, 0, self.torque.rated_mnm()));
+        w.push(SdoWrite::u16(0x6072, 0, self.torque.max_permille()));
+        w.push(SdoWrite::u8(MODES_OF_OPERATION.index, MODES_OF_OPERATION.sub, MODE_CST as u8));
+        Ok(w)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cia402::scaling::Direction;
+
+    fn config() -> DriveConfig {
+        let n = NodeId::new(2).unwrap();
+        let pos = PositionScale::new(1 << 20, 0, Direction::Normal).unwrap();
+        DriveConfig::new(n, pos, TorqueScale::new(10_000, 1500).unwrap())
+    }
+
+    fn find(w: &[SdoWrite], index: u16, sub: u8) -> Vec<Vec<u8>> {
+        w.iter().filter(|x| x.addr == ObjectAddr::new(index, sub)).map(|x| x.value().to_vec()).collect()
+    }
+
+    #[test]
+    fn writes_mapping_with_valid_bit_handling() {
+        let mut c = config();
+        c.master_heartbeat =
+            Some(MasterHeartbeat { master: NodeId::new(127).unwrap(), timeout: Duration::from_millis(250) });
+        let w = c.sdo_writes().unwrap();
+        // TPDO1 COB-ID: first invalid, then valid 0x182.
+        assert_eq!(find(&w, 0x1800, 1), [vec![0x82, 0x01, 0x00, 0x80], vec![0x82, 0x01, 0x00, 0x00]]);
+        assert_eq!(find(&w, 0x1A00, 2), [0x6064_0020u32.to_le_bytes().to_vec()]);
+        assert_eq!(find(&w, 0x1A00, 0), [vec![0], vec![3]]);
+        assert_eq!(find(&w, 0x1400, 2), [vec![1]]);
+        assert_eq!(find(&w, 0x1801, 1), [vec![0x82, 0x02, 0x00, 0x80]], "TPDO2 disabled");
+        assert_eq!(find(&w, 0x1016, 1), [vec![250, 0, 127, 0]]);
+        assert_eq!(find(&w, 0x6076, 0), [10_000u32.to_le_bytes().to_vec()]);
+        assert_eq!(find(&w, 0x6060, 0), [vec![10]]);
+        // Mapping entries are written only while the PDO is invalid.
+        let pos = |index, sub, v: &[u8]| {
+            w.iter().position(|x| x.addr == ObjectAddr::new(index, sub) && x.value() == v).unwrap()
+        };
+        assert!(pos(0x1800, 1, &[0x82, 1, 0, 0x80]) < pos(0x1A00, 1, &0x6041_0010u32.to_le_bytes()));
+        assert!(pos(0x1A00, 0, &[3]) < pos(0x1800, 1, &[0x82, 1, 0, 0]));
+    }
+
+    #[test]
+    fn async_rpdo_tpdo2_and_time_checks() {
+        let mut c = config();
+        c.rpdo_transmission = RpdoTransmission::Asynchronous;
+        c.velocity_tpdo = true;
+        let w = c.sdo_writes().unwrap();
+        assert_eq!(find(&w, 0x1400, 2), [vec![255]]);
+        assert_eq!(find(&w, 0x1A01, 1), [0x606C_0020u32.to_le_bytes().to_vec()]);
+        c.heartbeat_period = Duration::from_secs(70);
+        c.heartbeat_timeout = Duration::from_secs(80);
+        assert!(matches!(c.sdo_writes(), Err(ConfigError::TimeRange { .. })));
+        c.heartbeat_timeout = Duration::from_secs(1);
+        assert!(matches!(c.sdo_writes(), Err(ConfigError::TimeoutBelowPeriod { .. })));
+    }
+}

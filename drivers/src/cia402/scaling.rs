@@ -1,0 +1,212 @@
+//! Unit scaling between drive units and SI: encoder counts ↔ rad, ‰ of rated torque ↔ N m.
+//!
+//! Conversions to drive units round to the nearest unit and fail with [`ScaleError`] when the
+//! result does not fit or exceeds the configured limit; nothing wraps or saturates silently.
+
+use std::f64::consts::TAU;
+
+use thiserror::Error;
+
+/// A scaling failure.
+#[derive(Clone, Copy, Debug, PartialEq, Error)]
+pub enum ScaleError {
+    /// The input is NaN or infinite.
+    #[error("{quantity} is not finite")]
+    NotFinite {
+        /// What was being converted.
+        quantity: &'static str,
+    },
+    /// The input converts to a value outside the representable or permitted range.
+    #[error("{quantity} {value} {unit} is outside [{min}, {max}] {unit}")]
+    OutOfRange {
+        /// What was being converted.
+        quantity: &'static str,
+        /// The input.
+        value: f64,
+        /// Lowest permitted input.
+        min: f64,
+        /// Highest permitted input.
+        max: f64,
+        /// The unit of the input.
+        unit: &'static str,
+    },
+    /// The scaling parameters themselves are invalid.
+    #[error("invalid scaling: {0}")]
+    InvalidParameter(&'static str),
+}
+
+/// Whether positive drive counts are positive joint angles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum Direction {
+    /// Counts and radians increase together.
+    #[default]
+    Normal,
+    /// The encoder counts the other way.
+    Reversed,
+}
+
+impl Direction {
+    const fn sign(self) -> i64 {
+        match self {
+            Direction::Normal => 1,
+            Direction::Reversed => -1,
+        }
+    }
+}
+
+/// Encoder counts (0x6064, 0x606C) ↔ joint radians.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionScale {
+    counts_per_rev: u32,
+    offset: i32,
+    direction: Direction,
+}
+
+impl PositionScale {
+    /// `counts_per_rev` encoder counts per joint revolution (> 0); `offset` is the count
+    /// reading at 0 rad.
+    pub fn new(counts_per_rev: u32, offset: i32, direction: Direction) -> Result<Self, ScaleError> {
+        if counts_per_rev == 0 {
+            return Err(ScaleError::InvalidParameter("zero counts per revolution"));
+        }
+        Ok(Self { counts_per_rev, offset, direction })
+    }
+
+    fn rad_per_count(&self) -> f64 {
+        TAU / f64::from(self.counts_per_rev)
+    }
+
+    /// Joint angle in rad of a position reading.
+    pub fn to_rad(&self, counts: i32) -> f64 {
+        let rel = (i64::from(counts) - i64::from(self.offset)) * self.direction.sign();
+        rel as f64 * self.rad_per_count()
+    }
+
+    /// The position reading for a joint angle, rounded to the nearest count.
+    pub fn to_counts(&self, rad: f64) -> Result<i32, ScaleError> {
+        let rel = to_units("position", rad, self.rad_per_count())?;
+        let counts = self.offset as f64 + rel * self.direction.sign() as f64;
+        fit_i32(counts).ok_or_else(|| {
+            // The angles that map into i32, whichever way the encoder counts.
+            let a = self.to_rad(i32::MIN);
+            let b = self.to_rad(i32::MAX);
+            ScaleError::OutOfRange { quantity: "position", value: rad, min: a.min(b), max: a.max(b), unit: "rad" }
+        })
+    }
+
+    /// Joint velocity in rad/s of a velocity reading in counts/s.
+    pub fn velocity_to_rad_s(&self, counts_per_s: i32) -> f64 {
+        (i64::from(counts_per_s) * self.direction.sign()) as f64 * self.rad_per_count()
+    }
+
+    /// The velocity in counts/s for a joint velocity, rounded to the nearest count/s.
+    pub fn velocity_to_counts(&self, rad_s: f64) -> Result<i32, ScaleError> {
+        let v = to_units("velocity", rad_s, self.rad_per_count())? * self.direction.sign() as f64;
+        fit_i32(v).ok_or_else(|| {
+            let lim = self.velocity_to_rad_s(i32::MAX);
+            ScaleError::OutOfRange { quantity: "velocity", value: rad_s, min: -lim, max: lim, unit: "rad/s" }
+        })
+    }
+}
+
+/// Torque in ‰ of rated torque (0x6071, 0x6077) ↔ N m, limited by max torque 0x6072.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueScale {
+    rated_mnm: u32,
+    max_permille: u16,
+}
+
+impl TorqueScale {
+    /// `rated_mnm` is object 0x6076 (rated torque, mN m, > 0); `max_permille` object 0x6072
+    /// (max torque, ‰ of rated, at most `i16::MAX` since target torque is an i16).
+    pub fn new(rated_mnm: u32, max_permille: u16) -> Result<Self, ScaleError> {
+        if rated_mnm == 0 {
+            return Err(ScaleError::InvalidParameter("zero rated torque"));
+        }
+        if max_permille > i16::MAX as u16 {
+            return Err(ScaleError::InvalidParameter("max torque above i16::MAX per mille"));
+        }
+        Ok(Self { rated_mnm, max_permille })
+    }
+
+    /// Rated torque 0x6076 in mN m.
+    pub const fn rated_mnm(&self) -> u32 {
+        self.rated_mnm
+    }
+
+    /// Max torque 0x6072 in ‰ of rated.
+    pub const fn max_permille(&self) -> u16 {
+        self.max_permille
+    }
+
+    fn nm_per_permille(&self) -> f64 {
+        f64::from(self.rated_mnm) * 1e-6
+    }
+
+    /// The drive's torque limit in N m (symmetric).
+    pub fn limit_nm(&self) -> f64 {
+        f64::from(self.max_permille) * self.nm_per_permille()
+    }
+
+    /// N m of a torque in ‰ of rated.
+    pub fn to_nm(&self, permille: i16) -> f64 {
+        f64::from(permille) * self.nm_per_permille()
+    }
+
+    /// The target torque in ‰ of rated for `nm`, rounded; an error beyond ± max torque
+    /// (the controller clips before commanding, so it knows the applied torque).
+    pub fn to_permille(&self, nm: f64) -> Result<i16, ScaleError> {
+        let p = to_units("torque", nm, self.nm_per_permille())?;
+        if p.abs() > f64::from(self.max_permille) {
+            let lim = self.limit_nm();
+            return Err(ScaleError::OutOfRange { quantity: "torque", value: nm, min: -lim, max: lim, unit: "N m" });
+        }
+        // |p| <= max_permille <= i16::MAX, checked above and in `new`.
+        Ok(p as i16)
+    }
+}
+
+// `value / per_unit` rounded to the nearest integer (ties away from zero), as f64.
+fn to_units(quantity: &'static str, value: f64, per_unit: f64) -> Result<f64, ScaleError> {
+    if !value.is_finite() {
+        return Err(ScaleError::NotFinite { quantity });
+    }
+    Ok((value / per_unit).round())
+}
+
+fn fit_i32(x: f64) -> Option<i32> {
+    (x >= f64::from(i32::MIN) && x <= f64::from(i32::MAX)).then_some(x as i32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn position_offset_direction_and_rounding() {
+        let s = PositionScale::new(4096, 1000, Direction::Reversed).unwrap();
+        assert_eq!(s.to_rad(1000), 0.0);
+        assert!((s.to_rad(0) - TAU * 1000.0 / 4096.0).abs() < 1e-12);
+        assert_eq!(s.to_counts(TAU / 4.0), Ok(1000 - 1024));
+        // 0.6 count rounds up, 0.4 rounds down.
+        assert_eq!(s.to_counts(-0.6 * TAU / 4096.0), Ok(1001));
+        assert_eq!(s.to_counts(-0.4 * TAU / 4096.0), Ok(1000));
+        assert!(matches!(s.to_counts(f64::NAN), Err(ScaleError::NotFinite { .. })));
+        assert!(matches!(s.to_counts(1e9), Err(ScaleError::OutOfRange { .. })));
+        assert!(PositionScale::new(0, 0, Direction::Normal).is_err());
+    }
+
+    #[test]
+    fn torque_limit_is_an_error_not_a_clip() {
+        // 50 N m rated, 2300 per mille max = 115 N m (joint 1 of the reference arm).
+        let t = TorqueScale::new(50_000, 2300).unwrap();
+        assert!((t.limit_nm() - 115.0).abs() < 1e-9);
+        assert_eq!(t.to_permille(10.0), Ok(200));
+        assert_eq!(t.to_permille(-0.026), Ok(-1));
+        assert_eq!(t.to_permille(115.0), Ok(2300));
+        assert!(matches!(t.to_permille(115.03), Err(ScaleError::OutOfRange { .. })));
+        assert!((t.to_nm(-2300) + 115.0).abs() < 1e-9);
+        assert!(TorqueScale::new(0, 1000).is_err());
+        assert!(TorqueScale::new(1, 40_000).is_err());
+    }
+}

@@ -1,0 +1,447 @@
+//! The CANopen master for `N` CiA 402 drives: frame dispatch, bring-up and drive commands.
+//!
+//! The per-cycle part lives in [`crate::cycle`]; this module owns the state both share.
+
+use std::thread;
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+
+use crate::bus::{BusError, BusEvent, BusFaults, CanBus};
+use crate::canopen::emcy::Emergency;
+use crate::canopen::heartbeat::{decode_heartbeat, HeartbeatConsumer, HeartbeatProducer, NodeHealth};
+use crate::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
+use crate::canopen::pdo::{Tpdo1, Tpdo2};
+use crate::canopen::sdo::{SdoClient, SdoError};
+use crate::canopen::sync::SyncProducer;
+use crate::canopen::{Cob, DecodeError, NodeId};
+use crate::cia402::config::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, MODE_CST};
+use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
+use crate::frame::Frame;
+
+// How often a waiting master wakes to produce its heartbeat.
+const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
+
+/// Master-wide settings.
+#[derive(Clone, Copy, Debug)]
+pub struct MasterConfig<const N: usize> {
+    /// The master's own node id (its heartbeat is 0x700 + this; drives consume it).
+    pub node: NodeId,
+    /// The master's heartbeat period.
+    pub heartbeat_period: Duration,
+    /// The drives, in axis order.
+    pub drives: [DriveConfig; N],
+    /// SDO timeouts.
+    pub sdo: SdoClient,
+    /// SYNC with or without counter.
+    pub sync: SyncProducer,
+    /// The bus cycle used while enabling the drives.
+    pub cycle_period: Duration,
+    /// How long bring-up waits for each drive's boot-up (or heartbeat).
+    pub boot_timeout: Duration,
+    /// How long bring-up waits for all drives to reach Operation enabled.
+    pub enable_timeout: Duration,
+}
+
+impl<const N: usize> MasterConfig<N> {
+    /// Defaults: 100 ms master heartbeat, 1 ms cycle, 2 s boot and enable timeouts.
+    pub fn new(node: NodeId, drives: [DriveConfig; N]) -> Self {
+        Self {
+            node,
+            heartbeat_period: Duration::from_millis(100),
+            drives,
+            sdo: SdoClient::default(),
+            sync: SyncProducer::new(),
+            cycle_period: Duration::from_millis(1),
+            boot_timeout: Duration::from_secs(2),
+            enable_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// Frames the master received and ignored, by reason. Counting never allocates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameCounters {
+    /// A COB-ID the master does not consume (outside the predefined set, or a master-side
+    /// object such as another master's SYNC or RPDO, or a stray SDO response).
+    pub unexpected_cob_id: u64,
+    /// A drive-side object from a node that is not one of the configured drives.
+    pub unknown_node: u64,
+    /// The right COB-ID with the wrong number of bytes.
+    pub wrong_length: u64,
+    /// A field with an undefined value (e.g. an unknown NMT state in a heartbeat).
+    pub invalid_value: u64,
+    /// A TPDO that arrived after its cycle's deadline.
+    pub late_tpdo: u64,
+    /// Error frames (and in-memory fault reports).
+    pub bus_faults: u64,
+}
+
+impl FrameCounters {
+    fn count(&mut self, err: DecodeError) {
+        match err {
+            DecodeError::UnexpectedCobId(_) => self.unexpected_cob_id += 1,
+            DecodeError::WrongLength { .. } => self.wrong_length += 1,
+            DecodeError::InvalidValue { .. } => self.invalid_value += 1,
+        }
+    }
+}
+
+/// Why bring-up failed.
+#[derive(Debug, Error)]
+pub enum BringUpError {
+    /// The configuration cannot be written.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The transport failed.
+    #[error("bring-up: {0}")]
+    Bus(#[from] BusError),
+    /// A configuration write or read failed.
+    #[error("bring-up: {0}")]
+    Sdo(#[from] SdoError),
+    /// No boot-up or heartbeat from the drive, even after an NMT reset communication.
+    #[error("{0}: no boot-up or heartbeat")]
+    NoBootUp(NodeId),
+    /// The drive did not accept cyclic synchronous torque mode.
+    #[error("{node}: modes of operation display is {got}, expected {MODE_CST} (CST)")]
+    WrongMode {
+        /// The drive.
+        node: NodeId,
+        /// What 0x6061 reads.
+        got: i8,
+    },
+    /// A drive did not reach Operation enabled in time.
+    #[error("{node}: still {state:?} after the enable timeout (last EMCY: {emcy:?})")]
+    EnableTimeout {
+        /// The drive.
+        node: NodeId,
+        /// Its last reported state (`None`: no TPDO or undefined statusword).
+        state: Option<DriveState>,
+        /// Its last emergency, if any.
+        emcy: Option<Emergency>,
+    },
+}
+
+/// Per-drive state kept by the master.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Drive {
+    pub(crate) config: DriveConfig,
+    pub(crate) sm: StateMachine,
+    pub(crate) status: Option<Statusword>,
+    pub(crate) last_emcy: Option<Emergency>,
+    // Filled while a cycle collects its TPDOs.
+    pub(crate) tpdo1: Option<Tpdo1>,
+    pub(crate) tpdo2: Option<Tpdo2>,
+    pub(crate) new_emcy: Option<Emergency>,
+    pub(crate) late: bool,
+}
+
+/// A CANopen master for `N` CiA 402 drives on one bus.
+///
+/// Typical use: [`Master::new`], [`bring_up`](Master::bring_up), then per cycle
+/// [`begin_cycle`](Master::begin_cycle) and [`finish_cycle`](Master::finish_cycle). See the
+/// crate documentation for an example.
+pub struct Master<B: CanBus, const N: usize> {
+    pub(crate) bus: B,
+    pub(crate) drives: [Drive; N],
+    pub(crate) heartbeats: HeartbeatConsumer<N>,
+    pub(crate) producer: HeartbeatProducer,
+    pub(crate) sync: SyncProducer,
+    pub(crate) counters: FrameCounters,
+    pub(crate) faults: BusFaults,
+    pub(crate) collecting: bool,
+    sdo: SdoClient,
+    cycle_period: Duration,
+    boot_timeout: Duration,
+    enable_timeout: Duration,
+}
+
+impl<B: CanBus, const N: usize> Master<B, N> {
+    /// A master on `bus`. Checks the configuration (distinct nodes, writable times); sends
+    /// nothing yet.
+    pub fn new(bus: B, config: MasterConfig<N>) -> Result<Self, ConfigError> {
+        for (i, d) in config.drives.iter().enumerate() {
+            d.sdo_writes()?;
+            if config.drives[..i].iter().any(|o| o.node == d.node) || d.node == config.node {
+                return Err(ConfigError::DuplicateNode(d.node));
+            }
+        }
+        Ok(Self {
+            bus,
+            drives: config.drives.map(|config| Drive {
+                config,
+                sm: StateMachine::new(),
+                status: None,
+                last_emcy: None,
+                tpdo1: None,
+                tpdo2: None,
+                new_emcy: None,
+                late: false,
+            }),
+            heartbeats: HeartbeatConsumer::new(config.drives.map(|d| (d.node, d.heartbeat_timeout))),
+            producer: HeartbeatProducer::new(config.node, config.heartbeat_period),
+            sync: config.sync,
+            counters: FrameCounters::default(),
+            faults: BusFaults::NONE,
+            collecting: false,
+            sdo: config.sdo,
+            cycle_period: config.cycle_period,
+            boot_timeout: config.boot_timeout,
+            enable_timeout: config.enable_timeout,
+        })
+    }
+
+    /// The ignored-frame counters.
+    pub fn counters(&self) -> FrameCounters {
+        self.counters
+    }
+
+    /// The heartbeat health of axis `axis` (as of the last cycle or bring-up step).
+    pub fn health(&self, axis: usize) -> Option<NodeHealth> {
+        self.drives.get(axis).and_then(|d| self.heartbeats.health(d.config.node))
+    }
+
+    /// The configuration of axis `axis`.
+    pub fn drive_config(&self, axis: usize) -> Option<&DriveConfig> {
+        self.drives.get(axis).map(|d| &d.config)
+    }
+
+    /// The last emergency received from axis `axis`.
+    pub fn last_emergency(&self, axis: usize) -> Option<Emergency> {
+        self.drives.get(axis).and_then(|d| d.last_emcy)
+    }
+
+    /// Sets what axis `axis` should be doing (out-of-range axes are ignored).
+    pub fn set_target(&mut self, axis: usize, target: DriveTarget) {
+        if let Some(d) = self.drives.get_mut(axis) {
+            d.sm.set_target(target);
+        }
+    }
+
+    /// Sets every axis's target.
+    pub fn set_all_targets(&mut self, target: DriveTarget) {
+        for d in &mut self.drives {
+            d.sm.set_target(target);
+        }
+    }
+
+    /// Asks for one fault reset of axis `axis`, sent as a rising edge of controlword bit 7.
+    pub fn request_fault_reset(&mut self, axis: usize) {
+        if let Some(d) = self.drives.get_mut(axis) {
+            d.sm.request_fault_reset();
+        }
+    }
+
+    /// Sends an NMT command.
+    pub fn nmt(&mut self, command: NmtCommand, target: NmtTarget) -> Result<(), BusError> {
+        self.bus.send(&command.encode(target))
+    }
+
+    fn axis_of(&self, node: NodeId) -> Option<usize> {
+        self.drives.iter().position(|d| d.config.node == node)
+    }
+
+    /// Sends the master's heartbeat if due.
+    pub(crate) fn service_heartbeat(&mut self, now: Instant) -> Result<(), BusError> {
+        match self.producer.poll(now, NmtState::Operational) {
+            Some(frame) => self.bus.send(&frame),
+            None => Ok(()),
+        }
+    }
+
+    /// Accounts for one received event. Never panics, whatever the frame.
+    pub(crate) fn dispatch(&mut self, event: BusEvent, now: Instant) {
+        let frame = match event {
+            BusEvent::Fault(f) => {
+                self.counters.bus_faults += 1;
+                self.faults = self.faults.union(f);
+                return;
+            }
+            BusEvent::Frame(frame) => frame,
+        };
+        let cob = match Cob::classify(frame.id()) {
+            Some(cob @ (Cob::Emcy(_) | Cob::Tpdo1(_) | Cob::Tpdo2(_) | Cob::Heartbeat(_))) => cob,
+            _ => {
+                self.counters.unexpected_cob_id += 1;
+                return;
+            }
+        };
+        let Some(axis) = cob.node().and_then(|n| self.axis_of(n)) else {
+            self.counters.unknown_node += 1;
+            return;
+        };
+        if let Err(e) = self.accept(axis, cob, &frame, now) {
+            self.counters.count(e);
+        }
+    }
+
+    fn accept(&mut self, axis: usize, cob: Cob, frame: &Frame, now: Instant) -> Result<(), DecodeError> {
+        let collecting = self.collecting;
+        let drive = &mut self.drives[axis];
+        match cob {
+            Cob::Heartbeat(_) => {
+                let (node, state) = decode_heartbeat(frame)?;
+                self.heartbeats.observe(node, state, now);
+            }
+            Cob::Emcy(_) => {
+                let e = Emergency::decode(frame)?;
+                drive.last_emcy = Some(e);
+                drive.new_emcy = Some(e);
+            }
+            Cob::Tpdo1(_) => {
+                let (_, pdo) = Tpdo1::decode(frame)?;
+                drive.status = Some(Statusword(pdo.statusword));
+                if collecting {
+                    drive.tpdo1 = Some(pdo);
+                } else {
+                    drive.late = true;
+                    self.counters.late_tpdo += 1;
+                }
+            }
+            Cob::Tpdo2(_) => {
+                let (_, pdo) = Tpdo2::decode(frame)?;
+                if collecting {
+                    drive.tpdo2 = Some(pdo);
+                } else {
+                    drive.late = true;
+                    self.counters.late_tpdo += 1;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    // One receive step: keeps the master's heartbeat going, dispatches what arrives until
+    // `deadline` (waking at least every SERVICE_INTERVAL) and hands back an SDO response.
+    fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {
+        let now = Instant::now();
+        self.service_heartbeat(now)?;
+        match self.bus.recv_until(deadline.min(now + SERVICE_INTERVAL))? {
+            Some(BusEvent::Frame(f)) if matches!(Cob::classify(f.id()), Some(Cob::SdoResponse(_))) => Ok(Some(f)),
+            Some(event) => {
+                self.dispatch(event, Instant::now());
+                Ok(None)
+            }
+            None => Ok(None),
+        }
+    }
+
+    // Steps until `done` holds or `deadline` passes; returns `done`.
+    fn pump_until(&mut self, deadline: Instant, done: impl Fn(&Self) -> bool) -> Result<bool, BusError> {
+        while !done(self) {
+            if Instant::now() >= deadline {
+                return Ok(false);
+            }
+            if self.step(deadline)?.is_some() {
+                // No transfer is running: a stray response.
+                self.counters.unexpected_cob_id += 1;
+            }
+        }
+        Ok(true)
+    }
+
+    /// Brings every drive from power-on to Operation enabled in CST mode:
+    ///
+    /// 1. wait for each drive's boot-up (or heartbeat); if silent, NMT reset communication;
+    /// 2. NMT pre-operational, then the start-up SDO writes of [`DriveConfig::sdo_writes`];
+    /// 3. verify modes of operation display 0x6061 = 10 (CST);
+    /// 4. NMT start, then run cycles with zero torque until every drive is enabled,
+    ///    resetting a fault once (rising edge of bit 7) if a drive starts in Fault.
+    ///
+    /// Blocks for up to the configured boot, SDO and enable timeouts; allocates.
+    pub fn bring_up(&mut self) -> Result<(), BringUpError> {
+        for axis in 0..N {
+            self.await_boot(axis)?;
+        }
+        for axis in 0..N {
+            self.configure(axis)?;
+        }
+        for axis in 0..N {
+            let node = self.drives[axis].config.node;
+            self.nmt(NmtCommand::Start, NmtTarget::Node(node))?;
+        }
+        self.enable_all()
+    }
+
+    fn await_boot(&mut self, axis: usize) -> Result<(), BringUpError> {
+        let node = self.drives[axis].config.node;
+        let seen = |m: &Self| m.heartbeats.health(node).is_some_and(|h| h != NodeHealth::NotSeen);
+        let half = self.boot_timeout / 2;
+        if self.pump_until(Instant::now() + half, seen)? {
+            return Ok(());
+        }
+        // A drive that booted before us, with its heartbeat disabled: make it announce itself.
+        self.nmt(NmtCommand::ResetCommunication, NmtTarget::Node(node))?;
+        if self.pump_until(Instant::now() + half, seen)? {
+            Ok(())
+        } else {
+            Err(BringUpError::NoBootUp(node))
+        }
+    }
+
+    fn configure(&mut self, axis: usize) -> Result<(), BringUpError> {
+        let config = self.drives[axis].config;
+        let node = config.node;
+        self.nmt(NmtCommand::EnterPreOperational, NmtTarget::Node(node))?;
+        let sdo = self.sdo;
+        for w in config.sdo_writes()? {
+            sdo.download(&mut Serviced(self), node, w.addr, w.value())?;
+        }
+        let [mode] = sdo.upload_exact::<_, 1>(&mut Serviced(self), node, MODES_OF_OPERATION_DISPLAY)?;
+        if mode as i8 != MODE_CST {
+            return Err(BringUpError::WrongMode { node, got: mode as i8 });
+        }
+        Ok(())
+    }
+
+    fn enable_all(&mut self) -> Result<(), BringUpError> {
+        self.set_all_targets(DriveTarget::Enabled);
+        let enabled = |d: &Drive| d.status.and_then(Statusword::state) == Some(DriveState::OperationEnabled);
+        let mut reset_done = [false; N];
+        let give_up = Instant::now() + self.enable_timeout;
+        while Instant::now() < give_up {
+            let deadline = Instant::now() + self.cycle_period;
+            self.begin_cycle(deadline)?;
+            for (axis, done) in reset_done.iter_mut().enumerate() {
+                let fault = self.drives[axis].status.and_then(Statusword::state) == Some(DriveState::Fault);
+                if fault && !*done {
+                    *done = true;
+                    self.request_fault_reset(axis);
+                }
+            }
+            self.send_rpdos([0; N])?;
+            if self.drives.iter().all(enabled) {
+                return Ok(());
+            }
+            thread::sleep(deadline.saturating_duration_since(Instant::now()));
+        }
+        let d = self.drives.iter().find(|d| !enabled(d)).unwrap_or(&self.drives[0]);
+        Err(BringUpError::EnableTimeout {
+            node: d.config.node,
+            state: d.status.and_then(Statusword::state),
+            emcy: d.last_emcy,
+        })
+    }
+}
+
+/// The bus as the SDO client sees it during bring-up: the master keeps producing its
+/// heartbeat and accounting for heartbeats and EMCYs while the client waits for responses.
+struct Serviced<'a, B: CanBus, const N: usize>(&'a mut Master<B, N>);
+
+impl<B: CanBus, const N: usize> CanBus for Serviced<'_, B, N> {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        self.0.bus.send(frame)
+    }
+
+    fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
+        loop {
+            if let Some(f) = self.0.step(deadline)? {
+                return Ok(Some(BusEvent::Frame(f)));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+        }
+    }
+}

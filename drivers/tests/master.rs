@@ -1,0 +1,306 @@
+//! The master against two scripted drives on the in-memory bus.
+
+mod common;
+
+use std::sync::atomic::Ordering::SeqCst;
+use std::time::{Duration, Instant};
+
+use common::{deadline, master_config, node, spawn_drive, DriveHandle};
+use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint};
+use scarad_drivers::canopen::heartbeat::NodeHealth;
+use scarad_drivers::canopen::nmt::NmtState;
+use scarad_drivers::cia402::{DriveState, DriveTarget};
+use scarad_drivers::cycle::Feedback;
+use scarad_drivers::frame::Frame;
+use scarad_drivers::master::{FrameCounters, Master};
+
+struct Rig {
+    bus: MemoryBus,
+    master: Master<MemoryEndpoint, 2>,
+    drives: [DriveHandle; 2],
+}
+
+fn enabled_rig() -> Rig {
+    let bus = MemoryBus::new();
+    let master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    let mut rig = Rig { bus, master, drives };
+    rig.master.bring_up().unwrap();
+    rig
+}
+
+impl Rig {
+    fn cycle(&mut self, torque: [f64; 2]) -> Feedback<2> {
+        let fb = self.master.begin_cycle(deadline()).unwrap();
+        self.master.finish_cycle(&torque).unwrap();
+        fb
+    }
+}
+
+fn state(fb: &Feedback<2>, axis: usize) -> Option<DriveState> {
+    fb.drives[axis].sample.and_then(|s| s.state)
+}
+
+#[test]
+fn bring_up_from_power_on_to_operation_enabled() {
+    let mut rig = enabled_rig();
+    for d in &rig.drives {
+        // Start-up configuration as written by SDO.
+        assert_eq!(d.od(0x6060, 0), Some(vec![10]));
+        assert_eq!(d.od(0x1A00, 0), Some(vec![3]));
+        assert_eq!(d.od(0x1A00, 1), Some(0x6041_0010u32.to_le_bytes().to_vec()));
+        assert_eq!(d.od(0x1600, 2), Some(0x6071_0010u32.to_le_bytes().to_vec()));
+        assert_eq!(d.od(0x1400, 2), Some(vec![1]));
+        assert_eq!(d.od(0x1017, 0), Some(20u16.to_le_bytes().to_vec()));
+        assert_eq!(d.od(0x1016, 1), Some(vec![200, 0, 127, 0]));
+        assert_eq!(d.od(0x6076, 0), Some(10_000u32.to_le_bytes().to_vec()));
+        assert_eq!(d.od(0x6072, 0), Some(1500u16.to_le_bytes().to_vec()));
+        // The CiA 402 walk: shutdown, switch on, enable operation, in that order.
+        let cws = d.controlwords();
+        let first = |w: u16| cws.iter().position(|&c| c == w).unwrap();
+        assert!(first(0x06) < first(0x07) && first(0x07) < first(0x0F), "{cws:x?}");
+        assert_eq!(d.last_state(), Some(DriveState::OperationEnabled));
+        // Pre-operational for the configuration, then start.
+        let nmt = d.observed.lock().unwrap().nmt_commands.clone();
+        assert_eq!(nmt, [0x80, 0x01]);
+    }
+    // Torque goes through once enabled: 1.5 N m = 150 per mille, echoed as torque actual.
+    rig.cycle([1.5, -0.25]);
+    let fb = rig.cycle([1.5, -0.25]);
+    assert!(fb.is_clean(), "{fb:?}");
+    let s = fb.drives[0].sample.unwrap();
+    assert_eq!((s.raw.torque, s.state), (150, Some(DriveState::OperationEnabled)));
+    assert!((s.torque_nm - 1.5).abs() < 1e-9);
+    assert_eq!(fb.drives[1].sample.unwrap().raw.torque, -25);
+    // The next heartbeats (20 ms period) report Operational.
+    std::thread::sleep(Duration::from_millis(25));
+    rig.cycle([0.0, 0.0]);
+    assert_eq!(rig.master.health(0), Some(NodeHealth::Alive(NmtState::Operational)));
+    // Beyond max torque (15 N m) is an error, and nothing is sent.
+    let err = rig.master.finish_cycle(&[15.5, 0.0]).unwrap_err();
+    assert!(err.to_string().contains("node 1"), "{err}");
+}
+
+#[test]
+fn a_drive_that_never_boots_is_reported() {
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.boot_timeout = Duration::from_millis(100);
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let _d1 = spawn_drive(&bus, 1);
+    let err = master.bring_up().unwrap_err();
+    assert_eq!(err.to_string(), "node 2: no boot-up or heartbeat");
+}
+
+#[test]
+fn missing_tpdo_is_reported_against_the_right_node() {
+    let mut rig = enabled_rig();
+    rig.drives[1].controls.mute_tpdo.store(true, SeqCst);
+    let start = Instant::now();
+    let fb = rig.master.begin_cycle(start + Duration::from_millis(20)).unwrap();
+    assert!(start.elapsed() >= Duration::from_millis(20), "waited up to the deadline");
+    assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
+    assert!(fb.drives[0].sample.is_some() && !fb.drives[0].missing);
+    assert!(fb.drives[1].sample.is_none());
+    rig.master.finish_cycle(&[0.0, 0.0]).unwrap();
+
+    // Late: node 2's TPDO comes 30 ms after SYNC, past a 5 ms deadline; the next cycle says so.
+    rig.drives[1].controls.mute_tpdo.store(false, SeqCst);
+    rig.drives[1].controls.tpdo_delay_ms.store(30, SeqCst);
+    let fb = rig.master.begin_cycle(Instant::now() + Duration::from_millis(5)).unwrap();
+    assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
+    rig.master.finish_cycle(&[0.0, 0.0]).unwrap();
+    rig.drives[1].controls.tpdo_delay_ms.store(0, SeqCst);
+    std::thread::sleep(Duration::from_millis(40));
+    let before = rig.master.counters().late_tpdo;
+    let fb = rig.master.begin_cycle(deadline()).unwrap();
+    assert!(fb.drives[1].late && !fb.drives[0].late, "{fb:?}");
+    assert!(rig.master.counters().late_tpdo > before);
+}
+
+#[test]
+fn lost_drive_heartbeat_is_detected_within_the_consumer_time() {
+    let mut rig = enabled_rig();
+    let timeout = Duration::from_millis(60); // common::drive_config
+    let period = Duration::from_millis(20);
+    rig.drives[0].controls.mute_heartbeat.store(true, SeqCst);
+    let muted = Instant::now();
+    let detected = loop {
+        let fb = rig.cycle([0.0, 0.0]);
+        assert!(!fb.drives[1].lost, "only drive 1 went silent");
+        if fb.drives[0].lost {
+            break muted.elapsed();
+        }
+        assert!(muted.elapsed() < Duration::from_secs(2), "loss never detected");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    // The last heartbeat came at most one period before muting; the consumer must fire once
+    // the consumer time since it has passed, within a few cycles.
+    assert!(detected + period >= timeout, "too early: {detected:?}");
+    assert!(detected <= timeout + Duration::from_millis(30), "too late: {detected:?}");
+    assert_eq!(rig.master.health(0), Some(NodeHealth::Lost));
+    rig.drives[0].controls.mute_heartbeat.store(false, SeqCst);
+    std::thread::sleep(Duration::from_millis(30));
+    rig.cycle([0.0, 0.0]);
+    assert!(matches!(rig.master.health(0), Some(NodeHealth::Alive(_))));
+}
+
+#[test]
+fn emcy_is_decoded_and_fault_reset_needs_a_rising_edge() {
+    let mut rig = enabled_rig();
+    rig.drives[1].controls.inject_fault.store(true, SeqCst);
+    rig.cycle([0.0, 0.0]);
+    let fb = rig.cycle([0.0, 0.0]);
+    let e = fb.drives[1].emergency.or(rig.master.last_emergency(1)).expect("EMCY from node 2");
+    assert_eq!((e.node, e.code, e.register), (node(2), 0x2310, 0x03));
+    assert_eq!(e.vendor, [0xDE, 0xAD, 0xBE, 0xEF, 0x01]);
+    assert_eq!(e.description(), "continuous over-current (motor side)");
+    assert_eq!(state(&fb, 1), Some(DriveState::Fault));
+    assert_eq!(state(&fb, 0), Some(DriveState::OperationEnabled), "the other axis is unaffected");
+
+    // Without a reset request the master holds bit 7 low and the drive stays in Fault.
+    for _ in 0..5 {
+        let fb = rig.cycle([0.0, 0.0]);
+        assert_eq!(state(&fb, 1), Some(DriveState::Fault));
+    }
+    rig.master.request_fault_reset(1);
+    let mut fb = rig.cycle([0.0, 0.0]);
+    for _ in 0..20 {
+        if state(&fb, 1) == Some(DriveState::OperationEnabled) {
+            break;
+        }
+        fb = rig.cycle([0.0, 0.0]);
+    }
+    assert_eq!(state(&fb, 1), Some(DriveState::OperationEnabled), "re-enabled after reset");
+    let cws = rig.drives[1].controlwords();
+    let reset_at = cws.iter().position(|&c| c & 0x80 != 0).unwrap();
+    assert_eq!(cws[reset_at - 1] & 0x80, 0, "bit 7 low before the reset: {cws:x?}");
+    assert_eq!(cws.iter().filter(|&&c| c & 0x80 != 0).count(), 1, "one edge per request");
+}
+
+#[test]
+fn a_level_instead_of_an_edge_does_not_reset() {
+    // The scripted drive is edge-triggered, like CiA 402 requires: holding 0x80 does nothing.
+    let mut rig = enabled_rig();
+    rig.drives[0].controls.inject_fault.store(true, SeqCst);
+    rig.cycle([0.0, 0.0]);
+    let mut raw = rig.bus.endpoint();
+    let rpdo = |cw: u16| Frame::from_raw(0x201, &[cw as u8, (cw >> 8) as u8, 0, 0]).unwrap();
+    let sync = Frame::from_raw(0x080, &[]).unwrap();
+    let step = |raw: &mut MemoryEndpoint, cw: u16| {
+        raw.send(&rpdo(cw)).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        raw.send(&sync).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    step(&mut raw, 0x80); // rising edge from the master's 0x00: reset
+    assert_eq!(rig.drives[0].last_state(), Some(DriveState::SwitchOnDisabled));
+    rig.drives[0].controls.inject_fault.store(true, SeqCst);
+    step(&mut raw, 0x80); // fault again, with bit 7 still high
+    for _ in 0..3 {
+        step(&mut raw, 0x80);
+        assert_eq!(rig.drives[0].last_state(), Some(DriveState::Fault), "a level is not an edge");
+    }
+    step(&mut raw, 0x00);
+    step(&mut raw, 0x80);
+    assert_eq!(rig.drives[0].last_state(), Some(DriveState::SwitchOnDisabled));
+}
+
+#[test]
+fn unknown_nodes_and_malformed_frames_are_counted_and_ignored() {
+    let mut rig = enabled_rig();
+    rig.cycle([0.0, 0.0]);
+    let mut intruder = rig.bus.endpoint();
+    let before = rig.master.counters();
+    let frames: [(u16, &[u8]); 9] = [
+        (0x185, &[0; 8]),                      // TPDO1 of node 5: unknown node
+        (0x705, &[0x05]),                      // heartbeat of node 5: unknown node
+        (0x181, &[0; 6]),                      // TPDO1 of node 1, 6 bytes: wrong length
+        (0x082, &[0; 3]),                      // EMCY of node 2, 3 bytes: wrong length
+        (0x702, &[0x33]),                      // heartbeat with an undefined NMT state
+        (0x100, &[1, 2, 3, 4, 5, 6]),          // TIME: not consumed
+        (0x7E5, &[0; 8]),                      // LSS: outside the predefined set
+        (0x202, &[0x0F, 0, 0x10, 0x27]),       // another master's RPDO
+        (0x582, &[0x60, 0, 0, 0, 0, 0, 0, 0]), // stray SDO response
+    ];
+    for (id, data) in frames {
+        intruder.send(&Frame::from_raw(id, data).unwrap()).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(5));
+    let fb = rig.cycle([0.0, 0.0]);
+    let c = rig.master.counters();
+    let delta = FrameCounters {
+        unexpected_cob_id: c.unexpected_cob_id - before.unexpected_cob_id,
+        unknown_node: c.unknown_node - before.unknown_node,
+        wrong_length: c.wrong_length - before.wrong_length,
+        invalid_value: c.invalid_value - before.invalid_value,
+        late_tpdo: c.late_tpdo - before.late_tpdo,
+        bus_faults: c.bus_faults - before.bus_faults,
+    };
+    assert_eq!(
+        delta,
+        FrameCounters {
+            unexpected_cob_id: 4,
+            unknown_node: 2,
+            wrong_length: 2,
+            invalid_value: 1,
+            late_tpdo: 0,
+            bus_faults: 0
+        }
+    );
+    // The good frames of the cycle were unaffected.
+    assert!(fb.missing().next().is_none(), "{fb:?}");
+    assert_eq!(state(&fb, 0), Some(DriveState::OperationEnabled));
+}
+
+#[test]
+fn bus_faults_are_reported_in_the_cycle() {
+    let mut rig = enabled_rig();
+    rig.bus.inject(BusEvent::Fault(BusFault::BusOff.into()));
+    let fb = rig.cycle([0.0, 0.0]);
+    assert!(fb.faults.contains(BusFault::BusOff) && !fb.is_clean());
+    assert_eq!(rig.master.counters().bus_faults, 1);
+    let fb = rig.cycle([0.0, 0.0]);
+    assert!(fb.faults.is_empty());
+}
+
+#[test]
+fn bring_up_resets_a_drive_that_starts_in_fault() {
+    let bus = MemoryBus::new();
+    let mut master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    // Drive 2 faults at its first SYNC (e.g. a stale over-current from before the restart).
+    drives[1].controls.inject_fault.store(true, SeqCst);
+    master.bring_up().unwrap();
+    assert_eq!(drives[1].last_state(), Some(DriveState::OperationEnabled));
+    assert_eq!(master.last_emergency(1).map(|e| e.code), Some(0x2310));
+    let cws = drives[1].controlwords();
+    let reset_at = cws.iter().position(|&c| c == 0x80).expect("a fault reset");
+    assert_eq!(cws[reset_at - 1] & 0x80, 0, "{cws:x?}");
+}
+
+#[test]
+fn quick_stop_and_disable() {
+    let mut rig = enabled_rig();
+    rig.master.set_target(0, DriveTarget::QuickStop);
+    rig.master.set_target(1, DriveTarget::Disabled);
+    rig.cycle([0.0, 0.0]);
+    let mut fb = rig.cycle([0.0, 0.0]);
+    for _ in 0..5 {
+        fb = rig.cycle([0.0, 0.0]);
+    }
+    // Quick stop active, then (quick stop option codes 1-4, as the scripted drive does)
+    // Switch on disabled once stopped.
+    let states = rig.drives[0].observed.lock().unwrap().states.clone();
+    let qs = states.iter().position(|&s| s == DriveState::QuickStopActive).expect("quick stop");
+    assert_eq!(states[qs - 1], DriveState::OperationEnabled);
+    assert_eq!(state(&fb, 0), Some(DriveState::SwitchOnDisabled));
+    assert_eq!(rig.drives[0].controlwords().last(), Some(&0x02));
+    assert_eq!(state(&fb, 1), Some(DriveState::SwitchOnDisabled));
+    // Disable went through Disable operation (0x07) first, not straight to no voltage.
+    let cws = rig.drives[1].controlwords();
+    let last_enable = cws.iter().rposition(|&c| c == 0x0F).unwrap();
+    assert_eq!(&cws[last_enable + 1..last_enable + 3], &[0x07, 0x00], "{cws:x?}");
+    // Torque commands are withheld from drives that are not enabled.
+    assert_eq!(fb.drives[0].sample.unwrap().raw.torque, 0);
+}
