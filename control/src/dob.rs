@@ -111,11 +111,7 @@ impl<const N: usize> DisturbanceObserver<N> {
 
     /// The disturbance estimate `δ̂[k]` (N m) given this sample's velocity `q̇[k]` (rad/s).
     pub fn estimate(&self, qd: &JointVector<N>) -> JointVector<N> {
-        let filtered_velocity = if self.order == 1 {
-            *qd
-        } else {
-            self.velocity_chain[self.order - 2]
-        };
+        let filtered_velocity = if self.order == 1 { *qd } else { self.velocity_chain[self.order - 2] };
         self.torque_chain[self.order - 1] - self.velocity_gain.component_mul(&filtered_velocity)
     }
 
@@ -136,11 +132,7 @@ impl<const N: usize> DisturbanceObserver<N> {
 
 /// One sample of a cascade of identical first-order sections: each stage takes the previous
 /// stage's output from *before* this update, so every stage is a one-sample-delay ZOH filter.
-fn step_chain<const N: usize>(
-    stages: &mut [JointVector<N>],
-    input: JointVector<N>,
-    pole: &JointVector<N>,
-) {
+fn step_chain<const N: usize>(stages: &mut [JointVector<N>], input: JointVector<N>, pole: &JointVector<N>) {
     let mut stage_input = input;
     for stage in stages {
         let old = *stage;

@@ -78,10 +78,7 @@ impl ArmModel {
 
     /// The arm's kinematics (link lengths).
     pub fn kinematics(&self) -> TwoLink {
-        TwoLink {
-            l1: self.links[0].length_m,
-            l2: self.links[1].length_m,
-        }
+        TwoLink { l1: self.links[0].length_m, l2: self.links[1].length_m }
     }
 
     /// `a`, `b`, `d` of the closed form, with the payload as a point mass at distance `l2`.
@@ -110,43 +107,26 @@ impl ArmModel {
     /// Coriolis and centrifugal torques `C(q,q̇) q̇`.
     pub fn coriolis(&self, q: &JointVector<2>, qd: &JointVector<2>) -> JointVector<2> {
         let h = self.inertia_constants().b * q[1].sin();
-        JointVector::<2>::new(
-            -h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]),
-            h * qd[0] * qd[0],
-        )
+        JointVector::<2>::new(-h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]), h * qd[0] * qd[0])
     }
 
     /// Joint friction torques (opposing motion): viscous plus smoothed Coulomb.
     pub fn friction(&self, qd: &JointVector<2>) -> JointVector<2> {
         JointVector::<2>::from_fn(|i, _| {
             let link = &self.links[i];
-            link.viscous_nms_per_rad * qd[i]
-                + link.coulomb_nm * (qd[i] / self.coulomb_smoothing_rad_s).tanh()
+            link.viscous_nms_per_rad * qd[i] + link.coulomb_nm * (qd[i] / self.coulomb_smoothing_rad_s).tanh()
         })
     }
 
     /// Joint accelerations for applied joint torques: `q̈ = M⁻¹ (τ − C q̇ − f(q̇))`.
-    pub fn forward_dynamics(
-        &self,
-        q: &JointVector<2>,
-        qd: &JointVector<2>,
-        tau: &JointVector<2>,
-    ) -> JointVector<2> {
+    pub fn forward_dynamics(&self, q: &JointVector<2>, qd: &JointVector<2>, tau: &JointVector<2>) -> JointVector<2> {
         let rhs = tau - self.coriolis(q, qd) - self.friction(qd);
         // M is SPD everywhere (tested), so its Cholesky factor always exists.
-        self.mass_matrix(q)
-            .cholesky()
-            .expect("the inertia matrix is positive definite")
-            .solve(&rhs)
+        self.mass_matrix(q).cholesky().expect("the inertia matrix is positive definite").solve(&rhs)
     }
 
     /// Joint torques that produce `q̈` at `(q, q̇)`: `τ = M q̈ + C q̇ + f(q̇)`.
-    pub fn inverse_dynamics(
-        &self,
-        q: &JointVector<2>,
-        qd: &JointVector<2>,
-        qdd: &JointVector<2>,
-    ) -> JointVector<2> {
+    pub fn inverse_dynamics(&self, q: &JointVector<2>, qd: &JointVector<2>, qdd: &JointVector<2>) -> JointVector<2> {
         self.mass_matrix(q) * qdd + self.coriolis(q, qd) + self.friction(qd)
     }
 
@@ -191,9 +171,8 @@ mod tests {
         let com = (l2.mass_kg * l2.com_m + mp * l2.length_m) / m;
         lumped.links[1].mass_kg = m;
         lumped.links[1].com_m = com;
-        lumped.links[1].inertia_kgm2 = l2.inertia_kgm2
-            + l2.mass_kg * (l2.com_m - com).powi(2)
-            + mp * (l2.length_m - com).powi(2);
+        lumped.links[1].inertia_kgm2 =
+            l2.inertia_kgm2 + l2.mass_kg * (l2.com_m - com).powi(2) + mp * (l2.length_m - com).powi(2);
         let (x, y) = (with_payload.inertia_constants(), lumped.inertia_constants());
         assert!((x.a - y.a).abs() < 1e-12 && (x.b - y.b).abs() < 1e-12 && (x.d - y.d).abs() < 1e-12);
     }

@@ -110,13 +110,7 @@ impl TwoLink {
         let (min_m, max_m) = self.reach();
         let c2 = (r2 - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
         if !(-1.0..=1.0).contains(&c2) {
-            return Err(KinematicsError::OutsideWorkspace {
-                x: p.x,
-                y: p.y,
-                radius_m: r2.sqrt(),
-                min_m,
-                max_m,
-            });
+            return Err(KinematicsError::OutsideWorkspace { x: p.x, y: p.y, radius_m: r2.sqrt(), min_m, max_m });
         }
         let s2_abs = (1.0 - c2 * c2).sqrt();
         let s2 = match elbow {
@@ -130,11 +124,7 @@ impl TwoLink {
 
     /// Checks that the elbow angle is at least `margin_rad` away from 0 and ±π, where the
     /// Jacobian (det J = l1 l2 sin q2) loses rank and Cartesian motion is not controllable.
-    pub fn check_away_from_singularity(
-        &self,
-        q: &JointVector<2>,
-        margin_rad: f64,
-    ) -> Result<(), KinematicsError> {
+    pub fn check_away_from_singularity(&self, q: &JointVector<2>, margin_rad: f64) -> Result<(), KinematicsError> {
         // Distance of q2 from the nearest multiple of π.
         let folded = wrap_angle(q[1]).abs();
         let distance = folded.min(std::f64::consts::PI - folded);

@@ -55,14 +55,10 @@ pub fn evaluate(line: &Line, samples: &[MetricSample], sample_period_s: f64) -> 
     let max_dev = deviations.clone().fold(0.0, f64::max);
     let rms_dev = (deviations.map(|d| d * d).sum::<f64>() / tracked.len().max(1) as f64).sqrt();
 
-    let end_sample = arrival
-        .and_then(|t| samples.iter().find(|s| s.t_s >= t + END_ERROR_DELAY_S))
-        .or(samples.last());
+    let end_sample = arrival.and_then(|t| samples.iter().find(|s| s.t_s >= t + END_ERROR_DELAY_S)).or(samples.last());
     let end_err = end_sample.map_or(f64::NAN, |s| (s.tip - end).norm());
     let overshoot = samples.iter().map(|s| line.along(&s.tip) - line.length_m()).fold(0.0, f64::max);
-    let sat_s = std::array::from_fn(|j| {
-        samples.iter().filter(|s| s.at_limit[j]).count() as f64 * sample_period_s
-    });
+    let sat_s = std::array::from_fn(|j| samples.iter().filter(|s| s.at_limit[j]).count() as f64 * sample_period_s);
 
     PathMetrics {
         max_dev_mm: max_dev * 1e3,
@@ -111,7 +107,11 @@ mod tests {
     #[test]
     fn a_run_that_never_arrives_has_no_arrival_and_reports_the_last_error() {
         let samples: Vec<_> = (0..10)
-            .map(|k| MetricSample { t_s: k as f64 * 0.1, tip: Cartesian::new(0.09 * k as f64, 0.0), at_limit: [false; 2] })
+            .map(|k| MetricSample {
+                t_s: k as f64 * 0.1,
+                tip: Cartesian::new(0.09 * k as f64, 0.0),
+                at_limit: [false; 2],
+            })
             .collect();
         let m = evaluate(&line(), &samples, 0.1);
         assert_eq!(m.arrival_s, None);

@@ -1,17 +1,82 @@
 //! `vcan-sim`: the simulated arm's command line.
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use scarad_control::controller::Mode;
+use scarad_drivers::bus::SocketCanBus;
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+use vcan_sim::runner::{self, Recorder};
 use vcan_sim::scenario::Scenario;
-use vcan_sim::{offline, plots, report};
+use vcan_sim::sim::{Injection, Sim, TimeMode};
+use vcan_sim::sim_config::SimConfig;
+use vcan_sim::{control_socket, offline, plots, report};
 
+/// Without a subcommand: emulate the arm's two CiA 402 drives on a CAN interface.
 #[derive(Parser)]
-#[command(name = "vcan-sim", version, about = "The simulated 2-DOF SCARA arm for scarad")]
+#[command(
+    name = "vcan-sim",
+    version,
+    about = "The simulated 2-DOF SCARA arm for scarad",
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    drives: DriveArgs,
+}
+
+#[derive(clap::Args)]
+struct DriveArgs {
+    /// SocketCAN interface to put the drives on (e.g. vcan0, can0).
+    #[arg(long)]
+    iface: Option<String>,
+    /// Arm and drive parameters (TOML); defaults are DESIGN.md §2's arm at paper-line's start.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Advance the plant exactly one cycle per SYNC instead of following the wall clock.
+    #[arg(long)]
+    lockstep: bool,
+    /// Write the true plant state at every SYNC to this CSV file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Serve fault injection on this Unix socket (JSON lines; see the README).
+    #[arg(long)]
+    control_socket: Option<PathBuf>,
+    /// Drop a node's TPDOs with a probability: NODE:P (e.g. 1:0.01). Repeatable.
+    #[arg(long, value_parser = parse_drop)]
+    drop_tpdo: Vec<Injection>,
+    /// Delay a node's TPDOs with a probability: NODE:P:MS (e.g. 2:0.1:5). Repeatable.
+    #[arg(long, value_parser = parse_delay)]
+    delay_tpdo: Vec<Injection>,
+    /// Silence a node from the start (no heartbeat, no PDOs). Repeatable.
+    #[arg(long)]
+    silence: Vec<u8>,
+}
+
+fn fields<const N: usize>(s: &str, what: &str) -> Result<[String; N], String> {
+    let parts: Vec<String> = s.split(':').map(str::to_string).collect();
+    parts.try_into().map_err(|_| format!("expected {what}, got `{s}`"))
+}
+
+fn parse_drop(s: &str) -> Result<Injection, String> {
+    let [node, p] = fields(s, "NODE:PROBABILITY")?;
+    Ok(Injection::DropTpdo {
+        node: node.parse().map_err(|e| format!("node: {e}"))?,
+        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
+    })
+}
+
+fn parse_delay(s: &str) -> Result<Injection, String> {
+    let [node, p, ms] = fields(s, "NODE:PROBABILITY:MS")?;
+    Ok(Injection::DelayTpdo {
+        node: node.parse().map_err(|e| format!("node: {e}"))?,
+        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
+        delay_ms: ms.parse().map_err(|e| format!("delay: {e}"))?,
+    })
 }
 
 #[derive(Subcommand)]
@@ -51,9 +116,60 @@ struct OfflineArgs {
 }
 
 fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
-        Command::Offline(args) => run_offline(args),
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Offline(args)) => run_offline(args),
+        None => run_drives(cli.drives),
     }
+}
+
+fn run_drives(args: DriveArgs) -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let Some(iface) = args.iface else {
+        bail!(
+            "say which CAN interface to emulate the drives on (--iface vcan0), or run a subcommand (vcan-sim --help)"
+        );
+    };
+    let config = match &args.config {
+        Some(file) => SimConfig::load(file)?,
+        None => SimConfig::default(),
+    };
+    let mut bus = SocketCanBus::open(&iface)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handlers")?;
+    }
+    let mode = if args.lockstep { TimeMode::Lockstep } else { TimeMode::RealTime };
+    let mut out = Vec::new();
+    let mut sim = Sim::new(&config, mode, Instant::now(), &mut out);
+    let silences = args.silence.iter().map(|&node| Injection::Silence { node, silenced: true });
+    for injection in args.drop_tpdo.iter().chain(&args.delay_tpdo).cloned().chain(silences) {
+        sim.inject(&injection, &mut out).map_err(|e| anyhow::anyhow!("{injection:?}: {e}"))?;
+    }
+    let (requests, injections) = std::sync::mpsc::channel();
+    let _socket = match &args.control_socket {
+        Some(path) => {
+            Some(control_socket::serve(path, requests).with_context(|| format!("binding {}", path.display()))?)
+        }
+        None => None,
+    };
+    let mut recorder = match &args.record {
+        Some(file) => Some(Recorder::new(std::io::BufWriter::new(
+            std::fs::File::create(file).with_context(|| format!("creating {}", file.display()))?,
+        ))?),
+        None => None,
+    };
+    tracing::info!(
+        "drives {:?} on {iface}, {} mode, cycle {} Hz",
+        config.drives.nodes,
+        if args.lockstep { "lockstep" } else { "real-time" },
+        config.time.cycle_hz
+    );
+    runner::run(&mut sim, &mut bus, out, &stop, &injections, recorder.as_mut())?;
+    Ok(())
 }
 
 fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
@@ -70,10 +186,7 @@ fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", report::json(&runs)?);
     } else {
-        println!(
-            "{}: PD/DOB {} Hz, modifier {} Hz",
-            scenario.name, scenario.rates.pd_hz, scenario.rates.modifier_hz
-        );
+        println!("{}: PD/DOB {} Hz, modifier {} Hz", scenario.name, scenario.rates.pd_hz, scenario.rates.modifier_hz);
         print!("{}", report::table(&runs));
     }
     if let Some(dir) = args.out {

@@ -113,8 +113,10 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
             at_limit: out.at_limit,
         });
     }
-    let samples: Vec<MetricSample> =
-        records.iter().map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit }).collect();
+    let samples: Vec<MetricSample> = records
+        .iter()
+        .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
+        .collect();
     let metrics = evaluate(&trajectory.line, &samples, period);
     Run { mode, records, metrics, start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None } }
 }

@@ -33,6 +33,11 @@ impl Encoder {
         (angle_rad * f64::from(self.counts_per_rev) / TAU).floor() as i64
     }
 
+    /// Counts per joint revolution.
+    pub fn counts_per_rev(&self) -> u32 {
+        self.counts_per_rev
+    }
+
     /// The angle a count stands for (rad).
     pub fn angle(&self, counts: i64) -> f64 {
         counts as f64 * TAU / f64::from(self.counts_per_rev)
@@ -51,7 +56,13 @@ pub struct Plant {
 
 impl Plant {
     /// The arm at rest at `q0`, integrated in steps no longer than `substep_s`.
-    pub fn new(model: ArmModel, amplifier_limit_nm: JointVector<2>, encoder: Encoder, substep_s: f64, q0: JointVector<2>) -> Self {
+    pub fn new(
+        model: ArmModel,
+        amplifier_limit_nm: JointVector<2>,
+        encoder: Encoder,
+        substep_s: f64,
+        q0: JointVector<2>,
+    ) -> Self {
         assert!(substep_s > 0.0, "the integration step must be positive");
         Plant {
             model,
@@ -124,7 +135,13 @@ mod tests {
 
     fn free_arm(velocity: JointVector<2>) -> Plant {
         let model = ArmModel::cicese().without_friction();
-        let mut plant = Plant::new(model, JointVector::<2>::new(115.0, 15.0), Encoder::new(1 << 20), 1e-5, JointVector::<2>::new(0.3, 1.2));
+        let mut plant = Plant::new(
+            model,
+            JointVector::<2>::new(115.0, 15.0),
+            Encoder::new(1 << 20),
+            1e-5,
+            JointVector::<2>::new(0.3, 1.2),
+        );
         plant.state.velocity = velocity;
         plant
     }

@@ -61,7 +61,11 @@ fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart) -> PlotResult {
             drawn.label(s.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
         }
     }
-    ctx.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).position(SeriesLabelPosition::UpperRight).draw()?;
+    ctx.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
     Ok(())
 }
 
@@ -92,23 +96,48 @@ fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
 /// Writes `path.svg`, `deviation.svg` and `<mode>-speed.svg`, `<mode>-torque.svg` for each run.
 pub fn write_all(dir: &Path, line: &Line, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
     let (start, end) = (line.start(), line.end());
-    let mut path_series = vec![series("desired path", REFERENCE, vec![(start.x, start.y), (end.x, end.y)])];
+    let mut path_series = Vec::new();
     let mut deviation_series = Vec::new();
     for (run, color) in runs.iter().zip(PALETTE.iter().cycle()) {
-        path_series.push(series(run.mode.name(), *color, run.records.iter().map(|r| (r.tip_m[0], r.tip_m[1])).collect()));
-        deviation_series.push(series(run.mode.name(), *color, run.records.iter().map(|r| (r.along_m, r.deviation_mm)).collect()));
+        path_series.push(series(
+            run.mode.name(),
+            *color,
+            run.records.iter().map(|r| (r.tip_m[0], r.tip_m[1])).collect(),
+        ));
+        deviation_series.push(series(
+            run.mode.name(),
+            *color,
+            run.records.iter().map(|r| (r.along_m, r.deviation_mm)).collect(),
+        ));
     }
-    save(&dir.join("path.svg"), (800, 800), &[Chart { title: "Tip path", x_label: "x (m)", y_label: "y (m)", series: path_series }])?;
+    // Drawn last and thin, so the line stays visible under a controller that follows it.
+    path_series.push(Series {
+        label: "desired path".into(),
+        points: vec![(start.x, start.y), (end.x, end.y)],
+        color: REFERENCE,
+        width: 1,
+    });
+    save(
+        &dir.join("path.svg"),
+        (800, 800),
+        &[Chart { title: "Tip path", x_label: "x (m)", y_label: "y (m)", series: path_series }],
+    )?;
     save(
         &dir.join("deviation.svg"),
         (900, 500),
-        &[Chart { title: "Deviation from the path", x_label: "distance along the path (m)", y_label: "deviation (mm)", series: deviation_series }],
+        &[Chart {
+            title: "Deviation from the path",
+            x_label: "distance along the path (m)",
+            y_label: "deviation (mm)",
+            series: deviation_series,
+        }],
     )?;
 
     for run in runs {
         let name = run.mode.name();
         let t_end = run.records.last().map_or(1.0, |r| r.t_s);
-        let time_series = |f: &dyn Fn(&crate::offline::Record) -> f64| run.records.iter().map(|r| (r.t_s, f(r))).collect::<Vec<_>>();
+        let time_series =
+            |f: &dyn Fn(&crate::offline::Record) -> f64| run.records.iter().map(|r| (r.t_s, f(r))).collect::<Vec<_>>();
         let speed = Chart {
             title: &format!("{name}: speed along the path"),
             x_label: "time (s)",

@@ -34,7 +34,15 @@ impl From<&Run> for ReportRow {
 pub fn table(runs: &[Run]) -> String {
     let mut out = format!(
         "{:<10} {:>10} {:>10} {:>10} {:>12} {:>10} {:>9} {:>9}  {}\n",
-        "controller", "max_dev_mm", "rms_dev_mm", "end_err_mm", "overshoot_mm", "arrival_s", "sat1_s", "sat2_s", "start_accel_max"
+        "controller",
+        "max_dev_mm",
+        "rms_dev_mm",
+        "end_err_mm",
+        "overshoot_mm",
+        "arrival_s",
+        "sat1_s",
+        "sat2_s",
+        "start_accel_max"
     );
     for run in runs {
         let m = &run.metrics;
@@ -63,10 +71,34 @@ pub fn json(runs: &[Run]) -> serde_json::Result<String> {
 }
 
 const CSV_HEADER: [&str; 28] = [
-    "t_s", "q1_rad", "q2_rad", "qd1_rad_s", "qd2_rad_s", "tau_cmd1_nm", "tau_cmd2_nm", "tau_applied1_nm",
-    "tau_applied2_nm", "dhat1_nm", "dhat2_nm", "tip_x_m", "tip_y_m", "tip_vx_m_s", "tip_vy_m_s", "ref_x_m",
-    "ref_y_m", "ref_speed_m_s", "mod_x_m", "mod_y_m", "mod_speed_m_s", "deviation_mm", "along_m", "alpha",
-    "saturated", "at_limit1", "at_limit2", "tip_speed_m_s",
+    "t_s",
+    "q1_rad",
+    "q2_rad",
+    "qd1_rad_s",
+    "qd2_rad_s",
+    "tau_cmd1_nm",
+    "tau_cmd2_nm",
+    "tau_applied1_nm",
+    "tau_applied2_nm",
+    "dhat1_nm",
+    "dhat2_nm",
+    "tip_x_m",
+    "tip_y_m",
+    "tip_vx_m_s",
+    "tip_vy_m_s",
+    "ref_x_m",
+    "ref_y_m",
+    "ref_speed_m_s",
+    "mod_x_m",
+    "mod_y_m",
+    "mod_speed_m_s",
+    "deviation_mm",
+    "along_m",
+    "alpha",
+    "saturated",
+    "at_limit1",
+    "at_limit2",
+    "tip_speed_m_s",
 ];
 
 fn csv_row(r: &Record) -> [String; 28] {

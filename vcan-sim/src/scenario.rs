@@ -196,6 +196,51 @@ pub struct RunSection {
     pub duration_s: f64,
 }
 
+/// A bad value: the dotted key and what is wrong with it.
+pub type BadKey = (&'static str, String);
+
+fn positive(key: &'static str, values: &[f64]) -> Result<(), BadKey> {
+    if values.iter().all(|v| v.is_finite() && *v > 0.0) {
+        Ok(())
+    } else {
+        Err((key, format!("must be positive and finite, got {values:?}")))
+    }
+}
+
+fn non_negative(key: &'static str, v: f64) -> Result<(), BadKey> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err((key, format!("must be zero or positive, got {v}")))
+    }
+}
+
+impl ArmSection {
+    /// The arm model this section describes.
+    pub fn model(&self) -> ArmModel {
+        ArmModel {
+            links: [self.link1, self.link2],
+            payload_kg: self.payload_kg,
+            coulomb_smoothing_rad_s: self.coulomb_smoothing_rad_s,
+        }
+    }
+
+    /// Checks the values; on failure, the dotted key and what is wrong.
+    pub fn validate(&self) -> Result<(), BadKey> {
+        for (name, link) in [("arm.link1", &self.link1), ("arm.link2", &self.link2)] {
+            positive(name, &[link.length_m, link.mass_kg, link.inertia_kgm2])
+                .map_err(|(_, m)| (name, format!("length_m, mass_kg and inertia_kgm2 {m}")))?;
+            for v in [link.com_m, link.viscous_nms_per_rad, link.coulomb_nm] {
+                non_negative(name, v)
+                    .map_err(|(_, m)| (name, format!("com_m, viscous_nms_per_rad and coulomb_nm {m}")))?;
+            }
+        }
+        non_negative("arm.payload_kg", self.payload_kg)?;
+        positive("arm.coulomb_smoothing_rad_s", &[self.coulomb_smoothing_rad_s])?;
+        positive("arm.amplifier_limit_nm", &self.amplifier_limit_nm)
+    }
+}
+
 fn vector(v: [f64; 2]) -> JointVector<2> {
     JointVector::<2>::new(v[0], v[1])
 }
@@ -221,17 +266,17 @@ impl Scenario {
         self.rates.pd_hz = pd_hz.unwrap_or(self.rates.pd_hz);
         self.rates.modifier_hz = modifier_hz.unwrap_or(self.rates.modifier_hz);
         self.rates.plant_substep_s = self.rates.plant_substep_s.min(0.1 / self.rates.pd_hz);
-        self.validate().map_err(|(key, message)| ScenarioError::Invalid { file: "(command line)".into(), key, message })?;
+        self.validate().map_err(|(key, message)| ScenarioError::Invalid {
+            file: "(command line)".into(),
+            key,
+            message,
+        })?;
         Ok(self)
     }
 
     /// The true arm.
     pub fn arm_model(&self) -> ArmModel {
-        ArmModel {
-            links: [self.arm.link1, self.arm.link2],
-            payload_kg: self.arm.payload_kg,
-            coulomb_smoothing_rad_s: self.arm.coulomb_smoothing_rad_s,
-        }
+        self.arm.model()
     }
 
     /// The nominal reference `p_r(t)`.
@@ -241,7 +286,13 @@ impl Scenario {
 
     fn try_trajectory(&self) -> Result<LineTrajectory, scarad_control::trajectory::TrajectoryError> {
         let p = &self.path;
-        LineTrajectory::new(vector(p.start_m), vector(p.direction), p.length_m, self.profile.speed_m_s, self.profile.accel_m_s2)
+        LineTrajectory::new(
+            vector(p.start_m),
+            vector(p.direction),
+            p.length_m,
+            self.profile.speed_m_s,
+            self.profile.accel_m_s2,
+        )
     }
 
     /// The controller configuration for `mode`.
@@ -267,35 +318,15 @@ impl Scenario {
 
     /// The joint configuration at the path's start (rad).
     pub fn start_configuration(&self) -> JointVector<2> {
-        self.arm_model().kinematics().inverse(&vector(self.path.start_m), self.path.elbow).expect("validated when loaded")
+        self.arm_model()
+            .kinematics()
+            .inverse(&vector(self.path.start_m), self.path.elbow)
+            .expect("validated when loaded")
     }
 
     /// Checks every value; on failure returns the dotted key and what is wrong.
-    fn validate(&self) -> Result<(), (&'static str, String)> {
-        let positive = |key: &'static str, values: &[f64]| {
-            if values.iter().all(|v| v.is_finite() && *v > 0.0) {
-                Ok(())
-            } else {
-                Err((key, format!("must be positive and finite, got {values:?}")))
-            }
-        };
-        let non_negative = |key: &'static str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err((key, format!("must be zero or positive, got {v}")))
-            }
-        };
-        for (name, link) in [("arm.link1", &self.arm.link1), ("arm.link2", &self.arm.link2)] {
-            positive(name, &[link.length_m, link.mass_kg, link.inertia_kgm2])
-                .map_err(|(_, m)| (name, format!("length_m, mass_kg and inertia_kgm2 {m}")))?;
-            for v in [link.com_m, link.viscous_nms_per_rad, link.coulomb_nm] {
-                non_negative(name, v).map_err(|(_, m)| (name, format!("com_m, viscous_nms_per_rad and coulomb_nm {m}")))?;
-            }
-        }
-        non_negative("arm.payload_kg", self.arm.payload_kg)?;
-        positive("arm.coulomb_smoothing_rad_s", &[self.arm.coulomb_smoothing_rad_s])?;
-        positive("arm.amplifier_limit_nm", &self.arm.amplifier_limit_nm)?;
+    fn validate(&self) -> Result<(), BadKey> {
+        self.arm.validate()?;
         if self.encoder.counts_per_rev == 0 {
             return Err(("encoder.counts_per_rev", "must be at least 1".into()));
         }
@@ -335,7 +366,7 @@ impl Scenario {
 
     /// Every millimetre of the line must be reachable on the chosen elbow and keep clear of
     /// the singularities.
-    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), (&'static str, String)> {
+    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), BadKey> {
         let kin = self.arm_model().kinematics();
         let margin = self.path.singularity_margin_deg.to_radians();
         let line = trajectory.line;

@@ -46,7 +46,18 @@ fn out_writes_csv_and_plots() {
     let csv = std::fs::read_to_string(dir.path().join("proposed.csv")).unwrap();
     let mut lines = csv.lines();
     let header = lines.next().unwrap();
-    for column in ["t_s", "q1_rad", "qd2_rad_s", "tau_cmd1_nm", "tau_applied1_nm", "dhat1_nm", "tip_x_m", "ref_x_m", "mod_x_m", "deviation_mm"] {
+    for column in [
+        "t_s",
+        "q1_rad",
+        "qd2_rad_s",
+        "tau_cmd1_nm",
+        "tau_applied1_nm",
+        "dhat1_nm",
+        "tip_x_m",
+        "ref_x_m",
+        "mod_x_m",
+        "deviation_mm",
+    ] {
         assert!(header.split(',').any(|c| c == column), "{column} missing from {header}");
     }
     assert_eq!(lines.count(), 1000, "1 s at 1 kHz");

@@ -1,0 +1,395 @@
+//! One emulated CiA 402 servo drive in cyclic synchronous torque mode: NMT, heartbeat
+//! producer and consumer, the SDO server over its object dictionary, the device state
+//! machine driven by the controlword, PDOs per their mapping and transmission type, the
+//! torque clip, and the amplifier's own safety reactions (torque off and Fault on loss of the
+//! master's heartbeat or of the RPDO stream while Operation Enabled).
+
+pub mod od;
+pub mod sdo_server;
+
+use od::{ObjectDictionary, Value, PDO_INVALID};
+use scarad_drivers::canopen::emcy::Emergency;
+use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
+use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
+use scarad_drivers::canopen::{Cob, NodeId};
+use scarad_drivers::cia402::state::{DriveState, Statusword};
+use scarad_drivers::frame::Frame;
+use sdo_server::SdoServer;
+use std::time::{Duration, Instant};
+
+/// EMCY: heartbeat (life guard) error — the master's heartbeat stopped.
+pub const EMCY_HEARTBEAT: u16 = 0x8130;
+/// EMCY: RPDO timeout — the master's set-points stopped.
+pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
+/// EMCY: communication error — the node left Operational while enabled.
+pub const EMCY_COMMUNICATION: u16 = 0x8100;
+/// Error register bits (0x1001): generic, and communication.
+const REGISTER_GENERIC: u8 = 0x01;
+const REGISTER_COMMUNICATION: u8 = 0x10;
+/// Statusword bit 7 (warning): set while enabling is refused for a wrong mode of operation.
+const STATUS_WARNING: u16 = 1 << 7;
+/// Statusword bit 11 (internal limit active): set while the torque clip is active.
+const STATUS_INTERNAL_LIMIT: u16 = 1 << 11;
+/// Mode of operation: cyclic synchronous torque.
+const MODE_CST: i64 = 10;
+
+/// The drive's own parameters (what a commissioning engineer sets in the amplifier).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveParams {
+    /// Rated torque 0x6076 at power-on (mN m).
+    pub rated_torque_mnm: u32,
+    /// Max torque 0x6072 at power-on (‰ of rated).
+    pub max_torque_permille: u16,
+    /// Fault if no RPDO arrives for this long while Operation Enabled (wall clock).
+    pub rpdo_timeout: Duration,
+    /// Fault if this many SYNCs pass without an RPDO while Operation Enabled.
+    pub rpdo_timeout_syncs: u32,
+    /// Velocity damping of the quick-stop brake (N m s/rad).
+    pub quick_stop_damping_nms: f64,
+    /// Below this speed a quick stop has finished (rad/s).
+    pub quick_stop_done_rad_s: f64,
+}
+
+/// What the drive reads from its motor at a SYNC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuals {
+    /// Encoder position (counts).
+    pub position_counts: i32,
+    /// Velocity (counts/s).
+    pub velocity_counts_s: i32,
+    /// Velocity (rad/s), for the quick-stop brake.
+    pub velocity_rad_s: f64,
+}
+
+/// A drive fault, latched until a fault reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveFault {
+    /// The EMCY error code.
+    pub code: u16,
+}
+
+/// One drive node.
+#[derive(Debug, Clone)]
+pub struct Drive {
+    node: NodeId,
+    params: DriveParams,
+    od: ObjectDictionary,
+    sdo: SdoServer,
+    nmt: NmtState,
+    state: DriveState,
+    fault: Option<DriveFault>,
+    previous_controlword: u16,
+    /// A synchronous RPDO's payload, applied at the next SYNC.
+    latched_rpdo: Option<Frame>,
+    last_rpdo: Option<Instant>,
+    syncs_without_rpdo: u32,
+    syncs: u32,
+    master_last_seen: Option<Instant>,
+    next_heartbeat: Option<Instant>,
+    velocity_rad_s: f64,
+}
+
+impl Drive {
+    /// A drive that has just powered on: it sends its boot-up message from the first poll.
+    pub fn power_on(node: NodeId, params: DriveParams, now: Instant, out: &mut Vec<Frame>) -> Self {
+        let mut drive = Drive {
+            node,
+            params,
+            od: ObjectDictionary::power_on(node.raw(), params.rated_torque_mnm, params.max_torque_permille),
+            sdo: SdoServer::new(node),
+            nmt: NmtState::PreOperational,
+            state: DriveState::SwitchOnDisabled,
+            fault: None,
+            previous_controlword: 0,
+            latched_rpdo: None,
+            last_rpdo: None,
+            syncs_without_rpdo: 0,
+            syncs: 0,
+            master_last_seen: None,
+            next_heartbeat: None,
+            velocity_rad_s: 0.0,
+        };
+        drive.boot(now, out);
+        drive
+    }
+
+    fn boot(&mut self, now: Instant, out: &mut Vec<Frame>) {
+        out.push(encode_heartbeat(self.node, NmtState::BootUp));
+        self.nmt = NmtState::PreOperational;
+        self.master_last_seen = None;
+        self.next_heartbeat = Some(now);
+        self.update_status();
+    }
+
+    /// The node id.
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// The CiA 402 state.
+    pub fn state(&self) -> DriveState {
+        self.state
+    }
+
+    /// The NMT state.
+    pub fn nmt(&self) -> NmtState {
+        self.nmt
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<DriveFault> {
+        self.fault
+    }
+
+    /// The object dictionary (for tests and the recorder).
+    pub fn od(&self) -> &ObjectDictionary {
+        &self.od
+    }
+
+    /// The torque the amplifier puts on the motor now (N m): the clipped target in Operation
+    /// Enabled, the quick-stop brake in Quick Stop Active, zero otherwise.
+    pub fn torque_nm(&self) -> f64 {
+        match self.state {
+            DriveState::OperationEnabled => self.permille_to_nm(self.clipped_target_permille()),
+            DriveState::QuickStopActive => {
+                let limit = self.permille_to_nm(self.od.int(0x6072, 0));
+                (-self.params.quick_stop_damping_nms * self.velocity_rad_s).clamp(-limit, limit)
+            }
+            _ => 0.0,
+        }
+    }
+
+    fn clipped_target_permille(&self) -> i64 {
+        let max = self.od.int(0x6072, 0);
+        self.od.int(0x6071, 0).clamp(-max, max)
+    }
+
+    fn permille_to_nm(&self, permille: i64) -> f64 {
+        permille as f64 * self.od.int(0x6076, 0) as f64 * 1e-6
+    }
+
+    /// Handles a frame from the bus.
+    pub fn handle(&mut self, frame: &Frame, now: Instant, out: &mut Vec<Frame>) {
+        match Cob::classify(frame.id()) {
+            Some(Cob::Nmt) => {
+                if let Ok((command, target)) = NmtCommand::decode(frame) {
+                    if target == NmtTarget::All || target == NmtTarget::Node(self.node) {
+                        self.nmt_command(command, now, out);
+                    }
+                }
+            }
+            Some(Cob::SdoRequest(n)) if n == self.node => {
+                if let Some(reply) = self.sdo.handle(frame, &mut self.od) {
+                    out.push(reply);
+                }
+                // A controlword written by SDO acts like one from a PDO.
+                self.apply_controlword(out);
+            }
+            Some(Cob::Rpdo1(n)) if n == self.node => self.rpdo(frame, now, out),
+            Some(Cob::Heartbeat(master)) => {
+                let consumer = self.od.int(0x1016, 1) as u32;
+                if (consumer >> 16) as u8 == master.raw() && decode_heartbeat(frame).is_ok() {
+                    self.master_last_seen = Some(now);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn nmt_command(&mut self, command: NmtCommand, now: Instant, out: &mut Vec<Frame>) {
+        let leaving_operational = self.nmt == NmtState::Operational && command != NmtCommand::Start;
+        if leaving_operational && self.state == DriveState::OperationEnabled {
+            self.raise(EMCY_COMMUNICATION, REGISTER_COMMUNICATION, out);
+        }
+        match command {
+            NmtCommand::Start => self.nmt = NmtState::Operational,
+            NmtCommand::Stop => self.nmt = NmtState::Stopped,
+            NmtCommand::EnterPreOperational => self.nmt = NmtState::PreOperational,
+            NmtCommand::ResetNode => {
+                *self = Drive::power_on(self.node, self.params, now, out);
+            }
+            NmtCommand::ResetCommunication => {
+                let application = self.od.clone();
+                let fresh = ObjectDictionary::power_on(
+                    self.node.raw(),
+                    self.params.rated_torque_mnm,
+                    self.params.max_torque_permille,
+                );
+                self.od = fresh.with_application_of(&application);
+                self.boot(now, out);
+            }
+        }
+    }
+
+    fn rpdo(&mut self, frame: &Frame, now: Instant, out: &mut Vec<Frame>) {
+        let cob_id = self.od.int(0x1400, 1) as u32;
+        if self.nmt != NmtState::Operational || cob_id & PDO_INVALID != 0 {
+            return;
+        }
+        self.last_rpdo = Some(now);
+        self.syncs_without_rpdo = 0;
+        if self.od.int(0x1400, 2) <= 240 {
+            self.latched_rpdo = Some(*frame);
+        } else if self.od.unpack(0x1600, frame.data()).is_ok() {
+            self.apply_controlword(out);
+        }
+    }
+
+    /// A SYNC: apply a latched synchronous RPDO, sample the actual values, send the TPDOs due.
+    pub fn sync(&mut self, actuals: Actuals, out: &mut Vec<Frame>) {
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        self.syncs = self.syncs.wrapping_add(1);
+        if let Some(frame) = self.latched_rpdo.take() {
+            if self.od.unpack(0x1600, frame.data()).is_ok() {
+                self.apply_controlword(out);
+            }
+        }
+        if self.state == DriveState::OperationEnabled {
+            self.syncs_without_rpdo += 1;
+            if self.syncs_without_rpdo > self.params.rpdo_timeout_syncs {
+                self.raise(EMCY_RPDO_TIMEOUT, REGISTER_COMMUNICATION, out);
+            }
+        }
+        self.velocity_rad_s = actuals.velocity_rad_s;
+        self.od.set(0x6064, 0, Value::I32(actuals.position_counts));
+        self.od.set(0x606C, 0, Value::I32(actuals.velocity_counts_s));
+        let rated = self.od.int(0x6076, 0).max(1) as f64;
+        let torque_permille = (self.torque_nm() * 1e6 / rated).round().clamp(i16::MIN.into(), i16::MAX.into());
+        self.od.set(0x6077, 0, Value::I16(torque_permille as i16));
+        self.update_status();
+        for (comm, mapping, is_tpdo) in od::PDOS {
+            let cob_id = self.od.int(comm, 1) as u32;
+            let kind = self.od.int(comm, 2) as u32;
+            if !is_tpdo || cob_id & PDO_INVALID != 0 || kind == 0 || kind > 240 || self.syncs % kind != 0 {
+                continue;
+            }
+            if let Ok(payload) = self.od.pack(mapping) {
+                if let Ok(frame) = Frame::from_raw((cob_id & 0x7FF) as u16, &payload) {
+                    out.push(frame);
+                }
+            }
+        }
+    }
+
+    /// Time-driven duties: the heartbeat, the master-heartbeat and RPDO watchdogs, and the end
+    /// of a quick stop. Returns when it next needs to run.
+    pub fn poll(&mut self, now: Instant, out: &mut Vec<Frame>) -> Option<Instant> {
+        let period_ms = self.od.int(0x1017, 0) as u64;
+        if let Some(due) = self.next_heartbeat.filter(|due| period_ms > 0 && *due <= now) {
+            out.push(encode_heartbeat(self.node, self.nmt));
+            let period = Duration::from_millis(period_ms);
+            // After a stall, resume the period from now rather than catching up in a burst.
+            self.next_heartbeat = Some(if due + period > now { due + period } else { now + period });
+        }
+        let consumer = self.od.int(0x1016, 1) as u32;
+        let consumer_time = Duration::from_millis(u64::from(consumer & 0xFFFF));
+        if let Some(seen) = self.master_last_seen.filter(|_| consumer & 0xFFFF != 0) {
+            if now.duration_since(seen) > consumer_time {
+                // Reported once per loss; monitoring restarts with the next heartbeat.
+                self.master_last_seen = None;
+                if self.state == DriveState::OperationEnabled {
+                    self.raise(EMCY_HEARTBEAT, REGISTER_COMMUNICATION, out);
+                } else {
+                    out.push(
+                        Emergency {
+                            node: self.node,
+                            code: EMCY_HEARTBEAT,
+                            register: REGISTER_COMMUNICATION,
+                            vendor: [0; 5],
+                        }
+                        .encode(),
+                    );
+                }
+            }
+        }
+        if self.state == DriveState::OperationEnabled
+            && self.last_rpdo.is_some_and(|last| now.duration_since(last) > self.params.rpdo_timeout)
+        {
+            self.raise(EMCY_RPDO_TIMEOUT, REGISTER_COMMUNICATION, out);
+        }
+        if self.state == DriveState::QuickStopActive && self.velocity_rad_s.abs() < self.params.quick_stop_done_rad_s {
+            self.state = DriveState::SwitchOnDisabled;
+            self.update_status();
+        }
+        let mut next = self.next_heartbeat.filter(|_| period_ms > 0);
+        if let Some(seen) = self.master_last_seen.filter(|_| consumer & 0xFFFF != 0) {
+            let deadline = seen + consumer_time + Duration::from_millis(1);
+            next = Some(next.map_or(deadline, |n| n.min(deadline)));
+        }
+        if let Some(last) = self.last_rpdo.filter(|_| self.state == DriveState::OperationEnabled) {
+            let deadline = last + self.params.rpdo_timeout + Duration::from_millis(1);
+            next = Some(next.map_or(deadline, |n| n.min(deadline)));
+        }
+        next
+    }
+
+    /// Raises a drive fault: torque off at once, EMCY, Fault until a fault reset.
+    pub fn raise(&mut self, code: u16, register: u8, out: &mut Vec<Frame>) {
+        let register = register | REGISTER_GENERIC;
+        self.fault = Some(DriveFault { code });
+        self.state = DriveState::Fault;
+        self.latched_rpdo = None;
+        self.od.set(0x1001, 0, Value::U8(register));
+        self.od.set(0x603F, 0, Value::U16(code));
+        self.update_status();
+        out.push(Emergency { node: self.node, code, register, vendor: [0; 5] }.encode());
+    }
+
+    /// The controlword state machine (CiA 402 §6.2, table 28 and figure 13).
+    fn apply_controlword(&mut self, out: &mut Vec<Frame>) {
+        let cw = self.od.int(0x6040, 0) as u16;
+        let rising_reset = cw & 0x80 != 0 && self.previous_controlword & 0x80 == 0;
+        self.previous_controlword = cw;
+        let shutdown = cw & 0x87 == 0x06;
+        let switch_on = cw & 0x8F == 0x07;
+        let enable = cw & 0x8F == 0x0F;
+        let disable_voltage = cw & 0x82 == 0x00;
+        let quick_stop = cw & 0x86 == 0x02;
+        use DriveState::*;
+        let mode_ok = self.od.int(0x6060, 0) == MODE_CST;
+        self.state = match self.state {
+            Fault if rising_reset => {
+                self.fault = None;
+                self.od.set(0x1001, 0, Value::U8(0));
+                self.od.set(0x603F, 0, Value::U16(0));
+                out.push(Emergency { node: self.node, code: 0, register: 0, vendor: [0; 5] }.encode());
+                SwitchOnDisabled
+            }
+            SwitchOnDisabled if shutdown => ReadyToSwitchOn,
+            ReadyToSwitchOn | SwitchedOn | OperationEnabled if disable_voltage => SwitchOnDisabled,
+            ReadyToSwitchOn | SwitchedOn if quick_stop => SwitchOnDisabled,
+            OperationEnabled if quick_stop => QuickStopActive,
+            SwitchedOn | OperationEnabled if shutdown => ReadyToSwitchOn,
+            ReadyToSwitchOn if switch_on => SwitchedOn,
+            ReadyToSwitchOn | SwitchedOn if enable => {
+                if mode_ok {
+                    self.syncs_without_rpdo = 0;
+                    self.last_rpdo = None;
+                    OperationEnabled
+                } else {
+                    SwitchedOn
+                }
+            }
+            OperationEnabled if switch_on => SwitchedOn,
+            QuickStopActive if disable_voltage => SwitchOnDisabled,
+            state => state,
+        };
+        self.update_status();
+    }
+
+    fn update_status(&mut self) {
+        let mut word = Statusword::of(self.state).0;
+        let mode = self.od.int(0x6060, 0);
+        self.od.set(0x6061, 0, Value::I8(mode as i8));
+        let cw = self.od.int(0x6040, 0);
+        if mode != MODE_CST && cw & 0x8F == 0x0F {
+            word |= STATUS_WARNING;
+        }
+        if self.state == DriveState::OperationEnabled && self.clipped_target_permille() != self.od.int(0x6071, 0) {
+            word |= STATUS_INTERNAL_LIMIT;
+        }
+        self.od.set(0x6041, 0, Value::U16(word));
+    }
+}

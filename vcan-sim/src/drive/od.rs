@@ -1,0 +1,369 @@
+//! The emulated drive's object dictionary: the objects a master configures and reads
+//! (CiA 301 communication area, CiA 402 drive profile), with their types, access rights and
+//! the SDO abort codes a real drive returns for everything else.
+
+use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr};
+use std::collections::BTreeMap;
+
+/// Abort: attempt to write a read-only object.
+pub const ABORT_READ_ONLY: AbortCode = AbortCode(0x0601_0002);
+/// Abort: sub-index does not exist.
+pub const ABORT_NO_SUB: AbortCode = AbortCode(0x0609_0011);
+/// Abort: object cannot be mapped to the PDO.
+pub const ABORT_NOT_MAPPABLE: AbortCode = AbortCode(0x0604_0041);
+/// Abort: the mapped objects would exceed the PDO length.
+pub const ABORT_PDO_TOO_LONG: AbortCode = AbortCode(0x0604_0042);
+/// Abort: invalid value for parameter.
+pub const ABORT_INVALID_VALUE: AbortCode = AbortCode(0x0609_0030);
+/// Abort: data cannot be transferred because of the present device state.
+pub const ABORT_DEVICE_STATE: AbortCode = AbortCode(0x0800_0022);
+
+/// The CiA 301 data types this dictionary holds.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    /// UNSIGNED8.
+    U8(u8),
+    /// INTEGER8.
+    I8(i8),
+    /// UNSIGNED16.
+    U16(u16),
+    /// INTEGER16.
+    I16(i16),
+    /// UNSIGNED32.
+    U32(u32),
+    /// INTEGER32.
+    I32(i32),
+    /// VISIBLE_STRING (read-only here; long enough to need a segmented upload).
+    Text(&'static str),
+}
+
+impl Value {
+    /// The value as little-endian bytes, as an SDO carries it.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        match self {
+            Value::U8(v) => v.to_le_bytes().to_vec(),
+            Value::I8(v) => v.to_le_bytes().to_vec(),
+            Value::U16(v) => v.to_le_bytes().to_vec(),
+            Value::I16(v) => v.to_le_bytes().to_vec(),
+            Value::U32(v) => v.to_le_bytes().to_vec(),
+            Value::I32(v) => v.to_le_bytes().to_vec(),
+            Value::Text(s) => s.as_bytes().to_vec(),
+        }
+    }
+
+    /// Size in bits (for PDO mapping).
+    fn bits(&self) -> u32 {
+        8 * match self {
+            Value::U8(_) | Value::I8(_) => 1,
+            Value::U16(_) | Value::I16(_) => 2,
+            Value::U32(_) | Value::I32(_) => 4,
+            Value::Text(s) => s.len() as u32,
+        }
+    }
+
+    /// A value of the same type from little-endian bytes; the length must match exactly.
+    fn same_type_from(&self, bytes: &[u8]) -> Result<Value, AbortCode> {
+        let wrong = || AbortCode::LENGTH_MISMATCH;
+        Ok(match self {
+            Value::U8(_) => Value::U8(u8::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::I8(_) => Value::I8(i8::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::U16(_) => Value::U16(u16::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::I16(_) => Value::I16(i16::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::U32(_) => Value::U32(u32::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::I32(_) => Value::I32(i32::from_le_bytes(bytes.try_into().map_err(|_| wrong())?)),
+            Value::Text(_) => return Err(ABORT_READ_ONLY),
+        })
+    }
+
+    /// The value as an integer (text reads as 0).
+    pub fn as_i64(&self) -> i64 {
+        match *self {
+            Value::U8(v) => v.into(),
+            Value::I8(v) => v.into(),
+            Value::U16(v) => v.into(),
+            Value::I16(v) => v.into(),
+            Value::U32(v) => v.into(),
+            Value::I32(v) => v.into(),
+            Value::Text(_) => 0,
+        }
+    }
+}
+
+/// Who may write an object over SDO.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Access {
+    /// Read only (the drive updates it).
+    Ro,
+    /// Read and write.
+    Rw,
+}
+
+#[derive(Debug, Clone)]
+struct Entry {
+    value: Value,
+    access: Access,
+    mappable: bool,
+}
+
+/// PDO communication and mapping objects: (communication index, mapping index, is a TPDO).
+pub const PDOS: [(u16, u16, bool); 3] = [(0x1400, 0x1600, false), (0x1800, 0x1A00, true), (0x1801, 0x1A01, true)];
+/// COB-ID bit 31: the PDO does not exist / is not valid.
+pub const PDO_INVALID: u32 = 1 << 31;
+
+/// The object dictionary of one drive.
+#[derive(Debug, Clone)]
+pub struct ObjectDictionary {
+    entries: BTreeMap<(u16, u8), Entry>,
+}
+
+impl ObjectDictionary {
+    /// The power-on contents for node `node`: PDOs at the predefined connection set's COB-IDs
+    /// with DESIGN.md §4's mapping, heartbeat off, no mode of operation selected.
+    pub fn power_on(node: u8, rated_torque_mnm: u32, max_torque_permille: u16) -> Self {
+        let mut od = ObjectDictionary { entries: BTreeMap::new() };
+        let node = u32::from(node);
+        let ro = |v| Entry { value: v, access: Access::Ro, mappable: false };
+        let rw = |v| Entry { value: v, access: Access::Rw, mappable: false };
+        let mapped_ro = |v| Entry { value: v, access: Access::Ro, mappable: true };
+        let mapped_rw = |v| Entry { value: v, access: Access::Rw, mappable: true };
+        // 0x1000 device type: CiA 402 (0x0192), servo drive (0x0002 in the upper word).
+        od.insert(0x1000, 0, ro(Value::U32(0x0002_0192)));
+        od.insert(0x1001, 0, ro(Value::U8(0)));
+        od.insert(0x1008, 0, ro(Value::Text("scarad vcan-sim CiA 402 drive")));
+        od.insert(0x1016, 0, ro(Value::U8(1)));
+        od.insert(0x1016, 1, rw(Value::U32(0)));
+        od.insert(0x1017, 0, rw(Value::U16(0)));
+        od.insert(0x1018, 0, ro(Value::U8(4)));
+        od.insert(0x1018, 1, ro(Value::U32(0))); // vendor id: none registered
+        od.insert(0x1018, 2, ro(Value::U32(0x5343_4152))); // product code "SCAR"
+        od.insert(0x1018, 3, ro(Value::U32(1)));
+        od.insert(0x1018, 4, ro(Value::U32(node)));
+        let map = |index: u32, bits: u32| index << 16 | bits;
+        let pdo_defaults: [(u16, u32, &[u32]); 3] = [
+            (0x1400, 0x200 + node, &[map(0x6040, 16), map(0x6071, 16)]),
+            (0x1800, 0x180 + node, &[map(0x6041, 16), map(0x6064, 32), map(0x6077, 16)]),
+            (0x1801, PDO_INVALID | (0x280 + node), &[map(0x606C, 32)]),
+        ];
+        for ((comm, mapping, _), (_, cob_id, entries)) in PDOS.iter().zip(pdo_defaults) {
+            od.insert(*comm, 0, ro(Value::U8(2)));
+            od.insert(*comm, 1, rw(Value::U32(cob_id)));
+            od.insert(*comm, 2, rw(Value::U8(if *comm == 0x1400 { 255 } else { 1 })));
+            od.insert(*mapping, 0, rw(Value::U8(entries.len() as u8)));
+            for sub in 1..=4u8 {
+                let entry = entries.get(usize::from(sub) - 1).copied().unwrap_or(0);
+                od.insert(*mapping, sub, rw(Value::U32(entry)));
+            }
+        }
+        od.insert(0x603F, 0, ro(Value::U16(0)));
+        od.insert(0x6040, 0, mapped_rw(Value::U16(0)));
+        od.insert(0x6041, 0, mapped_ro(Value::U16(0)));
+        od.insert(0x605A, 0, rw(Value::I16(2)));
+        od.insert(0x6060, 0, rw(Value::I8(0)));
+        od.insert(0x6061, 0, ro(Value::I8(0)));
+        od.insert(0x6064, 0, mapped_ro(Value::I32(0)));
+        od.insert(0x606C, 0, mapped_ro(Value::I32(0)));
+        od.insert(0x6071, 0, mapped_rw(Value::I16(0)));
+        od.insert(0x6072, 0, rw(Value::U16(max_torque_permille)));
+        od.insert(0x6076, 0, rw(Value::U32(rated_torque_mnm)));
+        od.insert(0x6077, 0, mapped_ro(Value::I16(0)));
+        od
+    }
+
+    /// This (communication-area) dictionary with the application objects (0x2000 and up) of
+    /// `other`: what a reset of communication keeps.
+    pub fn with_application_of(mut self, other: &ObjectDictionary) -> Self {
+        for (key, entry) in other.entries.range((0x2000, 0)..) {
+            self.entries.insert(*key, entry.clone());
+        }
+        self
+    }
+
+    fn insert(&mut self, index: u16, sub: u8, entry: Entry) {
+        self.entries.insert((index, sub), entry);
+    }
+
+    fn entry(&self, addr: ObjectAddr) -> Result<&Entry, AbortCode> {
+        self.entries.get(&(addr.index, addr.sub)).ok_or_else(|| self.missing(addr))
+    }
+
+    fn missing(&self, addr: ObjectAddr) -> AbortCode {
+        if self.entries.range((addr.index, 0)..=(addr.index, u8::MAX)).next().is_some() {
+            ABORT_NO_SUB
+        } else {
+            AbortCode::NO_OBJECT
+        }
+    }
+
+    /// The current value of an object.
+    pub fn get(&self, addr: ObjectAddr) -> Result<&Value, AbortCode> {
+        Ok(&self.entry(addr)?.value)
+    }
+
+    /// An integer object's value; panics only if the drive's own code asks for an object it
+    /// did not create (a programming error, never bus input).
+    pub fn int(&self, index: u16, sub: u8) -> i64 {
+        self.get(ObjectAddr::new(index, sub)).expect("the drive's own object").as_i64()
+    }
+
+    /// Sets an object from the drive's side (status, actual values), bypassing access rights.
+    pub fn set(&mut self, index: u16, sub: u8, value: Value) {
+        let entry = self.entries.get_mut(&(index, sub)).expect("the drive's own object");
+        debug_assert_eq!(std::mem::discriminant(&entry.value), std::mem::discriminant(&value));
+        entry.value = value;
+    }
+
+    /// An SDO upload: the object's bytes.
+    pub fn read(&self, addr: ObjectAddr) -> Result<Vec<u8>, AbortCode> {
+        Ok(self.get(addr)?.to_bytes())
+    }
+
+    /// An SDO download, with the checks a drive makes: access, length, and CiA 301's rules for
+    /// remapping PDOs (only while the PDO is invalid and its mapping count is zero; every
+    /// mapped object must exist, be mappable, and fit in 8 bytes).
+    pub fn write(&mut self, addr: ObjectAddr, bytes: &[u8]) -> Result<(), AbortCode> {
+        let entry = self.entry(addr)?;
+        if entry.access == Access::Ro {
+            return Err(ABORT_READ_ONLY);
+        }
+        let value = entry.value.same_type_from(bytes)?;
+        if let Some(&(comm, _, _)) = PDOS.iter().find(|(_, mapping, _)| *mapping == addr.index) {
+            self.check_mapping_write(comm, addr, &value)?;
+        }
+        if addr.index == 0x6060 && !matches!(value, Value::I8(0) | Value::I8(10)) {
+            // Only cyclic synchronous torque (10) is implemented.
+            return Err(ABORT_INVALID_VALUE);
+        }
+        self.entries.get_mut(&(addr.index, addr.sub)).expect("checked above").value = value;
+        Ok(())
+    }
+
+    fn check_mapping_write(&self, comm: u16, addr: ObjectAddr, value: &Value) -> Result<(), AbortCode> {
+        let valid = self.int(comm, 1) as u32 & PDO_INVALID == 0;
+        if valid {
+            return Err(ABORT_DEVICE_STATE);
+        }
+        if addr.sub == 0 {
+            let count = value.as_i64() as u8;
+            if count > 4 {
+                return Err(ABORT_INVALID_VALUE);
+            }
+            let mut bits = 0;
+            for sub in 1..=count {
+                bits += self.mapped_object(addr.index, sub)?.1;
+            }
+            return if bits > 64 { Err(ABORT_PDO_TOO_LONG) } else { Ok(()) };
+        }
+        if self.int(addr.index, 0) != 0 {
+            return Err(ABORT_DEVICE_STATE);
+        }
+        let raw = value.as_i64() as u32;
+        if raw != 0 {
+            self.check_mappable(raw)?;
+        }
+        Ok(())
+    }
+
+    fn check_mappable(&self, entry: u32) -> Result<(ObjectAddr, u32), AbortCode> {
+        let addr = ObjectAddr::new((entry >> 16) as u16, (entry >> 8) as u8);
+        let bits = entry & 0xFF;
+        let target = self.entries.get(&(addr.index, addr.sub)).ok_or(ABORT_NOT_MAPPABLE)?;
+        if !target.mappable || target.value.bits() != bits {
+            return Err(ABORT_NOT_MAPPABLE);
+        }
+        Ok((addr, bits))
+    }
+
+    /// The object and bit length that a PDO's mapping entry `sub` names.
+    pub fn mapped_object(&self, mapping: u16, sub: u8) -> Result<(ObjectAddr, u32), AbortCode> {
+        self.check_mappable(self.int(mapping, sub) as u32)
+    }
+
+    /// Builds a PDO's payload from its mapping (TPDOs).
+    pub fn pack(&self, mapping: u16) -> Result<Vec<u8>, AbortCode> {
+        let mut payload = Vec::with_capacity(8);
+        for sub in 1..=self.int(mapping, 0) as u8 {
+            let (addr, _) = self.mapped_object(mapping, sub)?;
+            payload.extend(self.read(addr)?);
+        }
+        Ok(payload)
+    }
+
+    /// Writes a received PDO's payload into the mapped objects (RPDOs). The payload must be
+    /// exactly as long as the mapping.
+    pub fn unpack(&mut self, mapping: u16, payload: &[u8]) -> Result<(), AbortCode> {
+        let mut objects = Vec::with_capacity(4);
+        let mut total = 0usize;
+        for sub in 1..=self.int(mapping, 0) as u8 {
+            let (addr, bits) = self.mapped_object(mapping, sub)?;
+            objects.push((addr, total, bits as usize / 8));
+            total += bits as usize / 8;
+        }
+        if total != payload.len() {
+            return Err(AbortCode::LENGTH_MISMATCH);
+        }
+        for (addr, offset, len) in objects {
+            let entry = self.entries.get_mut(&(addr.index, addr.sub)).expect("checked when mapped");
+            entry.value = entry.value.same_type_from(&payload[offset..offset + len])?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn od() -> ObjectDictionary {
+        ObjectDictionary::power_on(1, 115_000, 1000)
+    }
+
+    #[test]
+    fn missing_objects_and_sub_indices_abort_differently() {
+        let od = od();
+        assert_eq!(od.read(ObjectAddr::new(0x2000, 0)), Err(AbortCode::NO_OBJECT));
+        assert_eq!(od.read(ObjectAddr::new(0x6041, 1)), Err(ABORT_NO_SUB));
+        assert_eq!(od.read(ObjectAddr::new(0x1000, 0)).unwrap(), 0x0002_0192u32.to_le_bytes());
+    }
+
+    #[test]
+    fn writes_check_access_and_length() {
+        let mut od = od();
+        assert_eq!(od.write(ObjectAddr::new(0x6041, 0), &[0, 0]), Err(ABORT_READ_ONLY));
+        assert_eq!(od.write(ObjectAddr::new(0x6072, 0), &[1]), Err(AbortCode::LENGTH_MISMATCH));
+        assert_eq!(od.write(ObjectAddr::new(0x6060, 0), &[8]), Err(ABORT_INVALID_VALUE));
+        od.write(ObjectAddr::new(0x6060, 0), &[10]).unwrap();
+        assert_eq!(od.int(0x6060, 0), 10);
+    }
+
+    #[test]
+    fn remapping_follows_the_cia301_procedure() {
+        let mut od = od();
+        let entry = (0x6064u32 << 16 | 32).to_le_bytes();
+        // While the PDO is valid, its mapping is locked.
+        assert_eq!(od.write(ObjectAddr::new(0x1A00, 1), &entry), Err(ABORT_DEVICE_STATE));
+        od.write(ObjectAddr::new(0x1800, 1), &(PDO_INVALID | 0x181).to_le_bytes()).unwrap();
+        // With a non-zero count, entries are locked too.
+        assert_eq!(od.write(ObjectAddr::new(0x1A00, 1), &entry), Err(ABORT_DEVICE_STATE));
+        od.write(ObjectAddr::new(0x1A00, 0), &[0]).unwrap();
+        od.write(ObjectAddr::new(0x1A00, 1), &entry).unwrap();
+        let not_mappable = (0x6072u32 << 16 | 16).to_le_bytes();
+        assert_eq!(od.write(ObjectAddr::new(0x1A00, 2), &not_mappable), Err(ABORT_NOT_MAPPABLE));
+        let wrong_size = (0x6041u32 << 16 | 32).to_le_bytes();
+        assert_eq!(od.write(ObjectAddr::new(0x1A00, 2), &wrong_size), Err(ABORT_NOT_MAPPABLE));
+        od.write(ObjectAddr::new(0x1A00, 2), &(0x6064u32 << 16 | 32).to_le_bytes()).unwrap();
+        od.write(ObjectAddr::new(0x1A00, 3), &(0x6041u32 << 16 | 16).to_le_bytes()).unwrap();
+        assert_eq!(od.write(ObjectAddr::new(0x1A00, 0), &[3]), Err(ABORT_PDO_TOO_LONG));
+        od.write(ObjectAddr::new(0x1A00, 0), &[2]).unwrap();
+        od.set(0x6064, 0, Value::I32(-2));
+        assert_eq!(od.pack(0x1A00).unwrap(), [0xFE, 0xFF, 0xFF, 0xFF, 0xFE, 0xFF, 0xFF, 0xFF]);
+    }
+
+    #[test]
+    fn rpdo_payload_is_split_into_the_mapped_objects() {
+        let mut od = od();
+        od.unpack(0x1600, &[0x0F, 0x00, 0x18, 0xFC]).unwrap();
+        assert_eq!(od.int(0x6040, 0), 0x0F);
+        assert_eq!(od.int(0x6071, 0), -1000);
+        assert_eq!(od.unpack(0x1600, &[0x0F, 0x00]), Err(AbortCode::LENGTH_MISMATCH));
+    }
+}

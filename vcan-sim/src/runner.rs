@@ -1,0 +1,124 @@
+//! Runs a [`Sim`] on a CAN bus until told to stop: receives with a deadline, serves the
+//! drives' timers, applies fault injections, records the true plant state.
+
+use crate::sim::{Injection, PlantSample, Sim};
+use scarad_drivers::bus::{BusError, BusEvent, CanBus};
+use scarad_drivers::frame::Frame;
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender};
+use std::time::{Duration, Instant};
+
+/// The longest the loop blocks, so that stop requests and injections are seen promptly.
+const MAX_WAIT: Duration = Duration::from_millis(5);
+
+/// A fault injection with the channel its result goes back on.
+pub type InjectionRequest = (Injection, Sender<Result<(), String>>);
+
+/// Writes `--record`'s CSV: one row per SYNC.
+pub struct Recorder<W: Write> {
+    writer: csv::Writer<W>,
+}
+
+impl<W: Write> Recorder<W> {
+    /// A recorder writing the header now.
+    pub fn new(sink: W) -> csv::Result<Self> {
+        let mut writer = csv::Writer::from_writer(sink);
+        writer.write_record([
+            "t_s",
+            "q1_rad",
+            "q2_rad",
+            "qd1_rad_s",
+            "qd2_rad_s",
+            "tau1_nm",
+            "tau2_nm",
+            "tip_x_m",
+            "tip_y_m",
+        ])?;
+        Ok(Recorder { writer })
+    }
+
+    /// One row.
+    pub fn write(&mut self, s: &PlantSample) -> csv::Result<()> {
+        let values = [
+            s.t_s,
+            s.q_rad[0],
+            s.q_rad[1],
+            s.qd_rad_s[0],
+            s.qd_rad_s[1],
+            s.torque_nm[0],
+            s.torque_nm[1],
+            s.tip_m[0],
+            s.tip_m[1],
+        ];
+        self.writer.write_record(values.map(|v| v.to_string()))
+    }
+
+    /// Flushes what was written.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.writer.flush()
+    }
+}
+
+fn send_all<B: CanBus>(bus: &mut B, out: &mut Vec<Frame>) {
+    for frame in out.drain(..) {
+        if let Err(e) = bus.send(&frame) {
+            // A drive whose transmit queue is full loses the frame, as on a real bus.
+            tracing::warn!("could not send {frame:?}: {e}");
+        }
+    }
+}
+
+/// Runs until `stop` is set. `out` holds frames already due (the drives' boot-up messages).
+pub fn run<B: CanBus, W: Write>(
+    sim: &mut Sim,
+    bus: &mut B,
+    mut out: Vec<Frame>,
+    stop: &AtomicBool,
+    injections: &Receiver<InjectionRequest>,
+    mut recorder: Option<&mut Recorder<W>>,
+) -> Result<(), BusError> {
+    let mut faults_seen = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        while let Ok((injection, reply)) = injections.try_recv() {
+            let result = sim.inject(&injection, &mut out);
+            match &result {
+                Ok(()) => tracing::info!("injected {injection:?}"),
+                Err(e) => tracing::warn!("refused injection {injection:?}: {e}"),
+            }
+            let _ = reply.send(result);
+        }
+        let now = Instant::now();
+        let next = sim.poll(now, &mut out).map_or(now + MAX_WAIT, |t| t.min(now + MAX_WAIT));
+        send_all(bus, &mut out);
+        match bus.recv_until(next) {
+            Ok(Some(BusEvent::Frame(frame))) => {
+                if let Some(sample) = sim.handle(&frame, Instant::now(), &mut out) {
+                    if let Some(r) = recorder.as_deref_mut() {
+                        if let Err(e) = r.write(&sample) {
+                            tracing::error!("recording failed: {e}");
+                        }
+                    }
+                }
+            }
+            Ok(Some(BusEvent::Fault(faults))) => {
+                faults_seen += 1;
+                tracing::warn!("bus error frame: {faults:?}");
+            }
+            Ok(None) => {}
+            Err(BusError::Disconnected) => {
+                tracing::info!("the bus has no other endpoint left; stopping");
+                break;
+            }
+            Err(e) => return Err(e),
+        }
+        send_all(bus, &mut out);
+    }
+    if let Some(r) = recorder {
+        if let Err(e) = r.flush() {
+            tracing::error!("flushing the recording failed: {e}");
+        }
+    }
+    tracing::info!("stopped after {:.3} s of simulated time ({faults_seen} bus error frames)", sim.time_s());
+    Ok(())
+}

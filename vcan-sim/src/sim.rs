@@ -1,0 +1,331 @@
+//! The simulated arm behind its two drives, as the bus sees it: frames in, frames out, with
+//! time passed in explicitly so that tests are deterministic. [`crate::runner`] connects it to
+//! a real bus.
+//!
+//! Time modes: in [`TimeMode::Lockstep`] the plant advances exactly one configured cycle per
+//! SYNC, so a run does not depend on wall-clock jitter; in [`TimeMode::RealTime`] the plant
+//! follows the wall clock like a real arm. Heartbeats and the drives' watchdogs always run on
+//! the wall clock, as on real drives.
+
+use crate::drive::{Actuals, Drive, DriveParams};
+use crate::plant::{Encoder, Plant};
+use crate::sim_config::SimConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use scarad_control::{Cartesian, JointVector};
+use scarad_drivers::canopen::sync::decode_sync;
+use scarad_drivers::canopen::{Cob, NodeId};
+use scarad_drivers::frame::Frame;
+use serde::Deserialize;
+use std::f64::consts::TAU;
+use std::time::{Duration, Instant};
+
+/// How simulated time relates to the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeMode {
+    /// One cycle per SYNC.
+    Lockstep,
+    /// The wall clock.
+    RealTime,
+}
+
+/// A fault to inject, from the command line or the control socket (JSON, tagged by `fault`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "fault", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Injection {
+    /// Drop each of the node's TPDOs with this probability (0 stops dropping).
+    DropTpdo {
+        /// Node id.
+        node: u8,
+        /// Probability in [0, 1].
+        probability: f64,
+    },
+    /// Delay each of the node's TPDOs with this probability by `delay_ms`.
+    DelayTpdo {
+        /// Node id.
+        node: u8,
+        /// Probability in [0, 1].
+        probability: f64,
+        /// Delay (ms).
+        delay_ms: u64,
+    },
+    /// Silence the node (no heartbeat, no PDOs, no SDO or EMCY: a dead transceiver), or
+    /// bring it back.
+    Silence {
+        /// Node id.
+        node: u8,
+        /// Whether it is silent.
+        silenced: bool,
+    },
+    /// Raise a drive fault with this EMCY code.
+    DriveFault {
+        /// Node id.
+        node: u8,
+        /// CiA 301/402 error code (e.g. 0x2310 over-current).
+        code: u16,
+    },
+    /// Add this many counts to the node's encoder from now on.
+    EncoderJump {
+        /// Node id.
+        node: u8,
+        /// Counts.
+        counts: i64,
+    },
+    /// Change the payload at the tip (kg).
+    Payload {
+        /// New payload (kg).
+        kg: f64,
+    },
+}
+
+/// Per-node fault injection state.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct NodeFaults {
+    drop_probability: f64,
+    delay: Option<(f64, Duration)>,
+    silenced: bool,
+    encoder_offset: i64,
+}
+
+/// The true state of the arm at a SYNC: what `--record` writes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantSample {
+    /// Simulated time (s).
+    pub t_s: f64,
+    /// Joint positions (rad).
+    pub q_rad: [f64; 2],
+    /// Joint velocities (rad/s).
+    pub qd_rad_s: [f64; 2],
+    /// Torque applied over the last cycle (N m).
+    pub torque_nm: [f64; 2],
+    /// Tip position (m).
+    pub tip_m: [f64; 2],
+}
+
+/// Both drives and the arm.
+#[derive(Debug)]
+pub struct Sim {
+    drives: [Drive; 2],
+    plant: Plant,
+    encoder: Encoder,
+    mode: TimeMode,
+    cycle_s: f64,
+    time_s: f64,
+    last_advance: Instant,
+    faults: [NodeFaults; 2],
+    rng: ChaCha8Rng,
+    delayed: Vec<(Instant, Frame)>,
+    scratch: Vec<Frame>,
+    last_torque: [f64; 2],
+}
+
+impl Sim {
+    /// Powers the drives on (their boot-up messages go to `out`) with the arm at rest at the
+    /// configured start. `config` must have been validated.
+    pub fn new(config: &SimConfig, mode: TimeMode, now: Instant, out: &mut Vec<Frame>) -> Sim {
+        let model = config.arm.model();
+        let q0 = model
+            .kinematics()
+            .inverse(&Cartesian::from(config.start.position_m), config.start.elbow)
+            .expect("validated start position");
+        let encoder = Encoder::new(config.encoder.counts_per_rev);
+        let limit = config.arm.amplifier_limit_nm;
+        let mut scratch = Vec::new();
+        let drives = std::array::from_fn(|j| {
+            let params = DriveParams {
+                rated_torque_mnm: (limit[j] * 1e3).round() as u32,
+                max_torque_permille: 1000,
+                rpdo_timeout: Duration::from_millis(config.drives.rpdo_timeout_ms),
+                rpdo_timeout_syncs: config.drives.rpdo_timeout_syncs,
+                quick_stop_damping_nms: config.drives.quick_stop_damping_nms[j],
+                quick_stop_done_rad_s: 0.01,
+            };
+            let node = NodeId::new(config.drives.nodes[j]).expect("validated node id");
+            Drive::power_on(node, params, now, &mut scratch)
+        });
+        out.append(&mut scratch);
+        Sim {
+            drives,
+            plant: Plant::new(model, JointVector::<2>::from(limit), encoder, config.time.plant_substep_s, q0),
+            encoder,
+            mode,
+            cycle_s: 1.0 / config.time.cycle_hz,
+            time_s: 0.0,
+            last_advance: now,
+            faults: [NodeFaults::default(); 2],
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            delayed: Vec::new(),
+            scratch,
+            last_torque: [0.0; 2],
+        }
+    }
+
+    /// The arm.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Drive of joint `axis` (0 or 1).
+    pub fn drive(&self, axis: usize) -> &Drive {
+        &self.drives[axis]
+    }
+
+    /// Simulated time (s).
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    fn axis_of(&self, node: u8) -> Result<usize, String> {
+        self.drives.iter().position(|d| d.node().raw() == node).ok_or_else(|| format!("no drive with node id {node}"))
+    }
+
+    /// Applies a fault injection; an unknown node or an out-of-range value is refused.
+    pub fn inject(&mut self, injection: &Injection, out: &mut Vec<Frame>) -> Result<(), String> {
+        let probability = |p: f64| {
+            if (0.0..=1.0).contains(&p) {
+                Ok(p)
+            } else {
+                Err(format!("probability {p} is not in [0, 1]"))
+            }
+        };
+        match *injection {
+            Injection::DropTpdo { node, probability: p } => {
+                self.faults[self.axis_of(node)?].drop_probability = probability(p)?;
+            }
+            Injection::DelayTpdo { node, probability: p, delay_ms } => {
+                let p = probability(p)?;
+                self.faults[self.axis_of(node)?].delay = (p > 0.0).then(|| (p, Duration::from_millis(delay_ms)));
+            }
+            Injection::Silence { node, silenced } => self.faults[self.axis_of(node)?].silenced = silenced,
+            Injection::DriveFault { node, code } => {
+                let axis = self.axis_of(node)?;
+                self.drives[axis].raise(code, 0, &mut self.scratch);
+                self.emit(out, None);
+            }
+            Injection::EncoderJump { node, counts } => self.faults[self.axis_of(node)?].encoder_offset += counts,
+            Injection::Payload { kg } => {
+                if !(kg.is_finite() && kg >= 0.0) {
+                    return Err(format!("payload {kg} kg must be zero or positive"));
+                }
+                self.plant.model_mut().payload_kg = kg;
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles a frame from the master. Returns the plant's true state when the frame was a
+    /// SYNC (the recording's row).
+    pub fn handle(&mut self, frame: &Frame, now: Instant, out: &mut Vec<Frame>) -> Option<PlantSample> {
+        if self.mode == TimeMode::RealTime {
+            self.advance_to(now);
+        }
+        let sample = if Cob::classify(frame.id()) == Some(Cob::Sync) && decode_sync(frame).is_ok() {
+            Some(self.sync())
+        } else {
+            for drive in &mut self.drives {
+                drive.handle(frame, now, &mut self.scratch);
+            }
+            None
+        };
+        self.emit(out, Some(now));
+        sample
+    }
+
+    /// Time-driven duties (heartbeats, watchdogs, delayed frames). Returns when to call again.
+    pub fn poll(&mut self, now: Instant, out: &mut Vec<Frame>) -> Option<Instant> {
+        if self.mode == TimeMode::RealTime {
+            self.advance_to(now);
+        }
+        let mut next: Option<Instant> = None;
+        for drive in &mut self.drives {
+            if let Some(t) = drive.poll(now, &mut self.scratch) {
+                next = Some(next.map_or(t, |n| n.min(t)));
+            }
+        }
+        self.emit(out, Some(now));
+        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _)| *t <= now);
+        self.delayed = later;
+        out.extend(due.into_iter().map(|(_, f)| f));
+        if let Some(t) = self.delayed.iter().map(|(t, _)| *t).min() {
+            next = Some(next.map_or(t, |n| n.min(t)));
+        }
+        next
+    }
+
+    fn torque(&self) -> JointVector<2> {
+        JointVector::<2>::new(self.drives[0].torque_nm(), self.drives[1].torque_nm())
+    }
+
+    fn advance_to(&mut self, now: Instant) {
+        let dt = now.saturating_duration_since(self.last_advance).as_secs_f64();
+        self.last_advance = now;
+        if dt > 0.0 {
+            self.last_torque = self.plant.advance(&self.torque(), dt).into();
+            self.time_s += dt;
+        }
+    }
+
+    /// A SYNC: (lockstep) advance one cycle, then every drive samples its encoder at this
+    /// instant and sends its TPDOs.
+    fn sync(&mut self) -> PlantSample {
+        if self.mode == TimeMode::Lockstep {
+            self.last_torque = self.plant.advance(&self.torque(), self.cycle_s).into();
+            self.time_s += self.cycle_s;
+        }
+        let counts = self.plant.encoder_counts();
+        let state = *self.plant.state();
+        let scale = f64::from(self.encoder.counts_per_rev()) / TAU;
+        for (j, drive) in self.drives.iter_mut().enumerate() {
+            let position = counts[j] + self.faults[j].encoder_offset;
+            let actuals = Actuals {
+                position_counts: position as i32,
+                velocity_counts_s: (state.velocity[j] * scale).round() as i32,
+                velocity_rad_s: state.velocity[j],
+            };
+            drive.sync(actuals, &mut self.scratch);
+        }
+        let tip = self.plant.model().kinematics().forward(&state.position);
+        PlantSample {
+            t_s: self.time_s,
+            q_rad: state.position.into(),
+            qd_rad_s: state.velocity.into(),
+            torque_nm: self.last_torque,
+            tip_m: tip.into(),
+        }
+    }
+
+    /// Moves the drives' output into `out`, through the injected faults: a silenced node says
+    /// nothing; TPDOs may be dropped, or delayed (only with a `now` to delay from).
+    fn emit(&mut self, out: &mut Vec<Frame>, now: Option<Instant>) {
+        for frame in self.scratch.drain(..) {
+            let (node, is_tpdo) = match Cob::classify(frame.id()) {
+                Some(Cob::Tpdo1(n) | Cob::Tpdo2(n)) => (n, true),
+                Some(Cob::Heartbeat(n) | Cob::Emcy(n) | Cob::SdoResponse(n)) => (n, false),
+                _ => {
+                    out.push(frame);
+                    continue;
+                }
+            };
+            let Some(axis) = self.drives.iter().position(|d| d.node() == node) else {
+                out.push(frame);
+                continue;
+            };
+            let faults = self.faults[axis];
+            if faults.silenced {
+                continue;
+            }
+            if is_tpdo {
+                if faults.drop_probability > 0.0 && self.rng.random::<f64>() < faults.drop_probability {
+                    continue;
+                }
+                if let (Some((p, delay)), Some(now)) = (faults.delay, now) {
+                    if self.rng.random::<f64>() < p {
+                        self.delayed.push((now + delay, frame));
+                        continue;
+                    }
+                }
+            }
+            out.push(frame);
+        }
+    }
+}

@@ -1,0 +1,439 @@
+//! The emulated drives, driven frame by frame by an independent scripted master: every frame
+//! below is written out byte by byte from CiA 301 / CiA 402, not produced by the project's
+//! own master, and time is passed explicitly so each test is deterministic.
+
+use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
+use scarad_drivers::cia402::state::DriveState;
+use scarad_drivers::frame::Frame;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use vcan_sim::runner;
+use vcan_sim::sim::{Injection, PlantSample, Sim, TimeMode};
+use vcan_sim::sim_config::SimConfig;
+
+const MASTER: u8 = 0x7F;
+
+fn frame(id: u16, data: &[u8]) -> Frame {
+    Frame::from_raw(id, data).unwrap()
+}
+
+/// A scripted master talking to a [`Sim`] with a virtual clock.
+struct Bench {
+    sim: Sim,
+    t0: Instant,
+    now: Instant,
+    samples: Vec<PlantSample>,
+}
+
+impl Bench {
+    fn new(mode: TimeMode) -> (Bench, Vec<Frame>) {
+        let now = Instant::now();
+        let mut boot = Vec::new();
+        let sim = Sim::new(&SimConfig::default(), mode, now, &mut boot);
+        (Bench { sim, t0: now, now, samples: Vec::new() }, boot)
+    }
+
+    fn send(&mut self, f: Frame) -> Vec<Frame> {
+        let mut out = Vec::new();
+        if let Some(s) = self.sim.handle(&f, self.now, &mut out) {
+            self.samples.push(s);
+        }
+        out
+    }
+
+    fn at_ms(&mut self, ms: u64) -> Vec<Frame> {
+        self.now = self.t0 + Duration::from_millis(ms);
+        let mut out = Vec::new();
+        self.sim.poll(self.now, &mut out);
+        out
+    }
+
+    fn sync(&mut self) -> Vec<Frame> {
+        self.send(frame(0x080, &[]))
+    }
+
+    fn sdo(&mut self, node: u8, request: [u8; 8]) -> [u8; 8] {
+        let replies = self.send(frame(0x600 + u16::from(node), &request));
+        let reply = replies.iter().find(|f| f.id().raw() == 0x580 + u16::from(node)).expect("an SDO response");
+        reply.data().try_into().unwrap()
+    }
+
+    fn write(&mut self, node: u8, index: u16, sub: u8, value: &[u8]) -> [u8; 8] {
+        let [i0, i1] = index.to_le_bytes();
+        let command = 0x23 | ((4 - value.len() as u8) << 2);
+        let mut request = [command, i0, i1, sub, 0, 0, 0, 0];
+        request[4..4 + value.len()].copy_from_slice(value);
+        self.sdo(node, request)
+    }
+
+    fn controlword(&mut self, node: u8, cw: u16, torque_permille: i16) -> Vec<Frame> {
+        let [c0, c1] = cw.to_le_bytes();
+        let [t0, t1] = torque_permille.to_le_bytes();
+        self.send(frame(0x200 + u16::from(node), &[c0, c1, t0, t1]))
+    }
+
+    /// Mode CST, NMT start, then shutdown / switch on / enable operation on both drives, one
+    /// step per cycle (so synchronous RPDOs work too).
+    fn enable(&mut self) {
+        for node in [1, 2] {
+            assert_eq!(self.write(node, 0x6060, 0, &[10])[0], 0x60);
+        }
+        self.send(frame(0x000, &[0x01, 0x00]));
+        for cw in [0x06, 0x07, 0x0F] {
+            for node in [1, 2] {
+                self.controlword(node, cw, 0);
+            }
+            self.sync();
+        }
+        for axis in 0..2 {
+            assert_eq!(self.sim.drive(axis).state(), DriveState::OperationEnabled);
+        }
+    }
+}
+
+fn tpdo(frames: &[Frame], node: u8) -> Option<(u16, i32, i16)> {
+    let f = frames.iter().find(|f| f.id().raw() == 0x180 + u16::from(node))?;
+    let d = f.data();
+    Some((
+        u16::from_le_bytes([d[0], d[1]]),
+        i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+        i16::from_le_bytes([d[6], d[7]]),
+    ))
+}
+
+fn emcy(frames: &[Frame], node: u8) -> Option<u16> {
+    let f = frames.iter().find(|f| f.id().raw() == 0x080 + u16::from(node))?;
+    Some(u16::from_le_bytes([f.data()[0], f.data()[1]]))
+}
+
+#[test]
+fn boot_up_then_heartbeats_at_the_configured_period() {
+    let (mut b, boot) = Bench::new(TimeMode::Lockstep);
+    assert_eq!(boot, [frame(0x701, &[0x00]), frame(0x702, &[0x00])]);
+    assert!(b.at_ms(500).is_empty(), "heartbeat is off until 0x1017 is set");
+    assert_eq!(b.write(1, 0x1017, 0, &100u16.to_le_bytes())[0], 0x60);
+    assert_eq!(b.at_ms(500), [frame(0x701, &[0x7F])]);
+    assert!(b.at_ms(550).is_empty());
+    assert_eq!(b.at_ms(600), [frame(0x701, &[0x7F])]);
+    b.send(frame(0x000, &[0x01, 0x01]));
+    assert_eq!(b.at_ms(700), [frame(0x701, &[0x05])], "operational after NMT start");
+}
+
+#[test]
+fn bring_up_to_operation_enabled_and_torque_only_there() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    // Enabling without CST selected is refused: the drive stays switched on, warning set.
+    b.send(frame(0x000, &[0x01, 0x00]));
+    for cw in [0x06, 0x07, 0x0F] {
+        b.controlword(1, cw, 500);
+    }
+    assert_eq!(b.sim.drive(0).state(), DriveState::SwitchedOn);
+    let (status, _, torque) = tpdo(&b.sync(), 1).unwrap();
+    assert_eq!(status & 0x6F, 0x23);
+    assert_ne!(status & 0x80, 0, "warning bit");
+    assert_eq!(torque, 0);
+    assert_eq!(b.sim.drive(0).torque_nm(), 0.0);
+
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    b.controlword(1, 0x0F, 500);
+    let (status, _, _) = tpdo(&b.sync(), 1).unwrap();
+    assert_eq!(status & 0x6F, 0x27, "operation enabled: {status:#06x}");
+    assert!((b.sim.drive(0).torque_nm() - 57.5).abs() < 1e-9, "500 ‰ of 115 N m");
+    let (_, _, torque_actual) = tpdo(&b.sync(), 1).unwrap();
+    assert_eq!(torque_actual, 500);
+    // The clip at max torque 0x6072, with the internal-limit bit.
+    assert_eq!(b.write(1, 0x6072, 0, &800u16.to_le_bytes())[0], 0x60);
+    b.controlword(1, 0x0F, 1500);
+    let (status, _, torque_actual) = tpdo(&b.sync(), 1).unwrap();
+    assert_eq!(torque_actual, 800);
+    assert_ne!(status & (1 << 11), 0);
+}
+
+#[test]
+fn sdo_expedited_segmented_and_aborts() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    // Expedited upload of the device type.
+    assert_eq!(b.sdo(1, [0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), [0x43, 0x00, 0x10, 0, 0x92, 0x01, 0x02, 0x00]);
+    // Segmented upload of the device name, toggling.
+    let init = b.sdo(1, [0x40, 0x08, 0x10, 0, 0, 0, 0, 0]);
+    assert_eq!(init[0], 0x41);
+    let size = u32::from_le_bytes([init[4], init[5], init[6], init[7]]) as usize;
+    let mut name = Vec::new();
+    let mut toggle = 0u8;
+    loop {
+        let seg = b.sdo(1, [0x60 | toggle, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(seg[0] & 0x10, toggle, "toggle echoed");
+        let unused = usize::from((seg[0] >> 1) & 7);
+        name.extend_from_slice(&seg[1..8 - unused]);
+        toggle ^= 0x10;
+        if seg[0] & 1 == 1 {
+            break;
+        }
+    }
+    assert_eq!(name.len(), size);
+    assert_eq!(String::from_utf8(name).unwrap(), "scarad vcan-sim CiA 402 drive");
+    // Segmented download of the heartbeat time (2 bytes, 5 unused, last segment).
+    assert_eq!(b.sdo(1, [0x21, 0x17, 0x10, 0, 2, 0, 0, 0])[0], 0x60);
+    assert_eq!(b.sdo(1, [0x0B, 0xF4, 0x01, 0, 0, 0, 0, 0])[0], 0x20);
+    assert_eq!(b.sdo(1, [0x40, 0x17, 0x10, 0, 0, 0, 0, 0]), [0x4B, 0x17, 0x10, 0, 0xF4, 0x01, 0, 0]);
+    // Aborts: no object, no sub-index, read-only, toggle error, unknown command.
+    let abort = |r: [u8; 8]| (r[0], u32::from_le_bytes([r[4], r[5], r[6], r[7]]));
+    assert_eq!(abort(b.sdo(1, [0x40, 0x00, 0x20, 0, 0, 0, 0, 0])), (0x80, 0x0602_0000));
+    assert_eq!(abort(b.sdo(1, [0x40, 0x41, 0x60, 1, 0, 0, 0, 0])), (0x80, 0x0609_0011));
+    assert_eq!(abort(b.write(1, 0x6041, 0, &[0, 0])), (0x80, 0x0601_0002));
+    assert_eq!(abort(b.write(1, 0x6072, 0, &[1])), (0x80, 0x0607_0010));
+    b.sdo(1, [0x40, 0x08, 0x10, 0, 0, 0, 0, 0]);
+    assert_eq!(abort(b.sdo(1, [0x70, 0, 0, 0, 0, 0, 0, 0])), (0x80, 0x0503_0000));
+    assert_eq!(abort(b.sdo(1, [0xE0, 0, 0, 0, 0, 0, 0, 0])), (0x80, 0x0504_0001));
+    // Node 2 is not addressed by node 1's requests.
+    assert!(b.send(frame(0x601, &[0x40, 0, 0x10, 0, 0, 0, 0, 0])).iter().all(|f| f.id().raw() == 0x581));
+}
+
+#[test]
+fn tpdos_follow_sync_with_the_position_sampled_at_the_sync() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    assert!(b.sync().is_empty(), "no PDOs in pre-operational");
+    b.enable();
+    assert!(b.at_ms(10).iter().all(|f| f.id().raw() >= 0x700 || f.id().raw() < 0x180), "no TPDO without SYNC");
+    for _ in 0..50 {
+        b.controlword(1, 0x0F, 200);
+        b.controlword(2, 0x0F, 0);
+        let frames = b.sync();
+        let counts = b.sim.plant().encoder_counts();
+        for (axis, node) in [(0, 1), (1, 2)] {
+            assert_eq!(i64::from(tpdo(&frames, node).unwrap().1), counts[axis], "axis {axis}");
+        }
+    }
+    let sample = b.samples.last().unwrap();
+    assert!((b.samples.len() as f64 * 1e-3 - sample.t_s).abs() < 1e-9, "one 1 kHz cycle per SYNC");
+    assert!((sample.torque_nm[0] - 23.0).abs() < 1e-9, "200 ‰ of 115 N m applied");
+    assert!(sample.qd_rad_s[0] > 0.1, "the arm moved under the torque: {sample:?}");
+}
+
+#[test]
+fn a_synchronous_rpdo_acts_at_the_next_sync() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.write(1, 0x1400, 2, &[1]);
+    b.enable();
+    b.controlword(1, 0x0F, 300);
+    assert_eq!(b.sim.drive(0).torque_nm(), 0.0, "latched, not yet applied");
+    let (_, _, torque) = tpdo(&b.sync(), 1).unwrap();
+    assert_eq!(torque, 300);
+}
+
+#[test]
+fn lost_master_heartbeat_takes_the_torque_off_within_the_consumer_time() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    let consumer = u32::from(MASTER) << 16 | 50;
+    b.write(1, 0x1016, 1, &consumer.to_le_bytes());
+    b.enable();
+    b.controlword(1, 0x0F, 500);
+    b.send(frame(0x700 + u16::from(MASTER), &[0x05]));
+    assert!(emcy(&b.at_ms(45), 1).is_none());
+    assert_eq!(b.sim.drive(0).state(), DriveState::OperationEnabled);
+    let frames = b.at_ms(51);
+    assert_eq!(emcy(&frames, 1), Some(0x8130));
+    assert_eq!(b.sim.drive(0).state(), DriveState::Fault);
+    assert_eq!(b.sim.drive(0).torque_nm(), 0.0);
+    assert_eq!(b.sim.drive(1).state(), DriveState::OperationEnabled, "node 2 does not consume");
+}
+
+#[test]
+fn lost_rpdo_stream_takes_the_torque_off() {
+    // By SYNC count (rpdo_timeout_syncs = 10 by default)...
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    b.controlword(1, 0x0F, 500);
+    b.controlword(2, 0x0F, 0);
+    let mut faulted_at = None;
+    for k in 1..=20 {
+        b.controlword(2, 0x0F, 0);
+        let frames = b.sync();
+        if let Some(code) = emcy(&frames, 1) {
+            assert_eq!(code, 0x8250);
+            faulted_at = Some(k);
+            break;
+        }
+    }
+    assert_eq!(faulted_at, Some(11));
+    assert_eq!(b.sim.drive(0).torque_nm(), 0.0);
+    assert_eq!(b.sim.drive(1).state(), DriveState::OperationEnabled);
+    // ...and by wall-clock time (100 ms by default) when no SYNC comes either.
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    b.at_ms(1);
+    b.controlword(1, 0x0F, 500);
+    assert!(emcy(&b.at_ms(90), 1).is_none());
+    assert_eq!(emcy(&b.at_ms(110), 1), Some(0x8250));
+}
+
+#[test]
+fn fault_reset_needs_a_rising_edge_of_bit_7() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    b.controlword(1, 0x80, 0);
+    assert_eq!(
+        b.sim.drive(0).state(),
+        DriveState::OperationEnabled,
+        "with bit 7 set the word is no command outside Fault"
+    );
+    let mut out = Vec::new();
+    b.sim.inject(&Injection::DriveFault { node: 1, code: 0x2310 }, &mut out).unwrap();
+    assert_eq!(emcy(&out, 1), Some(0x2310));
+    assert_eq!(b.sim.drive(0).state(), DriveState::Fault);
+    b.controlword(1, 0x80, 0);
+    assert_eq!(b.sim.drive(0).state(), DriveState::Fault, "bit 7 was already set: no edge");
+    b.controlword(1, 0x00, 0);
+    let reset = b.controlword(1, 0x80, 0);
+    assert_eq!(b.sim.drive(0).state(), DriveState::SwitchOnDisabled);
+    assert_eq!(emcy(&reset, 1), Some(0x0000), "error reset EMCY");
+}
+
+#[test]
+fn quick_stop_brakes_then_disables() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    for _ in 0..100 {
+        b.controlword(2, 0x0F, 300);
+        b.controlword(1, 0x0F, 0);
+        b.sync();
+    }
+    let speed = b.samples.last().unwrap().qd_rad_s[1];
+    assert!(speed > 1.0, "{speed}");
+    b.controlword(2, 0x02, 0);
+    assert_eq!(b.sim.drive(1).state(), DriveState::QuickStopActive);
+    assert!(b.sim.drive(1).torque_nm() < 0.0, "brakes against the motion");
+    for k in 0..2000 {
+        b.sync();
+        b.at_ms(k);
+        if b.sim.drive(1).state() == DriveState::SwitchOnDisabled {
+            break;
+        }
+    }
+    assert_eq!(b.sim.drive(1).state(), DriveState::SwitchOnDisabled);
+    assert!(b.samples.last().unwrap().qd_rad_s[1].abs() < 0.02);
+}
+
+#[test]
+fn leaving_operational_while_enabled_is_a_fault() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    let frames = b.send(frame(0x000, &[0x80, 0x02]));
+    assert_eq!(emcy(&frames, 2), Some(0x8100));
+    assert_eq!(b.sim.drive(1).state(), DriveState::Fault);
+    assert_eq!(b.sim.drive(0).state(), DriveState::OperationEnabled);
+}
+
+#[test]
+fn fault_injections() {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.write(1, 0x1017, 0, &10u16.to_le_bytes());
+    b.write(2, 0x1017, 0, &10u16.to_le_bytes());
+    b.enable();
+    let mut out = Vec::new();
+    // Dropping every TPDO of node 1, not node 2's.
+    b.sim.inject(&Injection::DropTpdo { node: 1, probability: 1.0 }, &mut out).unwrap();
+    let frames = b.sync();
+    assert!(tpdo(&frames, 1).is_none() && tpdo(&frames, 2).is_some());
+    b.sim.inject(&Injection::DropTpdo { node: 1, probability: 0.0 }, &mut out).unwrap();
+    // Delaying node 2's TPDOs by 20 ms.
+    b.sim.inject(&Injection::DelayTpdo { node: 2, probability: 1.0, delay_ms: 20 }, &mut out).unwrap();
+    b.at_ms(100);
+    let frames = b.sync();
+    assert!(tpdo(&frames, 1).is_some() && tpdo(&frames, 2).is_none());
+    assert!(tpdo(&b.at_ms(119), 2).is_none());
+    assert!(tpdo(&b.at_ms(120), 2).is_some());
+    b.sim.inject(&Injection::DelayTpdo { node: 2, probability: 0.0, delay_ms: 0 }, &mut out).unwrap();
+    // Silencing node 1: no heartbeat, no TPDO.
+    b.sim.inject(&Injection::Silence { node: 1, silenced: true }, &mut out).unwrap();
+    let mut frames = b.sync();
+    frames.extend(b.at_ms(200));
+    assert!(frames.iter().all(|f| f.id().raw() & 0x7F != 1), "{frames:?}");
+    assert!(frames.iter().any(|f| f.id().raw() == 0x702));
+    b.sim.inject(&Injection::Silence { node: 1, silenced: false }, &mut out).unwrap();
+    // An encoder jump.
+    let before = tpdo(&b.sync(), 2).unwrap().1;
+    b.sim.inject(&Injection::EncoderJump { node: 2, counts: 1000 }, &mut out).unwrap();
+    assert_eq!(tpdo(&b.sync(), 2).unwrap().1 - before, 1000);
+    // A payload change reaches the plant.
+    b.sim.inject(&Injection::Payload { kg: 2.5 }, &mut out).unwrap();
+    assert_eq!(b.sim.plant().model().payload_kg, 2.5);
+    // Bad injections are refused and change nothing.
+    assert!(b.sim.inject(&Injection::DropTpdo { node: 9, probability: 0.5 }, &mut out).is_err());
+    assert!(b.sim.inject(&Injection::DropTpdo { node: 1, probability: 1.5 }, &mut out).is_err());
+    assert!(b.sim.inject(&Injection::Payload { kg: -1.0 }, &mut out).is_err());
+    assert_eq!(b.sim.plant().model().payload_kg, 2.5);
+    // A drive fault with its EMCY code.
+    out.clear();
+    b.sim.inject(&Injection::DriveFault { node: 2, code: 0x4310 }, &mut out).unwrap();
+    assert_eq!(emcy(&out, 2), Some(0x4310));
+    assert_eq!(b.sim.drive(1).state(), DriveState::Fault);
+}
+
+/// One lockstep run: enable, then a torque pattern, with 30 % of node 1's TPDOs dropped.
+fn lockstep_recording() -> (Vec<PlantSample>, Vec<Frame>) {
+    let (mut b, _) = Bench::new(TimeMode::Lockstep);
+    b.enable();
+    let mut out = Vec::new();
+    b.sim.inject(&Injection::DropTpdo { node: 1, probability: 0.3 }, &mut out).unwrap();
+    let mut frames = Vec::new();
+    for k in 0..500i16 {
+        b.controlword(1, 0x0F, (k % 97) * 10 - 400);
+        b.controlword(2, 0x0F, 300 - (k % 31) * 20);
+        frames.extend(b.sync());
+        // Wall-clock noise between SYNCs must not matter in lockstep.
+        b.at_ms(u64::from((k as u16).wrapping_mul(7919) % 50));
+    }
+    (b.samples, frames.into_iter().filter(|f| f.id().raw() < 0x700).collect())
+}
+
+#[test]
+fn lockstep_runs_are_bit_identical() {
+    let (a, fa) = lockstep_recording();
+    let (b, fb) = lockstep_recording();
+    assert_eq!(a.len(), 503, "three SYNCs to enable, then 500");
+    let bits = |s: &[PlantSample]| -> Vec<u64> {
+        s.iter()
+            .flat_map(|x| [x.t_s, x.q_rad[0], x.q_rad[1], x.qd_rad_s[0], x.qd_rad_s[1], x.torque_nm[0], x.torque_nm[1]])
+            .map(f64::to_bits)
+            .collect()
+    };
+    assert_eq!(bits(&a), bits(&b));
+    assert_eq!(fa, fb);
+    assert!(fa.iter().filter(|f| f.id().raw() == 0x181).count() < 400, "drops happened");
+}
+
+#[test]
+fn through_the_in_memory_bus_with_the_runner() {
+    let bus = MemoryBus::new();
+    let mut master = bus.endpoint();
+    let mut drives_end = bus.endpoint();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_runner = Arc::clone(&stop);
+    let (_requests, injections) = std::sync::mpsc::channel();
+    let runner = std::thread::spawn(move || {
+        let mut boot = Vec::new();
+        let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
+        runner::run::<_, std::io::Sink>(&mut sim, &mut drives_end, boot, &stop_runner, &injections, None).unwrap();
+    });
+    fn receive(master: &mut impl CanBus, want: u16) -> Frame {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            match master.recv_until(deadline).unwrap() {
+                Some(BusEvent::Frame(f)) if f.id().raw() == want => return f,
+                Some(_) => continue,
+                None => panic!("no frame {want:#x} within 2 s"),
+            }
+        }
+    }
+    assert_eq!(receive(&mut master, 0x701).data(), [0x00]);
+    master.send(&frame(0x602, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0])).unwrap();
+    assert_eq!(receive(&mut master, 0x582).data()[0], 0x43);
+    master.send(&frame(0x000, &[0x01, 0x00])).unwrap();
+    master.send(&frame(0x080, &[])).unwrap();
+    assert_eq!(receive(&mut master, 0x182).len(), 8);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    runner.join().unwrap();
+}
