@@ -145,21 +145,40 @@ pub enum SdoError {
     },
 }
 
-// Command specifiers (top 3 bits) and flags of the command byte.
-const CCS_DOWNLOAD_SEGMENT: u8 = 0 << 5;
-const CCS_INITIATE_DOWNLOAD: u8 = 1 << 5;
-const CCS_INITIATE_UPLOAD: u8 = 2 << 5;
-const CCS_UPLOAD_SEGMENT: u8 = 3 << 5;
-const SCS_UPLOAD_SEGMENT: u8 = 0 << 5;
-const SCS_DOWNLOAD_SEGMENT: u8 = 1 << 5;
-const SCS_INITIATE_UPLOAD: u8 = 2 << 5;
-const SCS_INITIATE_DOWNLOAD: u8 = 3 << 5;
-const CS_ABORT: u8 = 4 << 5;
-const CS_MASK: u8 = 0xE0;
-const TOGGLE: u8 = 0x10;
-const EXPEDITED: u8 = 0x02;
-const SIZE_INDICATED: u8 = 0x01;
-const LAST_SEGMENT: u8 = 0x01;
+/// The SDO command byte (byte 0 of every SDO frame): command specifiers in bits 7..5 and
+/// the transfer flags. Public so that a server (the drive simulator) speaks the same protocol.
+pub mod command {
+    /// Client: download segment.
+    pub const CCS_DOWNLOAD_SEGMENT: u8 = 0 << 5;
+    /// Client: initiate download.
+    pub const CCS_INITIATE_DOWNLOAD: u8 = 1 << 5;
+    /// Client: initiate upload.
+    pub const CCS_INITIATE_UPLOAD: u8 = 2 << 5;
+    /// Client: upload segment.
+    pub const CCS_UPLOAD_SEGMENT: u8 = 3 << 5;
+    /// Server: upload segment.
+    pub const SCS_UPLOAD_SEGMENT: u8 = 0 << 5;
+    /// Server: download segment.
+    pub const SCS_DOWNLOAD_SEGMENT: u8 = 1 << 5;
+    /// Server: initiate upload.
+    pub const SCS_INITIATE_UPLOAD: u8 = 2 << 5;
+    /// Server: initiate download.
+    pub const SCS_INITIATE_DOWNLOAD: u8 = 3 << 5;
+    /// Either side: abort transfer.
+    pub const CS_ABORT: u8 = 4 << 5;
+    /// Mask of the command specifier.
+    pub const CS_MASK: u8 = 0xE0;
+    /// Toggle bit of segments.
+    pub const TOGGLE: u8 = 0x10;
+    /// Expedited transfer (initiate).
+    pub const EXPEDITED: u8 = 0x02;
+    /// Size indicated (initiate).
+    pub const SIZE_INDICATED: u8 = 0x01;
+    /// Last segment.
+    pub const LAST_SEGMENT: u8 = 0x01;
+}
+
+use command::*;
 
 /// The abort frame a client sends (also what a server sends; the simulator can reuse it).
 pub fn encode_abort(to: Cob, addr: ObjectAddr, code: AbortCode) -> Frame {

@@ -2,24 +2,10 @@
 //! over the object dictionary, with toggle-bit checking and abort codes.
 
 use super::od::ObjectDictionary;
+use scarad_drivers::canopen::sdo::command::*;
 use scarad_drivers::canopen::sdo::{encode_abort, AbortCode, ObjectAddr};
 use scarad_drivers::canopen::{Cob, NodeId};
 use scarad_drivers::frame::Frame;
-
-// Client command specifiers (bits 7..5 of byte 0) and the server's answers.
-const CCS_DOWNLOAD_SEGMENT: u8 = 0;
-const CCS_INITIATE_DOWNLOAD: u8 = 1;
-const CCS_INITIATE_UPLOAD: u8 = 2;
-const CCS_UPLOAD_SEGMENT: u8 = 3;
-const CS_ABORT: u8 = 4;
-const SCS_UPLOAD_SEGMENT: u8 = 0 << 5;
-const SCS_DOWNLOAD_SEGMENT: u8 = 1 << 5;
-const SCS_INITIATE_UPLOAD: u8 = 2 << 5;
-const SCS_INITIATE_DOWNLOAD: u8 = 3 << 5;
-const TOGGLE: u8 = 0x10;
-const EXPEDITED: u8 = 0x02;
-const SIZE_INDICATED: u8 = 0x01;
-const LAST_SEGMENT: u8 = 0x01;
 
 /// A transfer in progress.
 #[derive(Debug, Clone)]
@@ -68,7 +54,7 @@ impl SdoServer {
             return Some(self.abort(ObjectAddr::new(0, 0), AbortCode::INVALID_COMMAND));
         };
         let command = data[0];
-        match command >> 5 {
+        match command & CS_MASK {
             CCS_INITIATE_DOWNLOAD => Some(self.initiate_download(command, &data, od)),
             CCS_DOWNLOAD_SEGMENT => Some(self.download_segment(command, &data, od)),
             CCS_INITIATE_UPLOAD => Some(self.initiate_upload(&data, od)),
