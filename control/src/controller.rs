@@ -7,9 +7,9 @@ use crate::dob::{DisturbanceObserver, DobConfig, DobError};
 use crate::kinematics::{Elbow, TwoLink};
 use crate::lowpass;
 use crate::modifier::{AccelerationModifier, Modification, RecoveryGains, TaskSample};
+use crate::motion::{cartesian_brake_sample, Brake, JogSpace, Motion};
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
-use crate::trajectory::LineTrajectory;
-use crate::{JointMatrix, JointVector};
+use crate::{Cartesian, JointMatrix, JointVector};
 use serde::Deserialize;
 
 /// Which parts of the scheme run.
@@ -86,6 +86,10 @@ pub struct ControllerConfig {
     pub pd_rate_hz: f64,
     /// Rate of the acceleration modifier (Hz); must divide `pd_rate_hz`.
     pub modifier_rate_hz: f64,
+    /// PD periods between a command and the amplifier applying it: 0 when it acts at once
+    /// (asynchronous RPDO, or the offline loop), 1 for a synchronous RPDO, which the drive
+    /// applies at the next SYNC. The DOB is fed the torque in force over each period.
+    pub actuation_delay_cycles: usize,
 }
 
 /// Why a controller configuration was refused.
@@ -112,6 +116,9 @@ pub enum ConfigError {
     /// The DOB's settings.
     #[error(transparent)]
     Dob(#[from] DobError),
+    /// More actuation delay than modelled.
+    #[error("an actuation delay of {0} cycles is not supported (0 or 1)")]
+    Delay(usize),
 }
 
 /// What one step computed: the command and everything worth recording about it.
@@ -137,6 +144,8 @@ pub struct StepOutput {
     pub at_limit: [bool; 2],
     /// The reference left the reachable, non-singular region; the setpoint was held.
     pub reference_unreachable: bool,
+    /// What the controller is following after this step.
+    pub motion: Motion,
 }
 
 /// The controller's state. Construct with [`Controller::new`], call [`Controller::step`] once
@@ -150,18 +159,26 @@ pub struct Controller {
     dob: DisturbanceObserver<2>,
     modifier: AccelerationModifier<2>,
     modification: Modification,
-    trajectory: Option<LineTrajectory>,
-    /// Time since the trajectory started (s).
-    move_time_s: f64,
+    motion: Motion,
+    /// Time since the motion started (s).
+    motion_time_s: f64,
     setpoint: JointSetpoint<2>,
+    /// A jog's current velocity (rad/s or m/s) and, in Cartesian space, its tip setpoint.
+    jog_velocity: JointVector<2>,
+    jog_tip: Cartesian,
     previous_position: Option<JointVector<2>>,
     velocity_pole: JointVector<2>,
     filtered_velocity: JointVector<2>,
+    /// The last command, for a one-period actuation delay.
+    previous_command: JointVector<2>,
 }
 
 impl Controller {
     /// A controller holding the arm at `q_hold` (rad).
     pub fn new(config: ControllerConfig, q_hold: JointVector<2>) -> Result<Self, ConfigError> {
+        if config.actuation_delay_cycles > 1 {
+            return Err(ConfigError::Delay(config.actuation_delay_cycles));
+        }
         let ratio = config.pd_rate_hz / config.modifier_rate_hz;
         if !(config.pd_rate_hz > 0.0 && config.modifier_rate_hz > 0.0 && ratio >= 1.0)
             || (ratio - ratio.round()).abs() > 1e-9
@@ -190,13 +207,22 @@ impl Controller {
             period_s,
             modifier_every: ratio.round() as u64,
             samples: 0,
-            trajectory: None,
-            move_time_s: 0.0,
+            motion: Motion::Hold,
+            motion_time_s: 0.0,
             setpoint: JointSetpoint::hold(q_hold),
+            jog_velocity: JointVector::zeros(),
+            jog_tip: start,
             previous_position: None,
             velocity_pole: lowpass::pole(&config.velocity_filter_rad_s, period_s),
             filtered_velocity: JointVector::zeros(),
+            previous_command: JointVector::zeros(),
         })
+    }
+
+    /// Forgets all state and holds at `q_hold` (rad): for enabling the drives, when the arm
+    /// may have been moved by hand.
+    pub fn reset(&mut self, q_hold: JointVector<2>) {
+        *self = Controller::new(self.config, q_hold).expect("the configuration was accepted before");
     }
 
     /// The configuration.
@@ -204,11 +230,66 @@ impl Controller {
         &self.config
     }
 
-    /// Starts following `trajectory` from its beginning on the next step.
-    pub fn start(&mut self, trajectory: LineTrajectory) {
-        self.modifier.restart(trajectory.sample(0.0));
-        self.trajectory = Some(trajectory);
-        self.move_time_s = 0.0;
+    /// What the controller is following.
+    pub fn motion(&self) -> &Motion {
+        &self.motion
+    }
+
+    /// The joint setpoint of the last step.
+    pub fn setpoint(&self) -> &JointSetpoint<2> {
+        &self.setpoint
+    }
+
+    /// Starts `motion` from its beginning on the next step. The caller has validated it
+    /// (limits, workspace) and that it starts where the setpoint is.
+    pub fn start(&mut self, motion: Motion) {
+        if let Motion::Line(trajectory) = motion {
+            self.modifier.restart(trajectory.sample(0.0));
+        }
+        if let Motion::Jog(jog) = motion {
+            self.jog_velocity = JointVector::zeros();
+            self.jog_tip = self.config.kinematics.forward(&self.setpoint.position);
+            debug_assert!(jog.accel.iter().all(|a| *a > 0.0));
+        }
+        self.motion = motion;
+        self.motion_time_s = 0.0;
+    }
+
+    /// Sets a jog's target velocity (zero brings it to rest, then to Hold); no effect on
+    /// other motions.
+    pub fn set_jog_target(&mut self, target: JointVector<2>) {
+        if let Motion::Jog(jog) = &mut self.motion {
+            jog.target = target;
+        }
+    }
+
+    /// A controlled stop: brake from the current reference velocity at the motion's own
+    /// deceleration, along the path for a line.
+    pub fn stop(&mut self) {
+        let brake = match self.motion {
+            Motion::Hold | Motion::JointBrake(_) | Motion::CartesianBrake(_) => return,
+            Motion::Jog(_) => return self.set_jog_target(JointVector::zeros()),
+            Motion::Line(trajectory) => {
+                let now = self.cartesian_reference(&trajectory);
+                let decel = trajectory.line.direction().abs() * trajectory.profile.accel();
+                Motion::CartesianBrake(Brake::new(now.position, now.velocity, &decel))
+            }
+            Motion::Joint(m) => {
+                Motion::JointBrake(Brake::new(self.setpoint.position, self.setpoint.velocity, &m.decel()))
+            }
+        };
+        self.motion = brake;
+        self.motion_time_s = 0.0;
+    }
+
+    /// The Cartesian reference the setpoint of a line comes from now: `p_m` in `proposed`,
+    /// `p_r` otherwise.
+    fn cartesian_reference(&self, trajectory: &crate::trajectory::LineTrajectory) -> TaskSample<2> {
+        if self.config.mode == Mode::Proposed {
+            *self.modifier.modified()
+        } else {
+            trajectory.sample(self.motion_time_s)
+        }
     }
 
     /// One PD/DOB sample with the measured joint positions `q` (rad).
@@ -222,48 +303,26 @@ impl Controller {
             if self.config.mode.uses_dob() { self.dob.estimate(&raw_velocity) } else { JointVector::zeros() };
         let pd_bounds = TorqueBounds::after_disturbance(&self.config.torque_limit_nm, &disturbance);
 
-        let hold = TaskSample::at_rest(self.config.kinematics.forward(&self.setpoint.position));
-        let reference = self.trajectory.map_or(hold, |t| t.sample(self.move_time_s));
-        let modified = if self.config.mode == Mode::Proposed {
-            if self.samples % self.modifier_every == 0 {
-                let request = self.period_reference(&reference);
-                self.modification = self.modify(&request, q, &velocity, &pd_bounds);
-            }
-            *self.modifier.modified()
-        } else {
-            reference
-        };
-
-        let reference_unreachable = if self.trajectory.is_some() {
-            match self.joint_setpoint(&modified) {
-                Some(setpoint) => {
-                    self.setpoint = setpoint;
-                    false
-                }
-                None => {
-                    self.setpoint = JointSetpoint::hold(self.setpoint.position);
-                    true
-                }
-            }
-        } else {
-            false
-        };
+        let (reference, modified, setpoint) = self.follow(q, &velocity, &pd_bounds);
+        let reference_unreachable = setpoint.is_none();
+        self.setpoint = setpoint.unwrap_or_else(|| JointSetpoint::hold(self.setpoint.position));
 
         let nominal_inertia = *self.dob.nominal_inertia();
         let pd = pd_bounds.clip(&pd_torque(&self.config.gains, &nominal_inertia, &self.setpoint, q, &velocity));
         let limit = TorqueBounds::symmetric(&self.config.torque_limit_nm);
         let torque = limit.clip(&(pd + disturbance));
 
+        let applied = if self.config.actuation_delay_cycles == 0 { torque } else { self.previous_command };
+        self.previous_command = torque;
         if self.config.mode.uses_dob() {
-            self.dob.advance(&raw_velocity, &torque);
+            self.dob.advance(&raw_velocity, &applied);
         }
-        if self.config.mode == Mode::Proposed {
+        if self.config.mode == Mode::Proposed && matches!(self.motion, Motion::Line(_)) {
             self.modifier.advance(self.period_s);
         }
-        if self.trajectory.is_some() {
-            self.move_time_s += self.period_s;
-        }
+        self.motion_time_s += self.period_s;
         self.samples += 1;
+        self.finish_motion_if_done(&modified);
 
         StepOutput {
             torque_nm: torque,
@@ -273,9 +332,113 @@ impl Controller {
             setpoint: self.setpoint,
             reference,
             modified,
-            modification: if self.config.mode == Mode::Proposed { self.modification } else { Modification::Nominal },
+            modification: if self.config.mode == Mode::Proposed && matches!(self.motion, Motion::Line(_)) {
+                self.modification
+            } else {
+                Modification::Nominal
+            },
             at_limit: limit.at_bound(&torque, 1e-9),
             reference_unreachable,
+            motion: self.motion,
+        }
+    }
+
+    /// The reference of the current motion at this sample, and the joint setpoint it gives
+    /// (`None` where it is unreachable or singular).
+    fn follow(
+        &mut self,
+        q: &JointVector<2>,
+        velocity: &JointVector<2>,
+        pd_bounds: &TorqueBounds<2>,
+    ) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
+        let t = self.motion_time_s;
+        match self.motion {
+            Motion::Hold => {
+                let hold = JointSetpoint::hold(self.setpoint.position);
+                let sample = self.task_sample(&hold);
+                (sample, sample, Some(hold))
+            }
+            Motion::Line(trajectory) => {
+                let reference = trajectory.sample(t);
+                let modified = if self.config.mode == Mode::Proposed {
+                    if self.samples % self.modifier_every == 0 {
+                        let request = self.period_reference(&trajectory, &reference);
+                        self.modification = self.modify(&request, q, velocity, pd_bounds);
+                    }
+                    *self.modifier.modified()
+                } else {
+                    reference
+                };
+                (reference, modified, self.joint_setpoint(&modified))
+            }
+            Motion::CartesianBrake(brake) => {
+                let sample = cartesian_brake_sample(&brake, t);
+                (sample, sample, self.joint_setpoint(&sample))
+            }
+            Motion::Joint(m) => self.joint_reference(m.sample(t)),
+            Motion::JointBrake(brake) => {
+                let (position, velocity, acceleration) = brake.sample(t);
+                self.joint_reference(JointSetpoint { position, velocity, acceleration })
+            }
+            Motion::Jog(jog) => {
+                let previous = self.jog_velocity;
+                let max_step = jog.accel * self.period_s;
+                self.jog_velocity = JointVector::from_fn(|i, _| {
+                    previous[i] + (jog.target[i] - previous[i]).clamp(-max_step[i], max_step[i])
+                });
+                let acceleration = (self.jog_velocity - previous) / self.period_s;
+                let step = (previous + self.jog_velocity) * (0.5 * self.period_s);
+                match jog.space {
+                    JogSpace::Joint => self.joint_reference(JointSetpoint {
+                        position: self.setpoint.position + step,
+                        velocity: self.jog_velocity,
+                        acceleration,
+                    }),
+                    JogSpace::Cartesian => {
+                        let sample =
+                            TaskSample { position: self.jog_tip + step, velocity: self.jog_velocity, acceleration };
+                        let setpoint = self.joint_setpoint(&sample);
+                        if setpoint.is_some() {
+                            self.jog_tip = sample.position;
+                        } else {
+                            self.jog_velocity = JointVector::zeros();
+                        }
+                        (sample, sample, setpoint)
+                    }
+                }
+            }
+        }
+    }
+
+    /// A joint-space setpoint with its Cartesian image for telemetry.
+    fn joint_reference(&self, setpoint: JointSetpoint<2>) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
+        let sample = self.task_sample(&setpoint);
+        (sample, sample, Some(setpoint))
+    }
+
+    fn task_sample(&self, setpoint: &JointSetpoint<2>) -> TaskSample<2> {
+        let kin = &self.config.kinematics;
+        let j = kin.jacobian(&setpoint.position);
+        TaskSample {
+            position: kin.forward(&setpoint.position),
+            velocity: j * setpoint.velocity,
+            acceleration: j * setpoint.acceleration + kin.jdot_qdot(&setpoint.position, &setpoint.velocity),
+        }
+    }
+
+    /// Back to Hold when the motion has come to rest.
+    fn finish_motion_if_done(&mut self, reference: &TaskSample<2>) {
+        let t = self.motion_time_s;
+        let done = match self.motion {
+            Motion::Hold => false,
+            Motion::Line(trajectory) => t >= trajectory.duration_s() && reference.velocity.norm() < 1e-5,
+            Motion::Joint(m) => t >= m.duration_s(),
+            Motion::JointBrake(b) | Motion::CartesianBrake(b) => t >= b.duration_s(),
+            Motion::Jog(jog) => jog.target.iter().all(|v| *v == 0.0) && self.jog_velocity.iter().all(|v| *v == 0.0),
+        };
+        if done {
+            self.motion = Motion::Hold;
+            self.motion_time_s = 0.0;
         }
     }
 
@@ -283,10 +446,13 @@ impl Controller {
     /// `(ṗ_r(t+T_m) − ṗ_r(t)) / T_m`. The modifier holds its acceleration for the period; with
     /// the instantaneous `p̈_r` a profile corner inside the period would leave a velocity
     /// deficit that a velocity-only recovery turns into a permanent position error.
-    fn period_reference(&self, reference: &TaskSample<2>) -> TaskSample<2> {
-        let Some(trajectory) = self.trajectory else { return *reference };
+    fn period_reference(
+        &self,
+        trajectory: &crate::trajectory::LineTrajectory,
+        reference: &TaskSample<2>,
+    ) -> TaskSample<2> {
         let modifier_period = self.period_s * self.modifier_every as f64;
-        let next = trajectory.sample(self.move_time_s + modifier_period);
+        let next = trajectory.sample(self.motion_time_s + modifier_period);
         TaskSample { acceleration: (next.velocity - reference.velocity) / modifier_period, ..*reference }
     }
 

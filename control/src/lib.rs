@@ -17,6 +17,7 @@ pub mod kinematics;
 pub mod lowpass;
 pub mod metrics;
 pub mod modifier;
+pub mod motion;
 pub mod pd;
 pub mod trajectory;
 

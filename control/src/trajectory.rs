@@ -69,6 +69,11 @@ impl Trapezoid {
         self.length_m
     }
 
+    /// The acceleration and deceleration (m/s², or 1/s² for a normalised profile).
+    pub fn accel(&self) -> f64 {
+        self.accel_m_s2
+    }
+
     /// The profile at time `t_s` after its start; before 0 it is at rest at the start, after
     /// its end at rest at the end.
     pub fn sample(&self, t_s: f64) -> PathPoint {

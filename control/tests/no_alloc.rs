@@ -5,6 +5,7 @@ use scarad_control::controller::{Controller, ControllerConfig, Mode};
 use scarad_control::dob::DobConfig;
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::modifier::RecoveryGains;
+use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::pd::PdGains;
 use scarad_control::trajectory::LineTrajectory;
 use scarad_control::{Cartesian, JointVector};
@@ -53,16 +54,39 @@ fn controller_step_does_not_allocate() {
             recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 400.0 },
             pd_rate_hz: 10_000.0,
             modifier_rate_hz: 1_000.0,
+            actuation_delay_cycles: 1,
         };
         let q0 = kin.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap();
         let mut controller = Controller::new(config, q0).unwrap();
-        controller.start(trajectory);
+        controller.start(Motion::Line(trajectory));
         // A crude stand-in for the arm: the measured position follows the setpoint one step
         // late, so the controller sees motion, saturation and the end of the move.
         let mut q = q0;
         let before = ALLOCATIONS.load(Ordering::SeqCst);
         let mut saturated = 0;
-        for _ in 0..6_000 {
+        let joint_move = JointMove::new(
+            q0,
+            q0 + JointVector::<2>::new(0.1, -0.1),
+            &JointVector::repeat(1.0),
+            &JointVector::repeat(5.0),
+        )
+        .unwrap();
+        let jog = Jog {
+            space: JogSpace::Cartesian,
+            target: JointVector::<2>::new(0.05, 0.0),
+            accel: JointVector::repeat(1.0),
+        };
+        for k in 0..6_000 {
+            // Every motion and every command the real-time thread may give, inside the count.
+            match k {
+                1_000 => controller.stop(),
+                2_000 => controller.start(Motion::Joint(joint_move)),
+                2_500 => controller.stop(),
+                3_000 => controller.start(Motion::Jog(jog)),
+                4_000 => controller.set_jog_target(JointVector::zeros()),
+                5_000 => controller.start(Motion::Line(trajectory)),
+                _ => {}
+            }
             let out = controller.step(&q);
             saturated += usize::from(out.modification.is_saturated());
             q = out.setpoint.position;

@@ -4,6 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use scarad_control::controller::{Controller, Mode};
+use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use std::hint::black_box;
 use std::path::Path;
@@ -20,7 +21,7 @@ fn closed_loop(scenario: &Scenario, mode: Mode) -> (Controller, Vec<JointVector<
         scenario.start_configuration(),
     );
     let mut initial = Controller::new(scenario.controller_config(mode), plant.measured_position()).unwrap();
-    initial.start(scenario.trajectory());
+    initial.start(Motion::Line(scenario.trajectory()));
     let mut controller = initial.clone();
     let period = 1.0 / scenario.rates.pd_hz;
     let steps = (scenario.run.duration_s * scenario.rates.pd_hz) as usize;

@@ -113,6 +113,9 @@ struct OfflineArgs {
     /// Override the scenario's modifier rate (Hz).
     #[arg(long)]
     modifier_rate: Option<f64>,
+    /// Override the scenario's actuation delay (PD periods; 1 models a synchronous RPDO).
+    #[arg(long)]
+    actuation_delay: Option<usize>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -174,7 +177,7 @@ fn run_drives(args: DriveArgs) -> anyhow::Result<()> {
 
 fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
     let scenario = Scenario::load(&args.scenario)?
-        .with_rates(args.pd_rate, args.modifier_rate)
+        .with_rates(args.pd_rate, args.modifier_rate, args.actuation_delay)
         .with_context(|| format!("{}: the rates given on the command line", args.scenario.display()))?;
     let modes: Vec<Mode> = match args.controller {
         ControllerChoice::Pd => vec![Mode::Pd],

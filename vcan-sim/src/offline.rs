@@ -6,6 +6,7 @@ use crate::scenario::Scenario;
 use scarad_control::controller::{Controller, Mode};
 use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
 use scarad_control::modifier::Modification;
+use scarad_control::motion::Motion;
 use scarad_control::{Cartesian, JointVector};
 
 /// One PD period of a run: the true state at the sample instant and what the controller did.
@@ -79,19 +80,23 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     );
     let mut controller = Controller::new(scenario.controller_config(mode), plant.measured_position())
         .expect("scenario validated when loaded");
-    controller.start(trajectory);
+    controller.start(Motion::Line(trajectory));
 
     let period = 1.0 / scenario.rates.pd_hz;
     let steps = (scenario.run.duration_s * scenario.rates.pd_hz).round() as usize;
     let mut records = Vec::with_capacity(steps);
     let mut start_accel_max = None;
+    let mut in_flight = JointVector::<2>::zeros();
     for k in 0..steps {
         let truth = *plant.state();
         let out = controller.step(&plant.measured_position());
         if let (None, Modification::Scaled { .. }) = (start_accel_max, out.modification) {
             start_accel_max = Some(out.modified.acceleration);
         }
-        let applied = plant.advance(&out.torque_nm, period);
+        // A synchronous RPDO is applied at the next SYNC: the plant sees the command late.
+        let command = if scenario.rates.actuation_delay_cycles == 0 { out.torque_nm } else { in_flight };
+        in_flight = out.torque_nm;
+        let applied = plant.advance(&command, period);
         let tip = kin.forward(&truth.position);
         records.push(Record {
             t_s: k as f64 * period,

@@ -182,6 +182,10 @@ pub struct RatesSection {
     /// Longest plant integration step (s).
     #[serde(default = "default_substep")]
     pub plant_substep_s: f64,
+    /// PD periods before the amplifier applies a command: 0 here, 1 like a synchronous
+    /// RPDO on the bus.
+    #[serde(default)]
+    pub actuation_delay_cycles: usize,
 }
 
 fn default_substep() -> f64 {
@@ -262,7 +266,13 @@ impl Scenario {
 
     /// The same scenario at other rates (`None` keeps the file's), validated again. Errors
     /// name the keys as if they were in the file.
-    pub fn with_rates(mut self, pd_hz: Option<f64>, modifier_hz: Option<f64>) -> Result<Scenario, ScenarioError> {
+    pub fn with_rates(
+        mut self,
+        pd_hz: Option<f64>,
+        modifier_hz: Option<f64>,
+        actuation_delay_cycles: Option<usize>,
+    ) -> Result<Scenario, ScenarioError> {
+        self.rates.actuation_delay_cycles = actuation_delay_cycles.unwrap_or(self.rates.actuation_delay_cycles);
         self.rates.pd_hz = pd_hz.unwrap_or(self.rates.pd_hz);
         self.rates.modifier_hz = modifier_hz.unwrap_or(self.rates.modifier_hz);
         self.rates.plant_substep_s = self.rates.plant_substep_s.min(0.1 / self.rates.pd_hz);
@@ -313,6 +323,7 @@ impl Scenario {
             recovery: RecoveryGains { kv_per_s: c.recovery_kv_per_s, kp_per_s2: c.recovery_kp_per_s2 },
             pd_rate_hz: self.rates.pd_hz,
             modifier_rate_hz: self.rates.modifier_hz,
+            actuation_delay_cycles: self.rates.actuation_delay_cycles,
         }
     }
 

@@ -69,7 +69,7 @@ fn at_the_papers_rates_only_the_modifier_keeps_to_the_line() {
 
 #[test]
 fn at_the_bus_rate_only_the_modifier_keeps_to_the_line() {
-    check_the_paper_study(&scenario().with_rates(Some(1_000.0), Some(1_000.0)).unwrap());
+    check_the_paper_study(&scenario().with_rates(Some(1_000.0), Some(1_000.0), None).unwrap());
 }
 
 #[test]

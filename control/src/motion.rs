@@ -1,0 +1,207 @@
+//! Motions the controller can follow besides holding still: a Cartesian line (time-indexed
+//! trapezoid, where the acceleration modifier applies), a synchronised joint-space
+//! point-to-point move, jogs in joint or Cartesian space, and the controlled stops of each.
+//! Every type here is `Copy` and is sampled without allocation.
+
+use crate::modifier::TaskSample;
+use crate::pd::JointSetpoint;
+use crate::trajectory::{LineTrajectory, TrajectoryError, Trapezoid};
+use crate::{Cartesian, JointVector};
+
+/// A point-to-point move in joint space: both joints follow one normalised trapezoid, so
+/// they start and arrive together, each within its own speed and acceleration limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointMove {
+    start: JointVector<2>,
+    delta: JointVector<2>,
+    profile: Trapezoid,
+}
+
+impl JointMove {
+    /// From `start` to `end` (rad) within per-joint `speed_rad_s` and `accel_rad_s2`.
+    pub fn new(
+        start: JointVector<2>,
+        end: JointVector<2>,
+        speed_rad_s: &JointVector<2>,
+        accel_rad_s2: &JointVector<2>,
+    ) -> Result<Self, TrajectoryError> {
+        let delta = end - start;
+        let (mut speed, mut accel) = (f64::INFINITY, f64::INFINITY);
+        for j in 0..2 {
+            if delta[j].abs() > 0.0 {
+                speed = speed.min(speed_rad_s[j] / delta[j].abs());
+                accel = accel.min(accel_rad_s2[j] / delta[j].abs());
+            }
+        }
+        if !speed.is_finite() {
+            // Already there: a zero-length move that ends at once.
+            speed = 1.0;
+            accel = 1.0;
+        }
+        Ok(JointMove { start, delta, profile: Trapezoid::new(1.0, speed, accel)? })
+    }
+
+    /// Duration (s).
+    pub fn duration_s(&self) -> f64 {
+        self.profile.duration_s()
+    }
+
+    /// The setpoint at `t_s` after the start.
+    pub fn sample(&self, t_s: f64) -> JointSetpoint<2> {
+        let p = self.profile.sample(t_s);
+        JointSetpoint {
+            position: self.start + self.delta * p.s,
+            velocity: self.delta * p.speed,
+            acceleration: self.delta * p.accel,
+        }
+    }
+
+    /// Where it ends (rad).
+    pub fn end(&self) -> JointVector<2> {
+        self.start + self.delta
+    }
+
+    /// Each joint's deceleration on the profile (rad/s²): what a stop uses.
+    pub fn decel(&self) -> JointVector<2> {
+        self.delta.abs() * self.profile.accel()
+    }
+}
+
+/// Which space a jog moves in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JogSpace {
+    /// Velocities are joint rates (rad/s).
+    Joint,
+    /// Velocities are the tip's (m/s).
+    Cartesian,
+}
+
+/// A continuous jog: the velocity ramps towards `target` at `accel` per component, and back
+/// to zero when the target is set to zero (a lapsed lease or a stop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jog {
+    /// Joint or Cartesian.
+    pub space: JogSpace,
+    /// Velocity to reach (rad/s or m/s per component).
+    pub target: JointVector<2>,
+    /// Ramp rate (rad/s² or m/s² per component).
+    pub accel: JointVector<2>,
+}
+
+/// Braking to rest from a moving setpoint at constant deceleration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Brake {
+    start: JointVector<2>,
+    velocity: JointVector<2>,
+    duration_s: f64,
+}
+
+impl Brake {
+    /// From `start` moving at `velocity`, each component decelerating to zero in the same
+    /// time, the shortest that keeps every component within its `decel`.
+    pub fn new(start: JointVector<2>, velocity: JointVector<2>, decel: &JointVector<2>) -> Self {
+        // A component that is not moving needs no deceleration (and may have none).
+        let duration_s =
+            (0..2).filter(|&i| velocity[i] != 0.0).map(|i| velocity[i].abs() / decel[i]).fold(0.0, f64::max);
+        Brake { start, velocity, duration_s }
+    }
+
+    /// Duration (s).
+    pub fn duration_s(&self) -> f64 {
+        self.duration_s
+    }
+
+    /// Position, velocity, acceleration at `t_s` after braking began.
+    pub fn sample(&self, t_s: f64) -> (JointVector<2>, JointVector<2>, JointVector<2>) {
+        if self.duration_s <= 0.0 {
+            return (self.start, JointVector::zeros(), JointVector::zeros());
+        }
+        let t = t_s.clamp(0.0, self.duration_s);
+        let decel = -self.velocity / self.duration_s;
+        let position = self.start + self.velocity * t + decel * (0.5 * t * t);
+        if t_s >= self.duration_s {
+            (position, JointVector::zeros(), JointVector::zeros())
+        } else {
+            (position, self.velocity + decel * t, decel)
+        }
+    }
+}
+
+/// What the controller is following.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Motion {
+    /// Standing still at the last setpoint.
+    Hold,
+    /// A Cartesian line (the acceleration modifier applies in `proposed` mode).
+    Line(LineTrajectory),
+    /// A joint-space point-to-point move.
+    Joint(JointMove),
+    /// A jog.
+    Jog(Jog),
+    /// Braking in joint space.
+    JointBrake(Brake),
+    /// Braking in Cartesian space (keeps a line on its line).
+    CartesianBrake(Brake),
+}
+
+impl Motion {
+    /// A short name for status displays.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Motion::Hold => "hold",
+            Motion::Line(_) => "line",
+            Motion::Joint(_) => "joint move",
+            Motion::Jog(_) => "jog",
+            Motion::JointBrake(_) | Motion::CartesianBrake(_) => "stopping",
+        }
+    }
+}
+
+/// Cartesian sample of a brake.
+pub fn cartesian_brake_sample(brake: &Brake, t_s: f64) -> TaskSample<2> {
+    let (position, velocity, acceleration) = brake.sample(t_s);
+    TaskSample { position: Cartesian::from(position), velocity, acceleration }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_move_is_synchronised_and_within_each_joints_limits() {
+        let m = JointMove::new(
+            JointVector::<2>::new(0.0, 1.0),
+            JointVector::<2>::new(1.0, 0.5),
+            &JointVector::<2>::new(2.0, 2.0),
+            &JointVector::<2>::new(10.0, 1.0),
+        )
+        .unwrap();
+        let dt = 1e-4;
+        let mut t = 0.0;
+        while t <= m.duration_s() + dt {
+            let s = m.sample(t);
+            assert!(s.velocity[0].abs() <= 2.0 + 1e-9 && s.velocity[1].abs() <= 2.0 + 1e-9);
+            assert!(s.acceleration[0].abs() <= 10.0 + 1e-9 && s.acceleration[1].abs() <= 1.0 + 1e-9);
+            t += dt;
+        }
+        // Joint 2's acceleration limit binds: 0.5 rad at 1 rad/s² is a triangle of 2·√0.5 s.
+        assert!((m.duration_s() - 2.0 * 0.5f64.sqrt()).abs() < 1e-9, "{}", m.duration_s());
+        assert_eq!(m.sample(m.duration_s()).position, m.end());
+    }
+
+    #[test]
+    fn brake_stops_in_the_shortest_common_time_and_stays_stopped() {
+        let b = Brake::new(
+            JointVector::<2>::new(0.0, 0.0),
+            JointVector::<2>::new(1.0, -2.0),
+            &JointVector::<2>::new(4.0, 4.0),
+        );
+        assert!((b.duration_s() - 0.5).abs() < 1e-12);
+        let (p, v, _) = b.sample(0.5);
+        assert_eq!(v, JointVector::<2>::zeros());
+        assert!((p - JointVector::<2>::new(0.25, -0.5)).norm() < 1e-12);
+        let (p2, _, a) = b.sample(10.0);
+        assert_eq!(p2, p);
+        assert_eq!(a, JointVector::<2>::zeros());
+    }
+}
