@@ -10,10 +10,10 @@ use crate::modifier::{AccelerationModifier, Modification, RecoveryGains, TaskSam
 use crate::motion::{cartesian_brake_sample, Brake, JogSpace, Motion};
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
 use crate::{Cartesian, JointMatrix, JointVector};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Which parts of the scheme run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mode {
     /// PD on SERD with acceleration feed-forward, no DOB (the paper's Fig. 7).

@@ -1,0 +1,59 @@
+//! `scarad`: the real-time daemon that owns the arm.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use scarad::config::Config;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(
+    name = "scarad",
+    version,
+    about = "Real-time controller daemon for a 2-DOF SCARA arm on CANopen CiA 402 drives",
+    args_conflicts_with_subcommands = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// Configuration file (TOML; see systemd/scarad.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The paper's experiment through the full stack on the embedded simulated arm: each
+    /// controller drives paper-line; prints the metrics, writes CSV and SVG plots.
+    Demo {
+        /// Directory for the CSV files and plots.
+        #[arg(long, default_value = "target/demo")]
+        out: PathBuf,
+    },
+}
+
+fn init_logging() {
+    use tracing_subscriber::prelude::*;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    // Under systemd (stderr is the journal), log to journald with structured fields.
+    let journal = std::env::var_os("JOURNAL_STREAM").and_then(|_| tracing_journald::layer().ok());
+    let registry = tracing_subscriber::registry().with(filter);
+    match journal {
+        Some(layer) => registry.with(layer).init(),
+        None => registry.with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr)).init(),
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Demo { out }) => scarad::demo::run(&out),
+        None => {
+            init_logging();
+            let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
+            let config = Config::load(&file)?;
+            scarad::daemon::run(config, Arc::new(AtomicBool::new(false)))
+        }
+    }
+}

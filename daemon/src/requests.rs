@@ -1,0 +1,290 @@
+//! Motion requests from clients, validated before anything moves: inside the workspace, away
+//! from singularities by the margin, inside the joint soft limits, speeds and accelerations
+//! within the limits. A rejected request says why and changes nothing.
+
+use crate::config::Config;
+use crate::messages::Command;
+use scarad_control::kinematics::{Elbow, TwoLink};
+use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::trajectory::LineTrajectory;
+use scarad_control::{Cartesian, JointVector};
+use serde::Deserialize;
+use std::time::{Duration, Instant};
+
+/// Where a point-to-point move goes.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MoveParams {
+    /// Joint target (rad).
+    #[serde(default)]
+    pub joint: Option<[f64; 2]>,
+    /// Joint target (degrees).
+    #[serde(default)]
+    pub joint_deg: Option<[f64; 2]>,
+    /// Cartesian target of the tip (m), reached by a joint-space move on the current elbow.
+    #[serde(default)]
+    pub xy: Option<[f64; 2]>,
+    /// Fraction of the joint speed and acceleration limits to use (0, 1].
+    #[serde(default = "one")]
+    pub speed_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A straight line from the current tip position.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LineParams {
+    /// End point (m).
+    pub to: [f64; 2],
+    /// Cruise speed (m/s); default half the tip speed limit.
+    #[serde(default)]
+    pub speed_m_s: Option<f64>,
+    /// Acceleration (m/s²); default half the tip acceleration limit.
+    #[serde(default)]
+    pub accel_m_s2: Option<f64>,
+}
+
+/// A path in the scenario format: a line from `start_m` (which must be where the tip is).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathParams {
+    /// Start (m).
+    pub start_m: [f64; 2],
+    /// Direction.
+    pub direction: [f64; 2],
+    /// Length (m).
+    pub length_m: f64,
+    /// Elbow the path is followed on.
+    pub elbow: Elbow,
+    /// Cruise speed (m/s).
+    pub speed_m_s: f64,
+    /// Acceleration (m/s²).
+    pub accel_m_s2: f64,
+}
+
+/// A jog: continuous (`velocity` with a `lease_ms` the client renews) or incremental
+/// (`increment`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JogParams {
+    /// `joint` or `cartesian`.
+    pub space: JogSpaceName,
+    /// Continuous: velocity (rad/s per joint, or m/s in x and y).
+    #[serde(default)]
+    pub velocity: Option<[f64; 2]>,
+    /// Continuous: how long the jog lasts without a renewal (ms).
+    #[serde(default = "default_lease")]
+    pub lease_ms: u64,
+    /// Incremental: a relative move (rad per joint, or m in x and y).
+    #[serde(default)]
+    pub increment: Option<[f64; 2]>,
+}
+
+fn default_lease() -> u64 {
+    300
+}
+
+/// Jog space, as written in requests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JogSpaceName {
+    /// Joint rates.
+    Joint,
+    /// Tip velocity.
+    Cartesian,
+}
+
+/// The limits and the arm geometry requests are checked against.
+#[derive(Debug, Clone, Copy)]
+pub struct Validator {
+    kinematics: TwoLink,
+    joint_min: JointVector<2>,
+    joint_max: JointVector<2>,
+    joint_speed: JointVector<2>,
+    joint_accel: JointVector<2>,
+    tip_speed: f64,
+    tip_accel: f64,
+    singularity_margin_rad: f64,
+}
+
+fn degrees(v: [f64; 2]) -> JointVector<2> {
+    JointVector::<2>::new(v[0].to_radians(), v[1].to_radians())
+}
+
+/// The tip must be this close to a path's start for the path to be accepted (m).
+const START_TOLERANCE_M: f64 = 1e-3;
+/// Lines are checked at this spacing (m).
+const LINE_CHECK_STEP_M: f64 = 1e-3;
+
+impl Validator {
+    /// From the daemon's configuration.
+    pub fn new(config: &Config) -> Self {
+        let l = &config.limits;
+        let k = &config.controller;
+        Validator {
+            kinematics: TwoLink { l1: k.link_lengths_m[0], l2: k.link_lengths_m[1] },
+            joint_min: degrees(l.joint_min_deg),
+            joint_max: degrees(l.joint_max_deg),
+            joint_speed: JointVector::from(l.joint_speed_rad_s),
+            joint_accel: JointVector::from(l.joint_accel_rad_s2),
+            tip_speed: l.tip_speed_m_s,
+            tip_accel: l.tip_accel_m_s2,
+            singularity_margin_rad: l.singularity_margin_deg.to_radians(),
+        }
+    }
+
+    /// The soft limits (rad).
+    pub fn soft_limits(&self) -> (JointVector<2>, JointVector<2>) {
+        (self.joint_min, self.joint_max)
+    }
+
+    fn check_configuration(&self, q: &JointVector<2>, what: &str) -> Result<(), String> {
+        for j in 0..2 {
+            if q[j] < self.joint_min[j] || q[j] > self.joint_max[j] {
+                return Err(format!(
+                    "{what}: joint {} at {:.2}° is outside its soft limits [{:.1}°, {:.1}°]",
+                    j + 1,
+                    q[j].to_degrees(),
+                    self.joint_min[j].to_degrees(),
+                    self.joint_max[j].to_degrees()
+                ));
+            }
+        }
+        self.kinematics.check_away_from_singularity(q, self.singularity_margin_rad).map_err(|e| format!("{what}: {e}"))
+    }
+
+    /// A joint-space move from `from` (the current setpoint, rad).
+    pub fn move_to(&self, p: &MoveParams, from: &JointVector<2>) -> Result<Command, String> {
+        if !(p.speed_scale > 0.0 && p.speed_scale <= 1.0) {
+            return Err(format!("speed_scale {} must be in (0, 1]", p.speed_scale));
+        }
+        let target = match (p.joint, p.joint_deg, p.xy) {
+            (Some(q), None, None) => JointVector::from(q),
+            (None, Some(q), None) => degrees(q),
+            (None, None, Some(xy)) => {
+                self.kinematics.inverse(&Cartesian::from(xy), Elbow::of(from)).map_err(|e| format!("target: {e}"))?
+            }
+            _ => return Err("give exactly one of `joint`, `joint_deg` or `xy`".into()),
+        };
+        if target.iter().any(|v| !v.is_finite()) {
+            return Err("the target must be finite".into());
+        }
+        self.check_configuration(&target, "target")?;
+        // The elbow moves linearly: it must not pass through 0 or ±180° on the way.
+        if Elbow::of(&target) != Elbow::of(from) {
+            return Err("the move would pass the elbow through a singularity (other elbow); not allowed".into());
+        }
+        let m = JointMove::new(*from, target, &(self.joint_speed * p.speed_scale), &(self.joint_accel * p.speed_scale))
+            .map_err(|e| e.to_string())?;
+        Ok(Command::Start(Motion::Joint(m)))
+    }
+
+    /// A line from the current tip.
+    pub fn line(&self, p: &LineParams, from: &JointVector<2>) -> Result<Command, String> {
+        let start = self.kinematics.forward(from);
+        let end = Cartesian::from(p.to);
+        let path = PathParams {
+            start_m: start.into(),
+            direction: (end - start).into(),
+            length_m: (end - start).norm(),
+            elbow: Elbow::of(from),
+            speed_m_s: p.speed_m_s.unwrap_or(0.5 * self.tip_speed),
+            accel_m_s2: p.accel_m_s2.unwrap_or(0.5 * self.tip_accel),
+        };
+        self.path(&path, from)
+    }
+
+    /// A path in the scenario format, starting where the tip is.
+    pub fn path(&self, p: &PathParams, from: &JointVector<2>) -> Result<Command, String> {
+        let tip = self.kinematics.forward(from);
+        let start = Cartesian::from(p.start_m);
+        if (tip - start).norm() > START_TOLERANCE_M {
+            return Err(format!(
+                "the path starts at ({:.4}, {:.4}) m but the tip is at ({:.4}, {:.4}) m: move there first",
+                start.x, start.y, tip.x, tip.y
+            ));
+        }
+        if p.elbow != Elbow::of(from) {
+            return Err(format!("the path is for elbow {:?} but the arm is elbow {:?}", p.elbow, Elbow::of(from)));
+        }
+        if p.speed_m_s > self.tip_speed || p.accel_m_s2 > self.tip_accel {
+            return Err(format!(
+                "speed {} m/s and acceleration {} m/s² must be within the limits {} m/s and {} m/s²",
+                p.speed_m_s, p.accel_m_s2, self.tip_speed, self.tip_accel
+            ));
+        }
+        let trajectory = LineTrajectory::new(tip, Cartesian::from(p.direction), p.length_m, p.speed_m_s, p.accel_m_s2)
+            .map_err(|e| e.to_string())?;
+        let line = trajectory.line;
+        let steps = (line.length_m() / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
+        let peak_speed = trajectory.profile.sample(0.5 * trajectory.duration_s()).speed;
+        for k in 0..=steps {
+            let s = line.length_m() * k as f64 / steps as f64;
+            let what = format!("at {s:.3} m along the path");
+            let q = self.kinematics.inverse(&line.point(s), p.elbow).map_err(|e| format!("{what}: {e}"))?;
+            self.check_configuration(&q, &what)?;
+            let joint_rates = self.kinematics.jacobian(&q).try_inverse().map(|j| j * line.direction() * peak_speed);
+            if let Some(rates) = joint_rates {
+                for j in 0..2 {
+                    if rates[j].abs() > self.joint_speed[j] {
+                        return Err(format!(
+                            "{what}: joint {} would turn at {:.2} rad/s, over its limit {:.2} rad/s; go slower",
+                            j + 1,
+                            rates[j].abs(),
+                            self.joint_speed[j]
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(Command::Start(Motion::Line(trajectory)))
+    }
+
+    /// A jog: continuous or incremental.
+    pub fn jog(&self, p: &JogParams, from: &JointVector<2>, now: Instant) -> Result<Command, String> {
+        match (p.velocity, p.increment) {
+            (Some(v), None) => {
+                let v = JointVector::from(v);
+                let (space, accel, within) = match p.space {
+                    JogSpaceName::Joint => {
+                        (JogSpace::Joint, self.joint_accel, (0..2).all(|j| v[j].abs() <= self.joint_speed[j]))
+                    }
+                    JogSpaceName::Cartesian => {
+                        (JogSpace::Cartesian, JointVector::repeat(self.tip_accel), v.norm() <= self.tip_speed)
+                    }
+                };
+                if !within || v.iter().any(|x| !x.is_finite()) {
+                    return Err(format!("jog velocity {:?} exceeds the {:?} speed limits", [v[0], v[1]], p.space));
+                }
+                if p.lease_ms == 0 || p.lease_ms > 5000 {
+                    return Err(format!("lease_ms {} must be in 1..=5000", p.lease_ms));
+                }
+                Ok(Command::Jog {
+                    motion: Motion::Jog(Jog { space, target: v, accel }),
+                    lease_until: now + Duration::from_millis(p.lease_ms),
+                })
+            }
+            (None, Some(d)) => match p.space {
+                JogSpaceName::Joint => {
+                    let target = from + JointVector::from(d);
+                    self.move_to(
+                        &MoveParams { joint: Some(target.into()), joint_deg: None, xy: None, speed_scale: 0.25 },
+                        from,
+                    )
+                }
+                JogSpaceName::Cartesian => {
+                    let to = self.kinematics.forward(from) + Cartesian::from(d);
+                    let speed = (0.1 * self.tip_speed).min(0.1);
+                    self.line(
+                        &LineParams { to: to.into(), speed_m_s: Some(speed), accel_m_s2: Some(0.1 * self.tip_accel) },
+                        from,
+                    )
+                }
+            },
+            _ => Err("give exactly one of `velocity` (continuous) or `increment`".into()),
+        }
+    }
+}

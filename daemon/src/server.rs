@@ -1,0 +1,330 @@
+//! The non-real-time side: the control socket (JSON lines, mode 0660), the telemetry pump
+//! that feeds the status tracker and the recorder, and command dispatch to the control
+//! thread with its replies routed back to the waiting client.
+
+use crate::config::Config;
+use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
+use crate::protocol::*;
+use crate::recording::Recorder;
+use crate::requests::{JogParams, LineParams, MoveParams, PathParams, Validator};
+use crate::status::Tracker;
+use scarad_control::controller::Mode;
+use scarad_control::JointVector;
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::collections::HashMap;
+use std::os::unix::fs::PermissionsExt;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::net::{UnixListener, UnixStream};
+use tokio::sync::{mpsc, oneshot};
+
+/// How long a command waits for the control thread.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// State shared by the socket's connections and the telemetry pump.
+pub struct Shared {
+    validator: Validator,
+    recording_dir: std::path::PathBuf,
+    tracker: Mutex<Tracker>,
+    commands: Mutex<rtrb::Producer<RtRequest>>,
+    pending: Mutex<HashMap<u64, oneshot::Sender<Reply>>>,
+    next_id: AtomicU64,
+    recorder: Mutex<Option<Recorder>>,
+}
+
+impl Shared {
+    /// The shared state over the command queue's producer end.
+    pub fn new(config: &Config, commands: rtrb::Producer<RtRequest>) -> Arc<Shared> {
+        Arc::new(Shared {
+            validator: Validator::new(config),
+            recording_dir: config.recording.directory.clone(),
+            tracker: Mutex::new(Tracker::default()),
+            commands: Mutex::new(commands),
+            pending: Mutex::new(HashMap::new()),
+            next_id: AtomicU64::new(1),
+            recorder: Mutex::new(None),
+        })
+    }
+
+    /// Cycles observed so far (the watchdog checks that it advances).
+    pub fn cycles_seen(&self) -> u64 {
+        self.tracker.lock().expect("tracker lock").cycles_seen()
+    }
+
+    /// The latest telemetry.
+    pub fn latest(&self) -> Option<Telemetry> {
+        self.tracker.lock().expect("tracker lock").latest().copied()
+    }
+
+    fn status(&self) -> Value {
+        let recording = self.recorder.lock().expect("recorder lock").as_ref().map(|r| r.path().display().to_string());
+        serde_json::to_value(self.tracker.lock().expect("tracker lock").status(recording)).expect("status serialises")
+    }
+
+    /// Drains the control thread's telemetry and replies.
+    pub fn pump(&self, telemetry: &mut rtrb::Consumer<Telemetry>, replies: &mut rtrb::Consumer<Reply>) {
+        let mut tracker = self.tracker.lock().expect("tracker lock");
+        let mut recorder = self.recorder.lock().expect("recorder lock");
+        while let Ok(t) = telemetry.pop() {
+            tracker.observe(&t);
+            if let Some(r) = recorder.as_mut() {
+                if let Err(e) = r.write(&t) {
+                    tracing::error!("recording to {} failed, stopped: {e}", r.path().display());
+                    *recorder = None;
+                }
+            }
+        }
+        drop((tracker, recorder));
+        let mut pending = self.pending.lock().expect("pending lock");
+        while let Ok(reply) = replies.pop() {
+            if let Some(waiter) = pending.remove(&reply.id) {
+                let _ = waiter.send(reply);
+            }
+        }
+    }
+
+    /// Sends a command to the control thread and waits for its verdict.
+    pub async fn command(&self, command: Command) -> Result<(), ErrorObject> {
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let (tx, rx) = oneshot::channel();
+        self.pending.lock().expect("pending lock").insert(id, tx);
+        if self.commands.lock().expect("command lock").push(RtRequest { id, command }).is_err() {
+            self.pending.lock().expect("pending lock").remove(&id);
+            return Err(ErrorObject::new(TIMEOUT, "the control thread's command queue is full; try again"));
+        }
+        match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
+            Ok(Ok(Reply { result: Ok(()), .. })) => Ok(()),
+            Ok(Ok(Reply { result: Err(refusal), .. })) => Err(refusal_error(&refusal)),
+            _ => {
+                self.pending.lock().expect("pending lock").remove(&id);
+                Err(ErrorObject::new(TIMEOUT, "the control thread did not answer"))
+            }
+        }
+    }
+
+    /// The current joint setpoint, for validating a motion from where the arm is.
+    fn current_setpoint(&self, needs_holding: bool) -> Result<JointVector<2>, ErrorObject> {
+        let t = self.latest().ok_or_else(|| ErrorObject::new(WRONG_STATE, "the control thread has not run yet"))?;
+        if needs_holding && t.state != ArmState::Holding {
+            return Err(ErrorObject::new(
+                WRONG_STATE,
+                format!(
+                    "the arm is {:?}; motions start from Holding (`enable`, and wait for the motion to end)",
+                    t.state
+                ),
+            ));
+        }
+        Ok(JointVector::from(t.setpoint_rad))
+    }
+
+    /// Answers one request.
+    pub async fn dispatch(&self, method: &str, params: Value) -> Result<Value, ErrorObject> {
+        fn parse<T: for<'de> Deserialize<'de>>(params: Value) -> Result<T, ErrorObject> {
+            let params = if params.is_null() { json!({}) } else { params };
+            serde_json::from_value(params).map_err(|e| ErrorObject::new(INVALID_PARAMS, e.to_string()))
+        }
+        let rejected = |m: String| ErrorObject::new(REJECTED, m);
+        let done = |r: Result<(), ErrorObject>| r.map(|()| json!({}));
+        match method {
+            "status" => {
+                parse::<serde::de::IgnoredAny>(params)?;
+                Ok(self.status())
+            }
+            "enable" => done(self.command(Command::Enable).await),
+            "disable" => done(self.command(Command::Disable).await),
+            "stop" => done(self.command(Command::Stop).await),
+            "estop" => done(self.command(Command::EStop).await),
+            "reset" => done(self.command(Command::Reset).await),
+            "set_mode" => {
+                #[derive(Deserialize)]
+                #[serde(deny_unknown_fields)]
+                struct P {
+                    mode: Mode,
+                }
+                let p: P = parse(params)?;
+                done(self.command(Command::SetMode(p.mode)).await)
+            }
+            "move" => {
+                let p: MoveParams = parse(params)?;
+                let command = self.validator.move_to(&p, &self.current_setpoint(true)?).map_err(rejected)?;
+                done(self.command(command).await)
+            }
+            "line" => {
+                let p: LineParams = parse(params)?;
+                let command = self.validator.line(&p, &self.current_setpoint(true)?).map_err(rejected)?;
+                done(self.command(command).await)
+            }
+            "path" => {
+                let p: PathParams = parse(params)?;
+                let command = self.validator.path(&p, &self.current_setpoint(true)?).map_err(rejected)?;
+                done(self.command(command).await)
+            }
+            "jog" => {
+                let p: JogParams = parse(params)?;
+                let continuous = p.velocity.is_some();
+                let command =
+                    self.validator.jog(&p, &self.current_setpoint(!continuous)?, Instant::now()).map_err(rejected)?;
+                done(self.command(command).await)
+            }
+            "record" => self.record(parse(params)?),
+            _ => Err(ErrorObject::new(
+                METHOD_NOT_FOUND,
+                format!("unknown method `{method}` (see `scaractl --help` for the methods)"),
+            )),
+        }
+    }
+
+    fn record(&self, p: RecordParams) -> Result<Value, ErrorObject> {
+        let mut recorder = self.recorder.lock().expect("recorder lock");
+        match p.action {
+            RecordAction::Start => {
+                if let Some(r) = recorder.as_ref() {
+                    return Err(ErrorObject::new(WRONG_STATE, format!("already recording to {}", r.path().display())));
+                }
+                let name = match p.name {
+                    Some(n) if n.is_empty() || n.contains('/') || n.starts_with('.') => {
+                        return Err(ErrorObject::new(INVALID_PARAMS, format!("`{n}` is not a plain file name")))
+                    }
+                    Some(n) => n,
+                    None => format!(
+                        "scarad-{}.csv",
+                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+                    ),
+                };
+                let path = self.recording_dir.join(name);
+                let r = Recorder::create(&path)
+                    .map_err(|e| ErrorObject::new(INTERNAL, format!("{}: {e}", path.display())))?;
+                *recorder = Some(r);
+                Ok(json!({ "file": path }))
+            }
+            RecordAction::Stop => {
+                let mut r = recorder.take().ok_or_else(|| ErrorObject::new(WRONG_STATE, "not recording"))?;
+                r.flush().map_err(|e| ErrorObject::new(INTERNAL, e.to_string()))?;
+                Ok(json!({ "file": r.path(), "rows": r.rows() }))
+            }
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordParams {
+    action: RecordAction,
+    #[serde(default)]
+    name: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum RecordAction {
+    Start,
+    Stop,
+}
+
+fn refusal_error(refusal: &Refusal) -> ErrorObject {
+    ErrorObject::new(WRONG_STATE, refusal.to_string())
+}
+
+/// Binds the control socket with mode 0660 (a stale socket file is replaced).
+pub fn bind(path: &Path) -> std::io::Result<UnixListener> {
+    if path.exists() {
+        std::fs::remove_file(path)?;
+    }
+    let listener = UnixListener::bind(path)?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))?;
+    Ok(listener)
+}
+
+/// Serves connections until the listener fails.
+pub async fn serve(listener: UnixListener, shared: Arc<Shared>) {
+    loop {
+        match listener.accept().await {
+            Ok((stream, _)) => {
+                tokio::spawn(connection(stream, Arc::clone(&shared)));
+            }
+            Err(e) => {
+                tracing::error!("control socket accept failed: {e}");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    }
+}
+
+async fn connection(stream: UnixStream, shared: Arc<Shared>) {
+    let (read, mut write) = stream.into_split();
+    let (tx, mut rx) = mpsc::channel::<String>(64);
+    let writer = tokio::spawn(async move {
+        while let Some(line) = rx.recv().await {
+            if write.write_all(line.as_bytes()).await.is_err() || write.write_all(b"\n").await.is_err() {
+                break;
+            }
+        }
+    });
+    let mut lines = BufReader::new(read).lines();
+    while let Ok(Some(line)) = lines.next_line().await {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let response = match serde_json::from_str::<Value>(&line) {
+            Err(e) => Response::err(Value::Null, ErrorObject::new(PARSE_ERROR, format!("not JSON: {e}"))),
+            Ok(value) => match serde_json::from_value::<crate::protocol::Request>(value) {
+                Err(e) => Response::err(Value::Null, ErrorObject::new(INVALID_REQUEST, format!("not a request: {e}"))),
+                Ok(request) if request.method == "subscribe" => match subscribe(&shared, &request, tx.clone()) {
+                    Ok(()) => continue,
+                    Err(e) => Response::err(request.id, e),
+                },
+                Ok(request) => {
+                    let id = request.id.clone();
+                    match shared.dispatch(&request.method, request.params).await {
+                        Ok(result) => Response::ok(id, result),
+                        Err(error) => Response::err(id, error),
+                    }
+                }
+            },
+        };
+        if tx.send(serde_json::to_string(&response).expect("responses serialise")).await.is_err() {
+            break;
+        }
+    }
+    drop(tx);
+    let _ = writer.await;
+}
+
+/// `subscribe {"rate_hz": N}`: status lines at N Hz (1..=100) until the client goes.
+fn subscribe(
+    shared: &Arc<Shared>,
+    request: &crate::protocol::Request,
+    tx: mpsc::Sender<String>,
+) -> Result<(), ErrorObject> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct P {
+        #[serde(default = "ten")]
+        rate_hz: f64,
+    }
+    fn ten() -> f64 {
+        10.0
+    }
+    let params = if request.params.is_null() { json!({}) } else { request.params.clone() };
+    let p: P = serde_json::from_value(params).map_err(|e| ErrorObject::new(INVALID_PARAMS, e.to_string()))?;
+    if !(1.0..=100.0).contains(&p.rate_hz) {
+        return Err(ErrorObject::new(INVALID_PARAMS, format!("rate_hz {} must be in 1..=100", p.rate_hz)));
+    }
+    let shared = Arc::clone(shared);
+    let id = request.id.clone();
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / p.rate_hz));
+        loop {
+            tick.tick().await;
+            let line = serde_json::to_string(&Response::ok(id.clone(), shared.status())).expect("serialises");
+            if tx.send(line).await.is_err() {
+                break;
+            }
+        }
+    });
+    Ok(())
+}

@@ -1,0 +1,170 @@
+//! The non-real-time view of the control thread: the latest telemetry, the wake-up latency
+//! histogram and overrun count, and the status document `status` returns.
+
+use crate::messages::Telemetry;
+use serde::Serialize;
+
+/// Latency histogram bins: 1 µs wide up to this, then one overflow bin (µs).
+const HISTOGRAM_RANGE_US: usize = 20_000;
+
+/// A fixed-bin histogram of wake-up latencies.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    bins: Vec<u64>,
+    count: u64,
+    sum_us: f64,
+    max_us: f64,
+    min_us: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram {
+            bins: vec![0; HISTOGRAM_RANGE_US + 1],
+            count: 0,
+            sum_us: 0.0,
+            max_us: 0.0,
+            min_us: f64::INFINITY,
+        }
+    }
+}
+
+/// cyclictest-style summary (µs).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LatencySummary {
+    /// Samples.
+    pub samples: u64,
+    /// Minimum (µs).
+    pub min_us: f64,
+    /// Mean (µs).
+    pub mean_us: f64,
+    /// Median (µs).
+    pub p50_us: f64,
+    /// 99th percentile (µs).
+    pub p99_us: f64,
+    /// 99.9th percentile (µs).
+    pub p999_us: f64,
+    /// Maximum (µs).
+    pub max_us: f64,
+}
+
+impl LatencyHistogram {
+    /// Adds one sample (µs).
+    pub fn record(&mut self, us: f64) {
+        let bin = (us.max(0.0) as usize).min(HISTOGRAM_RANGE_US);
+        self.bins[bin] += 1;
+        self.count += 1;
+        self.sum_us += us;
+        self.max_us = self.max_us.max(us);
+        self.min_us = self.min_us.min(us);
+    }
+
+    fn percentile(&self, p: f64) -> f64 {
+        let rank = ((p * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (bin, n) in self.bins.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                // The bin's upper edge, capped by the true maximum.
+                return ((bin + 1) as f64).min(self.max_us);
+            }
+        }
+        self.max_us
+    }
+
+    /// The summary, or `None` before the first sample.
+    pub fn summary(&self) -> Option<LatencySummary> {
+        (self.count > 0).then(|| LatencySummary {
+            samples: self.count,
+            min_us: self.min_us,
+            mean_us: self.sum_us / self.count as f64,
+            p50_us: self.percentile(0.5),
+            p99_us: self.percentile(0.99),
+            p999_us: self.percentile(0.999),
+            max_us: self.max_us,
+        })
+    }
+}
+
+/// Everything the daemon knows about the control thread's recent past.
+#[derive(Debug, Default)]
+pub struct Tracker {
+    latest: Option<Telemetry>,
+    latency: LatencyHistogram,
+    compute: LatencyHistogram,
+    overruns: u64,
+    cycles_seen: u64,
+}
+
+/// The `status` document.
+#[derive(Debug, Clone, Serialize)]
+pub struct Status {
+    /// The latest cycle's telemetry.
+    pub telemetry: Option<Telemetry>,
+    /// The latched fault, as text.
+    pub fault_text: Option<String>,
+    /// Cycles that overran their period.
+    pub overruns: u64,
+    /// Wake-up latency (µs).
+    pub latency: Option<LatencySummary>,
+    /// SYNC-to-RPDO time (µs).
+    pub compute: Option<LatencySummary>,
+    /// Whether a recording is being written, and where.
+    pub recording: Option<String>,
+}
+
+impl Tracker {
+    /// Takes one cycle's telemetry.
+    pub fn observe(&mut self, t: &Telemetry) {
+        self.latency.record(t.latency_us);
+        self.compute.record(t.compute_us);
+        self.overruns += u64::from(t.overrun);
+        self.cycles_seen += 1;
+        self.latest = Some(*t);
+    }
+
+    /// The latest telemetry.
+    pub fn latest(&self) -> Option<&Telemetry> {
+        self.latest.as_ref()
+    }
+
+    /// How many cycles were observed.
+    pub fn cycles_seen(&self) -> u64 {
+        self.cycles_seen
+    }
+
+    /// The status document.
+    pub fn status(&self, recording: Option<String>) -> Status {
+        Status {
+            telemetry: self.latest,
+            fault_text: self.latest.and_then(|t| t.fault).map(|f| f.to_string()),
+            overruns: self.overruns,
+            latency: self.latency.summary(),
+            compute: self.compute.summary(),
+            recording,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_of_a_known_distribution() {
+        let mut h = LatencyHistogram::default();
+        for us in 0..1000 {
+            h.record(us as f64 + 0.5);
+        }
+        let s = h.summary().unwrap();
+        assert_eq!(s.samples, 1000);
+        assert!((s.mean_us - 500.0).abs() < 1e-9);
+        assert_eq!(s.p50_us, 500.0);
+        assert_eq!(s.p99_us, 990.0);
+        assert_eq!(s.p999_us, 999.0);
+        assert_eq!(s.max_us, 999.5);
+        assert_eq!(s.min_us, 0.5);
+        h.record(1e6);
+        assert_eq!(h.summary().unwrap().max_us, 1e6, "overflow keeps the true maximum");
+    }
+}
