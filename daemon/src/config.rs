@@ -54,6 +54,10 @@ pub struct BusSection {
     /// The embedded arm's parameters (`kind = "sim"`; vcan-sim's configuration format).
     #[serde(default)]
     pub sim: Option<SimConfig>,
+    /// Fault injection into the embedded arm on this Unix socket (`kind = "sim"`; the
+    /// protocol of `vcan-sim --control-socket`).
+    #[serde(default)]
+    pub sim_control_socket: Option<PathBuf>,
 }
 
 fn default_bitrate() -> u32 {
@@ -204,6 +208,8 @@ pub struct LimitsSection {
     pub tip_accel_m_s2: f64,
     /// Following error limit per joint (rad).
     pub following_error_rad: [f64; 2],
+    /// A motion has ended when every joint is this close to its final setpoint (rad).
+    pub in_position_rad: [f64; 2],
     /// Keep the elbow this far from 0° and ±180° (degrees).
     pub singularity_margin_deg: f64,
 }
@@ -314,6 +320,9 @@ impl Config {
                     "is required for kind = \"socketcan\"".into()
                 })?;
                 check(self.bus.sim.is_none(), "bus.sim", || "only applies to kind = \"sim\"".into())?;
+                check(self.bus.sim_control_socket.is_none(), "bus.sim_control_socket", || {
+                    "only applies to kind = \"sim\"".into()
+                })?;
             }
             BusKind::Sim => {
                 check(self.bus.interface.is_none(), "bus.interface", || "only applies to kind = \"socketcan\"".into())?;
@@ -386,6 +395,11 @@ impl Config {
         check(all_positive(&[l.tip_speed_m_s]), "limits.tip_speed_m_s", || "must be positive".into())?;
         check(all_positive(&[l.tip_accel_m_s2]), "limits.tip_accel_m_s2", || "must be positive".into())?;
         check(all_positive(&l.following_error_rad), "limits.following_error_rad", || "must be positive".into())?;
+        check(
+            all_positive(&l.in_position_rad) && (0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]),
+            "limits.in_position_rad",
+            || "must be positive and below the following error limit".into(),
+        )?;
         check(
             l.singularity_margin_deg > 0.0 && l.singularity_margin_deg < 90.0,
             "limits.singularity_margin_deg",

@@ -22,6 +22,10 @@ use std::time::{Duration, Instant};
 const ENABLE_TIMEOUT_CYCLES: u64 = 2000;
 /// After a stop request, how many cycles the loop keeps running to disable the drives.
 const SHUTDOWN_CYCLES: u32 = 200;
+/// Both drives must report Operation Enabled this many cycles in a row before the arm is
+/// Holding: longer than a command takes to reach a drive and its effect to come back in a
+/// TPDO (RPDO applied at the next SYNC), so an earlier disable still in flight is seen.
+const ENABLED_CONFIRM_CYCLES: u32 = 4;
 
 /// What the supervisor checks, in the control thread's units.
 #[derive(Debug, Clone, Copy)]
@@ -32,6 +36,8 @@ pub struct Supervision {
     pub joint_max_rad: JointVector<2>,
     /// Following error limit (rad).
     pub following_error_rad: JointVector<2>,
+    /// A motion has ended when every joint is this close to its final setpoint (rad).
+    pub in_position_rad: JointVector<2>,
     /// Joint deceleration for jog braking (rad/s²).
     pub joint_accel_rad_s2: JointVector<2>,
     /// Tip deceleration for Cartesian jog braking (m/s²).
@@ -69,6 +75,7 @@ pub struct ControlLoop<B: CanBus> {
     fault: Option<Fault>,
     cycle: u64,
     enable_started: u64,
+    enabled_cycles: u32,
     missing_cycles: [u32; 2],
     last_position: JointVector<2>,
     jog_lease: Option<Instant>,
@@ -100,6 +107,7 @@ impl<B: CanBus> ControlLoop<B> {
             fault: None,
             cycle: 0,
             enable_started: 0,
+            enabled_cycles: 0,
             missing_cycles: [0; 2],
             last_position: JointVector::zeros(),
             jog_lease: None,
@@ -207,6 +215,7 @@ impl<B: CanBus> ControlLoop<B> {
                     Disabled => {
                         self.master.set_all_targets(DriveTarget::Enabled);
                         self.enable_started = self.cycle;
+                        self.enabled_cycles = 0;
                         self.state = Enabling;
                         Ok(())
                     }
@@ -380,18 +389,22 @@ impl<B: CanBus> ControlLoop<B> {
         let both_enabled = drive_state.iter().all(|s| *s == Some(DriveStateName::OperationEnabled));
 
         if self.state == ArmState::Enabling {
-            if both_enabled {
+            self.enabled_cycles = if both_enabled { self.enabled_cycles + 1 } else { 0 };
+            if self.enabled_cycles >= ENABLED_CONFIRM_CYCLES {
                 self.controller.reset(q);
                 self.state = ArmState::Holding;
             } else if self.cycle - self.enable_started > ENABLE_TIMEOUT_CYCLES {
                 self.raise(Fault::EnableTimeout);
             }
         }
-        if self.state.is_powered() && !both_enabled {
-            // A drive left Operation Enabled by itself (its own safety reaction).
-            let node = (0..2).find(|&a| drive_state[a] != Some(DriveStateName::OperationEnabled)).unwrap_or(0);
-            let node = self.master.drive_config(node).map_or(0, |c| c.node.raw());
-            self.raise(Fault::DriveFault { node, code: 0 });
+        if self.state.is_powered() {
+            // A drive that reports anything but Operation Enabled left it by itself (its own
+            // safety reaction); a missing report is the missing-TPDO counter's business.
+            let left = (0..2).find(|&a| drive_state[a].is_some_and(|s| s != DriveStateName::OperationEnabled));
+            if let Some(axis) = left {
+                let node = self.master.drive_config(axis).map_or(0, |c| c.node.raw());
+                self.raise(Fault::DriveFault { node, code: 0 });
+            }
         }
 
         let mut torque = JointVector::<2>::zeros();
@@ -410,7 +423,11 @@ impl<B: CanBus> ControlLoop<B> {
             }
             if self.state.is_powered() {
                 torque = out.torque_nm;
+                let error = (out.setpoint.position - q).abs();
+                let in_position = (0..2).all(|j| error[j] <= s.in_position_rad[j]);
                 self.state = match out.motion {
+                    // A motion ends when the arm is in position, not when its setpoint stops.
+                    Motion::Hold if self.state != ArmState::Holding && !in_position => self.state,
                     Motion::Hold => ArmState::Holding,
                     Motion::JointBrake(_) | Motion::CartesianBrake(_) => ArmState::Stopping,
                     Motion::Jog(_) if self.state == ArmState::Stopping => ArmState::Stopping,

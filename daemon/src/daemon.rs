@@ -3,6 +3,7 @@
 
 use crate::config::{BusKind, Config, Pacing};
 use crate::control_loop::{ControlLoop, Queues, Supervision};
+use crate::messages::Telemetry;
 use crate::realtime::make_current_thread_realtime;
 use crate::server::{self, Shared};
 use anyhow::{bail, Context};
@@ -17,8 +18,12 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use vcan_sim::sim::{Sim, TimeMode};
 
-/// Runs the daemon until `stop` is set (by a signal handler or the caller).
-pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+/// The TPDO deadline under lockstep pacing.
+const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(50);
+
+/// Runs the daemon until `stop` is set (by a signal handler or the caller). Returns the last
+/// cycle's telemetry: after a clean stop it shows the drives disabled.
+pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telemetry>> {
     match config.bus.kind {
         BusKind::Socketcan => {
             let interface = config.bus.interface.clone().expect("validated");
@@ -27,7 +32,7 @@ pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         }
         BusKind::Sim => {
             let bus = MemoryBus::new();
-            let sim = EmbeddedSim::start(&config, &bus);
+            let sim = EmbeddedSim::start(&config, &bus)?;
             let result = run_on(config, bus.endpoint(), stop);
             sim.stop();
             result
@@ -42,7 +47,7 @@ struct EmbeddedSim {
 }
 
 impl EmbeddedSim {
-    fn start(config: &Config, bus: &MemoryBus) -> EmbeddedSim {
+    fn start(config: &Config, bus: &MemoryBus) -> anyhow::Result<EmbeddedSim> {
         let mut endpoint = bus.endpoint();
         let mut sim_config = config.bus.sim.clone().unwrap_or_default();
         sim_config.time.cycle_hz = config.cycle.rate_hz;
@@ -53,12 +58,20 @@ impl EmbeddedSim {
         };
         let stop = Arc::new(AtomicBool::new(false));
         let stop_thread = Arc::clone(&stop);
+        let (requests, injections) = std::sync::mpsc::channel();
+        let socket = match &config.bus.sim_control_socket {
+            Some(path) => Some(
+                vcan_sim::control_socket::serve(path, requests)
+                    .with_context(|| format!("binding the simulated arm's control socket {}", path.display()))?,
+            ),
+            None => None,
+        };
         let thread = std::thread::Builder::new()
             .name("embedded-sim".into())
             .spawn(move || {
+                let _socket = socket;
                 let mut boot = Vec::new();
                 let mut sim = Sim::new(&sim_config, mode, Instant::now(), &mut boot);
-                let (_requests, injections) = std::sync::mpsc::channel();
                 if let Err(e) = vcan_sim::runner::run::<_, std::io::Sink>(
                     &mut sim,
                     &mut endpoint,
@@ -70,8 +83,8 @@ impl EmbeddedSim {
                     tracing::error!("embedded simulated arm stopped: {e}");
                 }
             })
-            .expect("spawning the simulated arm's thread");
-        EmbeddedSim { stop, thread }
+            .context("spawning the simulated arm's thread")?;
+        Ok(EmbeddedSim { stop, thread })
     }
 
     fn stop(self) {
@@ -96,7 +109,11 @@ fn notify(states: &[NotifyState]) {
     let _ = sd_notify::notify(states);
 }
 
-fn run_on<B: CanBus + Send + 'static>(config: Config, bus: B, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+fn run_on<B: CanBus + Send + 'static>(
+    config: Config,
+    bus: B,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Option<Telemetry>> {
     notify(&[NotifyState::Status("bringing up the drives")]);
     let mut master = Master::new(bus, master_config(&config)?).context("master configuration")?;
     master.bring_up().context("bringing up the drives")?;
@@ -110,6 +127,7 @@ fn run_on<B: CanBus + Send + 'static>(config: Config, bus: B, stop: Arc<AtomicBo
         joint_min_rad,
         joint_max_rad,
         following_error_rad: JointVector::from(l.following_error_rad),
+        in_position_rad: JointVector::from(l.in_position_rad),
         joint_accel_rad_s2: JointVector::from(l.joint_accel_rad_s2),
         tip_accel_m_s2: l.tip_accel_m_s2,
         singularity_margin_rad: l.singularity_margin_deg.to_radians(),
@@ -117,14 +135,14 @@ fn run_on<B: CanBus + Send + 'static>(config: Config, bus: B, stop: Arc<AtomicBo
         error_passive_is_fault: config.faults.error_passive_is_fault,
         reaction: config.faults.reaction,
     };
-    let control = ControlLoop::new(
-        master,
-        controller,
-        supervision,
-        config.period(),
-        config.cycle.pacing,
-        Duration::from_micros(config.cycle.tpdo_deadline_us),
-    );
+    // In lockstep simulated time does not follow the wall clock: a TPDO is late only when
+    // the simulated drive is silent, so the deadline only bounds how long that takes to see.
+    let tpdo_deadline = match config.cycle.pacing {
+        Pacing::Clock => Duration::from_micros(config.cycle.tpdo_deadline_us),
+        Pacing::Lockstep => LOCKSTEP_TPDO_DEADLINE,
+    };
+    let control =
+        ControlLoop::new(master, controller, supervision, config.period(), config.cycle.pacing, tpdo_deadline);
     let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::new(64);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);
@@ -204,9 +222,13 @@ fn run_on<B: CanBus + Send + 'static>(config: Config, bus: B, stop: Arc<AtomicBo
         anyhow::Ok(())
     });
     let _ = control_thread.join();
+    shared.pump(&mut telemetry_rx, &mut reply_rx);
     let _ = std::fs::remove_file(&config.socket.path);
-    tracing::info!("stopped");
-    result
+    let last = shared.latest();
+    if let Some(t) = &last {
+        tracing::info!("stopped; drives {:?}", t.drive_state);
+    }
+    result.map(|()| last)
 }
 
 /// SIGTERM and SIGINT.

@@ -53,7 +53,7 @@ fn main() -> anyhow::Result<()> {
             init_logging();
             let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
             let config = Config::load(&file)?;
-            scarad::daemon::run(config, Arc::new(AtomicBool::new(false)))
+            scarad::daemon::run(config, Arc::new(AtomicBool::new(false))).map(drop)
         }
     }
 }
