@@ -251,38 +251,10 @@ pub struct RecordingSection {
     pub directory: PathBuf,
 }
 
-/// A configuration that cannot be used.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{file}: {source}")]
-    Read {
-        /// The file.
-        file: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// Malformed TOML, an unknown or missing key, a wrong type (toml names the key).
-    #[error("{file}: {source}")]
-    Parse {
-        /// The file.
-        file: PathBuf,
-        /// toml's message.
-        source: Box<toml::de::Error>,
-    },
-    /// A value that cannot be used.
-    #[error("{file}: `{key}`: {message}")]
-    Invalid {
-        /// The file.
-        file: PathBuf,
-        /// Dotted key.
-        key: &'static str,
-        /// What is wrong.
-        message: String,
-    },
-}
+pub use vcan_sim::toml_file::FileError as ConfigError;
+use vcan_sim::toml_file::{BadKey, Validated};
 
-fn check(ok: bool, key: &'static str, message: impl FnOnce() -> String) -> Result<(), (&'static str, String)> {
+fn check(ok: bool, key: &'static str, message: impl FnOnce() -> String) -> Result<(), BadKey> {
     if ok {
         Ok(())
     } else {
@@ -301,112 +273,12 @@ fn vector(v: [f64; 2]) -> JointVector<2> {
 impl Config {
     /// Reads and checks a configuration file.
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Read { file: file.into(), source })?;
-        Config::parse(&text, file)
+        vcan_sim::toml_file::load(file)
     }
 
     /// Parses and checks configuration text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let config: Config =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), source: Box::new(e) })?;
-        config.validate().map_err(|(key, message)| ConfigError::Invalid { file: file.into(), key, message })?;
-        Ok(config)
-    }
-
-    fn validate(&self) -> Result<(), (&'static str, String)> {
-        match self.bus.kind {
-            BusKind::Socketcan => {
-                check(self.bus.interface.as_deref().is_some_and(|i| !i.is_empty()), "bus.interface", || {
-                    "is required for kind = \"socketcan\"".into()
-                })?;
-                check(self.bus.sim.is_none(), "bus.sim", || "only applies to kind = \"sim\"".into())?;
-                check(self.bus.sim_control_socket.is_none(), "bus.sim_control_socket", || {
-                    "only applies to kind = \"sim\"".into()
-                })?;
-            }
-            BusKind::Sim => {
-                check(self.bus.interface.is_none(), "bus.interface", || "only applies to kind = \"socketcan\"".into())?;
-                if let Some(sim) = &self.bus.sim {
-                    sim.validate().map_err(|(key, message)| ("bus.sim", format!("{key}: {message}")))?;
-                    check(sim.drives.nodes == self.drives.nodes, "bus.sim.drives.nodes", || {
-                        format!("{:?} must equal drives.nodes {:?}", sim.drives.nodes, self.drives.nodes)
-                    })?;
-                }
-            }
-        }
-        check(self.bus.bitrate > 0, "bus.bitrate", || "must be positive".into())?;
-        let d = &self.drives;
-        let nodes_ok = d.nodes.iter().chain([&d.master_node]).all(|n| (1..=127).contains(n))
-            && d.nodes[0] != d.nodes[1]
-            && !d.nodes.contains(&d.master_node);
-        check(nodes_ok, "drives.nodes", || {
-            format!("drives {:?} and master {} must be distinct node ids in 1..=127", d.nodes, d.master_node)
-        })?;
-        check(d.heartbeat_timeout_ms > d.heartbeat_ms && d.heartbeat_ms > 0, "drives.heartbeat_timeout_ms", || {
-            "must exceed drives.heartbeat_ms, which must be positive".into()
-        })?;
-        check(d.master_heartbeat_timeout_ms > 0, "drives.master_heartbeat_timeout_ms", || "must be positive".into())?;
-        check(all_positive(&d.rated_torque_nm), "drives.rated_torque_nm", || "must be positive".into())?;
-        check(
-            (0..2).all(|j| d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= 65.535 * d.rated_torque_nm[j]),
-            "drives.max_torque_nm",
-            || "must be positive and at most 65535 ‰ of the rated torque".into(),
-        )?;
-        for j in 0..2 {
-            self.drive_config(j, Duration::from_millis(d.master_heartbeat_timeout_ms))
-                .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
-        }
-        let c = &self.cycle;
-        check(c.rate_hz.is_finite() && c.rate_hz > 0.0 && c.rate_hz <= 4000.0, "cycle.rate_hz", || {
-            format!("must be in (0, 4000] Hz, got {}", c.rate_hz)
-        })?;
-        check(
-            c.tpdo_deadline_us > 0 && (c.tpdo_deadline_us as f64) < 1e6 / c.rate_hz,
-            "cycle.tpdo_deadline_us",
-            || format!("must be positive and shorter than the cycle ({:.0} µs)", 1e6 / c.rate_hz),
-        )?;
-        check(c.missing_tpdo_fault_cycles >= 1, "cycle.missing_tpdo_fault_cycles", || "must be at least 1".into())?;
-        if c.pacing == Pacing::Lockstep {
-            check(self.bus.kind == BusKind::Sim, "cycle.pacing", || {
-                "lockstep pacing is for the simulated arm only; a real arm needs `clock`".into()
-            })?;
-        }
-        check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
-        let k = &self.controller;
-        check(
-            (0..2).all(|j| k.torque_limit_nm[j] > 0.0 && k.torque_limit_nm[j] <= d.max_torque_nm[j]),
-            "controller.torque_limit_nm",
-            || {
-                format!(
-                    "{:?} must be positive and at most drives.max_torque_nm {:?}",
-                    k.torque_limit_nm, d.max_torque_nm
-                )
-            },
-        )?;
-        check(all_positive(&k.link_lengths_m), "controller.link_lengths_m", || "must be positive".into())?;
-        scarad_control::controller::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
-            .map_err(|e| ("controller", e.to_string()))?;
-        let l = &self.limits;
-        check((0..2).all(|j| l.joint_min_deg[j] < l.joint_max_deg[j]), "limits.joint_min_deg", || {
-            "each lower soft limit must be below its upper one".into()
-        })?;
-        check(all_positive(&l.joint_speed_rad_s), "limits.joint_speed_rad_s", || "must be positive".into())?;
-        check(all_positive(&l.joint_accel_rad_s2), "limits.joint_accel_rad_s2", || "must be positive".into())?;
-        check(all_positive(&[l.tip_speed_m_s]), "limits.tip_speed_m_s", || "must be positive".into())?;
-        check(all_positive(&[l.tip_accel_m_s2]), "limits.tip_accel_m_s2", || "must be positive".into())?;
-        check(all_positive(&l.following_error_rad), "limits.following_error_rad", || "must be positive".into())?;
-        check(
-            all_positive(&l.in_position_rad) && (0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]),
-            "limits.in_position_rad",
-            || "must be positive and below the following error limit".into(),
-        )?;
-        check(
-            l.singularity_margin_deg > 0.0 && l.singularity_margin_deg < 90.0,
-            "limits.singularity_margin_deg",
-            || "must be in (0, 90)".into(),
-        )?;
-        check(!self.socket.path.as_os_str().is_empty(), "socket.path", || "must not be empty".into())?;
-        Ok(())
+        vcan_sim::toml_file::parse(text, file)
     }
 
     /// The controller's configuration, at the bus cycle rate.
@@ -465,5 +337,109 @@ impl Config {
     /// The cycle period.
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(1.0 / self.cycle.rate_hz)
+    }
+}
+
+impl Validated for Config {
+    fn validate(&self) -> Result<(), BadKey> {
+        match self.bus.kind {
+            BusKind::Socketcan => {
+                check(self.bus.interface.as_deref().is_some_and(|i| !i.is_empty()), "bus.interface", || {
+                    "is required for kind = \"socketcan\"".into()
+                })?;
+                check(self.bus.sim.is_none(), "bus.sim", || "only applies to kind = \"sim\"".into())?;
+                check(self.bus.sim_control_socket.is_none(), "bus.sim_control_socket", || {
+                    "only applies to kind = \"sim\"".into()
+                })?;
+            }
+            BusKind::Sim => {
+                check(self.bus.interface.is_none(), "bus.interface", || "only applies to kind = \"socketcan\"".into())?;
+                if let Some(sim) = &self.bus.sim {
+                    sim.validate().map_err(|(key, message)| ("bus.sim", format!("{key}: {message}")))?;
+                    check(sim.drives.nodes == self.drives.nodes, "bus.sim.drives.nodes", || {
+                        format!("{:?} must equal drives.nodes {:?}", sim.drives.nodes, self.drives.nodes)
+                    })?;
+                }
+            }
+        }
+        check(self.bus.bitrate > 0, "bus.bitrate", || "must be positive".into())?;
+        let d = &self.drives;
+        let nodes_ok = d.nodes.iter().chain([&d.master_node]).all(|n| (1..=127).contains(n))
+            && d.nodes[0] != d.nodes[1]
+            && !d.nodes.contains(&d.master_node);
+        check(nodes_ok, "drives.nodes", || {
+            format!("drives {:?} and master {} must be distinct node ids in 1..=127", d.nodes, d.master_node)
+        })?;
+        check(d.heartbeat_timeout_ms > d.heartbeat_ms && d.heartbeat_ms > 0, "drives.heartbeat_timeout_ms", || {
+            "must exceed drives.heartbeat_ms, which must be positive".into()
+        })?;
+        check(d.master_heartbeat_timeout_ms > 0, "drives.master_heartbeat_timeout_ms", || "must be positive".into())?;
+        check(all_positive(&d.rated_torque_nm), "drives.rated_torque_nm", || "must be positive".into())?;
+        check(
+            (0..2).all(|j| d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= 65.535 * d.rated_torque_nm[j]),
+            "drives.max_torque_nm",
+            || "must be positive and at most 65535 ‰ of the rated torque".into(),
+        )?;
+        for j in 0..2 {
+            self.drive_config(j, Duration::from_millis(d.master_heartbeat_timeout_ms))
+                .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
+        }
+        let c = &self.cycle;
+        check(c.rate_hz.is_finite() && c.rate_hz > 0.0 && c.rate_hz <= 4000.0, "cycle.rate_hz", || {
+            format!("must be in (0, 4000] Hz, got {}", c.rate_hz)
+        })?;
+        check(
+            c.tpdo_deadline_us > 0 && (c.tpdo_deadline_us as f64) < 1e6 / c.rate_hz,
+            "cycle.tpdo_deadline_us",
+            || format!("must be positive and shorter than the cycle ({:.0} µs)", 1e6 / c.rate_hz),
+        )?;
+        check(c.missing_tpdo_fault_cycles >= 1, "cycle.missing_tpdo_fault_cycles", || "must be at least 1".into())?;
+        if c.pacing == Pacing::Lockstep {
+            // Lockstep sends SYNCs as fast as the drives answer: right for a simulated arm in
+            // lockstep, dangerous for a real one, whose physics keeps the wall clock.
+            let simulated =
+                self.bus.kind == BusKind::Sim || self.bus.interface.as_deref().is_some_and(|i| i.starts_with("vcan"));
+            check(simulated, "cycle.pacing", || {
+                "lockstep pacing is for a simulated arm only (bus kind sim, or vcan-sim --lockstep on a vcan \
+                 interface); a real arm needs `clock`"
+                    .into()
+            })?;
+        }
+        check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
+        let k = &self.controller;
+        check(
+            (0..2).all(|j| k.torque_limit_nm[j] > 0.0 && k.torque_limit_nm[j] <= d.max_torque_nm[j]),
+            "controller.torque_limit_nm",
+            || {
+                format!(
+                    "{:?} must be positive and at most drives.max_torque_nm {:?}",
+                    k.torque_limit_nm, d.max_torque_nm
+                )
+            },
+        )?;
+        check(all_positive(&k.link_lengths_m), "controller.link_lengths_m", || "must be positive".into())?;
+        scarad_control::controller::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
+            .map_err(|e| ("controller", e.to_string()))?;
+        let l = &self.limits;
+        check((0..2).all(|j| l.joint_min_deg[j] < l.joint_max_deg[j]), "limits.joint_min_deg", || {
+            "each lower soft limit must be below its upper one".into()
+        })?;
+        check(all_positive(&l.joint_speed_rad_s), "limits.joint_speed_rad_s", || "must be positive".into())?;
+        check(all_positive(&l.joint_accel_rad_s2), "limits.joint_accel_rad_s2", || "must be positive".into())?;
+        check(all_positive(&[l.tip_speed_m_s]), "limits.tip_speed_m_s", || "must be positive".into())?;
+        check(all_positive(&[l.tip_accel_m_s2]), "limits.tip_accel_m_s2", || "must be positive".into())?;
+        check(all_positive(&l.following_error_rad), "limits.following_error_rad", || "must be positive".into())?;
+        check(
+            all_positive(&l.in_position_rad) && (0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]),
+            "limits.in_position_rad",
+            || "must be positive and below the following error limit".into(),
+        )?;
+        check(
+            l.singularity_margin_deg > 0.0 && l.singularity_margin_deg < 90.0,
+            "limits.singularity_margin_deg",
+            || "must be in (0, 90)".into(),
+        )?;
+        check(!self.socket.path.as_os_str().is_empty(), "socket.path", || "must not be empty".into())?;
+        Ok(())
     }
 }

@@ -4,7 +4,7 @@
 //! or logs.
 
 use crate::config::{FaultReaction, Pacing};
-use crate::messages::{pair, ArmState, Command, DriveStateName, Fault, Refusal, Reply, Request, Telemetry};
+use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
 use scarad_control::controller::{Controller, Mode};
 use scarad_control::kinematics::TwoLink;
@@ -167,9 +167,7 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     fn drives_disabled(&self, t: &Telemetry) -> bool {
-        t.drive_state
-            .iter()
-            .all(|s| !matches!(s, Some(DriveStateName::OperationEnabled | DriveStateName::QuickStopActive)))
+        t.drive_state.iter().all(|s| !matches!(s, Some(DriveState::OperationEnabled | DriveState::QuickStopActive)))
     }
 
     fn handle_commands(&mut self, queues: &mut Queues) {
@@ -381,12 +379,12 @@ impl<B: CanBus> ControlLoop<B> {
                 missing[axis] = drive.missing;
                 if let Some(sample) = drive.sample {
                     self.last_position[axis] = sample.position_rad;
-                    drive_state[axis] = sample.state.map(DriveStateName::from);
+                    drive_state[axis] = sample.state;
                 }
             }
         }
         let q = self.last_position;
-        let both_enabled = drive_state.iter().all(|s| *s == Some(DriveStateName::OperationEnabled));
+        let both_enabled = drive_state.iter().all(|s| *s == Some(DriveState::OperationEnabled));
 
         if self.state == ArmState::Enabling {
             self.enabled_cycles = if both_enabled { self.enabled_cycles + 1 } else { 0 };
@@ -400,7 +398,7 @@ impl<B: CanBus> ControlLoop<B> {
         if self.state.is_powered() {
             // A drive that reports anything but Operation Enabled left it by itself (its own
             // safety reaction); a missing report is the missing-TPDO counter's business.
-            let left = (0..2).find(|&a| drive_state[a].is_some_and(|s| s != DriveStateName::OperationEnabled));
+            let left = (0..2).find(|&a| drive_state[a].is_some_and(|s| s != DriveState::OperationEnabled));
             if let Some(axis) = left {
                 let node = self.master.drive_config(axis).map_or(0, |c| c.node.raw());
                 self.raise(Fault::DriveFault { node, code: 0 });

@@ -220,8 +220,9 @@ pub struct Telemetry {
     pub saturated: bool,
     /// Joints at the torque limit.
     pub at_limit: [bool; 2],
-    /// CiA 402 state of each drive.
-    pub drive_state: [Option<DriveStateName>; 2],
+    /// CiA 402 state of each drive (`None`: no TPDO this cycle).
+    #[serde(serialize_with = "drive_state_names")]
+    pub drive_state: [Option<DriveState>; 2],
     /// TPDO missing this cycle.
     pub missing: [bool; 2],
     /// Wake-up latency: how late the cycle started after its deadline (µs).
@@ -234,41 +235,8 @@ pub struct Telemetry {
     pub telemetry_drops: u64,
 }
 
-/// A drive state for telemetry (serialisable mirror of [`DriveState`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DriveStateName {
-    /// Not ready to switch on.
-    NotReady,
-    /// Switch on disabled.
-    SwitchOnDisabled,
-    /// Ready to switch on.
-    ReadyToSwitchOn,
-    /// Switched on.
-    SwitchedOn,
-    /// Operation enabled.
-    OperationEnabled,
-    /// Quick stop active.
-    QuickStopActive,
-    /// Fault reaction active.
-    FaultReactionActive,
-    /// Fault.
-    Fault,
-}
-
-impl From<DriveState> for DriveStateName {
-    fn from(s: DriveState) -> Self {
-        match s {
-            DriveState::NotReadyToSwitchOn => DriveStateName::NotReady,
-            DriveState::SwitchOnDisabled => DriveStateName::SwitchOnDisabled,
-            DriveState::ReadyToSwitchOn => DriveStateName::ReadyToSwitchOn,
-            DriveState::SwitchedOn => DriveStateName::SwitchedOn,
-            DriveState::OperationEnabled => DriveStateName::OperationEnabled,
-            DriveState::QuickStopActive => DriveStateName::QuickStopActive,
-            DriveState::FaultReactionActive => DriveStateName::FaultReactionActive,
-            DriveState::Fault => DriveStateName::Fault,
-        }
-    }
+fn drive_state_names<S: serde::Serializer>(states: &[Option<DriveState>; 2], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(states.iter().map(|st| st.map(DriveState::name)))
 }
 
 /// Convert a joint vector to an array for telemetry.

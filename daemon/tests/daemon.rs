@@ -325,7 +325,7 @@ fn stopping_the_daemon_disables_the_drives() {
     assert_eq!(last.torque_nm, [0.0, 0.0]);
     for s in last.drive_state {
         assert!(
-            matches!(s, Some(d) if d != scarad::messages::DriveStateName::OperationEnabled),
+            matches!(s, Some(d) if d != scarad_drivers::cia402::DriveState::OperationEnabled),
             "{:?}",
             last.drive_state
         );

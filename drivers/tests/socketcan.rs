@@ -1,10 +1,9 @@
 //! SocketCAN on a real `vcan0`: the same bring-up and cycles as on the in-memory bus, plus the
-//! deadline-bounded receive. Skips (loudly) when there is no vcan0, as on kernels without
-//! CONFIG_CAN; DESIGN.md §6 runs it inside User-Mode Linux.
+//! deadline-bounded receive. Needs a vcan0; `scripts/test` runs it inside User-Mode Linux on
+//! kernels without CONFIG_CAN (DESIGN.md §6).
 
 mod common;
 
-use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -16,23 +15,19 @@ use scarad_drivers::Master;
 
 const IFACE: &str = "vcan0";
 
-fn vcan0() -> bool {
-    let present = Path::new("/sys/class/net").join(IFACE).exists();
-    if !present {
-        // Straight to stderr: libtest captures `eprintln!` of passing tests, and a skip must show.
-        let _ = writeln!(
-            std::io::stderr(),
-            "SKIPPED: no {IFACE} on this kernel (no SocketCAN); this test checked NOTHING. Run it inside UML, DESIGN.md §6."
-        );
-    }
-    present
+/// The suite is `#[ignore]`d in a plain `cargo test`; `scripts/test` runs it where vcan0
+/// exists (inside User-Mode Linux on kernels without SocketCAN).
+fn require_vcan0() {
+    assert!(
+        Path::new("/sys/class/net").join(IFACE).exists(),
+        "no {IFACE}: run through scripts/test, which provides one (User-Mode Linux where needed)"
+    );
 }
 
 #[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn frames_cross_vcan0_and_receive_honours_the_deadline() {
-    if !vcan0() {
-        return;
-    }
+    require_vcan0();
     let mut a = SocketCanBus::open(IFACE).unwrap();
     let mut b = SocketCanBus::open(IFACE).unwrap();
     while b.recv_until(Instant::now()).unwrap().is_some() {}
@@ -48,10 +43,9 @@ fn frames_cross_vcan0_and_receive_honours_the_deadline() {
 }
 
 #[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn bring_up_and_cycles_over_vcan0() {
-    if !vcan0() {
-        return;
-    }
+    require_vcan0();
     let _drives =
         [spawn_drive_on(SocketCanBus::open(IFACE).unwrap(), 1), spawn_drive_on(SocketCanBus::open(IFACE).unwrap(), 2)];
     let mut master = Master::new(SocketCanBus::open(IFACE).unwrap(), master_config()).unwrap();

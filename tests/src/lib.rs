@@ -1,1 +1,261 @@
-//! Harness for the vcan integration tests (not yet implemented: see issue 6).
+//! The harness of the vcan integration tests: it starts the real `vcan-sim` and `scarad`
+//! binaries on `vcan0`, drives them with the real `scaractl`, and cleans up after every test,
+//! keeping both processes' logs (printed when a test fails).
+//!
+//! The binaries are taken from `SCARAD_BIN_DIR` (set by `scripts/test`), else from the
+//! workspace's `target/release`. Every test's files live in `target/vcan-tests/<test>/`.
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().expect("workspace root")
+}
+
+/// A project binary.
+pub fn bin(name: &str) -> PathBuf {
+    let dir = std::env::var_os("SCARAD_BIN_DIR").map_or_else(|| workspace().join("target/release"), PathBuf::from);
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built (build with `cargo build --release --bins`, or set SCARAD_BIN_DIR)",
+        path.display()
+    );
+    path
+}
+
+/// The CAN interface the suite runs on.
+pub const IFACE: &str = "vcan0";
+
+/// Fails the test with a clear message when there is no vcan0 (the suite is `#[ignore]`d
+/// and run by `scripts/test` where one exists).
+pub fn require_vcan() {
+    assert!(
+        Path::new("/sys/class/net").join(IFACE).exists(),
+        "no {IFACE}: run the vcan suite through scripts/test (it boots User-Mode Linux when the kernel has no SocketCAN)"
+    );
+}
+
+/// A child process that is stopped when dropped, its output in `<dir>/<name>.log`.
+pub struct Process {
+    name: String,
+    log: PathBuf,
+    child: Option<Child>,
+}
+
+impl Process {
+    /// Starts `program args…` with its output in `dir/name.log`.
+    pub fn spawn(dir: &Path, name: &str, program: &Path, args: &[&str]) -> Process {
+        let log = dir.join(format!("{name}.log"));
+        let file = std::fs::File::create(&log).expect("log file");
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().expect("log file"))
+            .stderr(file)
+            .env("RUST_LOG", "info")
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
+        Process { name: name.into(), log, child: Some(child) }
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    /// Sends a signal.
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.pid(), signal) };
+    }
+
+    /// Waits for the process to exit (up to `timeout`) and returns its status code.
+    pub fn wait(&mut self, timeout: Duration) -> Option<i32> {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut()?;
+        loop {
+            if let Some(status) = child.try_wait().expect("wait") {
+                self.child = None;
+                return Some(status.code().unwrap_or(-1));
+            }
+            if Instant::now() > deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The log so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if self.child.is_some() {
+            self.signal(libc::SIGTERM);
+            if self.wait(Duration::from_secs(5)).is_none() {
+                if let Some(mut child) = self.child.take() {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                }
+            }
+        }
+        if std::thread::panicking() {
+            let log = self.log();
+            let tail: Vec<&str> = log.lines().rev().take(40).collect();
+            eprintln!("---- {} log ({}), last lines:", self.name, self.log.display());
+            for line in tail.into_iter().rev() {
+                eprintln!("{line}");
+            }
+        }
+    }
+}
+
+/// A test's directory, emptied at the start.
+pub fn test_dir(test: &str) -> PathBuf {
+    let dir = workspace().join("target/vcan-tests").join(test);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("test directory");
+    dir
+}
+
+/// Waits until `path` exists.
+pub fn wait_for_file(path: &Path, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while !path.exists() {
+        assert!(Instant::now() < deadline, "{} did not appear", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The daemon's configuration for the vcan bench: examples/scarad-sim.toml on vcan0, with
+/// this test's socket and recording directory, and `edit` applied to the text.
+pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf {
+    let text = std::fs::read_to_string(workspace().join("examples/scarad-sim.toml")).expect("example config");
+    let text = text
+        .replace("kind = \"sim\"", &format!("kind = \"socketcan\"\ninterface = \"{IFACE}\""))
+        .replace("path = \"/tmp/scarad-sim.sock\"", &format!("path = \"{}\"", dir.join("scarad.sock").display()))
+        .replace("directory = \"/tmp\"", &format!("directory = \"{}\"", dir.display()));
+    let file = dir.join("scarad.toml");
+    std::fs::write(&file, edit(text)).expect("config");
+    file
+}
+
+/// The simulator and the daemon on vcan0, for one test.
+pub struct Bench {
+    /// The test's directory.
+    pub dir: PathBuf,
+    /// scarad (declared before the simulator, so it is stopped first and disables the drives).
+    pub daemon: Process,
+    /// vcan-sim.
+    pub sim: Process,
+}
+
+impl Bench {
+    /// Starts vcan-sim (lockstep, recording) and scarad with the config `edit` makes.
+    pub fn start(test: &str, edit: impl FnOnce(String) -> String) -> Bench {
+        require_vcan();
+        let dir = test_dir(test);
+        let record = dir.join("plant.csv");
+        let sim_socket = dir.join("sim.sock");
+        let sim = Process::spawn(
+            &dir,
+            "vcan-sim",
+            &bin("vcan-sim"),
+            &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
+        );
+        wait_for_file(&sim_socket, Duration::from_secs(20));
+        let config = daemon_config(&dir, edit);
+        let daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
+        let bench = Bench { dir, daemon, sim };
+        wait_for_file(&bench.socket(), Duration::from_secs(60));
+        bench.wait_state("disabled", Duration::from_secs(30));
+        bench
+    }
+
+    /// The daemon's control socket.
+    pub fn socket(&self) -> PathBuf {
+        self.dir.join("scarad.sock")
+    }
+
+    /// Runs scaractl against this daemon.
+    pub fn ctl(&self, args: &[&str]) -> Output {
+        Command::new(bin("scaractl"))
+            .arg("--socket")
+            .arg(self.socket())
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("running scaractl")
+    }
+
+    /// Runs scaractl and expects success.
+    pub fn ctl_ok(&self, args: &[&str]) -> String {
+        let out = self.ctl(args);
+        assert!(
+            out.status.success(),
+            "scaractl {args:?} failed ({}): {}{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    /// `scaractl status --json`.
+    pub fn status(&self) -> Value {
+        serde_json::from_str(&self.ctl_ok(&["--json", "status"])).expect("status JSON")
+    }
+
+    /// Waits until the daemon reports `state`.
+    pub fn wait_state(&self, state: &str, timeout: Duration) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let out = self.ctl(&["--json", "status"]);
+            if out.status.success() {
+                let status: Value = serde_json::from_slice(&out.stdout).expect("status JSON");
+                if status["telemetry"]["state"] == state {
+                    return status;
+                }
+                assert!(Instant::now() < deadline, "timed out waiting for {state}: {status}");
+            } else {
+                assert!(Instant::now() < deadline, "scaractl status failed: {}", String::from_utf8_lossy(&out.stderr));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Sends one line to the simulator's control socket and returns its answer.
+    pub fn sim_request(&self, request: Value) -> Value {
+        let stream = UnixStream::connect(self.dir.join("sim.sock")).expect("vcan-sim control socket");
+        let mut writer = stream.try_clone().expect("socket");
+        writeln!(writer, "{request}").expect("write");
+        let mut line = String::new();
+        BufReader::new(stream).read_line(&mut line).expect("read");
+        serde_json::from_str(&line).expect("answer JSON")
+    }
+
+    /// The true plant state the simulator recorded: rows of (t, q1, q2, …, tip_x, tip_y).
+    pub fn plant(&self) -> Vec<Vec<f64>> {
+        let text = std::fs::read_to_string(self.dir.join("plant.csv")).expect("plant recording");
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().expect("number")).collect()).collect()
+    }
+}
+
+/// A path as a `&str` argument.
+pub fn path(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 path")
+}
+
+/// The x, y of a JSON pair.
+pub fn pair(v: &Value) -> [f64; 2] {
+    [v[0].as_f64().expect("number"), v[1].as_f64().expect("number")]
+}

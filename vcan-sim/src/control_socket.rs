@@ -9,8 +9,12 @@
 //! {"fault":"encoder_jump","node":2,"counts":1000}
 //! {"fault":"payload","kg":2.0}
 //! ```
+//!
+//! and one query, `{"query":"drives"}`, answered with each drive's CiA 402 state, latched
+//! fault code and applied torque: `{"ok":true,"time_s":…,"drives":[{"node":1,"state":"Fault",
+//! "fault":33072,"torque_nm":0.0},…]}`.
 
-use crate::runner::InjectionRequest;
+use crate::runner::{ControlRequest, InjectionRequest};
 use crate::sim::Injection;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -45,6 +49,25 @@ pub fn serve(path: &Path, requests: Sender<InjectionRequest>) -> std::io::Result
     Ok(ControlSocket { path: path.into() })
 }
 
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Query {
+    query: QueryKind,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum QueryKind {
+    Drives,
+}
+
+fn parse(line: &str) -> Result<ControlRequest, serde_json::Error> {
+    if let Ok(Query { query: QueryKind::Drives }) = serde_json::from_str::<Query>(line) {
+        return Ok(ControlRequest::Drives);
+    }
+    serde_json::from_str::<Injection>(line).map(ControlRequest::Inject)
+}
+
 fn serve_client(stream: UnixStream, requests: Sender<InjectionRequest>) {
     let Ok(mut writer) = stream.try_clone() else { return };
     for line in BufReader::new(stream).lines() {
@@ -52,14 +75,14 @@ fn serve_client(stream: UnixStream, requests: Sender<InjectionRequest>) {
         if line.trim().is_empty() {
             continue;
         }
-        let reply = match serde_json::from_str::<Injection>(&line) {
-            Ok(injection) => {
+        let reply = match parse(&line) {
+            Ok(request) => {
                 let (tx, rx) = channel();
-                if requests.send((injection, tx)).is_err() {
+                if requests.send((request, tx)).is_err() {
                     return;
                 }
                 match rx.recv() {
-                    Ok(Ok(())) => serde_json::json!({ "ok": true }),
+                    Ok(Ok(answer)) => answer,
                     Ok(Err(e)) => serde_json::json!({ "error": e }),
                     Err(_) => return,
                 }

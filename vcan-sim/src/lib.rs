@@ -12,3 +12,4 @@ pub mod runner;
 pub mod scenario;
 pub mod sim;
 pub mod sim_config;
+pub mod toml_file;

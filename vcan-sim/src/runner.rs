@@ -12,8 +12,17 @@ use std::time::{Duration, Instant};
 /// The longest the loop blocks, so that stop requests and injections are seen promptly.
 const MAX_WAIT: Duration = Duration::from_millis(5);
 
-/// A fault injection with the channel its result goes back on.
-pub type InjectionRequest = (Injection, Sender<Result<(), String>>);
+/// What the control socket asks of the running simulation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControlRequest {
+    /// Inject a fault.
+    Inject(Injection),
+    /// Report each drive's CiA 402 state, latched fault and applied torque.
+    Drives,
+}
+
+/// A control request with the channel its answer goes back on.
+pub type InjectionRequest = (ControlRequest, Sender<Result<serde_json::Value, String>>);
 
 /// Writes `--record`'s CSV: one row per SYNC.
 pub struct Recorder<W: Write> {
@@ -60,6 +69,21 @@ impl<W: Write> Recorder<W> {
     }
 }
 
+fn drives_report(sim: &Sim) -> serde_json::Value {
+    let drives: Vec<_> = (0..2)
+        .map(|axis| {
+            let d = sim.drive(axis);
+            serde_json::json!({
+                "node": d.node().raw(),
+                "state": format!("{:?}", d.state()),
+                "fault": d.fault().map(|f| f.code),
+                "torque_nm": d.torque_nm(),
+            })
+        })
+        .collect();
+    serde_json::json!({ "ok": true, "time_s": sim.time_s(), "drives": drives })
+}
+
 fn send_all<B: CanBus>(bus: &mut B, out: &mut Vec<Frame>) {
     for frame in out.drain(..) {
         if let Err(e) = bus.send(&frame) {
@@ -80,12 +104,18 @@ pub fn run<B: CanBus, W: Write>(
 ) -> Result<(), BusError> {
     let mut faults_seen = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        while let Ok((injection, reply)) = injections.try_recv() {
-            let result = sim.inject(&injection, &mut out);
-            match &result {
-                Ok(()) => tracing::info!("injected {injection:?}"),
-                Err(e) => tracing::warn!("refused injection {injection:?}: {e}"),
-            }
+        while let Ok((request, reply)) = injections.try_recv() {
+            let result = match request {
+                ControlRequest::Inject(injection) => {
+                    let result = sim.inject(&injection, &mut out);
+                    match &result {
+                        Ok(()) => tracing::info!("injected {injection:?}"),
+                        Err(e) => tracing::warn!("refused injection {injection:?}: {e}"),
+                    }
+                    result.map(|()| serde_json::json!({ "ok": true }))
+                }
+                ControlRequest::Drives => Ok(drives_report(sim)),
+            };
             let _ = reply.send(result);
         }
         let now = Instant::now();

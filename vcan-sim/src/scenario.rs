@@ -11,38 +11,10 @@ use scarad_control::pd::PdGains;
 use scarad_control::trajectory::LineTrajectory;
 use scarad_control::{Cartesian, JointVector};
 use serde::Deserialize;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// Why a scenario could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{file}: {source}")]
-    Read {
-        /// The scenario file.
-        file: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// The TOML is malformed, has an unknown key, a missing key or a value of the wrong type.
-    #[error("{file}: {source}")]
-    Parse {
-        /// The scenario file.
-        file: PathBuf,
-        /// toml's message: it quotes the line and names the key.
-        source: Box<toml::de::Error>,
-    },
-    /// A value is well-formed but not usable.
-    #[error("{file}: `{key}`: {message}")]
-    Invalid {
-        /// The scenario file.
-        file: PathBuf,
-        /// The offending key, dotted (`controller.kp_per_s2`).
-        key: &'static str,
-        /// What is wrong with it.
-        message: String,
-    },
-}
+use crate::toml_file::Validated;
+pub use crate::toml_file::{BadKey, FileError as ScenarioError};
 
 /// A scenario as written in its file.
 #[derive(Debug, Clone, Deserialize)]
@@ -200,9 +172,6 @@ pub struct RunSection {
     pub duration_s: f64,
 }
 
-/// A bad value: the dotted key and what is wrong with it.
-pub type BadKey = (&'static str, String);
-
 fn positive(key: &'static str, values: &[f64]) -> Result<(), BadKey> {
     if values.iter().all(|v| v.is_finite() && *v > 0.0) {
         Ok(())
@@ -252,16 +221,12 @@ fn vector(v: [f64; 2]) -> JointVector<2> {
 impl Scenario {
     /// Reads, parses and validates a scenario file.
     pub fn load(file: &Path) -> Result<Scenario, ScenarioError> {
-        let text = std::fs::read_to_string(file).map_err(|source| ScenarioError::Read { file: file.into(), source })?;
-        Scenario::parse(&text, file)
+        crate::toml_file::load(file)
     }
 
     /// Parses and validates scenario text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Scenario, ScenarioError> {
-        let scenario: Scenario =
-            toml::from_str(text).map_err(|e| ScenarioError::Parse { file: file.into(), source: Box::new(e) })?;
-        scenario.validate().map_err(|(key, message)| ScenarioError::Invalid { file: file.into(), key, message })?;
-        Ok(scenario)
+        crate::toml_file::parse(text, file)
     }
 
     /// The same scenario at other rates (`None` keeps the file's), validated again. Errors
@@ -276,11 +241,7 @@ impl Scenario {
         self.rates.pd_hz = pd_hz.unwrap_or(self.rates.pd_hz);
         self.rates.modifier_hz = modifier_hz.unwrap_or(self.rates.modifier_hz);
         self.rates.plant_substep_s = self.rates.plant_substep_s.min(0.1 / self.rates.pd_hz);
-        self.validate().map_err(|(key, message)| ScenarioError::Invalid {
-            file: "(command line)".into(),
-            key,
-            message,
-        })?;
+        self.validate().map_err(|bad| ScenarioError::invalid(Path::new("(command line)"), bad))?;
         Ok(self)
     }
 
@@ -335,7 +296,25 @@ impl Scenario {
             .expect("validated when loaded")
     }
 
-    /// Checks every value; on failure returns the dotted key and what is wrong.
+    /// Every millimetre of the line must be reachable on the chosen elbow and keep clear of
+    /// the singularities.
+    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), BadKey> {
+        let kin = self.arm_model().kinematics();
+        let margin = self.path.singularity_margin_deg.to_radians();
+        let line = trajectory.line;
+        let steps = (line.length_m() / 1e-3).ceil() as usize;
+        for k in 0..=steps {
+            let s = line.length_m() * k as f64 / steps as f64;
+            let p: Cartesian = line.point(s);
+            kin.inverse(&p, self.path.elbow)
+                .and_then(|q| kin.check_away_from_singularity(&q, margin))
+                .map_err(|e| ("path", format!("at {s:.3} m along the line: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+impl Validated for Scenario {
     fn validate(&self) -> Result<(), BadKey> {
         self.arm.validate()?;
         if self.encoder.counts_per_rev == 0 {
@@ -373,23 +352,6 @@ impl Scenario {
         let trajectory = self.try_trajectory().map_err(|e| ("path", e.to_string()))?;
         positive("path.singularity_margin_deg", &[self.path.singularity_margin_deg])?;
         self.check_path_reachable(&trajectory)
-    }
-
-    /// Every millimetre of the line must be reachable on the chosen elbow and keep clear of
-    /// the singularities.
-    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), BadKey> {
-        let kin = self.arm_model().kinematics();
-        let margin = self.path.singularity_margin_deg.to_radians();
-        let line = trajectory.line;
-        let steps = (line.length_m() / 1e-3).ceil() as usize;
-        for k in 0..=steps {
-            let s = line.length_m() * k as f64 / steps as f64;
-            let p: Cartesian = line.point(s);
-            kin.inverse(&p, self.path.elbow)
-                .and_then(|q| kin.check_away_from_singularity(&q, margin))
-                .map_err(|e| ("path", format!("at {s:.3} m along the line: {e}")))?;
-        }
-        Ok(())
     }
 }
 

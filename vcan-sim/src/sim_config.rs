@@ -2,7 +2,8 @@
 //! (DESIGN.md §2's arm at paper-line's start, drives 1 and 2); unknown keys and unusable values
 //! are errors naming the file and the key.
 
-use crate::scenario::{ArmSection, BadKey, EncoderSection};
+use crate::scenario::{ArmSection, EncoderSection};
+use crate::toml_file::{BadKey, FileError, Validated};
 use scarad_control::kinematics::Elbow;
 use serde::Deserialize;
 use std::path::Path;
@@ -97,15 +98,13 @@ impl Default for TimeSection {
 
 impl SimConfig {
     /// Reads and checks a configuration file.
-    pub fn load(file: &Path) -> anyhow::Result<SimConfig> {
-        let text = std::fs::read_to_string(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-        let config: SimConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-        config.validate().map_err(|(key, message)| anyhow::anyhow!("{}: `{key}`: {message}", file.display()))?;
-        Ok(config)
+    pub fn load(file: &Path) -> Result<SimConfig, FileError> {
+        crate::toml_file::load(file)
     }
+}
 
-    /// Checks the values; on failure, the dotted key and what is wrong.
-    pub fn validate(&self) -> Result<(), BadKey> {
+impl Validated for SimConfig {
+    fn validate(&self) -> Result<(), BadKey> {
         if self.drives.nodes.iter().any(|&n| !(1..=127).contains(&n)) || self.drives.nodes[0] == self.drives.nodes[1] {
             return Err((
                 "drives.nodes",

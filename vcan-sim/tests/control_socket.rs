@@ -18,8 +18,9 @@ fn injections_over_the_socket_reach_the_sim() {
         let mut out = Vec::new();
         let mut sim = Sim::new(&SimConfig::default(), vcan_sim::sim::TimeMode::Lockstep, Instant::now(), &mut out);
         for _ in 0..3 {
-            let (injection, reply): (vcan_sim::sim::Injection, _) = injections.recv().unwrap();
-            let _ = reply.send(sim.inject(&injection, &mut out));
+            let (request, reply): (vcan_sim::runner::ControlRequest, _) = injections.recv().unwrap();
+            let vcan_sim::runner::ControlRequest::Inject(injection) = request else { panic!("{request:?}") };
+            let _ = reply.send(sim.inject(&injection, &mut out).map(|()| serde_json::json!({ "ok": true })));
         }
         sim.plant().model().payload_kg
     });

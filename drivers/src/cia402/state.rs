@@ -25,6 +25,22 @@ pub enum DriveState {
     Fault,
 }
 
+impl DriveState {
+    /// A short kebab-case name (`operation-enabled`), for status displays and telemetry.
+    pub const fn name(self) -> &'static str {
+        match self {
+            DriveState::NotReadyToSwitchOn => "not-ready-to-switch-on",
+            DriveState::SwitchOnDisabled => "switch-on-disabled",
+            DriveState::ReadyToSwitchOn => "ready-to-switch-on",
+            DriveState::SwitchedOn => "switched-on",
+            DriveState::OperationEnabled => "operation-enabled",
+            DriveState::QuickStopActive => "quick-stop-active",
+            DriveState::FaultReactionActive => "fault-reaction-active",
+            DriveState::Fault => "fault",
+        }
+    }
+}
+
 impl Statusword {
     const READY_TO_SWITCH_ON: u16 = 1 << 0;
     const SWITCHED_ON: u16 = 1 << 1;

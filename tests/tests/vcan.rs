@@ -1,0 +1,277 @@
+//! The real binaries over a real SocketCAN vcan0: vcan-sim (lockstep, recording the true
+//! plant), scarad on it, driven by scaractl. `#[ignore]`d in a plain `cargo test`: the
+//! harness (`scripts/test`) runs them where vcan0 exists, inside User-Mode Linux here.
+
+use scarad_control::metrics::{evaluate, MetricSample};
+use scarad_control::trajectory::Line;
+use scarad_control::Cartesian;
+use scarad_integration::*;
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(60);
+
+fn tip(status: &Value) -> [f64; 2] {
+    pair(&status["telemetry"]["tip_m"])
+}
+
+fn q(status: &Value) -> [f64; 2] {
+    pair(&status["telemetry"]["q_rad"])
+}
+
+fn enable(b: &Bench) {
+    b.ctl_ok(&["enable"]);
+    b.wait_state("holding", T);
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn bring_up_enable_disable() {
+    let b = Bench::start("bring_up_enable_disable", |c| c);
+    let s = b.status();
+    assert_eq!(s["telemetry"]["drive_state"], json!(["switch-on-disabled", "switch-on-disabled"]), "{s}");
+    enable(&b);
+    let s = b.status();
+    assert_eq!(s["telemetry"]["drive_state"], json!(["operation-enabled", "operation-enabled"]), "{s}");
+    b.ctl_ok(&["disable"]);
+    b.wait_state("disabled", T);
+    let drives = b.sim_request(json!({ "query": "drives" }));
+    for d in drives["drives"].as_array().unwrap() {
+        assert_eq!(d["torque_nm"], 0.0, "{drives}");
+    }
+}
+
+/// The offline 1 kHz result for paper-line with position recovery, as `vcan-sim offline`
+/// computes it with the bus's one-cycle actuation delay.
+fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
+    let text = std::fs::read_to_string(workspace().join("examples/paper-line.toml")).unwrap();
+    let scenario = dir.join("paper-line-position-recovery.toml");
+    std::fs::write(&scenario, text.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0")).unwrap();
+    let out = Command::new(bin("vcan-sim"))
+        .args([
+            "offline",
+            "--controller",
+            "proposed",
+            "--pd-rate",
+            "1000",
+            "--actuation-delay",
+            "1",
+            "--json",
+            "--scenario",
+        ])
+        .arg(&scenario)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows: Value = serde_json::from_slice(&out.stdout).unwrap();
+    (rows[0]["max_dev_mm"].as_f64().unwrap(), scenario)
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
+    let b = Bench::start("paper_line", |c| c.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0"));
+    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
+    let log = b.dir.join("../paper-line.candump");
+    let mut candump = Command::new("candump")
+        .args(["-L", IFACE])
+        .stdout(std::fs::File::create(&log).unwrap())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("candump (can-utils)");
+    enable(&b);
+    let rows_before = b.plant().len();
+    b.ctl_ok(&["path", path(&scenario)]);
+    b.wait_state("holding", T);
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = candump.kill();
+    let _ = candump.wait();
+
+    // The true tip from the simulator's recording, from motion start on.
+    let line = Line::new(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let rows = b.plant();
+    let start = line.start();
+    let moving = rows[rows_before..]
+        .iter()
+        .position(|r| (Cartesian::new(r[7], r[8]) - start).norm() > 1e-5)
+        .expect("the tip moved")
+        + rows_before;
+    let samples: Vec<MetricSample> = rows[moving.saturating_sub(1)..]
+        .iter()
+        .map(|r| MetricSample { t_s: r[0], tip: Cartesian::new(r[7], r[8]), at_limit: [false; 2] })
+        .collect();
+    let m = evaluate(&line, &samples, 1e-3);
+    assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
+    let end = samples.last().unwrap().tip;
+    assert!((end - line.end()).norm() < 0.5e-3, "ended {:.3} mm from the end point", (end - line.end()).norm() * 1e3);
+    eprintln!(
+        "paper-line over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm), candump log {}",
+        m.max_dev_mm,
+        log.display()
+    );
+
+    // The candump log decodes with the project's DBC: every frame is one it defines.
+    let dbc_text = std::fs::read_to_string(workspace().join("drivers/scarad.dbc")).unwrap();
+    let dbc = can_dbc::Dbc::try_from(dbc_text.as_str()).expect("scarad.dbc parses");
+    let ids: Vec<u32> = dbc.messages().iter().map(|m| m.id().raw()).collect();
+    let text = std::fs::read_to_string(&log).unwrap();
+    let frames: Vec<u32> = text
+        .lines()
+        .filter_map(|l| l.split_whitespace().nth(2))
+        .map(|f| u32::from_str_radix(f.split('#').next().unwrap(), 16).unwrap())
+        .collect();
+    assert!(frames.len() > 1000, "{} frames logged", frames.len());
+    for id in [0x080, 0x181, 0x182, 0x201, 0x202, 0x77F] {
+        assert!(frames.contains(&id), "{id:#x} not on the bus");
+    }
+    for id in &frames {
+        assert!(ids.contains(id), "frame {id:#x} is not in scarad.dbc");
+    }
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn jogs_and_moves_end_where_asked() {
+    let b = Bench::start("jogs_and_moves", |c| c);
+    enable(&b);
+    b.ctl_ok(&["move", "--xy", "0.45,0.3"]);
+    let s = b.wait_state("holding", T);
+    let p = tip(&s);
+    assert!((p[0] - 0.45).hypot(p[1] - 0.3) < 1e-4, "{p:?}");
+    b.ctl_ok(&["move", "--joint-deg", "-20,100"]);
+    let s = b.wait_state("holding", T);
+    let j = q(&s);
+    assert!((j[0] - (-20f64).to_radians()).abs() < 1e-3 && (j[1] - 100f64.to_radians()).abs() < 1e-3, "{j:?}");
+    b.ctl_ok(&["jog", "--joint", "2", "--step", "0.02"]);
+    let s = b.wait_state("holding", T);
+    let j2 = q(&s);
+    assert!((j2[1] - j[1] - 0.02).abs() < 1e-3, "{j:?} → {j2:?}");
+    let p = tip(&s);
+    b.ctl_ok(&["jog", "--cartesian", "--step", "0.01,-0.01"]);
+    let s = b.wait_state("holding", T);
+    let p2 = tip(&s);
+    assert!((p2[0] - p[0] - 0.01).hypot(p2[1] - p[1] + 0.01) < 1e-4, "{p:?} → {p2:?}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn a_silenced_drive_faults_the_daemon_with_zero_torque() {
+    let b = Bench::start("silenced_drive", |c| c);
+    enable(&b);
+    assert_eq!(b.sim_request(json!({ "fault": "silence", "node": 2, "silenced": true }))["ok"], true);
+    let s = b.wait_state("fault", T);
+    assert_eq!(s["telemetry"]["torque_nm"], json!([0.0, 0.0]), "{s}");
+    let drives = b.sim_request(json!({ "query": "drives" }));
+    assert_eq!(drives["drives"][0]["torque_nm"], 0.0, "the other drive gets zero torque: {drives}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn killing_the_daemon_mid_move_takes_the_torque_off() {
+    let mut b = Bench::start("kill_9", |c| c);
+    enable(&b);
+    b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.1", "--accel", "1", "--no-wait"]);
+    b.wait_state("moving", T);
+    b.daemon.signal(9); // SIGKILL: no orderly shutdown
+    let killed = Instant::now();
+    assert_eq!(b.daemon.wait(Duration::from_secs(10)), Some(-1), "killed by a signal");
+    let off = loop {
+        let drives = b.sim_request(json!({ "query": "drives" }));
+        let all_off =
+            drives["drives"].as_array().unwrap().iter().all(|d| d["torque_nm"] == 0.0 && d["state"] == "Fault");
+        if all_off {
+            break killed.elapsed();
+        }
+        assert!(killed.elapsed() < Duration::from_secs(5), "drives still powered: {drives}");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    // The drives consume the master's heartbeat (150 ms here) and its RPDOs (100 ms); the
+    // slack covers User-Mode Linux's scheduling.
+    assert!(off < Duration::from_millis(150 + 250), "torque off after {off:?}");
+    eprintln!("kill -9: both drives torque-off and in Fault {off:?} after the kill");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn a_drive_fault_is_latched_then_reset_and_a_new_move_works() {
+    let b = Bench::start("drive_fault", |c| c);
+    enable(&b);
+    assert_eq!(b.sim_request(json!({ "fault": "drive_fault", "node": 1, "code": 0x2310 }))["ok"], true);
+    let s = b.wait_state("fault", T);
+    assert_eq!(s["telemetry"]["fault"]["code"], 0x2310, "{s}");
+    let refused = b.ctl(&["move", "--xy", "0.45,0.3"]);
+    assert_eq!(refused.status.code(), Some(1), "a move is refused while latched");
+    b.ctl_ok(&["reset"]);
+    b.wait_state("disabled", T);
+    enable(&b);
+    b.ctl_ok(&["move", "--xy", "0.45,0.3"]);
+    let p = tip(&b.wait_state("holding", T));
+    assert!((p[0] - 0.45).hypot(p[1] - 0.3) < 1e-4, "{p:?}");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn one_percent_of_tpdos_dropped_the_move_still_completes() {
+    let b = Bench::start("dropped_tpdos", |c| c);
+    enable(&b);
+    for node in [1, 2] {
+        assert_eq!(b.sim_request(json!({ "fault": "drop_tpdo", "node": node, "probability": 0.01 }))["ok"], true);
+    }
+    b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.5", "--accel", "5"]);
+    let s = b.wait_state("holding", T);
+    let p = tip(&s);
+    assert!((p[0] - 0.5).hypot(p[1]) < 1e-4, "{p:?}: {s}");
+    assert!(s["telemetry"]["fault"].is_null());
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn bad_input_gets_clear_errors_and_moves_nothing() {
+    let b = Bench::start("bad_input", |c| c);
+    enable(&b);
+    let before = q(&b.status());
+    // A path outside the workspace: refused with the reason.
+    let out = b.ctl(&["line", "5,5"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("outside the workspace"), "{out:?}");
+    // A malformed request on the socket gets an error line; the daemon carries on.
+    let stream = UnixStream::connect(b.socket()).unwrap();
+    let mut writer = stream.try_clone().unwrap();
+    writeln!(writer, "{{this is not json").unwrap();
+    let mut line = String::new();
+    BufReader::new(stream).read_line(&mut line).unwrap();
+    let reply: Value = serde_json::from_str(&line).unwrap();
+    assert_eq!(reply["error"]["code"], -32700, "{reply}");
+    let s = b.status();
+    assert_eq!(s["telemetry"]["state"], "holding");
+    let after = q(&s);
+    assert!((after[0] - before[0]).abs() < 1e-5 && (after[1] - before[1]).abs() < 1e-5);
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn a_wrong_config_refuses_to_start_and_nothing_goes_on_the_bus() {
+    require_vcan();
+    let dir = test_dir("wrong_config");
+    let record = dir.join("plant.csv");
+    let sim_socket = dir.join("sim.sock");
+    let _sim = Process::spawn(
+        &dir,
+        "vcan-sim",
+        &bin("vcan-sim"),
+        &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
+    );
+    wait_for_file(&sim_socket, Duration::from_secs(20));
+    let config = daemon_config(&dir, |c| c.replace("rate_hz = 1000.0", "rate_hz = 1000.0\nratehz = 5"));
+    let mut daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
+    let code = daemon.wait(Duration::from_secs(20));
+    assert!(matches!(code, Some(c) if c != 0), "exit {code:?}");
+    let log = daemon.log();
+    assert!(log.contains("ratehz") && log.contains("scarad.toml"), "{log}");
+    std::thread::sleep(Duration::from_millis(200));
+    let rows = std::fs::read_to_string(&record).unwrap_or_default().lines().count();
+    assert!(rows <= 1, "no SYNC reached the simulator ({rows} lines)");
+}
