@@ -167,13 +167,17 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     fn drives_disabled(&self, t: &Telemetry) -> bool {
-        t.drive_state.iter().all(|s| !matches!(s, Some(DriveState::OperationEnabled | DriveState::QuickStopActive)))
+        // Switch On Disabled: the power stage is off, not only the torque.
+        t.drive_state.iter().all(|s| {
+            matches!(s, Some(DriveState::SwitchOnDisabled | DriveState::Fault | DriveState::NotReadyToSwitchOn))
+        })
     }
 
     fn handle_commands(&mut self, queues: &mut Queues) {
         while let Ok(request) = queues.commands.pop() {
             let result = self.apply(request.command);
-            let _ = queues.replies.push(Reply { id: request.id, result });
+            // Commands act in the coming cycle, whose telemetry is numbered cycle + 1.
+            let _ = queues.replies.push(Reply { id: request.id, cycle: self.cycle + 1, result });
         }
     }
 

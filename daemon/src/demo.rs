@@ -5,16 +5,16 @@
 
 use crate::client::Client;
 use crate::config::Config;
+use crate::recording::{LineMotion, Span};
 use anyhow::{bail, Context};
 use scarad_control::controller::Mode;
-use scarad_control::metrics::{evaluate, MetricSample};
-use scarad_control::Cartesian;
+use scarad_control::kinematics::Elbow;
 use serde_json::{json, Value};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use vcan_sim::offline::{Record, Run};
+use vcan_sim::offline::Run;
 use vcan_sim::scenario::Scenario;
 
 const SIM_CONFIG: &str = include_str!("../../examples/scarad-sim.toml");
@@ -87,17 +87,28 @@ fn t_s(status: &Value) -> f64 {
     status["telemetry"]["t_s"].as_f64().unwrap_or(0.0)
 }
 
+/// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
+/// the same).
+pub fn path_params(scenario: &Scenario) -> Value {
+    let elbow = match scenario.path.elbow {
+        Elbow::Up => "up",
+        Elbow::Down => "down",
+    };
+    json!({
+        "start_m": scenario.path.start_m,
+        "direction": scenario.path.direction,
+        "length_m": scenario.path.length_m,
+        "elbow": elbow,
+        "speed_m_s": scenario.profile.speed_m_s,
+        "accel_m_s2": scenario.profile.accel_m_s2,
+    })
+}
+
 fn drive_modes(config: &Config, scenario: &Scenario, out: &Path) -> anyhow::Result<Vec<Run>> {
     let mut client = connect(&config.socket.path)?;
     let start = scenario.path.start_m;
-    let path = json!({
-        "start_m": start,
-        "direction": scenario.path.direction,
-        "length_m": scenario.path.length_m,
-        "elbow": "up",
-        "speed_m_s": scenario.profile.speed_m_s,
-        "accel_m_s2": scenario.profile.accel_m_s2,
-    });
+    let path = path_params(scenario);
+    let (line, kinematics) = (scenario.trajectory().line, scenario.arm_model().kinematics());
     let mut runs = Vec::new();
     for mode in Mode::ALL {
         client.call("set_mode", json!({ "mode": mode.name() }))?;
@@ -115,91 +126,32 @@ fn drive_modes(config: &Config, scenario: &Scenario, out: &Path) -> anyhow::Resu
         wait_for(&mut client, "the run to end", |s| t_s(s) >= started + scenario.run.duration_s + 0.01)?;
         client.call("record", json!({ "action": "stop" }))?;
         client.call("disable", json!({}))?;
-        runs.push(run_from_recording(&out.join(&file), mode, scenario, config.period().as_secs_f64())?);
+        let motion = LineMotion::read(&out.join(&file), Span::Seconds(scenario.run.duration_s))?;
+        runs.push(motion.run(&line, &kinematics, config.period().as_secs_f64()));
     }
+    print_timing(&client.call("status", json!({}))?);
     Ok(runs)
 }
 
-/// The metrics of one recorded run, from motion start for the scenario's duration.
-fn run_from_recording(file: &Path, mode: Mode, scenario: &Scenario, period: f64) -> anyhow::Result<Run> {
-    let mut reader = csv::Reader::from_path(file).with_context(|| format!("reading {}", file.display()))?;
-    let headers = reader.headers()?.clone();
-    let column = |name: &str| headers.iter().position(|h| h == name).with_context(|| format!("no column {name}"));
-    let [t, motion, q1, q2, qd1, qd2, tau1, tau2, d1, d2, tx, ty, rx, ry, mx, my, rs, ms, alpha, sat, l1, l2] = [
-        "t_s",
-        "motion",
-        "q1_rad",
-        "q2_rad",
-        "qd1_rad_s",
-        "qd2_rad_s",
-        "tau1_nm",
-        "tau2_nm",
-        "dhat1_nm",
-        "dhat2_nm",
-        "tip_x_m",
-        "tip_y_m",
-        "ref_x_m",
-        "ref_y_m",
-        "mod_x_m",
-        "mod_y_m",
-        "ref_speed_m_s",
-        "mod_speed_m_s",
-        "alpha",
-        "saturated",
-        "at_limit1",
-        "at_limit2",
-    ]
-    .map(column);
-    let idx = [
-        t?, motion?, q1?, q2?, qd1?, qd2?, tau1?, tau2?, d1?, d2?, tx?, ty?, rx?, ry?, mx?, my?, rs?, ms?, alpha?,
-        sat?, l1?, l2?,
-    ];
-    let line = scenario.trajectory().line;
-    let kin = scenario.arm_model().kinematics();
-    let mut records: Vec<Record> = Vec::new();
-    let mut t0 = None;
-    for row in reader.records() {
-        let row = row?;
-        let f = |i: usize| -> anyhow::Result<f64> { Ok(row[idx[i]].parse::<f64>()?) };
-        if t0.is_none() && &row[idx[1]] == "line" {
-            t0 = Some(f(0)?);
-        }
-        let Some(t0) = t0 else { continue };
-        let t = f(0)? - t0;
-        if t > scenario.run.duration_s {
-            break;
-        }
-        let q = scarad_control::JointVector::<2>::new(f(2)?, f(3)?);
-        let qd = scarad_control::JointVector::<2>::new(f(4)?, f(5)?);
-        let tip = Cartesian::new(f(10)?, f(11)?);
-        let tau = [f(6)?, f(7)?];
-        records.push(Record {
-            t_s: t,
-            q_rad: [q[0], q[1]],
-            qd_rad_s: [qd[0], qd[1]],
-            tau_cmd_nm: tau,
-            tau_applied_nm: tau,
-            disturbance_nm: [f(8)?, f(9)?],
-            tip_m: [tip.x, tip.y],
-            tip_velocity_m_s: (kin.jacobian(&q) * qd).into(),
-            reference_m: [f(12)?, f(13)?],
-            reference_speed_m_s: f(16)?,
-            modified_m: [f(14)?, f(15)?],
-            modified_speed_m_s: f(17)?,
-            deviation_mm: line.distance(&tip) * 1e3,
-            along_m: line.along(&tip),
-            alpha: f(18)?,
-            saturated: f(19)? != 0.0,
-            at_limit: [f(20)? != 0.0, f(21)? != 0.0],
-        });
-    }
-    if records.is_empty() {
-        bail!("{}: the recording has no line motion", file.display());
-    }
-    let samples: Vec<MetricSample> = records
-        .iter()
-        .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
-        .collect();
-    let metrics = evaluate(&line, &samples, period);
-    Ok(Run { mode, records, metrics, start_accel_max: None })
+/// The control thread's timing from the status: in lockstep there is no sleep, so the
+/// wake-up latency is zero and the compute time (SYNC to RPDOs, the simulated drives'
+/// answers included) is the figure.
+fn print_timing(status: &Value) {
+    let summary = |key: &str| {
+        let s = &status[key];
+        format!(
+            "p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs",
+            s["p50_us"].as_f64().unwrap_or(f64::NAN),
+            s["p99_us"].as_f64().unwrap_or(f64::NAN),
+            s["p999_us"].as_f64().unwrap_or(f64::NAN),
+            s["max_us"].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    println!(
+        "control thread: {} cycles, {} overruns; wake-up latency {}; cycle compute {}",
+        status["telemetry"]["cycle"],
+        status["overruns"],
+        summary("latency"),
+        summary("compute")
+    );
 }

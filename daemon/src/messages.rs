@@ -173,6 +173,8 @@ pub struct Request {
 pub struct Reply {
     /// The request's id.
     pub id: u64,
+    /// The first cycle whose telemetry shows the command's effect.
+    pub cycle: u64,
     /// Accepted, or why not.
     pub result: Result<(), Refusal>,
 }

@@ -1,9 +1,19 @@
-//! Telemetry recordings: one CSV row per control cycle, written by the non-real-time side.
+//! Telemetry recordings: one CSV row per control cycle, written by the non-real-time side, and
+//! read back as an offline run (vcan-sim's [`Run`]) for the metrics and plots of `scarad demo`
+//! and `scaractl plot`.
 
 use crate::messages::Telemetry;
+use anyhow::{bail, Context};
+use scarad_control::controller::Mode;
+use scarad_control::kinematics::TwoLink;
+use scarad_control::metrics::{evaluate, MetricSample};
+use scarad_control::trajectory::Line;
+use scarad_control::{Cartesian, JointVector};
+use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use vcan_sim::offline::{Record, Run};
 
 /// The CSV columns, in order.
 pub const COLUMNS: [&str; 30] = [
@@ -109,5 +119,280 @@ impl Recorder {
     /// Flushes to the file.
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.writer.flush()
+    }
+}
+
+/// How much of a recording [`LineMotion::read`] takes, from the start of its first line motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Span {
+    /// This long (s), whatever the arm does meanwhile: a scenario's `run.duration_s`, as the
+    /// demo measures it.
+    Seconds(f64),
+    /// While that line motion lasts.
+    Motion,
+}
+
+/// One recorded cycle, as read back.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    cycle: u64,
+    t_s: f64,
+    q: [f64; 2],
+    qd: [f64; 2],
+    tau: [f64; 2],
+    dhat: [f64; 2],
+    tip: [f64; 2],
+    reference: [f64; 2],
+    modified: [f64; 2],
+    reference_speed: f64,
+    modified_speed: f64,
+    alpha: f64,
+    saturated: bool,
+    at_limit: [bool; 2],
+}
+
+impl Row {
+    /// The offline record of this cycle: deviation from `line`, tip velocity through `kinematics`.
+    fn record(&self, line: &Line, kinematics: &TwoLink) -> Record {
+        let q = JointVector::<2>::from(self.q);
+        let tip = Cartesian::from(self.tip);
+        Record {
+            t_s: self.t_s,
+            q_rad: self.q,
+            qd_rad_s: self.qd,
+            tau_cmd_nm: self.tau,
+            tau_applied_nm: self.tau,
+            disturbance_nm: self.dhat,
+            tip_m: self.tip,
+            tip_velocity_m_s: (kinematics.jacobian(&q) * JointVector::<2>::from(self.qd)).into(),
+            reference_m: self.reference,
+            reference_speed_m_s: self.reference_speed,
+            modified_m: self.modified,
+            modified_speed_m_s: self.modified_speed,
+            deviation_mm: line.distance(&tip) * 1e3,
+            along_m: line.along(&tip),
+            alpha: self.alpha,
+            saturated: self.saturated,
+            at_limit: self.at_limit,
+        }
+    }
+}
+
+/// Where each of [`COLUMNS`] is in a recording.
+struct Header(HashMap<String, usize>);
+
+impl Header {
+    fn new(headers: &csv::StringRecord) -> anyhow::Result<Header> {
+        let index: HashMap<String, usize> = headers.iter().enumerate().map(|(i, h)| (h.to_string(), i)).collect();
+        if let Some(missing) = COLUMNS.iter().find(|c| !index.contains_key(**c)) {
+            bail!("not a scarad recording: it has no column `{missing}`");
+        }
+        Ok(Header(index))
+    }
+
+    fn text<'r>(&self, row: &'r csv::StringRecord, column: &str) -> anyhow::Result<&'r str> {
+        row.get(self.0[column]).with_context(|| format!("the row has no `{column}`"))
+    }
+
+    fn number(&self, row: &csv::StringRecord, column: &str) -> anyhow::Result<f64> {
+        let text = self.text(row, column)?;
+        text.parse().with_context(|| format!("`{column}` is `{text}`, not a number"))
+    }
+
+    fn row(&self, row: &csv::StringRecord) -> anyhow::Result<Row> {
+        let n = |column| self.number(row, column);
+        let pair = |a, b| anyhow::Ok([n(a)?, n(b)?]);
+        let cycle = self.text(row, "cycle")?;
+        Ok(Row {
+            cycle: cycle.parse().with_context(|| format!("`cycle` is `{cycle}`, not a cycle number"))?,
+            t_s: n("t_s")?,
+            q: pair("q1_rad", "q2_rad")?,
+            qd: pair("qd1_rad_s", "qd2_rad_s")?,
+            tau: pair("tau1_nm", "tau2_nm")?,
+            dhat: pair("dhat1_nm", "dhat2_nm")?,
+            tip: pair("tip_x_m", "tip_y_m")?,
+            reference: pair("ref_x_m", "ref_y_m")?,
+            modified: pair("mod_x_m", "mod_y_m")?,
+            reference_speed: n("ref_speed_m_s")?,
+            modified_speed: n("mod_speed_m_s")?,
+            alpha: n("alpha")?,
+            saturated: n("saturated")? != 0.0,
+            at_limit: [n("at_limit1")? != 0.0, n("at_limit2")? != 0.0],
+        })
+    }
+}
+
+/// The first line motion (`line` or `path`) of a recording, read back: time from its start.
+#[derive(Debug, Clone)]
+pub struct LineMotion {
+    /// The controller mode it ran in.
+    pub mode: Mode,
+    rows: Vec<Row>,
+}
+
+impl LineMotion {
+    /// Reads the rows of `file`'s first line motion, as much of them as `span` says.
+    pub fn read(file: &Path, span: Span) -> anyhow::Result<LineMotion> {
+        let context = || format!("reading the recording {}", file.display());
+        let mut reader = csv::Reader::from_path(file).with_context(context)?;
+        let header = Header::new(reader.headers().with_context(context)?).with_context(context)?;
+        let mut start: Option<(f64, Mode)> = None;
+        let mut rows = Vec::new();
+        for record in reader.records() {
+            let record = record.with_context(context)?;
+            let line_number = record.position().map_or(0, |p| p.line());
+            let at = || format!("{}: line {line_number}", file.display());
+            let in_line = header.text(&record, "motion").with_context(at)? == "line";
+            if start.is_none() && in_line {
+                let mode = header.text(&record, "mode").with_context(at)?;
+                let mode = mode.parse().map_err(anyhow::Error::msg).with_context(at)?;
+                start = Some((header.number(&record, "t_s").with_context(at)?, mode));
+            }
+            let Some((t0, _)) = start else { continue };
+            let mut row = header.row(&record).with_context(at)?;
+            row.t_s -= t0;
+            let past = match span {
+                Span::Seconds(duration_s) => row.t_s > duration_s,
+                Span::Motion => !in_line,
+            };
+            if past {
+                break;
+            }
+            rows.push(row);
+        }
+        match start {
+            Some((_, mode)) => Ok(LineMotion { mode, rows }),
+            None => bail!(
+                "{}: the recording has no line motion (record while `scaractl line` or `scaractl path` runs)",
+                file.display()
+            ),
+        }
+    }
+
+    /// The run measured against `line`, with the tip velocity through `kinematics` and
+    /// saturation times counted in periods of `period_s`.
+    pub fn run(&self, line: &Line, kinematics: &TwoLink, period_s: f64) -> Run {
+        let records: Vec<Record> = self.rows.iter().map(|r| r.record(line, kinematics)).collect();
+        let samples: Vec<MetricSample> = records
+            .iter()
+            .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
+            .collect();
+        let metrics = evaluate(line, &samples, period_s);
+        Run { mode: self.mode, records, metrics, start_accel_max: None }
+    }
+
+    fn ends(&self) -> anyhow::Result<(&Row, &Row)> {
+        match (self.rows.first(), self.rows.last()) {
+            (Some(first), Some(last)) if last.cycle > first.cycle => Ok((first, last)),
+            _ => bail!("the line motion lasts a single cycle"),
+        }
+    }
+
+    /// The control period (s): the recorded time over the recorded cycles.
+    pub fn period_s(&self) -> anyhow::Result<f64> {
+        let (first, last) = self.ends()?;
+        Ok((last.t_s - first.t_s) / (last.cycle - first.cycle) as f64)
+    }
+
+    /// The recorded reference `p_r`: the straight line from its first to its last point.
+    pub fn reference_line(&self) -> anyhow::Result<Line> {
+        let (first, last) = self.ends()?;
+        let (start, end) = (Cartesian::from(first.reference), Cartesian::from(last.reference));
+        Line::new(start, end - start, (end - start).norm()).context("the recorded reference does not move")
+    }
+
+    /// The link lengths the daemon computed the tip with, recovered from the q and tip columns:
+    /// `tip = l1 (cos q1, sin q1) + l2 (cos(q1+q2), sin(q1+q2))` is linear in them.
+    pub fn kinematics(&self) -> anyhow::Result<TwoLink> {
+        // Least squares; the normal equations are [[n, c], [c, n]] (l1, l2) = b, c = Σ cos q2.
+        let n = self.rows.len() as f64;
+        let c: f64 = self.rows.iter().map(|r| r.q[1].cos()).sum();
+        let b = self.rows.iter().fold([0.0; 2], |b, r| {
+            let (s1, c1) = r.q[0].sin_cos();
+            let (s12, c12) = (r.q[0] + r.q[1]).sin_cos();
+            [b[0] + r.tip[0] * c1 + r.tip[1] * s1, b[1] + r.tip[0] * c12 + r.tip[1] * s12]
+        });
+        let det = n * n - c * c;
+        if det <= 1e-9 * n * n {
+            bail!("the elbow stays at its singularity: the link lengths cannot be recovered");
+        }
+        Ok(TwoLink { l1: (n * b[0] - c * b[1]) / det, l2: (n * b[1] - c * b[0]) / det })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scarad_control::kinematics::Elbow;
+
+    const ARM: TwoLink = TwoLink { l1: 0.45, l2: 0.35 };
+
+    /// A row of a recording: the arm's tip on `reference` (every other column zero).
+    fn row(cycle: u64, motion: &str, reference: Cartesian) -> Vec<String> {
+        let q = ARM.inverse(&reference, Elbow::Up).expect("reachable");
+        let tip = ARM.forward(&q);
+        let values = HashMap::from([
+            ("cycle", cycle.to_string()),
+            ("t_s", (cycle as f64 * 1e-3).to_string()),
+            ("mode", "pd-dob".to_string()),
+            ("motion", motion.to_string()),
+            ("q1_rad", q[0].to_string()),
+            ("q2_rad", q[1].to_string()),
+            ("tip_x_m", tip.x.to_string()),
+            ("tip_y_m", tip.y.to_string()),
+            ("ref_x_m", reference.x.to_string()),
+            ("ref_y_m", reference.y.to_string()),
+        ]);
+        COLUMNS.iter().map(|c| values.get(c).cloned().unwrap_or_else(|| "0".into())).collect()
+    }
+
+    /// Holds at `from`, a 100-cycle line motion to `to`, holds there.
+    fn recording(dir: &Path, from: Cartesian, to: Cartesian) -> PathBuf {
+        let file = dir.join("run.csv");
+        let mut w = csv::Writer::from_path(&file).unwrap();
+        w.write_record(COLUMNS).unwrap();
+        for cycle in 10..20 {
+            w.write_record(row(cycle, "hold", from)).unwrap();
+        }
+        for k in 0..=100 {
+            w.write_record(row(20 + k, "line", from + (to - from) * (k as f64 / 100.0))).unwrap();
+        }
+        for cycle in 121..140 {
+            w.write_record(row(cycle, "hold", to)).unwrap();
+        }
+        w.flush().unwrap();
+        file
+    }
+
+    #[test]
+    fn a_line_motion_reads_back_with_its_reference_link_lengths_and_period() {
+        let dir = tempfile::tempdir().unwrap();
+        let (from, to) = (Cartesian::new(0.4, 0.3), Cartesian::new(0.5, 0.1));
+        let file = recording(dir.path(), from, to);
+
+        let motion = LineMotion::read(&file, Span::Motion).unwrap();
+        assert_eq!((motion.mode, motion.rows.len()), (Mode::PdDob, 101));
+        let line = motion.reference_line().unwrap();
+        assert!((line.start() - from).norm() < 1e-12 && (line.end() - to).norm() < 1e-12);
+        let arm = motion.kinematics().unwrap();
+        assert!((arm.l1 - ARM.l1).abs() < 1e-9 && (arm.l2 - ARM.l2).abs() < 1e-9, "{arm:?}");
+        assert!((motion.period_s().unwrap() - 1e-3).abs() < 1e-12);
+        let run = motion.run(&line, &arm, 1e-3);
+        assert_eq!(run.records[0].t_s, 0.0);
+        assert!(run.metrics.max_dev_mm < 1e-6 && run.metrics.arrival_s.is_some(), "{:?}", run.metrics);
+
+        // A scenario's span runs on past the motion's end.
+        let longer = LineMotion::read(&file, Span::Seconds(0.11)).unwrap();
+        assert_eq!(longer.rows.len(), 111);
+    }
+
+    #[test]
+    fn a_recording_without_a_line_motion_says_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = recording(dir.path(), Cartesian::new(0.4, 0.3), Cartesian::new(0.5, 0.1));
+        let text = std::fs::read_to_string(&file).unwrap().replace(",line,", ",joint move,");
+        std::fs::write(&file, text).unwrap();
+        let e = LineMotion::read(&file, Span::Motion).unwrap_err().to_string();
+        assert!(e.contains("no line motion"), "{e}");
     }
 }

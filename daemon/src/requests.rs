@@ -219,6 +219,9 @@ impl Validator {
         let trajectory = LineTrajectory::new(tip, Cartesian::from(p.direction), p.length_m, p.speed_m_s, p.accel_m_s2)
             .map_err(|e| e.to_string())?;
         let line = trajectory.line;
+        // The end first: an unreachable target is named as such, not by what fails on the way.
+        let end = self.kinematics.inverse(&line.end(), p.elbow).map_err(|e| format!("end point: {e}"))?;
+        self.check_configuration(&end, "end point")?;
         let steps = (line.length_m() / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
         let peak_speed = trajectory.profile.sample(0.5 * trajectory.duration_s()).speed;
         for k in 0..=steps {

@@ -97,7 +97,15 @@ impl Shared {
             return Err(ErrorObject::new(TIMEOUT, "the control thread's command queue is full; try again"));
         }
         match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
-            Ok(Ok(Reply { result: Ok(()), .. })) => Ok(()),
+            Ok(Ok(Reply { result: Ok(()), cycle, .. })) => {
+                // Answer once the status shows the command's effect, so that a client's next
+                // `status` never sees the state from before it.
+                let deadline = Instant::now() + REPLY_TIMEOUT;
+                while self.latest().is_none_or(|t| t.cycle < cycle) && Instant::now() < deadline {
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                Ok(())
+            }
             Ok(Ok(Reply { result: Err(refusal), .. })) => Err(refusal_error(&refusal)),
             _ => {
                 self.pending.lock().expect("pending lock").remove(&id);

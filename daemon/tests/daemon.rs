@@ -324,11 +324,7 @@ fn stopping_the_daemon_disables_the_drives() {
     let last = daemon.shut_down();
     assert_eq!(last.torque_nm, [0.0, 0.0]);
     for s in last.drive_state {
-        assert!(
-            matches!(s, Some(d) if d != scarad_drivers::cia402::DriveState::OperationEnabled),
-            "{:?}",
-            last.drive_state
-        );
+        assert!(matches!(s, Some(scarad_drivers::cia402::DriveState::SwitchOnDisabled)), "{:?}", last.drive_state);
     }
 }
 

@@ -243,10 +243,23 @@ impl Bench {
         serde_json::from_str(&line).expect("answer JSON")
     }
 
+    /// Stops both processes (the daemon first, so it disables the drives), which completes
+    /// the simulator's recording.
+    pub fn stop(&mut self) {
+        self.daemon.signal(15);
+        assert_eq!(self.daemon.wait(Duration::from_secs(20)), Some(0), "scarad exits 0 on SIGTERM");
+        self.sim.signal(15);
+        assert_eq!(self.sim.wait(Duration::from_secs(20)), Some(0), "vcan-sim exits 0 on SIGTERM");
+    }
+
     /// The true plant state the simulator recorded: rows of (t, q1, q2, …, tip_x, tip_y).
     pub fn plant(&self) -> Vec<Vec<f64>> {
         let text = std::fs::read_to_string(self.dir.join("plant.csv")).expect("plant recording");
-        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().expect("number")).collect()).collect()
+        // While the simulator runs, its buffered writer may have written part of a row.
+        text.lines()
+            .skip(1)
+            .map_while(|l| l.split(',').map(|v| v.parse().ok()).collect::<Option<Vec<f64>>>().filter(|r| r.len() == 9))
+            .collect()
     }
 }
 

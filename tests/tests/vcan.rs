@@ -73,7 +73,7 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
-    let b = Bench::start("paper_line", |c| c.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0"));
+    let mut b = Bench::start("paper_line", |c| c.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0"));
     let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
     let log = b.dir.join("../paper-line.candump");
     let mut candump = Command::new("candump")
@@ -87,6 +87,7 @@ fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
     b.ctl_ok(&["path", path(&scenario)]);
     b.wait_state("holding", T);
     std::thread::sleep(Duration::from_millis(300));
+    b.stop();
     let _ = candump.kill();
     let _ = candump.wait();
 
@@ -274,4 +275,20 @@ fn a_wrong_config_refuses_to_start_and_nothing_goes_on_the_bus() {
     std::thread::sleep(Duration::from_millis(200));
     let rows = std::fs::read_to_string(&record).unwrap_or_default().lines().count();
     assert!(rows <= 1, "no SYNC reached the simulator ({rows} lines)");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn sigterm_stops_the_motion_and_disables_the_drives() {
+    let mut b = Bench::start("sigterm", |c| c);
+    enable(&b);
+    b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.1", "--accel", "1", "--no-wait"]);
+    b.wait_state("moving", T);
+    b.daemon.signal(15);
+    assert_eq!(b.daemon.wait(Duration::from_secs(20)), Some(0), "scarad exits 0 on SIGTERM");
+    let drives = b.sim_request(json!({ "query": "drives" }));
+    for d in drives["drives"].as_array().unwrap() {
+        assert_eq!(d["state"], "SwitchOnDisabled", "{drives}");
+        assert_eq!(d["torque_nm"], 0.0, "{drives}");
+    }
 }

@@ -1,0 +1,886 @@
+//! `scaractl`: drives the scarad daemon through its control socket (JSON lines, see
+//! `scarad::protocol`), and plots its telemetry recordings.
+
+use anyhow::Context;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use clap::error::ErrorKind;
+use clap::{Args, CommandFactory, Parser, Subcommand};
+use scarad::client::{Client, ClientError};
+use scarad::protocol::ErrorObject;
+use scarad::recording::{LineMotion, Span};
+use scarad_control::controller::Mode;
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use vcan_sim::scenario::{ArmSection, Scenario};
+
+/// Where the daemon listens unless `--socket` or `SCARAD_SOCKET` says otherwise.
+const DEFAULT_SOCKET: &str = "/run/scarad/scarad.sock";
+/// How often a waiting command asks for the status.
+const POLL: Duration = Duration::from_millis(10);
+
+const AFTER_HELP: &str = "\
+Examples:
+  scaractl enable                          drives on: the arm holds where it is
+  scaractl move --xy 0.45,0.3              to a tip position (m); waits until it is there
+  scaractl line 0.5,0.1 --speed 0.5        a straight line of the tip from where it is
+  scaractl path examples/paper-line.toml   a scenario's path and speed profile
+  scaractl jog --joint 1 --velocity 0.2    turn joint 1 at 0.2 rad/s until Ctrl-C
+  scaractl record start --name run.csv     ... then `scaractl record stop`
+  scaractl plot /var/lib/scarad/recordings/run.csv --out plots
+
+Ctrl-C while move, line, path or jog waits stops the arm (controlled stop).
+Exit status: 0 done; 1 the daemon refused, or the motion did not end holding; 2 bad command
+line, or no daemon at the socket; 130 interrupted.";
+
+#[derive(Parser)]
+#[command(
+    name = "scaractl",
+    version,
+    about = "Command the scarad SCARA arm daemon through its control socket",
+    after_help = AFTER_HELP
+)]
+struct Cli {
+    /// The daemon's control socket [default: $SCARAD_SOCKET, else /run/scarad/scarad.sock]
+    #[arg(long, global = true, value_name = "PATH", help_heading = "Global options")]
+    socket: Option<PathBuf>,
+    /// Print JSON: the result, or the status document once a command that waits is done
+    #[arg(long, global = true, help_heading = "Global options")]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The arm's state, fault, position, drives, cycle timing and recording
+    Status,
+    /// Follow the status, one line per update, until Ctrl-C
+    Watch {
+        /// Updates per second (1 to 100)
+        #[arg(long, value_name = "HZ", default_value_t = 10.0, value_parser = rate_hz)]
+        rate: f64,
+    },
+    /// Enable the drives; the arm then holds where it is
+    Enable,
+    /// Disable the drives: torque off
+    Disable,
+    /// Bring the current motion or jog to a controlled stop
+    Stop,
+    /// Emergency stop: torque off at once, latched until `reset`
+    Estop,
+    /// Clear a latched fault or e-stop; the arm is then disabled
+    Reset,
+    /// Switch the controller (while disabled or holding)
+    Mode {
+        /// pd: PD only; pd-dob: PD with the disturbance observer; proposed: also the
+        /// acceleration modifier
+        #[arg(value_parser = mode())]
+        mode: Mode,
+    },
+    /// Jog one joint or the tip: continuous (--velocity) or by a step (--step)
+    #[command(long_about = "Jog one joint (--joint J) or the tip (--cartesian).
+
+--velocity jogs continuously, until --duration has passed or Ctrl-C, then stops the arm.
+The jog is leased: scaractl renews it every third of --lease-ms, and if scaractl goes away
+the daemon brings the arm to rest when the lease lapses.
+--step moves by a fixed amount and waits until the arm holds again (unless --no-wait).")]
+    Jog(JogArgs),
+    /// Point-to-point move in joint space, to joint angles or a tip position
+    Move(MoveArgs),
+    /// A straight line of the tip from where it is to X,Y (m)
+    Line(LineArgs),
+    /// Follow the path and speed profile of a scenario file (the tip must be at its start)
+    Path(PathArgs),
+    /// Record telemetry (CSV, one row per control cycle) in the daemon's recording directory
+    Record {
+        #[command(subcommand)]
+        action: RecordAction,
+    },
+    /// Plot a recording as SVG files (local: no daemon needed)
+    #[command(long_about = "Plot the first line motion (`line` or `path`) of a recording as SVG files, and print
+its metrics (deviation from the line, end error, arrival, saturation).
+
+--out is a directory: plot writes path.svg (tip path), deviation.svg (deviation along the
+path) and MODE-speed.svg, MODE-torque.svg into it, the plots of `scarad demo`.
+With --path, the deviation is measured against the scenario's line, for its run duration,
+as `scarad demo` does. Without it, against the recorded reference: the straight line from
+its first to its last point, while the line motion lasts.")]
+    Plot(PlotArgs),
+}
+
+#[derive(Args)]
+struct JogArgs {
+    #[command(flatten)]
+    space: JogSpace,
+    #[command(flatten)]
+    amount: JogAmount,
+    /// Continuous jog: the lease (ms, 1 to 5000), renewed every third of it
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 300,
+        value_parser = clap::value_parser!(u64).range(1..=5000),
+        conflicts_with = "step"
+    )]
+    lease_ms: u64,
+    /// Continuous jog: how long (s) [default: until Ctrl-C]
+    #[arg(long, value_name = "S", value_parser = seconds, conflicts_with = "step")]
+    duration: Option<Duration>,
+    /// Step: return once the daemon accepted it
+    #[arg(long, conflicts_with = "velocity")]
+    no_wait: bool,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+struct JogSpace {
+    /// Jog joint J (1 or 2): --velocity RAD_S or --step RAD
+    #[arg(long, value_name = "J", value_parser = clap::value_parser!(u8).range(1..=2))]
+    joint: Option<u8>,
+    /// Jog the tip: --velocity VX,VY (m/s) or --step DX,DY (m)
+    #[arg(long)]
+    cartesian: bool,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+struct JogAmount {
+    /// Continuous jog at this velocity: RAD_S with --joint, VX,VY (m/s) with --cartesian
+    #[arg(long, value_name = "V", value_parser = one_or_two, allow_hyphen_values = true)]
+    velocity: Option<Amount>,
+    /// Move by this much: RAD with --joint, DX,DY (m) with --cartesian
+    #[arg(long, value_name = "D", value_parser = one_or_two, allow_hyphen_values = true)]
+    step: Option<Amount>,
+}
+
+#[derive(Args)]
+struct MoveArgs {
+    #[command(flatten)]
+    target: MoveTarget,
+    /// Fraction (0, 1] of the joint speed and acceleration limits [default: 1]
+    #[arg(long, value_name = "F", value_parser = number)]
+    speed_scale: Option<f64>,
+    #[command(flatten)]
+    wait: Wait,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+struct MoveTarget {
+    /// Joint angles (rad)
+    #[arg(long, value_name = "Q1,Q2", value_parser = pair, allow_hyphen_values = true)]
+    joint: Option<[f64; 2]>,
+    /// Joint angles (degrees)
+    #[arg(long, value_name = "A1,A2", value_parser = pair, allow_hyphen_values = true)]
+    joint_deg: Option<[f64; 2]>,
+    /// Tip position (m), reached on the current elbow
+    #[arg(long, value_name = "X,Y", value_parser = pair, allow_hyphen_values = true)]
+    xy: Option<[f64; 2]>,
+}
+
+#[derive(Args)]
+struct LineArgs {
+    /// End point of the tip (m)
+    #[arg(value_name = "X,Y", value_parser = pair, allow_hyphen_values = true)]
+    to: [f64; 2],
+    /// Cruise speed (m/s) [default: half the tip speed limit]
+    #[arg(long, value_name = "M_S", value_parser = number)]
+    speed: Option<f64>,
+    /// Acceleration (m/s²) [default: half the tip acceleration limit]
+    #[arg(long, value_name = "M_S2", value_parser = number)]
+    accel: Option<f64>,
+    #[command(flatten)]
+    wait: Wait,
+}
+
+#[derive(Args)]
+struct PathArgs {
+    /// Scenario file (TOML, e.g. examples/paper-line.toml): its [path] and [profile]
+    #[arg(value_name = "SCENARIO.toml")]
+    file: PathBuf,
+    #[command(flatten)]
+    wait: Wait,
+}
+
+#[derive(Args)]
+struct Wait {
+    /// Return once the daemon accepted the motion, without waiting for it to end
+    #[arg(long)]
+    no_wait: bool,
+}
+
+#[derive(Subcommand)]
+enum RecordAction {
+    /// Start recording
+    Start {
+        /// File name in the recording directory [default: scarad-UNIXTIME.csv]
+        #[arg(long, value_name = "FILE.csv")]
+        name: Option<String>,
+    },
+    /// Stop recording; prints the file and its rows
+    Stop,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// A recording (the CSV `scaractl record` writes)
+    #[arg(value_name = "FILE.csv")]
+    recording: PathBuf,
+    /// Directory for the SVG files (created if missing)
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Scenario whose line and run duration the recording is measured against
+    #[arg(long, value_name = "SCENARIO.toml")]
+    path: Option<PathBuf>,
+    /// Torque limits drawn on the torque plots (N m) [default: the scenario's amplifier
+    /// limits with --path, else the simulated arm's, 115,15]
+    #[arg(long, value_name = "T1,T2", value_parser = pair)]
+    torque_limit_nm: Option<[f64; 2]>,
+}
+
+/// A number or a pair of numbers, for jogs of a joint or the tip.
+#[derive(Debug, Clone, Copy)]
+enum Amount {
+    One(f64),
+    Two([f64; 2]),
+}
+
+fn number(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{text}` is not a finite number")),
+    }
+}
+
+fn numbers(text: &str) -> Result<Vec<f64>, String> {
+    text.split(',').map(number).collect()
+}
+
+fn pair(text: &str) -> Result<[f64; 2], String> {
+    match numbers(text)?[..] {
+        [a, b] => Ok([a, b]),
+        _ => Err("expected two numbers separated by a comma, e.g. 0.45,0.3".into()),
+    }
+}
+
+fn one_or_two(text: &str) -> Result<Amount, String> {
+    match numbers(text)?[..] {
+        [a] => Ok(Amount::One(a)),
+        [a, b] => Ok(Amount::Two([a, b])),
+        _ => Err("expected one number (joint) or two separated by a comma (cartesian)".into()),
+    }
+}
+
+fn seconds(text: &str) -> Result<Duration, String> {
+    match number(text)? {
+        v if v > 0.0 => Duration::try_from_secs_f64(v).map_err(|e| e.to_string()),
+        _ => Err("must be positive".into()),
+    }
+}
+
+fn rate_hz(text: &str) -> Result<f64, String> {
+    number(text).and_then(|v| if (1.0..=100.0).contains(&v) { Ok(v) } else { Err("must be in 1..=100".into()) })
+}
+
+fn mode() -> impl TypedValueParser<Value = Mode> {
+    PossibleValuesParser::new(Mode::ALL.map(|m| m.name())).try_map(|name| name.parse::<Mode>())
+}
+
+/// A jog, checked against its space.
+enum Jog {
+    Continuous { space: &'static str, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration> },
+    Step { space: &'static str, increment: [f64; 2], wait: Wait },
+}
+
+impl JogArgs {
+    fn resolve(self) -> Result<Jog, clap::Error> {
+        let (flag, amount) = match (self.amount.velocity, self.amount.step) {
+            (Some(v), _) => ("--velocity", v),
+            (None, Some(d)) => ("--step", d),
+            (None, None) => return Err(usage_error("jog", "give --velocity or --step".into())),
+        };
+        let (space, vector) = match (self.space.joint, amount) {
+            (Some(j), Amount::One(v)) => ("joint", if j == 1 { [v, 0.0] } else { [0.0, v] }),
+            (None, Amount::Two(v)) => ("cartesian", v),
+            (Some(_), Amount::Two(_)) => {
+                return Err(usage_error("jog", format!("{flag} takes one number with --joint (rad/s or rad)")))
+            }
+            (None, Amount::One(_)) => {
+                return Err(usage_error("jog", format!("{flag} takes two numbers X,Y with --cartesian (m/s or m)")))
+            }
+        };
+        Ok(match self.amount.velocity {
+            Some(_) => Jog::Continuous { space, velocity: vector, lease_ms: self.lease_ms, duration: self.duration },
+            None => Jog::Step { space, increment: vector, wait: Wait { no_wait: self.no_wait } },
+        })
+    }
+}
+
+/// A command line clap accepted but that does not make sense, as clap reports its own.
+fn usage_error(subcommand: &str, message: String) -> clap::Error {
+    let mut command = Cli::command();
+    command.build();
+    match command.find_subcommand_mut(subcommand) {
+        Some(sub) => sub.error(ErrorKind::ArgumentConflict, message),
+        None => command.error(ErrorKind::ArgumentConflict, message),
+    }
+}
+
+/// Why scaractl did not finish its job.
+enum Failure {
+    /// No daemon at the socket, or it went away.
+    Connection { socket: PathBuf, error: std::io::Error },
+    /// The daemon refused a request.
+    Refused { method: String, error: ErrorObject },
+    /// Ctrl-C (or SIGTERM) while waiting: the arm was sent `stop`.
+    Interrupted,
+    /// Standard output was closed (`scaractl watch | head`): nothing left to do.
+    StdoutClosed,
+    /// Anything else.
+    Other(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Other(e)
+    }
+}
+
+impl Failure {
+    fn report(self, json: bool) -> ExitCode {
+        match self {
+            Failure::Connection { socket, error } => {
+                eprintln!("scaractl: cannot talk to scarad at {}: {error}", socket.display());
+                if error.kind() == std::io::ErrorKind::PermissionDenied {
+                    eprintln!(
+                        "  The socket is for root and group scarad: `usermod -aG scarad $USER`, then log in again."
+                    );
+                } else {
+                    eprintln!(
+                        "  Is the daemon running? See `systemctl status scarad`, or give its socket with \
+                         --socket PATH (or SCARAD_SOCKET)."
+                    );
+                }
+                ExitCode::from(2)
+            }
+            Failure::Refused { method, error } => {
+                if json {
+                    let _ = say(format!("{:#}", json!(error)));
+                }
+                eprintln!("scaractl: {method}: {}", error.message);
+                ExitCode::from(1)
+            }
+            Failure::Interrupted => {
+                eprintln!("scaractl: interrupted: sent `stop`, the arm is coming to rest");
+                ExitCode::from(130)
+            }
+            Failure::StdoutClosed => ExitCode::SUCCESS,
+            Failure::Other(e) => {
+                eprintln!("scaractl: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+/// Prints a line on standard output.
+fn say(text: impl std::fmt::Display) -> Result<(), Failure> {
+    use std::io::Write;
+    writeln!(std::io::stdout().lock(), "{text}").map_err(|e| match e.kind() {
+        std::io::ErrorKind::BrokenPipe => Failure::StdoutClosed,
+        _ => Failure::Other(e.into()),
+    })
+}
+
+/// Ctrl-C and SIGTERM while a motion runs: noted, so that the arm is stopped before scaractl
+/// exits. A second one ends scaractl at once.
+mod interrupt {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    static REQUESTED: AtomicBool = AtomicBool::new(false);
+
+    extern "C" fn note(_: libc::c_int) {
+        REQUESTED.store(true, Ordering::SeqCst);
+    }
+
+    /// From now on, note the first SIGINT or SIGTERM instead of dying of it.
+    pub fn catch() {
+        let handler: extern "C" fn(libc::c_int) = note;
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe; the
+        // sigaction struct is fully initialised (zeroed, then the fields set).
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = handler as libc::sighandler_t;
+            action.sa_flags = libc::SA_RESETHAND | libc::SA_RESTART;
+            libc::sigemptyset(&mut action.sa_mask);
+            for signal in [libc::SIGINT, libc::SIGTERM] {
+                libc::sigaction(signal, &action, std::ptr::null_mut());
+            }
+        }
+    }
+
+    /// Whether one came.
+    pub fn requested() -> bool {
+        REQUESTED.load(Ordering::SeqCst)
+    }
+
+    /// Whether one came, forgetting it.
+    pub fn take() -> bool {
+        REQUESTED.swap(false, Ordering::SeqCst)
+    }
+}
+
+/// The parts of the status document (`scarad::status::Status`) scaractl shows.
+#[derive(Deserialize)]
+struct Status {
+    telemetry: Option<Telemetry>,
+    fault_text: Option<String>,
+    overruns: u64,
+    latency: Option<Latency>,
+    compute: Option<Latency>,
+    recording: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct Telemetry {
+    cycle: u64,
+    t_s: f64,
+    state: String,
+    mode: String,
+    motion: String,
+    q_rad: [f64; 2],
+    tip_m: [f64; 2],
+    drive_state: [Option<String>; 2],
+    telemetry_drops: u64,
+}
+
+#[derive(Deserialize)]
+struct Latency {
+    samples: u64,
+    min_us: f64,
+    mean_us: f64,
+    p50_us: f64,
+    p99_us: f64,
+    p999_us: f64,
+    max_us: f64,
+}
+
+/// A status document, as sent and as read.
+struct Snapshot {
+    document: Value,
+    status: Status,
+}
+
+impl Snapshot {
+    fn parse(document: Value) -> Result<Snapshot, Failure> {
+        let status = Status::deserialize(&document).context("the daemon sent a status scaractl cannot read")?;
+        Ok(Snapshot { document, status })
+    }
+
+    fn state(&self) -> &str {
+        self.status.telemetry.as_ref().map_or("unknown", |t| t.state.as_str())
+    }
+
+    fn cycle(&self) -> u64 {
+        self.status.telemetry.as_ref().map_or(0, |t| t.cycle)
+    }
+}
+
+fn degrees(q: [f64; 2]) -> String {
+    format!("q1 {:.2}°, q2 {:.2}°", q[0].to_degrees(), q[1].to_degrees())
+}
+
+fn position(t: &Telemetry) -> String {
+    format!("x {:.4} m, y {:.4} m ({})", t.tip_m[0], t.tip_m[1], degrees(t.q_rad))
+}
+
+fn latency(l: &Option<Latency>) -> String {
+    l.as_ref().map_or("no samples yet".into(), |l| {
+        format!(
+            "min {:.1}  mean {:.1}  p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1} µs ({} cycles)",
+            l.min_us, l.mean_us, l.p50_us, l.p99_us, l.p999_us, l.max_us, l.samples
+        )
+    })
+}
+
+/// The `status` text.
+fn describe(s: &Status) -> String {
+    let Some(t) = &s.telemetry else { return "the control thread has not reported yet".into() };
+    let drive = |j: usize| t.drive_state[j].as_deref().unwrap_or("silent").to_string();
+    [
+        format!("state      {}", t.state),
+        format!("fault      {}", s.fault_text.as_deref().unwrap_or("none")),
+        format!("mode       {}", t.mode),
+        format!("motion     {}", t.motion),
+        format!("joints     {}", degrees(t.q_rad)),
+        format!("tip        x {:.4} m, y {:.4} m", t.tip_m[0], t.tip_m[1]),
+        format!("drives     joint 1 {}, joint 2 {}", drive(0), drive(1)),
+        format!("cycle      {} (t = {:.3} s)", t.cycle, t.t_s),
+        format!("overruns   {} (telemetry records dropped: {})", s.overruns, t.telemetry_drops),
+        format!("latency    {}", latency(&s.latency)),
+        format!("compute    {}", latency(&s.compute)),
+        format!("recording  {}", s.recording.as_deref().unwrap_or("off")),
+    ]
+    .join("\n")
+}
+
+/// One `watch` line.
+fn summary(s: &Status) -> String {
+    let Some(t) = &s.telemetry else { return "the control thread has not reported yet".into() };
+    let p99 = s.latency.as_ref().map_or(String::new(), |l| format!("  p99 {:.0} µs", l.p99_us));
+    let fault = s.fault_text.as_ref().map_or(String::new(), |f| format!("  FAULT {f}"));
+    let recording = if s.recording.is_some() { "  rec" } else { "" };
+    format!(
+        "{:10.3} s  {:<9} {:<8} {:<10} q {:8.2}° {:8.2}°  tip {:7.4} {:7.4} m{p99}  overruns {}{fault}{recording}",
+        t.t_s,
+        t.state,
+        t.mode,
+        t.motion,
+        t.q_rad[0].to_degrees(),
+        t.q_rad[1].to_degrees(),
+        t.tip_m[0],
+        t.tip_m[1],
+        s.overruns
+    )
+}
+
+/// What a command waits for once the daemon accepted it.
+struct Settle {
+    /// States that mean it is done.
+    done: &'static [&'static str],
+    /// States on the way there.
+    pending: &'static [&'static str],
+    /// How long it may take (none: as long as a motion lasts).
+    limit: Option<Duration>,
+}
+
+const MOTION: Settle = Settle { done: &["holding"], pending: &["moving", "stopping"], limit: None };
+
+/// A command answered by a state change.
+struct Simple {
+    method: &'static str,
+    settle: Settle,
+    done: &'static str,
+}
+
+const ENABLE: Simple = Simple {
+    method: "enable",
+    settle: Settle { done: &["holding"], pending: &["enabling"], limit: Some(Duration::from_secs(10)) },
+    done: "enabled: the arm is holding",
+};
+const DISABLE: Simple = Simple {
+    method: "disable",
+    settle: Settle { done: &["disabled"], pending: &[], limit: Some(Duration::from_secs(5)) },
+    done: "disabled: torque off",
+};
+const STOP: Simple = Simple {
+    method: "stop",
+    settle: Settle {
+        done: &["holding", "disabled"],
+        pending: &["moving", "jogging", "stopping"],
+        limit: Some(Duration::from_secs(10)),
+    },
+    done: "stopped: the arm is at rest",
+};
+const ESTOP: Simple = Simple {
+    method: "estop",
+    settle: Settle { done: &["e-stop"], pending: &[], limit: Some(Duration::from_secs(5)) },
+    done: "emergency stop: torque off, latched until `scaractl reset`",
+};
+const RESET: Simple = Simple {
+    method: "reset",
+    settle: Settle { done: &["disabled"], pending: &[], limit: Some(Duration::from_secs(5)) },
+    done: "reset: the arm is disabled; `scaractl enable` to hold again",
+};
+
+/// A connection to the daemon.
+struct Session {
+    client: Client,
+    socket: PathBuf,
+    json: bool,
+}
+
+impl Session {
+    fn connect(socket: PathBuf, json: bool) -> Result<Session, Failure> {
+        match Client::connect(&socket) {
+            Ok(client) => Ok(Session { client, socket, json }),
+            Err(error) => Err(Failure::Connection { socket, error }),
+        }
+    }
+
+    fn failure(&self, method: &str, error: ClientError) -> Failure {
+        match error {
+            ClientError::Io(error) => Failure::Connection { socket: self.socket.clone(), error },
+            ClientError::Refused(error) => Failure::Refused { method: method.into(), error },
+            e @ ClientError::Malformed(_) => Failure::Other(e.into()),
+        }
+    }
+
+    fn call(&mut self, method: &str, params: Value) -> Result<Value, Failure> {
+        self.client.call(method, params).map_err(|e| self.failure(method, e))
+    }
+
+    fn status(&mut self) -> Result<Snapshot, Failure> {
+        Snapshot::parse(self.call("status", json!({}))?)
+    }
+
+    /// Prints `text`, or with `--json` the JSON `value`.
+    fn show(&self, value: &Value, text: impl std::fmt::Display) -> Result<(), Failure> {
+        if self.json {
+            say(format!("{value:#}"))
+        } else {
+            say(text)
+        }
+    }
+
+    /// Waits for a state of `settle.done`, in a cycle after the request was answered (the
+    /// status may still show the cycle before it).
+    fn settle(&mut self, settle: &Settle) -> Result<Snapshot, Failure> {
+        let answered = self.status()?.cycle();
+        let deadline = settle.limit.map(|limit| Instant::now() + limit);
+        loop {
+            let s = self.status()?;
+            if s.cycle() > answered {
+                if settle.done.contains(&s.state()) {
+                    return Ok(s);
+                }
+                if !settle.pending.contains(&s.state()) {
+                    return Err(unexpected(&s));
+                }
+            }
+            if interrupt::requested() {
+                self.call("stop", json!({}))?;
+                return Err(Failure::Interrupted);
+            }
+            if deadline.is_some_and(|d| Instant::now() > d) {
+                return Err(anyhow::anyhow!(
+                    "the arm is still {} after {:?}; `scaractl status` shows what it does",
+                    s.state(),
+                    settle.limit.unwrap_or_default()
+                )
+                .into());
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+
+    fn simple(&mut self, command: &Simple) -> Result<(), Failure> {
+        self.call(command.method, json!({}))?;
+        let s = self.settle(&command.settle)?;
+        self.show(&s.document, command.done)
+    }
+
+    /// Sends a motion and, unless `--no-wait`, waits until the arm holds again.
+    fn motion(&mut self, method: &str, params: Value, wait: &Wait) -> Result<(), Failure> {
+        if wait.no_wait {
+            let result = self.call(method, params)?;
+            return self.show(&result, format!("{method}: started; `scaractl watch` to follow it"));
+        }
+        interrupt::catch();
+        self.call(method, params)?;
+        let s = self.settle(&MOTION)?;
+        self.arrived(method, &s)
+    }
+
+    fn arrived(&self, what: &str, s: &Snapshot) -> Result<(), Failure> {
+        let at = s.status.telemetry.as_ref().map_or(String::new(), position);
+        self.show(&s.document, format!("{what}: done, holding at {at}"))
+    }
+
+    fn watch(&mut self, rate: f64) -> Result<(), Failure> {
+        let mut result = self.call("subscribe", json!({ "rate_hz": rate }))?;
+        loop {
+            let text = if self.json { result.to_string() } else { summary(&Snapshot::parse(result)?.status) };
+            say(text)?;
+            let response = self.client.read().map_err(|e| self.failure("subscribe", e))?;
+            result = match (response.result, response.error) {
+                (Some(result), _) => result,
+                (None, Some(error)) => return Err(Failure::Refused { method: "subscribe".into(), error }),
+                (None, None) => return Err(anyhow::anyhow!("the daemon sent an empty response").into()),
+            };
+        }
+    }
+
+    fn jog(&mut self, jog: Jog) -> Result<(), Failure> {
+        match jog {
+            Jog::Continuous { space, velocity, lease_ms, duration } => {
+                self.jog_continuously(space, velocity, lease_ms, duration)
+            }
+            Jog::Step { space, increment, wait } => {
+                self.motion("jog", json!({ "space": space, "increment": increment }), &wait)
+            }
+        }
+    }
+
+    /// Renews the jog's lease every third of it until `duration` or Ctrl-C, then stops.
+    fn jog_continuously(
+        &mut self,
+        space: &str,
+        velocity: [f64; 2],
+        lease_ms: u64,
+        duration: Option<Duration>,
+    ) -> Result<(), Failure> {
+        interrupt::catch();
+        let params = json!({ "space": space, "velocity": velocity, "lease_ms": lease_ms });
+        let end = duration.and_then(|d| Instant::now().checked_add(d));
+        let renew = Duration::from_millis(lease_ms) / 3;
+        let mut renew_at = Instant::now();
+        // Ctrl-C is the normal end of an open-ended jog: taken here, not by `settle`.
+        while !interrupt::take() && end.is_none_or(|end| Instant::now() < end) {
+            if Instant::now() >= renew_at {
+                self.call("jog", params.clone())?;
+                renew_at = Instant::now() + renew;
+            }
+            std::thread::sleep(POLL);
+        }
+        self.call("stop", json!({}))?;
+        let s = self.settle(&STOP.settle)?;
+        self.arrived("jog", &s)
+    }
+
+    fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
+        match action {
+            RecordAction::Start { name } => {
+                let params = match name {
+                    Some(name) => json!({ "action": "start", "name": name }),
+                    None => json!({ "action": "start" }),
+                };
+                let result = self.call("record", params)?;
+                let file = result["file"].as_str().unwrap_or("?");
+                self.show(&result, format!("recording to {file}; `scaractl record stop` ends it"))
+            }
+            RecordAction::Stop => {
+                let result = self.call("record", json!({ "action": "stop" }))?;
+                let (file, rows) = (result["file"].as_str().unwrap_or("?"), &result["rows"]);
+                self.show(&result, format!("wrote {file} ({rows} rows)"))
+            }
+        }
+    }
+}
+
+fn unexpected(s: &Snapshot) -> Failure {
+    let hint = match s.state() {
+        "fault" | "e-stop" => "; `scaractl reset`, then `scaractl enable`",
+        "disabled" => " (disabled by another client?)",
+        _ => "",
+    };
+    let fault = s.status.fault_text.as_ref().map_or(String::new(), |f| format!(": {f}"));
+    anyhow::anyhow!("the arm is {}{fault}{hint}", s.state()).into()
+}
+
+/// `plot`: the recording's run, its metrics on standard output and its SVG plots in `--out`.
+fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
+    if args.out.is_file() || args.out.extension().is_some_and(|e| e == "svg") {
+        return Err(anyhow::anyhow!(
+            "--out {} must be a directory: plot writes several SVG files into it (e.g. --out plots)",
+            args.out.display()
+        )
+        .into());
+    }
+    let (run, line, limits) = match &args.path {
+        Some(file) => {
+            let scenario = Scenario::load(file).map_err(anyhow::Error::from)?;
+            let motion = LineMotion::read(&args.recording, Span::Seconds(scenario.run.duration_s))?;
+            let line = scenario.trajectory().line;
+            (
+                motion.run(&line, &scenario.arm_model().kinematics(), motion.period_s()?),
+                line,
+                scenario.arm.amplifier_limit_nm,
+            )
+        }
+        None => {
+            let motion = LineMotion::read(&args.recording, Span::Motion)?;
+            let context = || args.recording.display().to_string();
+            let line = motion.reference_line().with_context(context)?;
+            let kinematics = motion.kinematics().with_context(context)?;
+            (
+                motion.run(&line, &kinematics, motion.period_s().with_context(context)?),
+                line,
+                ArmSection::default().amplifier_limit_nm,
+            )
+        }
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    vcan_sim::plots::write_all(&args.out, &line, args.torque_limit_nm.unwrap_or(limits), std::slice::from_ref(&run))
+        .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", args.out.display()))?;
+    if json {
+        return say(vcan_sim::report::json(std::slice::from_ref(&run)).context("the metrics as JSON")?);
+    }
+    say(vcan_sim::report::table(std::slice::from_ref(&run)).trim_end())?;
+    say(format!("wrote the {} run's SVG plots to {}", run.mode, args.out.display()))
+}
+
+fn socket(cli: &Cli) -> PathBuf {
+    cli.socket
+        .clone()
+        .or_else(|| std::env::var_os("SCARAD_SOCKET").filter(|s| !s.is_empty()).map(PathBuf::from))
+        .unwrap_or_else(|| Path::new(DEFAULT_SOCKET).into())
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    let socket = socket(&cli);
+    let connect = || Session::connect(socket.clone(), cli.json);
+    match cli.command {
+        Command::Plot(args) => plot(&args, cli.json),
+        Command::Status => {
+            let mut session = connect()?;
+            let s = session.status()?;
+            session.show(&s.document, describe(&s.status))
+        }
+        Command::Watch { rate } => connect()?.watch(rate),
+        Command::Enable => connect()?.simple(&ENABLE),
+        Command::Disable => connect()?.simple(&DISABLE),
+        Command::Stop => connect()?.simple(&STOP),
+        Command::Estop => connect()?.simple(&ESTOP),
+        Command::Reset => connect()?.simple(&RESET),
+        Command::Mode { mode } => {
+            let mut session = connect()?;
+            let result = session.call("set_mode", json!({ "mode": mode.name() }))?;
+            session.show(&result, format!("controller mode: {mode}"))
+        }
+        Command::Jog(args) => {
+            let jog = args.resolve().unwrap_or_else(|e| e.exit());
+            connect()?.jog(jog)
+        }
+        Command::Move(args) => {
+            let t = &args.target;
+            let mut params = match (t.joint, t.joint_deg, t.xy) {
+                (Some(q), _, _) => json!({ "joint": q }),
+                (_, Some(q), _) => json!({ "joint_deg": q }),
+                (_, _, Some(xy)) => json!({ "xy": xy }),
+                _ => usage_error("move", "give --joint, --joint-deg or --xy".into()).exit(),
+            };
+            if let Some(f) = args.speed_scale {
+                params["speed_scale"] = json!(f);
+            }
+            connect()?.motion("move", params, &args.wait)
+        }
+        Command::Line(args) => {
+            let mut params = json!({ "to": args.to });
+            if let Some(v) = args.speed {
+                params["speed_m_s"] = json!(v);
+            }
+            if let Some(a) = args.accel {
+                params["accel_m_s2"] = json!(a);
+            }
+            connect()?.motion("line", params, &args.wait)
+        }
+        Command::Path(args) => {
+            let scenario = Scenario::load(&args.file).map_err(anyhow::Error::from)?;
+            connect()?.motion("path", scarad::demo::path_params(&scenario), &args.wait)
+        }
+        Command::Record { action } => connect()?.record(action),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let json = cli.json;
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(failure) => failure.report(json),
+    }
+}

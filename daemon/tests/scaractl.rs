@@ -1,0 +1,328 @@
+//! The `scaractl` binary against the real `scarad` binary on its embedded simulated arm
+//! (examples/scarad-sim.toml: lockstep, with the socket and recordings in a temporary
+//! directory).
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+const SCARAD: &str = env!("CARGO_BIN_EXE_scarad");
+const SCARACTL: &str = env!("CARGO_BIN_EXE_scaractl");
+const EXAMPLES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples");
+
+/// One daemon at a time: each runs the simulated arm in lockstep on two busy threads, and the
+/// drives' watchdogs run on the wall clock, so daemons in parallel tests would starve each other.
+static ONE_DAEMON: Mutex<()> = Mutex::new(());
+
+/// What a finished scaractl did.
+#[derive(Debug)]
+struct Ran {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+impl Ran {
+    /// Asserts success; returns standard output.
+    fn ok(&self) -> &str {
+        assert_eq!(self.code, Some(0), "scaractl failed: {self:?}");
+        &self.stdout
+    }
+}
+
+/// Runs scaractl (no SCARAD_SOCKET from the environment), killing it after 20 s.
+fn scaractl(args: &[&str]) -> Ran {
+    let mut child = Command::new(SCARACTL)
+        .args(args)
+        .env_remove("SCARAD_SOCKET")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while child.try_wait().expect("waiting for scaractl").is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("scaractl {args:?} did not finish within 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let output = child.wait_with_output().expect("scaractl's output");
+    Ran {
+        code: output.status.code(),
+        stdout: String::from_utf8_lossy(&output.stdout).into(),
+        stderr: String::from_utf8_lossy(&output.stderr).into(),
+    }
+}
+
+/// A `scarad` process, killed (and waited for) when dropped, even when the test fails.
+struct Daemon {
+    child: Child,
+    dir: tempfile::TempDir,
+    _turn: MutexGuard<'static, ()>,
+}
+
+impl Daemon {
+    fn start() -> Daemon {
+        // A test that failed while holding the lock poisoned it; the lock is still good.
+        let turn = ONE_DAEMON.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let text = std::fs::read_to_string(format!("{EXAMPLES}/scarad-sim.toml")).expect("the example config");
+        let mut config: toml::Table = text.parse().expect("the example config is TOML");
+        let set = |config: &mut toml::Table, section: &str, key: &str, value: &Path| {
+            let table = config[section].as_table_mut().expect("a section");
+            table.insert(key.into(), toml::Value::from(value.to_str().expect("a UTF-8 path")));
+        };
+        set(&mut config, "socket", "path", &dir.path().join("scarad.sock"));
+        set(&mut config, "recording", "directory", dir.path());
+        let file = dir.path().join("scarad.toml");
+        std::fs::write(&file, toml::to_string(&config).expect("TOML")).expect("writing the config");
+        let log = std::fs::File::create(dir.path().join("scarad.log")).expect("the log file");
+        let child = Command::new(SCARAD)
+            .arg("--config")
+            .arg(&file)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("scarad starts");
+        let mut daemon = Daemon { child, dir, _turn: turn };
+        daemon.wait_for_socket();
+        daemon
+    }
+
+    fn wait_for_socket(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !self.socket().exists() {
+            if let Some(status) = self.child.try_wait().expect("waiting for scarad") {
+                panic!("scarad exited ({status}):\n{}", self.log());
+            }
+            assert!(Instant::now() < deadline, "scarad did not open its socket:\n{}", self.log());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn socket(&self) -> PathBuf {
+        self.dir.path().join("scarad.sock")
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.path().join("scarad.log")).unwrap_or_default()
+    }
+
+    /// Runs scaractl on this daemon's socket.
+    fn ctl(&self, args: &[&str]) -> Ran {
+        let socket = self.socket();
+        let mut all = vec!["--socket", socket.to_str().expect("a UTF-8 path")];
+        all.extend_from_slice(args);
+        scaractl(&all)
+    }
+
+    /// Runs scaractl and asserts success; the daemon's log helps when it fails.
+    fn ok(&self, args: &[&str]) -> String {
+        let ran = self.ctl(args);
+        assert_eq!(ran.code, Some(0), "scaractl {args:?} failed: {ran:?}\nscarad's log:\n{}", self.log());
+        ran.stdout
+    }
+
+    /// The status document, through `scaractl --json status`.
+    fn status(&self) -> Value {
+        serde_json::from_str(&self.ok(&["--json", "status"])).expect("status --json prints JSON")
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn state(status: &Value) -> &str {
+    status["telemetry"]["state"].as_str().unwrap_or_default()
+}
+
+fn pair(v: &Value) -> [f64; 2] {
+    [v[0].as_f64().expect("a number"), v[1].as_f64().expect("a number")]
+}
+
+fn tip(status: &Value) -> [f64; 2] {
+    pair(&status["telemetry"]["tip_m"])
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+#[test]
+fn status_enable_move_and_a_refused_move() {
+    let daemon = Daemon::start();
+    assert_eq!(state(&daemon.status()), "disabled");
+    assert!(daemon.ok(&["enable"]).contains("enabled: the arm is holding"));
+    let text = daemon.ok(&["status"]);
+    assert!(text.contains("state      holding") && text.contains("latency") && text.contains("p99.9"), "{text}");
+
+    let out = daemon.ok(&["move", "--xy", "0.45,0.3"]);
+    assert!(out.starts_with("move: done, holding at x 0.45"), "{out}");
+    let before = daemon.status();
+    assert_eq!(state(&before), "holding");
+    assert!(distance(tip(&before), [0.45, 0.3]) < 1e-4, "{:?}", tip(&before));
+
+    let refused = daemon.ctl(&["move", "--xy", "5,5"]);
+    assert_eq!(refused.code, Some(1), "{refused:?}");
+    assert!(refused.stderr.starts_with("scaractl: move: ") && refused.stderr.contains("outside the workspace"));
+    let error: Value = serde_json::from_str(&daemon.ctl(&["--json", "move", "--xy", "5,5"]).stdout).expect("JSON");
+    assert_eq!(error["code"], 1, "{error}");
+    let after = daemon.status();
+    assert_eq!(state(&after), "holding");
+    assert_eq!(after["telemetry"]["setpoint_rad"], before["telemetry"]["setpoint_rad"], "the setpoint moved");
+    assert!(distance(tip(&after), [0.45, 0.3]) < 1e-4, "the arm moved: {:?}", tip(&after));
+
+    assert!(daemon.ok(&["mode", "pd"]).contains("pd"));
+    assert_eq!(daemon.status()["telemetry"]["mode"], "pd");
+    assert!(daemon.ok(&["estop"]).contains("latched"));
+    assert_eq!(state(&daemon.status()), "e-stop");
+    let refused = daemon.ctl(&["enable"]);
+    assert_eq!(refused.code, Some(1), "{refused:?}");
+    assert!(refused.stderr.contains("reset"), "{refused:?}");
+    daemon.ok(&["reset"]);
+    assert_eq!(state(&daemon.status()), "disabled");
+}
+
+#[test]
+fn path_record_and_plot() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["move", "--xy", "0.45,0.3"]);
+    daemon.ok(&["move", "--xy", "0.4,0.4", "--speed-scale", "0.5"]);
+    let out = daemon.ok(&["record", "start", "--name", "run.csv"]);
+    let csv = daemon.dir.path().join("run.csv");
+    assert!(out.contains(csv.to_str().unwrap()), "{out}");
+    assert!(daemon.status()["recording"].is_string());
+
+    let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
+    assert!(out.starts_with("path: done, holding at"), "{out}");
+    let status = daemon.status();
+    assert_eq!(state(&status), "holding");
+    assert_eq!(status["telemetry"]["motion"], "hold");
+
+    let out = daemon.ok(&["record", "stop"]);
+    let rows = std::fs::read_to_string(&csv).expect("the recording").lines().count() - 1;
+    assert!(rows > 100 && out.contains(&format!("({rows} rows)")), "{rows}: {out}");
+
+    for (out, scenario) in [("plots", None), ("plots-path", Some(format!("{EXAMPLES}/paper-line.toml")))] {
+        let dir = daemon.dir.path().join(out);
+        let mut args = vec!["plot", csv.to_str().unwrap(), "--out", dir.to_str().unwrap()];
+        args.extend(scenario.iter().flat_map(|s| ["--path", s.as_str()]));
+        let printed = scaractl(&args);
+        assert!(printed.ok().contains("max_dev_mm") && printed.stdout.contains("proposed"), "{printed:?}");
+        for svg in ["path.svg", "deviation.svg", "proposed-speed.svg", "proposed-torque.svg"] {
+            let text = std::fs::read_to_string(dir.join(svg)).expect("an SVG file");
+            assert!(text.contains("<svg"), "{svg}");
+        }
+    }
+}
+
+#[test]
+fn jog_by_steps_and_continuously_until_interrupted() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    let q = |s: &Value| pair(&s["telemetry"]["q_rad"]);
+    let start = q(&daemon.status());
+    daemon.ok(&["jog", "--joint", "2", "--step", "-0.1"]);
+    let stepped = q(&daemon.status());
+    assert!((stepped[1] - (start[1] - 0.1)).abs() < 1e-3 && (stepped[0] - start[0]).abs() < 1e-3, "{stepped:?}");
+
+    let before = tip(&daemon.status());
+    let out = daemon.ok(&["jog", "--cartesian", "--velocity", "0.02,0", "--duration", "0.3"]);
+    assert!(out.starts_with("jog: done, holding at"), "{out}");
+    let after = tip(&daemon.status());
+    assert!(after[0] - before[0] > 1e-3 && (after[1] - before[1]).abs() < 1e-3, "{before:?} -> {after:?}");
+
+    // An open-ended jog ends with Ctrl-C: the arm is stopped and scaractl succeeds.
+    let socket = daemon.socket();
+    let mut jog = Command::new(SCARACTL)
+        .args(["--socket", socket.to_str().unwrap(), "jog", "--joint", "1", "--velocity", "0.05"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while state(&daemon.status()) != "jogging" {
+        assert!(Instant::now() < deadline, "the jog did not start");
+    }
+    let interrupted = Command::new("kill").args(["-INT", &jog.id().to_string()]).status().expect("kill");
+    assert!(interrupted.success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while jog.try_wait().expect("waiting for scaractl").is_none() {
+        if Instant::now() > deadline {
+            let _ = jog.kill();
+            panic!("scaractl jog did not end on SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let output = jog.wait_with_output().expect("scaractl's output");
+    assert!(output.status.success(), "{output:?}");
+    assert!(String::from_utf8_lossy(&output.stdout).starts_with("jog: done, holding at"), "{output:?}");
+    assert_eq!(state(&daemon.status()), "holding");
+}
+
+#[test]
+fn watch_prints_a_status_per_line() {
+    let daemon = Daemon::start();
+    let socket = daemon.socket();
+    let mut watch = Command::new(SCARACTL)
+        .args(["--socket", socket.to_str().unwrap(), "--json", "watch", "--rate", "50"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let lines: Vec<String> =
+        BufReader::new(watch.stdout.take().expect("stdout")).lines().take(3).map(|l| l.unwrap()).collect();
+    let _ = watch.kill();
+    let _ = watch.wait();
+    let cycles: Vec<u64> = lines
+        .iter()
+        .map(|line| serde_json::from_str::<Value>(line).expect("one JSON status per line"))
+        .map(|s| s["telemetry"]["cycle"].as_u64().expect("a cycle"))
+        .collect();
+    assert!(cycles.windows(2).all(|w| w[0] < w[1]), "{cycles:?}");
+}
+
+#[test]
+fn without_a_daemon_the_error_says_where_it_looked_and_what_to_do() {
+    let ran = scaractl(&["--socket", "/nonexistent/scarad.sock", "status"]);
+    assert_eq!(ran.code, Some(2), "{ran:?}");
+    for needle in ["/nonexistent/scarad.sock", "systemctl status scarad", "--socket"] {
+        assert!(ran.stderr.contains(needle), "{needle}: {}", ran.stderr);
+    }
+    let by_env = Command::new(SCARACTL).arg("enable").env("SCARAD_SOCKET", "/nonexistent/env.sock").output().unwrap();
+    assert_eq!(by_env.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&by_env.stderr).contains("/nonexistent/env.sock"));
+}
+
+#[test]
+fn bad_numbers_and_bad_scenarios_are_refused_before_connecting() {
+    for (args, flag) in [
+        (&["move", "--xy", "0.4"][..], "--xy"),
+        (&["move", "--joint-deg", "10,x"][..], "--joint-deg"),
+        (&["line", "0.4"][..], "<X,Y>"),
+        (&["jog", "--joint", "1", "--velocity", "0.1,0.2"][..], "--velocity"),
+        (&["jog", "--cartesian", "--step", "0.1"][..], "--step"),
+    ] {
+        let ran = scaractl(&[&["--socket", "/nonexistent.sock"][..], args].concat());
+        assert_eq!(ran.code, Some(2), "{args:?}: {ran:?}");
+        assert!(ran.stderr.starts_with("error: ") && ran.stderr.contains(flag), "{args:?}: {}", ran.stderr);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("typo.toml");
+    let text = std::fs::read_to_string(format!("{EXAMPLES}/paper-line.toml")).unwrap();
+    std::fs::write(&scenario, text.replace("speed_m_s = 2.0", "sped_m_s = 2.0")).unwrap();
+    let ran = scaractl(&["--socket", "/nonexistent.sock", "path", scenario.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(1), "{ran:?}");
+    assert!(ran.stderr.contains("typo.toml") && ran.stderr.contains("sped_m_s"), "{}", ran.stderr);
+}
