@@ -106,6 +106,15 @@ fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
         .collect();
     let m = evaluate(&line, &samples, 1e-3);
     assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
+    // The offline figure comes from the same controller code, so it cannot catch a broken
+    // controller by itself; on the segment (before the end's overshoot) the proposed
+    // controller keeps within 1.5 mm of the line at the bus rate (1.05 mm offline).
+    let on_segment_mm = samples
+        .iter()
+        .filter(|s| (0.0..line.length_m()).contains(&line.along(&s.tip)))
+        .map(|s| line.distance(&s.tip) * 1e3)
+        .fold(0.0, f64::max);
+    assert!(on_segment_mm <= 1.5, "left the line by {on_segment_mm:.3} mm before its end");
     let end = samples.last().unwrap().tip;
     assert!((end - line.end()).norm() < 0.5e-3, "ended {:.3} mm from the end point", (end - line.end()).norm() * 1e3);
     eprintln!(
