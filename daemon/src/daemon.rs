@@ -41,13 +41,14 @@ pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telem
 }
 
 /// The simulated arm and its drives on the in-memory bus, in their own thread.
-struct EmbeddedSim {
+pub struct EmbeddedSim {
     stop: Arc<AtomicBool>,
     thread: std::thread::JoinHandle<()>,
 }
 
 impl EmbeddedSim {
-    fn start(config: &Config, bus: &MemoryBus) -> anyhow::Result<EmbeddedSim> {
+    /// Starts the simulated arm on its own endpoint of `bus`.
+    pub fn start(config: &Config, bus: &MemoryBus) -> anyhow::Result<EmbeddedSim> {
         let mut endpoint = bus.endpoint();
         let mut sim_config = config.bus.sim.clone().unwrap_or_default();
         sim_config.time.cycle_hz = config.cycle.rate_hz;
@@ -87,7 +88,8 @@ impl EmbeddedSim {
         Ok(EmbeddedSim { stop, thread })
     }
 
-    fn stop(self) {
+    /// Stops it and waits for its thread.
+    pub fn stop(self) {
         self.stop.store(true, Ordering::Relaxed);
         let _ = self.thread.join();
     }
@@ -109,18 +111,15 @@ fn notify(states: &[NotifyState]) {
     let _ = sd_notify::notify(states);
 }
 
-fn run_on<B: CanBus + Send + 'static>(
-    config: Config,
-    bus: B,
-    stop: Arc<AtomicBool>,
-) -> anyhow::Result<Option<Telemetry>> {
+/// Brings the drives up over `bus` and builds the control loop the configuration describes.
+pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<ControlLoop<B>> {
     notify(&[NotifyState::Status("bringing up the drives")]);
-    let mut master = Master::new(bus, master_config(&config)?).context("master configuration")?;
+    let mut master = Master::new(bus, master_config(config)?).context("master configuration")?;
     master.bring_up().context("bringing up the drives")?;
     tracing::info!("drives {:?} up", config.drives.nodes);
 
     let controller = Controller::new(config.controller_config(), JointVector::zeros()).context("controller")?;
-    let limits = crate::requests::Validator::new(&config);
+    let limits = crate::requests::Validator::new(config);
     let (joint_min_rad, joint_max_rad) = limits.soft_limits();
     let l = &config.limits;
     let supervision = Supervision {
@@ -141,8 +140,15 @@ fn run_on<B: CanBus + Send + 'static>(
         Pacing::Clock => Duration::from_micros(config.cycle.tpdo_deadline_us),
         Pacing::Lockstep => LOCKSTEP_TPDO_DEADLINE,
     };
-    let control =
-        ControlLoop::new(master, controller, supervision, config.period(), config.cycle.pacing, tpdo_deadline);
+    Ok(ControlLoop::new(master, controller, supervision, config.period(), config.cycle.pacing, tpdo_deadline))
+}
+
+fn run_on<B: CanBus + Send + 'static>(
+    config: Config,
+    bus: B,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Option<Telemetry>> {
+    let control = control_loop(&config, bus)?;
     let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::new(64);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);

@@ -123,6 +123,9 @@ fn bring_up_enable_move_line_and_disable() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     wait_state(&mut c, "disabled");
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&daemon.socket).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o660, "only the socket's group may command the arm");
     enable(&mut c);
     // Point-to-point in Cartesian space.
     c.call("move", json!({ "xy": [0.45, 0.3] })).unwrap();

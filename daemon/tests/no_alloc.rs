@@ -1,0 +1,144 @@
+//! The daemon's control cycle allocates nothing (DESIGN.md §5): a counting global allocator
+//! around `ControlLoop::cycle_once` and the commands it applies, on the in-memory bus with the
+//! simulated drives answering. Only the control thread's allocations are counted; the
+//! simulated arm's thread allocates freely. Also: a bus-off reported by the bus is a fault.
+
+use scarad::config::Config;
+use scarad::control_loop::ControlLoop;
+use scarad::daemon::{control_loop, EmbeddedSim};
+use scarad::messages::{ArmState, Command, Fault};
+use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::JointVector;
+use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryBus, MemoryEndpoint};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
+use std::time::{Duration, Instant};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counted() {
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, SeqCst);
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        counted();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        counted();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        counted();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count_allocations(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.load(SeqCst);
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCATIONS.load(SeqCst) - before
+}
+
+fn bench() -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {
+    let config =
+        Config::parse(include_str!("../../examples/scarad-sim.toml"), Path::new("examples/scarad-sim.toml")).unwrap();
+    let bus = MemoryBus::new();
+    let sim = EmbeddedSim::start(&config, &bus).unwrap();
+    let control = control_loop(&config, bus.endpoint()).unwrap();
+    (config, bus, sim, control)
+}
+
+fn cycle(
+    control: &mut ControlLoop<MemoryEndpoint>,
+    telemetry: &mut rtrb::Producer<scarad::messages::Telemetry>,
+) -> ArmState {
+    let t = control.cycle_once(Instant::now(), Duration::ZERO);
+    let _ = telemetry.push(t);
+    t.state
+}
+
+#[test]
+fn the_control_cycle_does_not_allocate() {
+    let (_config, _bus, sim, mut control) = bench();
+    let (mut telemetry, _consumer) = rtrb::RingBuffer::new(100_000);
+    control.apply(Command::Enable).unwrap();
+    for _ in 0..100 {
+        if cycle(&mut control, &mut telemetry) == ArmState::Holding {
+            break;
+        }
+    }
+    assert_eq!(cycle(&mut control, &mut telemetry), ArmState::Holding);
+    let q0 = JointVector::<2>::new(-0.1057, 1.7822);
+    let joint_move = JointMove::new(
+        q0,
+        q0 + JointVector::<2>::new(0.05, -0.05),
+        &JointVector::repeat(2.0),
+        &JointVector::repeat(20.0),
+    )
+    .unwrap();
+    let jog = Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(5.0) };
+    let mut states = Vec::with_capacity(4000);
+    let allocations = count_allocations(|| {
+        for k in 0..3000 {
+            // Every command the control thread takes, inside the count.
+            let command = match k {
+                0 => Some(Command::Start(Motion::Joint(joint_move))),
+                50 => Some(Command::Stop),
+                1200 => Some(Command::Jog {
+                    motion: Motion::Jog(jog),
+                    lease_until: Instant::now() + Duration::from_millis(50),
+                }),
+                2000 => Some(Command::Stop),
+                2500 => Some(Command::EStop),
+                2600 => Some(Command::Reset),
+                2700 => Some(Command::Enable),
+                _ => None,
+            };
+            if let Some(c) = command {
+                let _ = control.apply(c);
+            }
+            states.push(cycle(&mut control, &mut telemetry));
+        }
+    });
+    assert_eq!(allocations, 0, "{allocations} allocations in 3000 control cycles");
+    assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");
+    for state in [ArmState::Moving, ArmState::Stopping, ArmState::Jogging, ArmState::EStop, ArmState::Holding] {
+        assert!(states.contains(&state), "the run went through {state:?}");
+    }
+    drop(control);
+    sim.stop();
+}
+
+#[test]
+fn a_bus_off_is_a_fault_that_takes_the_torque_off() {
+    let (_config, bus, sim, mut control) = bench();
+    let (mut telemetry, _consumer) = rtrb::RingBuffer::new(1000);
+    control.apply(Command::Enable).unwrap();
+    while cycle(&mut control, &mut telemetry) != ArmState::Holding {}
+    bus.inject(BusEvent::Fault(BusFaults::default().with(BusFault::BusOff)));
+    let t = control.cycle_once(Instant::now(), Duration::ZERO);
+    assert_eq!((t.state, t.fault), (ArmState::Fault, Some(Fault::BusOff)));
+    assert_eq!(t.torque_nm, [0.0, 0.0]);
+    drop(control);
+    sim.stop();
+}
