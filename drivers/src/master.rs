@@ -434,6 +434,10 @@ impl<B: CanBus, const N: usize> CanBus for Serviced<'_, B, N> {
         self.0.bus.send(frame)
     }
 
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {
+        self.0.bus.send_error_report(faults)
+    }
+
     fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
         loop {
             if let Some(f) = self.0.step(deadline)? {

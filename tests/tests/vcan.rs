@@ -301,3 +301,14 @@ fn sigterm_stops_the_motion_and_disables_the_drives() {
         assert_eq!(d["torque_nm"], 0.0, "{drives}");
     }
 }
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn an_error_frame_reporting_bus_off_faults_the_daemon() {
+    let b = Bench::start("bus_off", |c| c);
+    enable(&b);
+    assert_eq!(b.sim_request(json!({ "fault": "error_frame", "error": "bus_off" }))["ok"], true);
+    let s = b.wait_state("fault", T);
+    assert_eq!(s["telemetry"]["fault"]["kind"], "bus-off", "{s}");
+    assert_eq!(s["telemetry"]["torque_nm"], json!([0.0, 0.0]));
+}

@@ -8,6 +8,7 @@
 //! {"fault":"drive_fault","node":1,"code":8977}
 //! {"fault":"encoder_jump","node":2,"counts":1000}
 //! {"fault":"payload","kg":2.0}
+//! {"fault":"error_frame","error":"bus_off"}
 //! ```
 //!
 //! and one query, `{"query":"drives"}`, answered with each drive's CiA 402 state, latched

@@ -106,6 +106,12 @@ pub fn run<B: CanBus, W: Write>(
     while !stop.load(Ordering::Relaxed) {
         while let Ok((request, reply)) = injections.try_recv() {
             let result = match request {
+                ControlRequest::Inject(Injection::ErrorFrame { error }) => {
+                    tracing::info!("injecting an error frame: {error:?}");
+                    bus.send_error_report(error.faults())
+                        .map(|()| serde_json::json!({ "ok": true }))
+                        .map_err(|e| e.to_string())
+                }
                 ControlRequest::Inject(injection) => {
                     let result = sim.inject(&injection, &mut out);
                     match &result {

@@ -76,6 +76,42 @@ pub enum Injection {
         /// New payload (kg).
         kg: f64,
     },
+    /// Put an error frame on the bus, as a failing CAN controller reports it (SocketCAN and
+    /// vcan pass error frames to every socket that asks for them).
+    ErrorFrame {
+        /// Which error.
+        error: ErrorFrameKind,
+    },
+}
+
+/// The bus errors an injected error frame can report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorFrameKind {
+    /// The controller went bus-off.
+    BusOff,
+    /// Error-passive.
+    ErrorPassive,
+    /// Error warning level.
+    ErrorWarning,
+    /// No acknowledgement of a transmitted frame.
+    NoAck,
+    /// The controller restarted after bus-off.
+    Restarted,
+}
+
+impl ErrorFrameKind {
+    /// As the drivers' fault set.
+    pub fn faults(self) -> scarad_drivers::bus::BusFaults {
+        use scarad_drivers::bus::{BusFault, BusFaults};
+        BusFaults::NONE.with(match self {
+            ErrorFrameKind::BusOff => BusFault::BusOff,
+            ErrorFrameKind::ErrorPassive => BusFault::ErrorPassive,
+            ErrorFrameKind::ErrorWarning => BusFault::ErrorWarning,
+            ErrorFrameKind::NoAck => BusFault::NoAck,
+            ErrorFrameKind::Restarted => BusFault::Restarted,
+        })
+    }
 }
 
 /// Per-node fault injection state.
@@ -208,6 +244,9 @@ impl Sim {
                     return Err(format!("payload {kg} kg must be zero or positive"));
                 }
                 self.plant.model_mut().payload_kg = kg;
+            }
+            Injection::ErrorFrame { .. } => {
+                return Err("an error frame goes on the bus, not into the arm: the runner sends it".into())
             }
         }
         Ok(())

@@ -412,7 +412,7 @@ fn through_the_in_memory_bus_with_the_runner() {
     let mut drives_end = bus.endpoint();
     let stop = Arc::new(AtomicBool::new(false));
     let stop_runner = Arc::clone(&stop);
-    let (_requests, injections) = std::sync::mpsc::channel();
+    let (requests, injections) = std::sync::mpsc::channel();
     let runner = std::thread::spawn(move || {
         let mut boot = Vec::new();
         let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
@@ -434,6 +434,22 @@ fn through_the_in_memory_bus_with_the_runner() {
     master.send(&frame(0x000, &[0x01, 0x00])).unwrap();
     master.send(&frame(0x080, &[])).unwrap();
     assert_eq!(receive(&mut master, 0x182).len(), 8);
+    // An injected error frame reaches the other nodes as a bus fault report.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let error_frame = Injection::ErrorFrame { error: vcan_sim::sim::ErrorFrameKind::BusOff };
+    requests.send((vcan_sim::runner::ControlRequest::Inject(error_frame), tx)).unwrap();
+    assert!(rx.recv_timeout(Duration::from_secs(2)).unwrap().is_ok());
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        match master.recv_until(deadline).unwrap() {
+            Some(BusEvent::Fault(f)) => {
+                assert!(f.contains(scarad_drivers::bus::BusFault::BusOff), "{f:?}");
+                break;
+            }
+            Some(_) => continue,
+            None => panic!("no error report"),
+        }
+    }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     runner.join().unwrap();
 }

@@ -119,6 +119,33 @@ impl BusFaults {
         faults
     }
 
+    /// Encodes the set as an error frame's class bits and data, the inverse of
+    /// [`BusFaults::decode`]: what a simulator writes to inject the faults.
+    pub fn encode(self) -> (u32, [u8; 8]) {
+        let mut class = 0;
+        let mut data = [0u8; 8];
+        for fault in self.iter() {
+            let (bit, ctrl) = match fault {
+                BusFault::TxTimeout => (CAN_ERR_TX_TIMEOUT, 0),
+                BusFault::LostArbitration => (CAN_ERR_LOSTARB, 0),
+                BusFault::Protocol => (CAN_ERR_PROT, 0),
+                BusFault::Transceiver => (CAN_ERR_TRX, 0),
+                BusFault::NoAck => (CAN_ERR_ACK, 0),
+                BusFault::BusOff => (CAN_ERR_BUSOFF, 0),
+                BusFault::BusError => (CAN_ERR_BUSERROR, 0),
+                BusFault::Restarted => (CAN_ERR_RESTARTED, 0),
+                BusFault::RxOverflow => (CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW),
+                BusFault::TxBufferFull => (CAN_ERR_CRTL, CAN_ERR_CRTL_TX_OVERFLOW),
+                BusFault::ErrorWarning => (CAN_ERR_CRTL, CAN_ERR_CRTL_WARNING),
+                BusFault::ErrorPassive => (CAN_ERR_CRTL, CAN_ERR_CRTL_PASSIVE),
+                BusFault::ErrorActive => (CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE),
+            };
+            class |= bit;
+            data[1] |= ctrl;
+        }
+        (class, data)
+    }
+
     /// The set with `fault` added.
     pub const fn with(self, fault: BusFault) -> Self {
         Self(self.0 | fault as u16)
@@ -174,5 +201,17 @@ mod tests {
         assert_eq!(BusFaults::decode(CAN_ERR_CRTL, &txfull).iter().collect::<Vec<_>>(), vec![BusFault::TxBufferFull]);
         // Controller status bits count only when the class says the controller reported.
         assert!(BusFaults::decode(0, &passive).is_empty());
+    }
+
+    #[test]
+    fn encode_is_the_inverse_of_decode_for_every_fault() {
+        for fault in BusFault::ALL {
+            let set = BusFaults::NONE.with(fault);
+            let (class, data) = set.encode();
+            assert_eq!(BusFaults::decode(class, &data), set, "{fault:?}");
+        }
+        let all = BusFault::ALL.iter().fold(BusFaults::NONE, |s, f| s.with(*f));
+        let (class, data) = all.encode();
+        assert_eq!(BusFaults::decode(class, &data), all);
     }
 }

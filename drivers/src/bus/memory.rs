@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
-use super::{BusError, BusEvent, BusFault, CanBus};
+use super::{BusError, BusEvent, BusFault, BusFaults, CanBus};
 use crate::frame::Frame;
 
 /// Inbox capacity per endpoint when none is given: about 60 cycles of a 2-axis bus.
@@ -127,16 +127,27 @@ impl Default for MemoryBus {
     }
 }
 
-impl CanBus for MemoryEndpoint {
-    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+impl MemoryEndpoint {
+    /// Delivers `event` to every other endpoint; whether there was one.
+    fn broadcast(&self, event: BusEvent) -> bool {
         let endpoints = lock(&self.hub.endpoints);
-        let mut acked = false;
+        let mut delivered = false;
         for (_, inbox) in endpoints.iter().filter(|(id, _)| *id != self.id) {
-            inbox.deliver(BusEvent::Frame(*frame), self.hub.capacity);
-            acked = true;
+            inbox.deliver(event, self.hub.capacity);
+            delivered = true;
         }
-        drop(endpoints);
-        if !acked {
+        delivered
+    }
+}
+
+impl CanBus for MemoryEndpoint {
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {
+        self.broadcast(BusEvent::Fault(faults));
+        Ok(())
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        if !self.broadcast(BusEvent::Frame(*frame)) {
             // Alone on the bus nobody acknowledges: a real controller reports exactly this.
             self.inbox.deliver(BusEvent::Fault(BusFault::NoAck.into()), self.hub.capacity);
         }

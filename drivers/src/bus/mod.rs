@@ -63,6 +63,11 @@ pub trait CanBus {
     /// Returns `Ok(None)` when the deadline passes with nothing received; a deadline in the
     /// past polls once without blocking.
     fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError>;
+
+    /// Puts an error report on the bus for the other nodes, as a failing controller's error
+    /// frame reaches them (SocketCAN: an error frame, which vcan passes on): fault injection
+    /// for simulators and tests.
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError>;
 }
 
 impl<B: CanBus + ?Sized> CanBus for &mut B {
@@ -72,5 +77,9 @@ impl<B: CanBus + ?Sized> CanBus for &mut B {
 
     fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
         (**self).recv_until(deadline)
+    }
+
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {
+        (**self).send_error_report(faults)
     }
 }

@@ -10,7 +10,9 @@ use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
 
 use socketcan::id::{CAN_EFF_FLAG, CAN_RTR_FLAG};
-use socketcan::{CanDataFrame, CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket, SocketOptions, StandardId};
+use socketcan::{
+    CanDataFrame, CanErrorFrame, CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket, SocketOptions, StandardId,
+};
 
 use super::fault::ERROR_MASK;
 use super::{BusError, BusEvent, BusFaults, CanBus};
@@ -53,6 +55,13 @@ impl SocketCanBus {
 }
 
 impl CanBus for SocketCanBus {
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {
+        let (class, data) = faults.encode();
+        let frame = CanErrorFrame::new_error(class, &data)
+            .map_err(|e| BusError::Io(std::io::Error::new(ErrorKind::InvalidInput, e.to_string())))?;
+        self.socket.write_frame(&frame).map_err(BusError::Io)
+    }
+
     fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
         match self.socket.write_frame(&CanDataFrame::from(*frame)) {
             Ok(()) => Ok(()),
