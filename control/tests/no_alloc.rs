@@ -1,4 +1,4 @@
-//! The controller step must not allocate (DESIGN.md §5): a counting global allocator around
+//! The controller step must not allocate (DESIGN.md §5): assert_no_alloc's allocator around
 //! thousands of steps in every mode, through saturation, recovery and the end of the move.
 
 use scarad_control::controller::{Controller, ControllerConfig, Mode};
@@ -9,29 +9,18 @@ use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::pd::PdGains;
 use scarad_control::trajectory::LineTrajectory;
 use scarad_control::{Cartesian, JointVector};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOCATOR: AllocDisabler = AllocDisabler;
+
+/// (De)allocations made by this thread while `f` runs.
+fn count_allocations(f: impl FnOnce()) -> u32 {
+    reset_violation_count();
+    assert_no_alloc(f);
+    violation_count()
+}
 
 #[test]
 fn controller_step_does_not_allocate() {
@@ -62,7 +51,6 @@ fn controller_step_does_not_allocate() {
         // A crude stand-in for the arm: the measured position follows the setpoint one step
         // late, so the controller sees motion, saturation and the end of the move.
         let mut q = q0;
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
         let mut saturated = 0;
         let joint_move = JointMove::new(
             q0,
@@ -76,25 +64,27 @@ fn controller_step_does_not_allocate() {
             target: JointVector::<2>::new(0.05, 0.0),
             accel: JointVector::repeat(1.0),
         };
-        for k in 0..6_000 {
-            // Every motion and every command the real-time thread may give, inside the count.
-            match k {
-                1_000 => controller.stop(),
-                2_000 => controller.start(Motion::Joint(joint_move)),
-                2_500 => controller.stop(),
-                3_000 => controller.start(Motion::Jog(jog)),
-                4_000 => controller.set_jog_target(JointVector::zeros()),
-                5_000 => controller.start(Motion::Line(trajectory)),
-                _ => {}
+        let allocations = count_allocations(|| {
+            for k in 0..6_000 {
+                // Every motion and every command the real-time thread may give, inside the count.
+                match k {
+                    1_000 => controller.stop(),
+                    2_000 => controller.start(Motion::Joint(joint_move)),
+                    2_500 => controller.stop(),
+                    3_000 => controller.start(Motion::Jog(jog)),
+                    4_000 => controller.set_jog_target(JointVector::zeros()),
+                    5_000 => controller.start(Motion::Line(trajectory)),
+                    _ => {}
+                }
+                let out = controller.step(&q);
+                saturated += usize::from(out.modification.is_saturated());
+                q = out.setpoint.position;
             }
-            let out = controller.step(&q);
-            saturated += usize::from(out.modification.is_saturated());
-            q = out.setpoint.position;
-        }
-        let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        });
         assert_eq!(allocations, 0, "{mode}: {allocations} allocations in 6000 steps");
         if mode == Mode::Proposed {
             assert!(saturated > 0, "the run must exercise the modifier's saturated branch");
         }
     }
+    assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");
 }

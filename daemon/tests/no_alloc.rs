@@ -1,4 +1,4 @@
-//! The daemon's control cycle allocates nothing (DESIGN.md §5): a counting global allocator
+//! The daemon's control cycle allocates nothing (DESIGN.md §5): assert_no_alloc's allocator
 //! around `ControlLoop::cycle_once` and the commands it applies, on the in-memory bus with the
 //! simulated drives answering. Only the control thread's allocations are counted; the
 //! simulated arm's thread allocates freely. Also: a bus-off reported by the bus is a fault.
@@ -10,53 +10,19 @@ use scarad::messages::{ArmState, Command, Fault};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryBus, MemoryEndpoint};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
 use std::time::{Duration, Instant};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn counted() {
-    if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        counted();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        counted();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        counted();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOCATOR: AllocDisabler = AllocDisabler;
 
-fn count_allocations(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.load(SeqCst);
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.load(SeqCst) - before
+/// (De)allocations made by this thread while `f` runs.
+fn count_allocations(f: impl FnOnce()) -> u32 {
+    reset_violation_count();
+    assert_no_alloc(f);
+    violation_count()
 }
 
 fn bench() -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {

@@ -1,4 +1,4 @@
-//! The per-cycle path allocates nothing: a counting global allocator around
+//! The per-cycle path allocates nothing: assert_no_alloc's counting allocator around
 //! `begin_cycle`/`finish_cycle` on the in-memory bus, with two scripted drives answering.
 //!
 //! Only allocations made by the thread running the cycle are counted (the scripted drives
@@ -6,57 +6,23 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
+use std::sync::atomic::Ordering::SeqCst;
 use std::time::Duration;
 
 use common::{deadline, master_config, spawn_drive};
 use scarad_drivers::bus::{BusEvent, BusFault, MemoryBus};
 use scarad_drivers::Master;
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn counted() {
-    // `try_with`: the thread-local may be gone while a thread shuts down.
-    if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        counted();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        counted();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        counted();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOCATOR: AllocDisabler = AllocDisabler;
 
-fn count_allocations(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.load(SeqCst);
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.load(SeqCst) - before
+/// (De)allocations made by this thread while `f` runs.
+fn count_allocations(f: impl FnOnce()) -> u32 {
+    reset_violation_count();
+    assert_no_alloc(f);
+    violation_count()
 }
 
 #[test]
