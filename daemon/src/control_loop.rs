@@ -26,6 +26,9 @@ const SHUTDOWN_CYCLES: u32 = 200;
 /// Holding: longer than a command takes to reach a drive and its effect to come back in a
 /// TPDO (RPDO applied at the next SYNC), so an earlier disable still in flight is seen.
 const ENABLED_CONFIRM_CYCLES: u32 = 4;
+/// A motion has ended when the arm has been in position this many cycles in a row (passing
+/// through the target while still moving does not count).
+const SETTLED_CYCLES: u32 = 20;
 
 /// What the supervisor checks, in the control thread's units.
 #[derive(Debug, Clone, Copy)]
@@ -78,8 +81,11 @@ pub struct ControlLoop<B: CanBus> {
     enabled_cycles: u32,
     missing_cycles: [u32; 2],
     last_position: JointVector<2>,
+    /// The controller's last velocity estimate (rad/s), to bridge a missing TPDO.
+    last_velocity: JointVector<2>,
     jog_lease: Option<Instant>,
     telemetry_drops: u64,
+    settled_cycles: u32,
 }
 
 impl<B: CanBus> ControlLoop<B> {
@@ -110,8 +116,10 @@ impl<B: CanBus> ControlLoop<B> {
             enabled_cycles: 0,
             missing_cycles: [0; 2],
             last_position: JointVector::zeros(),
+            last_velocity: JointVector::zeros(),
             jog_lease: None,
             telemetry_drops: 0,
+            settled_cycles: 0,
         }
     }
 
@@ -384,6 +392,11 @@ impl<B: CanBus> ControlLoop<B> {
                 if let Some(sample) = drive.sample {
                     self.last_position[axis] = sample.position_rad;
                     drive_state[axis] = sample.state;
+                } else {
+                    // A missed sample (tolerated up to missing_tpdo_fault_cycles): carry the
+                    // joint on at its last velocity, so that the DOB and the modifier do not
+                    // see a stop followed by a double step.
+                    self.last_position[axis] += self.last_velocity[axis] * self.period.as_secs_f64();
                 }
             }
         }
@@ -414,6 +427,7 @@ impl<B: CanBus> ControlLoop<B> {
         if self.state.is_powered() {
             self.guard_jog(woke);
             let out = self.controller.step(&q);
+            self.last_velocity = out.velocity_rad_s;
             let s = self.supervision;
             for j in 0..2 {
                 let error = (out.setpoint.position[j] - q[j]).abs();
@@ -427,6 +441,8 @@ impl<B: CanBus> ControlLoop<B> {
                 torque = out.torque_nm;
                 let error = (out.setpoint.position - q).abs();
                 let in_position = (0..2).all(|j| error[j] <= s.in_position_rad[j]);
+                self.settled_cycles = if in_position { self.settled_cycles + 1 } else { 0 };
+                let in_position = self.settled_cycles >= SETTLED_CYCLES;
                 self.state = match out.motion {
                     // A motion ends when the arm is in position, not when its setpoint stops.
                     Motion::Hold if self.state != ArmState::Holding && !in_position => self.state,

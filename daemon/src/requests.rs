@@ -270,23 +270,18 @@ impl Validator {
                     lease_until: now + Duration::from_millis(p.lease_ms),
                 })
             }
-            (None, Some(d)) => match p.space {
-                JogSpaceName::Joint => {
-                    let target = from + JointVector::from(d);
-                    self.move_to(
-                        &MoveParams { joint: Some(target.into()), joint_deg: None, xy: None, speed_scale: 0.25 },
-                        from,
-                    )
-                }
-                JogSpaceName::Cartesian => {
-                    let to = self.kinematics.forward(from) + Cartesian::from(d);
-                    let speed = (0.1 * self.tip_speed).min(0.1);
-                    self.line(
-                        &LineParams { to: to.into(), speed_m_s: Some(speed), accel_m_s2: Some(0.1 * self.tip_accel) },
-                        from,
-                    )
-                }
-            },
+            // An increment is a short point-to-point move (joint-interpolated, so it ends exactly
+            // where asked; a Cartesian line on `proposed` with the paper's velocity-only recovery
+            // can end a fraction of a millimetre short).
+            (None, Some(d)) => {
+                let (joint, xy) = match p.space {
+                    JogSpaceName::Joint => (Some((from + JointVector::from(d)).into()), None),
+                    JogSpaceName::Cartesian => {
+                        (None, Some((self.kinematics.forward(from) + Cartesian::from(d)).into()))
+                    }
+                };
+                self.move_to(&MoveParams { joint, joint_deg: None, xy, speed_scale: 0.25 }, from)
+            }
             _ => Err("give exactly one of `velocity` (continuous) or `increment`".into()),
         }
     }

@@ -159,7 +159,10 @@ fn jogs_and_moves_end_where_asked() {
     let s = b.wait_state("holding", T);
     let j2 = q(&s);
     assert!((j2[1] - j[1] - 0.02).abs() < 1e-3, "{j:?} → {j2:?}");
-    let p = tip(&s);
+    // An increment is taken from where the arm is commanded to be (its setpoint).
+    let set = pair(&s["telemetry"]["setpoint_rad"]);
+    let p =
+        [0.45 * set[0].cos() + 0.45 * (set[0] + set[1]).cos(), 0.45 * set[0].sin() + 0.45 * (set[0] + set[1]).sin()];
     b.ctl_ok(&["jog", "--cartesian", "--step", "0.01,-0.01"]);
     let s = b.wait_state("holding", T);
     let p2 = tip(&s);
