@@ -270,9 +270,7 @@ impl Validator {
                     lease_until: now + Duration::from_millis(p.lease_ms),
                 })
             }
-            // An increment is a short point-to-point move (joint-interpolated, so it ends exactly
-            // where asked; a Cartesian line on `proposed` with the paper's velocity-only recovery
-            // can end a fraction of a millimetre short).
+            // An increment is a short point-to-point move, joint-interpolated, in either space.
             (None, Some(d)) => {
                 let (joint, xy) = match p.space {
                     JogSpaceName::Joint => (Some((from + JointVector::from(d)).into()), None),
