@@ -149,6 +149,21 @@ pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf
     file
 }
 
+/// Starts vcan-sim on vcan0 in lockstep, recording to `dir/plant.csv`, with its control socket
+/// at `dir/sim.sock`, and waits until it listens there.
+pub fn start_sim(dir: &Path) -> Process {
+    let record = dir.join("plant.csv");
+    let sim_socket = dir.join("sim.sock");
+    let sim = Process::spawn(
+        dir,
+        "vcan-sim",
+        &bin("vcan-sim"),
+        &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
+    );
+    wait_for_file(&sim_socket, Duration::from_secs(20));
+    sim
+}
+
 /// The simulator and the daemon on vcan0, for one test.
 pub struct Bench {
     /// The test's directory.
@@ -164,15 +179,7 @@ impl Bench {
     pub fn start(test: &str, edit: impl FnOnce(String) -> String) -> Bench {
         require_vcan();
         let dir = test_dir(test);
-        let record = dir.join("plant.csv");
-        let sim_socket = dir.join("sim.sock");
-        let sim = Process::spawn(
-            &dir,
-            "vcan-sim",
-            &bin("vcan-sim"),
-            &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
-        );
-        wait_for_file(&sim_socket, Duration::from_secs(20));
+        let sim = start_sim(&dir);
         let config = daemon_config(&dir, edit);
         let daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
         let bench = Bench { dir, daemon, sim };

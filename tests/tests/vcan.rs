@@ -2,9 +2,10 @@
 //! plant), scarad on it, driven by scaractl. `#[ignore]`d in a plain `cargo test`: the
 //! harness (`scripts/test`) runs them where vcan0 exists, inside User-Mode Linux here.
 
+use scarad_control::kinematics::TwoLink;
 use scarad_control::metrics::{evaluate, MetricSample};
 use scarad_control::trajectory::Line;
-use scarad_control::Cartesian;
+use scarad_control::{Cartesian, JointVector};
 use scarad_integration::*;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
@@ -161,8 +162,7 @@ fn jogs_and_moves_end_where_asked() {
     assert!((j2[1] - j[1] - 0.02).abs() < 1e-3, "{j:?} → {j2:?}");
     // An increment is taken from where the arm is commanded to be (its setpoint).
     let set = pair(&s["telemetry"]["setpoint_rad"]);
-    let p =
-        [0.45 * set[0].cos() + 0.45 * (set[0] + set[1]).cos(), 0.45 * set[0].sin() + 0.45 * (set[0] + set[1]).sin()];
+    let p: [f64; 2] = TwoLink { l1: 0.45, l2: 0.45 }.forward(&JointVector::<2>::from(set)).into();
     b.ctl_ok(&["jog", "--cartesian", "--step", "0.01,-0.01"]);
     let s = b.wait_state("holding", T);
     let p2 = tip(&s);
@@ -270,14 +270,7 @@ fn a_wrong_config_refuses_to_start_and_nothing_goes_on_the_bus() {
     require_vcan();
     let dir = test_dir("wrong_config");
     let record = dir.join("plant.csv");
-    let sim_socket = dir.join("sim.sock");
-    let _sim = Process::spawn(
-        &dir,
-        "vcan-sim",
-        &bin("vcan-sim"),
-        &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
-    );
-    wait_for_file(&sim_socket, Duration::from_secs(20));
+    let _sim = start_sim(&dir);
     let config = daemon_config(&dir, |c| c.replace("rate_hz = 1000.0", "rate_hz = 1000.0\nratehz = 5"));
     let mut daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
     let code = daemon.wait(Duration::from_secs(20));
