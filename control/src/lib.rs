@@ -18,7 +18,11 @@ pub mod lowpass;
 pub mod metrics;
 pub mod modifier;
 pub mod motion;
+pub mod path;
 pub mod pd;
+pub mod progress;
+pub mod time_scaling;
+pub mod topp;
 pub mod trajectory;
 
 /// A vector with one entry per joint.

@@ -50,11 +50,22 @@ where
     let lu = d.lu();
     let slope = lu.solve(direction).ok_or(Inadmissible::SingularMap)?;
     let offset = -lu.solve(c).ok_or(Inadmissible::SingularMap)?;
+    affine_interval(&slope, &offset, bounds)
+}
+
+/// All x with `bounds.lower ≤ slope x + offset ≤ bounds.upper`: the torque of each joint is
+/// affine in one scalar (the modifier's α, or the path acceleration `s̈` of a time scaling),
+/// so its bound is an interval of x, and the admissible x are their intersection.
+pub fn affine_interval<const N: usize>(
+    slope: &JointVector<N>,
+    offset: &JointVector<N>,
+    bounds: &TorqueBounds<N>,
+) -> Result<AlphaInterval, Inadmissible> {
     let mut interval = AlphaInterval { lower: f64::NEG_INFINITY, upper: f64::INFINITY, upper_binding_joint: None };
     for i in 0..N {
         let (lo, hi) = (bounds.lower[i] - offset[i], bounds.upper[i] - offset[i]);
         if slope[i].abs() < f64::EPSILON * (1.0 + offset[i].abs()) {
-            // This joint's torque does not depend on α.
+            // This joint's torque does not depend on x.
             if lo > 0.0 || hi < 0.0 {
                 return Err(Inadmissible::Empty);
             }
@@ -105,21 +116,27 @@ pub enum Modification {
     Inadmissible(Inadmissible),
     /// The request was zero (cruise at zero deficit): nothing to scale.
     NoDirection,
+    /// Look-ahead: braking on the backward pass (or held at the speed cap), so the tip can
+    /// still stop at the end; within the torque bounds.
+    Braking,
+    /// Look-ahead: the backward pass asked for more braking than the bounds admit now (the
+    /// disturbance took more than the planning margin); braking at the bound.
+    BrakeShort,
 }
 
 impl Modification {
     /// The α applied (1 when unmodified, 0 when inadmissible).
     pub fn alpha(&self) -> f64 {
         match self {
-            Modification::Nominal | Modification::NoDirection => 1.0,
+            Modification::Nominal | Modification::NoDirection | Modification::Braking => 1.0,
             Modification::Scaled { alpha, .. } => *alpha,
-            Modification::Inadmissible(_) => 0.0,
+            Modification::Inadmissible(_) | Modification::BrakeShort => 0.0,
         }
     }
 
     /// Whether the modifier was limiting (the paper's saturated region).
     pub fn is_saturated(&self) -> bool {
-        matches!(self, Modification::Scaled { .. } | Modification::Inadmissible(_))
+        matches!(self, Modification::Scaled { .. } | Modification::Inadmissible(_) | Modification::BrakeShort)
     }
 }
 

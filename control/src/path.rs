@@ -1,0 +1,602 @@
+//! Geometric paths in the arm's plane, parameterised by arc length `s ∈ [0, L]`: straight
+//! lines, circular arcs, and polylines whose corners are blended with tangent arcs. Each gives
+//! the point `p(s)`, the unit tangent `p'(s)` and the curvature vector `p''(s)`.
+//!
+//! A [`Path`] is `Copy` with a fixed capacity of segments, so the controller can hold one and
+//! sample it without allocating.
+
+use crate::kinematics::Elbow;
+use crate::Cartesian;
+use serde::Deserialize;
+use std::f64::consts::PI;
+
+/// Most segments a path may have (a polyline of n points with every corner blended has
+/// 2n − 3).
+pub const MAX_SEGMENTS: usize = 32;
+
+/// Why a path could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PathError {
+    /// A length or tolerance that must be positive and finite was not.
+    #[error("{what} must be positive and finite, got {value}")]
+    NotPositive {
+        /// Which quantity.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// A coordinate or angle was NaN or infinite.
+    #[error("{what} must be finite")]
+    NotFinite {
+        /// Which quantity.
+        what: &'static str,
+    },
+    /// An arc's start point is its centre.
+    #[error("an arc's start point must differ from its centre")]
+    ZeroRadius,
+    /// A polyline needs a start and an end.
+    #[error("a polyline needs at least 2 points, got {0}")]
+    TooFewPoints(usize),
+    /// Two consecutive polyline points coincide.
+    #[error("polyline points {0} and {1} coincide")]
+    CoincidentPoints(usize, usize),
+    /// The polyline turns back on itself at a point; no tangent arc blends a cusp.
+    #[error("the polyline reverses direction at point {0}")]
+    Reversal(usize),
+    /// More segments than a path holds.
+    #[error("the path would have {0} segments; at most {MAX_SEGMENTS} are supported")]
+    TooManySegments(usize),
+    /// A path specification names a key that its kind does not use, or lacks one it needs.
+    #[error("a {kind} path {problem} `{key}`")]
+    Key {
+        /// The path kind.
+        kind: &'static str,
+        /// "needs" or "does not take".
+        problem: &'static str,
+        /// The key.
+        key: &'static str,
+    },
+}
+
+fn positive(what: &'static str, value: f64) -> Result<f64, PathError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(PathError::NotPositive { what, value })
+    }
+}
+
+fn finite_point(what: &'static str, p: Cartesian) -> Result<Cartesian, PathError> {
+    if p.iter().all(|v| v.is_finite()) {
+        Ok(p)
+    } else {
+        Err(PathError::NotFinite { what })
+    }
+}
+
+/// A point of a path with its first two derivatives by arc length.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathPoint {
+    /// `p(s)` (m).
+    pub position: Cartesian,
+    /// `p'(s)`, the unit tangent.
+    pub tangent: Cartesian,
+    /// `p''(s)`, the curvature vector (1/m): zero on a line, `−(p − c)/r²` on an arc.
+    pub curvature: Cartesian,
+}
+
+/// One piece of a path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Segment {
+    /// A straight segment.
+    Line {
+        /// Start point (m).
+        start: Cartesian,
+        /// Unit direction.
+        direction: Cartesian,
+        /// Length (m).
+        length_m: f64,
+    },
+    /// A circular arc.
+    Arc {
+        /// Centre (m).
+        center: Cartesian,
+        /// Radius (m).
+        radius_m: f64,
+        /// Angle of the start point about the centre (rad).
+        start_angle_rad: f64,
+        /// Angle swept, positive counter-clockwise (rad).
+        sweep_rad: f64,
+    },
+}
+
+impl Segment {
+    /// Length (m).
+    pub fn length_m(&self) -> f64 {
+        match *self {
+            Segment::Line { length_m, .. } => length_m,
+            Segment::Arc { radius_m, sweep_rad, .. } => radius_m * sweep_rad.abs(),
+        }
+    }
+
+    /// The point at distance `s` from the segment's start (clamped to the segment).
+    pub fn at(&self, s: f64) -> PathPoint {
+        let s = s.clamp(0.0, self.length_m());
+        match *self {
+            Segment::Line { start, direction, .. } => {
+                PathPoint { position: start + direction * s, tangent: direction, curvature: Cartesian::zeros() }
+            }
+            Segment::Arc { center, radius_m, start_angle_rad, sweep_rad } => {
+                let turn = sweep_rad.signum();
+                let (sin, cos) = (start_angle_rad + turn * s / radius_m).sin_cos();
+                let radial = Cartesian::new(cos, sin);
+                PathPoint {
+                    position: center + radial * radius_m,
+                    tangent: Cartesian::new(-sin, cos) * turn,
+                    curvature: -radial / radius_m,
+                }
+            }
+        }
+    }
+
+    /// Distance along the segment of the point nearest to `p` (m, within the segment).
+    pub fn nearest(&self, p: &Cartesian) -> f64 {
+        match *self {
+            Segment::Line { start, direction, length_m } => (p - start).dot(&direction).clamp(0.0, length_m),
+            Segment::Arc { center, radius_m, start_angle_rad, sweep_rad } => {
+                let d = p - center;
+                if d.norm() == 0.0 {
+                    return 0.0;
+                }
+                // Angle of p from the start, measured in the sweep's direction, in [0, 2π).
+                let from_start = (sweep_rad.signum() * (d.y.atan2(d.x) - start_angle_rad)).rem_euclid(2.0 * PI);
+                let sweep = sweep_rad.abs();
+                if from_start <= sweep {
+                    from_start * radius_m
+                } else if from_start - sweep < 2.0 * PI - from_start {
+                    // Past the end rather than before the start.
+                    sweep * radius_m
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+/// A path: a chain of tangent-continuous (for blended polylines) or arbitrary segments, by
+/// arc length from its start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Path {
+    segments: [Segment; MAX_SEGMENTS],
+    /// Arc length at each segment's start (m).
+    offsets_m: [f64; MAX_SEGMENTS],
+    count: usize,
+    length_m: f64,
+}
+
+impl Path {
+    fn from_segments(segments: &[Segment]) -> Result<Path, PathError> {
+        if segments.len() > MAX_SEGMENTS {
+            return Err(PathError::TooManySegments(segments.len()));
+        }
+        let placeholder = Segment::Line { start: Cartesian::zeros(), direction: Cartesian::x(), length_m: 0.0 };
+        let mut path =
+            Path { segments: [placeholder; MAX_SEGMENTS], offsets_m: [0.0; MAX_SEGMENTS], count: 0, length_m: 0.0 };
+        for segment in segments {
+            path.segments[path.count] = *segment;
+            path.offsets_m[path.count] = path.length_m;
+            path.length_m += segment.length_m();
+            path.count += 1;
+        }
+        Ok(path)
+    }
+
+    /// The straight line from `start` along `direction` (any length) for `length_m`.
+    pub fn line(start: Cartesian, direction: Cartesian, length_m: f64) -> Result<Path, PathError> {
+        let start = finite_point("line start", start)?;
+        let norm = positive("line direction length", direction.norm())?;
+        let length_m = positive("line length (m)", length_m)?;
+        Path::from_segments(&[Segment::Line { start, direction: direction / norm, length_m }])
+    }
+
+    /// The circular arc from `start` about `center` through `sweep_rad` (positive
+    /// counter-clockwise, at most one full turn).
+    pub fn arc(start: Cartesian, center: Cartesian, sweep_rad: f64) -> Result<Path, PathError> {
+        let start = finite_point("arc start", start)?;
+        let center = finite_point("arc centre", center)?;
+        positive("arc sweep (rad)", sweep_rad.abs())?;
+        if sweep_rad.abs() > 2.0 * PI {
+            return Err(PathError::NotPositive { what: "2π minus the arc sweep (rad)", value: 2.0 * PI - sweep_rad.abs() });
+        }
+        let r = start - center;
+        if r.norm() == 0.0 {
+            return Err(PathError::ZeroRadius);
+        }
+        Path::from_segments(&[Segment::Arc {
+            center,
+            radius_m: r.norm(),
+            start_angle_rad: r.y.atan2(r.x),
+            sweep_rad,
+        }])
+    }
+
+    /// The polyline through `points`, each interior corner replaced by the tangent arc that
+    /// passes `blend_tolerance_m` from the corner point. Where the neighbouring segments are
+    /// too short for that arc, the arc is made smaller (it then passes closer to the corner):
+    /// each arc uses at most half of each segment next to it.
+    pub fn polyline(points: &[Cartesian], blend_tolerance_m: f64) -> Result<Path, PathError> {
+        let tolerance = positive("blend tolerance (m)", blend_tolerance_m)?;
+        if points.len() < 2 {
+            return Err(PathError::TooFewPoints(points.len()));
+        }
+        for p in points {
+            finite_point("polyline point", *p)?;
+        }
+        let mut directions = [Cartesian::zeros(); MAX_SEGMENTS + 1];
+        let mut lengths = [0.0; MAX_SEGMENTS + 1];
+        let legs = points.len() - 1;
+        if legs > MAX_SEGMENTS {
+            return Err(PathError::TooManySegments(legs));
+        }
+        for i in 0..legs {
+            let d = points[i + 1] - points[i];
+            if d.norm() == 0.0 {
+                return Err(PathError::CoincidentPoints(i, i + 1));
+            }
+            lengths[i] = d.norm();
+            directions[i] = d / lengths[i];
+        }
+        // How far each interior corner's arc reaches back and forward from the corner (m).
+        let mut cut = [0.0; MAX_SEGMENTS + 1];
+        let mut arcs = [None; MAX_SEGMENTS + 1];
+        for k in 1..legs {
+            let (a, b) = (directions[k - 1], directions[k]);
+            let cross = a.x * b.y - a.y * b.x;
+            let turn = cross.atan2(a.dot(&b));
+            if turn.abs() < 1e-9 {
+                continue;
+            }
+            if PI - turn.abs() < 1e-6 {
+                return Err(PathError::Reversal(k));
+            }
+            let half = 0.5 * turn.abs();
+            // Distance from the corner to the arc's midpoint is r (1/cos(φ/2) − 1).
+            let by_tolerance = tolerance / (1.0 / half.cos() - 1.0);
+            let by_room = 0.5 * lengths[k - 1].min(lengths[k]) / half.tan();
+            let radius = by_tolerance.min(by_room);
+            cut[k] = radius * half.tan();
+            arcs[k] = Some((radius, turn));
+        }
+        let mut segments = [Segment::Line { start: Cartesian::zeros(), direction: Cartesian::x(), length_m: 0.0 };
+            2 * MAX_SEGMENTS + 1];
+        let mut n = 0;
+        for i in 0..legs {
+            let length = lengths[i] - cut[i] - cut[i + 1];
+            if length > 1e-12 {
+                segments[n] =
+                    Segment::Line { start: points[i] + directions[i] * cut[i], direction: directions[i], length_m: length };
+                n += 1;
+            }
+            if let Some((radius, turn)) = arcs[i + 1] {
+                let a = directions[i];
+                // The centre is on the inside of the turn, at r from the arc's start point.
+                let inward = Cartesian::new(-a.y, a.x) * turn.signum();
+                let arc_start = points[i + 1] - a * cut[i + 1];
+                let center = arc_start + inward * radius;
+                let r = arc_start - center;
+                segments[n] =
+                    Segment::Arc { center, radius_m: radius, start_angle_rad: r.y.atan2(r.x), sweep_rad: turn };
+                n += 1;
+            }
+        }
+        Path::from_segments(&segments[..n])
+    }
+
+    /// The segments, in order.
+    pub fn segments(&self) -> &[Segment] {
+        &self.segments[..self.count]
+    }
+
+    /// Total length `L` (m).
+    pub fn length_m(&self) -> f64 {
+        self.length_m
+    }
+
+    /// Start point (m).
+    pub fn start(&self) -> Cartesian {
+        self.at(0.0).position
+    }
+
+    /// End point (m).
+    pub fn end(&self) -> Cartesian {
+        self.at(self.length_m).position
+    }
+
+    /// The point and derivatives at arc length `s` (clamped to `[0, L]`).
+    pub fn at(&self, s: f64) -> PathPoint {
+        let i = self.offsets_m[..self.count].partition_point(|&o| o <= s).saturating_sub(1);
+        self.segments[i].at(s - self.offsets_m[i])
+    }
+
+    /// Arc length of the path point nearest to `p` (m).
+    pub fn nearest(&self, p: &Cartesian) -> f64 {
+        let mut best = (f64::INFINITY, 0.0);
+        for (segment, offset) in self.segments().iter().zip(&self.offsets_m) {
+            let s = segment.nearest(p);
+            let d = (segment.at(s).position - p).norm_squared();
+            if d < best.0 {
+                best = (d, offset + s);
+            }
+        }
+        best.1
+    }
+
+    /// Distance from `p` to the nearest point of the path (m).
+    pub fn distance(&self, p: &Cartesian) -> f64 {
+        (self.at(self.nearest(p)).position - p).norm()
+    }
+
+    /// How far `p` is beyond the end, along the end tangent, when the end is the path's
+    /// nearest point to it (m; 0 otherwise).
+    pub fn past_end(&self, p: &Cartesian) -> f64 {
+        if self.nearest(p) < self.length_m {
+            return 0.0;
+        }
+        let end = self.at(self.length_m);
+        (p - end.position).dot(&end.tangent).max(0.0)
+    }
+}
+
+/// Which kind of path a [`PathSpec`] describes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PathKind {
+    /// `start_m`, `direction`, `length_m`.
+    Line,
+    /// `start_m`, `center_m`, `sweep_deg`.
+    Arc,
+    /// `points_m`, `blend_tolerance_m`.
+    Polyline,
+}
+
+impl PathKind {
+    fn name(self) -> &'static str {
+        match self {
+            PathKind::Line => "line",
+            PathKind::Arc => "arc",
+            PathKind::Polyline => "polyline",
+        }
+    }
+}
+
+/// A path as written in scenario files and daemon requests: its kind, the keys of that kind,
+/// and the elbow the arm follows it on.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSpec {
+    /// `line`, `arc` or `polyline`.
+    pub kind: PathKind,
+    /// Which inverse-kinematics solution the arm follows the path on.
+    pub elbow: Elbow,
+    /// Line and arc: start point (m).
+    #[serde(default)]
+    pub start_m: Option<[f64; 2]>,
+    /// Line: direction (any length).
+    #[serde(default)]
+    pub direction: Option<[f64; 2]>,
+    /// Line: length (m).
+    #[serde(default)]
+    pub length_m: Option<f64>,
+    /// Arc: centre (m).
+    #[serde(default)]
+    pub center_m: Option<[f64; 2]>,
+    /// Arc: angle swept, positive counter-clockwise (degrees).
+    #[serde(default)]
+    pub sweep_deg: Option<f64>,
+    /// Polyline: the points (m), the first being the start.
+    #[serde(default)]
+    pub points_m: Option<Vec<[f64; 2]>>,
+    /// Polyline: largest distance of a blended corner from its point (m).
+    #[serde(default)]
+    pub blend_tolerance_m: Option<f64>,
+}
+
+impl PathSpec {
+    /// The path this describes. A key of another kind is an error, as is a missing one.
+    pub fn build(&self) -> Result<Path, PathError> {
+        let kind = self.kind.name();
+        let present = [
+            ("start_m", self.start_m.is_some()),
+            ("direction", self.direction.is_some()),
+            ("length_m", self.length_m.is_some()),
+            ("center_m", self.center_m.is_some()),
+            ("sweep_deg", self.sweep_deg.is_some()),
+            ("points_m", self.points_m.is_some()),
+            ("blend_tolerance_m", self.blend_tolerance_m.is_some()),
+        ];
+        let needed: &[&str] = match self.kind {
+            PathKind::Line => &["start_m", "direction", "length_m"],
+            PathKind::Arc => &["start_m", "center_m", "sweep_deg"],
+            PathKind::Polyline => &["points_m", "blend_tolerance_m"],
+        };
+        for (key, is_present) in present {
+            match (needed.contains(&key), is_present) {
+                (true, false) => return Err(PathError::Key { kind, problem: "needs", key }),
+                (false, true) => return Err(PathError::Key { kind, problem: "does not take", key }),
+                _ => {}
+            }
+        }
+        let point = |p: [f64; 2]| Cartesian::new(p[0], p[1]);
+        // The keys were checked above, so the unwraps hold.
+        match self.kind {
+            PathKind::Line => Path::line(
+                point(self.start_m.unwrap()),
+                point(self.direction.unwrap()),
+                self.length_m.unwrap(),
+            ),
+            PathKind::Arc => {
+                Path::arc(point(self.start_m.unwrap()), point(self.center_m.unwrap()), self.sweep_deg.unwrap().to_radians())
+            }
+            PathKind::Polyline => {
+                let points: Vec<Cartesian> = self.points_m.as_deref().unwrap().iter().map(|p| point(*p)).collect();
+                Path::polyline(&points, self.blend_tolerance_m.unwrap())
+            }
+        }
+    }
+
+    /// A line path's specification.
+    pub fn line(start: Cartesian, direction: Cartesian, length_m: f64, elbow: Elbow) -> PathSpec {
+        PathSpec {
+            kind: PathKind::Line,
+            elbow,
+            start_m: Some([start.x, start.y]),
+            direction: Some([direction.x, direction.y]),
+            length_m: Some(length_m),
+            center_m: None,
+            sweep_deg: None,
+            points_m: None,
+            blend_tolerance_m: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn p(x: f64, y: f64) -> Cartesian {
+        Cartesian::new(x, y)
+    }
+
+    /// Central differences of the position and tangent against the analytic derivatives,
+    /// away from segment joints (where p'' jumps).
+    fn check_derivatives(path: &Path) {
+        let h = 1e-5;
+        let joints: Vec<f64> = path.offsets_m[..path.count].to_vec();
+        let n = 400;
+        for k in 1..n {
+            let s = path.length_m() * k as f64 / n as f64;
+            if joints.iter().any(|j| (s - j).abs() < 2.0 * h) {
+                continue;
+            }
+            let (a, b, c) = (path.at(s - h), path.at(s), path.at(s + h));
+            let dp = (c.position - a.position) / (2.0 * h);
+            let ddp = (c.tangent - a.tangent) / (2.0 * h);
+            assert!((dp - b.tangent).norm() < 1e-6, "p' at {s}: fd {dp} vs {}", b.tangent);
+            assert!((b.tangent.norm() - 1.0).abs() < 1e-12, "tangent not unit at {s}");
+            assert!((ddp - b.curvature).norm() < 1e-4 * (1.0 + b.curvature.norm()), "p'' at {s}: fd {ddp} vs {}", b.curvature);
+        }
+    }
+
+    /// Position and tangent are continuous along the path (blended corners are G1).
+    fn check_continuity(path: &Path, tangent_continuous: bool) {
+        for (i, o) in path.offsets_m[1..path.count].iter().enumerate() {
+            let (before, after) = (path.segments[i].at(f64::INFINITY), path.segments[i + 1].at(0.0));
+            assert!((before.position - after.position).norm() < 1e-12, "gap at {o}");
+            if tangent_continuous {
+                assert!((before.tangent - after.tangent).norm() < 1e-9, "kink at {o}");
+            }
+            let _ = o;
+        }
+    }
+
+    #[test]
+    fn line_and_arc_derivatives_match_finite_differences() {
+        let line = Path::line(p(0.4, 0.4), p(18.0, -80.0), 0.8).unwrap();
+        check_derivatives(&line);
+        assert!((line.end() - (p(0.4, 0.4) + p(18.0, -80.0).normalize() * 0.8)).norm() < 1e-15);
+        for sweep in [PI / 2.0, -PI / 2.0, 1.9 * PI] {
+            let arc = Path::arc(p(0.5, 0.0), p(0.3, 0.0), sweep).unwrap();
+            check_derivatives(&arc);
+            assert!((arc.length_m() - 0.2 * sweep.abs()).abs() < 1e-12);
+            assert!((arc.at(0.1).position - p(0.3, 0.0)).norm() - 0.2 < 1e-12);
+        }
+        // A counter-clockwise quarter from (0.5, 0) about (0.3, 0) ends at (0.3, 0.2).
+        let quarter = Path::arc(p(0.5, 0.0), p(0.3, 0.0), PI / 2.0).unwrap();
+        assert!((quarter.end() - p(0.3, 0.2)).norm() < 1e-12);
+        assert!((quarter.at(0.0).tangent - p(0.0, 1.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn blended_polyline_keeps_its_corners_within_the_tolerance() {
+        let points = [p(0.3, 0.3), p(0.6, 0.3), p(0.6, 0.0), p(0.3, -0.2)];
+        let tol = 0.005;
+        let path = Path::polyline(&points, tol).unwrap();
+        assert_eq!(path.segments().len(), 5);
+        check_derivatives(&path);
+        check_continuity(&path, true);
+        assert_eq!(path.start(), points[0]);
+        assert!((path.end() - points[3]).norm() < 1e-12);
+        for corner in &points[1..3] {
+            let d = path.distance(corner);
+            assert!((d - tol).abs() < 1e-9, "corner {corner} is {d} from the path");
+        }
+        // Shorter than the polyline by the corner cuts.
+        let raw: f64 = points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        assert!(path.length_m() < raw && path.length_m() > raw - 0.02);
+    }
+
+    #[test]
+    fn short_legs_shrink_the_blend_instead_of_overlapping() {
+        let points = [p(0.3, 0.3), p(0.31, 0.3), p(0.31, 0.29)];
+        let path = Path::polyline(&points, 0.05).unwrap();
+        check_continuity(&path, true);
+        // Each arc uses at most half of each leg: the lines keep half their length.
+        let Segment::Line { length_m, .. } = path.segments()[0] else { panic!() };
+        assert!((length_m - 0.005).abs() < 1e-12, "{length_m}");
+        assert!(path.distance(&points[1]) < 0.05);
+    }
+
+    #[test]
+    fn bad_polylines_and_specs_are_rejected_with_reasons() {
+        assert_eq!(Path::polyline(&[p(0.0, 0.0)], 0.01).unwrap_err(), PathError::TooFewPoints(1));
+        assert_eq!(Path::polyline(&[p(0.0, 0.0), p(0.0, 0.0)], 0.01).unwrap_err(), PathError::CoincidentPoints(0, 1));
+        assert_eq!(Path::polyline(&[p(0.0, 0.0), p(1.0, 0.0), p(0.5, 0.0)], 0.01).unwrap_err(), PathError::Reversal(1));
+        assert!(Path::arc(p(0.3, 0.0), p(0.3, 0.0), 1.0).is_err());
+        let mut spec = PathSpec::line(p(0.4, 0.4), p(1.0, 0.0), 0.1, Elbow::Up);
+        spec.center_m = Some([0.0, 0.0]);
+        assert_eq!(spec.build().unwrap_err().to_string(), "a line path does not take `center_m`");
+        spec.center_m = None;
+        spec.length_m = None;
+        assert_eq!(spec.build().unwrap_err().to_string(), "a line path needs `length_m`");
+        let many: Vec<Cartesian> = (0..40).map(|i| p(i as f64 * 0.01, (i % 2) as f64 * 0.01)).collect();
+        assert!(matches!(Path::polyline(&many, 0.001), Err(PathError::TooManySegments(_))));
+    }
+
+    #[test]
+    fn spec_from_toml_builds_an_arc() {
+        let spec: PathSpec =
+            toml::from_str("kind = \"arc\"\nelbow = \"up\"\nstart_m = [0.5, 0.0]\ncenter_m = [0.3, 0.0]\nsweep_deg = 90.0")
+                .unwrap();
+        let path = spec.build().unwrap();
+        assert!((path.length_m() - 0.1 * PI).abs() < 1e-12);
+        let e = toml::from_str::<PathSpec>("kind = \"spiral\"\nelbow = \"up\"").unwrap_err().to_string();
+        assert!(e.contains("spiral"), "{e}");
+    }
+
+    proptest! {
+        /// The nearest point found is no farther than any sampled point of the path, and a
+        /// point on the path is found at its own arc length.
+        #[test]
+        fn nearest_point_beats_dense_sampling(
+            x in -0.2f64..0.8, y in -0.5f64..0.5, sweep in -6.0f64..6.0, s_frac in 0.0f64..1.0,
+        ) {
+            prop_assume!(sweep.abs() > 0.05);
+            for path in [
+                Path::arc(p(0.5, 0.0), p(0.3, 0.1), sweep).unwrap(),
+                Path::polyline(&[p(0.3, 0.3), p(0.6, 0.3), p(0.6, 0.0), p(0.3, -0.2)], 0.02).unwrap(),
+            ] {
+                let q = p(x, y);
+                let d = path.distance(&q);
+                for k in 0..=2000 {
+                    let on = path.at(path.length_m() * k as f64 / 2000.0).position;
+                    prop_assert!(d <= (on - q).norm() + 1e-12);
+                }
+                let s = s_frac * path.length_m();
+                prop_assert!(path.distance(&path.at(s).position) < 1e-9);
+            }
+        }
+    }
+}
