@@ -1,14 +1,19 @@
-//! The 2-link arm's controller: DOB + PD on SERD, with the acceleration modifier, in the
-//! three modes of the paper's study. One [`Controller::step`] is one PD/DOB sample; the
-//! modifier runs every `pd_rate / modifier_rate` samples.
+//! The 2-link arm's controller: DOB + PD on SERD in the paper's three modes, the project's
+//! look-ahead time scaling, and time-optimal feed-forward for comparison. One
+//! [`Controller::step`] is one PD/DOB sample; the modifier (or the time scaling) runs every
+//! `pd_rate / modifier_rate` samples.
 
 use crate::bounds::TorqueBounds;
 use crate::dob::{DisturbanceObserver, DobConfig, DobError};
+use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
 use crate::lowpass;
 use crate::modifier::{AccelerationModifier, Modification, RecoveryGains, TaskSample};
-use crate::motion::{cartesian_brake_sample, Brake, JogSpace, Motion};
+use crate::motion::{Brake, JogSpace, Motion, MotionKind};
+use crate::path_motion::{task_sample, Timing};
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
+use crate::progress::Progress;
+use crate::time_scaling::{accel_interval, JointPathPoint, Serd};
 use crate::{Cartesian, JointMatrix, JointVector};
 use serde::{Deserialize, Serialize};
 
@@ -22,11 +27,17 @@ pub enum Mode {
     PdDob,
     /// PD plus DOB plus the Cartesian acceleration modifier (Fig. 9).
     Proposed,
+    /// PD plus DOB with online time scaling along the path: the admissible path acceleration
+    /// from `τ_max = τ_lim − δ̂`, braking on a backward pass of SERD (the project's default).
+    Lookahead,
+    /// Time-optimal trajectory of the nominal full model with computed-torque feed-forward
+    /// and PD, no DOB: the method the paper argues against (its Fig. 11).
+    Topp,
 }
 
 impl Mode {
     /// Every mode, in the paper's order.
-    pub const ALL: [Mode; 3] = [Mode::Pd, Mode::PdDob, Mode::Proposed];
+    pub const ALL: [Mode; 5] = [Mode::Pd, Mode::PdDob, Mode::Proposed, Mode::Lookahead, Mode::Topp];
 
     /// The name used in files and on the command line.
     pub fn name(&self) -> &'static str {
@@ -34,11 +45,13 @@ impl Mode {
             Mode::Pd => "pd",
             Mode::PdDob => "pd-dob",
             Mode::Proposed => "proposed",
+            Mode::Lookahead => "lookahead",
+            Mode::Topp => "topp",
         }
     }
 
     fn uses_dob(&self) -> bool {
-        !matches!(self, Mode::Pd)
+        !matches!(self, Mode::Pd | Mode::Topp)
     }
 }
 
@@ -48,7 +61,7 @@ impl std::str::FromStr for Mode {
         Mode::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown controller mode `{s}` (expected pd, pd-dob or proposed)"))
+            .ok_or_else(|| format!("unknown controller mode `{s}` (expected pd, pd-dob, proposed, lookahead or topp)"))
     }
 }
 
@@ -58,16 +71,31 @@ impl std::fmt::Display for Mode {
     }
 }
 
-/// Everything the controller needs to know; nothing about the true arm beyond its link
-/// lengths.
+/// The look-ahead mode's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LookaheadConfig {
+    /// Fraction of `τ_lim` the backward pass leaves unused (0 ≤ m < 1): the braking it plans
+    /// must still be possible after the DOB has taken its share `δ̂`, which is not known in
+    /// advance.
+    pub brake_margin: f64,
+    /// Bandwidth of the recovery of lost progress (rad/s): the progress deficit against the
+    /// nominal profile is driven to zero with both poles at `−ω` (`K_v = 2ω`, `K_p = ω²`).
+    pub progress_bandwidth_rad_s: f64,
+}
+
+impl Default for LookaheadConfig {
+    fn default() -> Self {
+        LookaheadConfig { brake_margin: 0.1, progress_bandwidth_rad_s: 20.0 }
+    }
+}
+
+/// Everything the controller needs to know: its nominal models, gains and rates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerConfig {
     /// Which parts run.
     pub mode: Mode,
     /// Link lengths (the controller's kinematic model).
     pub kinematics: TwoLink,
-    /// Which IK solution the Cartesian reference is followed on.
-    pub elbow: Elbow,
     /// Amplifier torque limit `τ_lim` per joint (N m); the final command is clipped to it, so
     /// it must not exceed the amplifier's own clip for the DOB to see the applied torque.
     pub torque_limit_nm: JointVector<2>,
@@ -76,12 +104,19 @@ pub struct ControllerConfig {
     /// PD gains on SERD.
     pub gains: PdGains<2>,
     /// Cut-off of the first-order low-pass on the encoder-difference velocity that the PD and
-    /// the modifier use (rad/s). A 2^20-count encoder differenced at 10 kHz has a 0.06 rad/s
+    /// the modifier use (rad/s); the PD's velocity error compares it with the setpoint's own
+    /// difference through the same filter, so the filter's lag (`a/ω_f` under an acceleration
+    /// `a`) is on both sides and leaves no bias. A 2^20-count encoder differenced at 10 kHz has a 0.06 rad/s
     /// velocity quantum; unfiltered, `M̂ K_d` turns it into torque spikes of tens of N m. The
     /// DOB takes the raw difference: its own Q filters it.
     pub velocity_filter_rad_s: JointVector<2>,
-    /// Recovery of lost progress after saturation.
+    /// Recovery of lost progress after saturation (`proposed`).
     pub recovery: RecoveryGains,
+    /// The look-ahead time scaling (`lookahead`).
+    pub lookahead: LookaheadConfig,
+    /// The full rigid-body model the controller believes, for `topp`'s plan and
+    /// feed-forward; `None` where only `M̂` is known (then `topp` is refused).
+    pub nominal_model: Option<ArmModel>,
     /// Rate of the PD/DOB loop, i.e. of [`Controller::step`] (Hz).
     pub pd_rate_hz: f64,
     /// Rate of the acceleration modifier (Hz); must divide `pd_rate_hz`.
@@ -119,6 +154,12 @@ pub enum ConfigError {
     /// More actuation delay than modelled.
     #[error("an actuation delay of {0} cycles is not supported (0 or 1)")]
     Delay(usize),
+    /// The look-ahead margin is not in [0, 1).
+    #[error("the look-ahead brake margin must be in [0, 1), got {0}")]
+    Margin(f64),
+    /// `topp` without a model.
+    #[error("the topp mode needs a nominal arm model")]
+    NoModel,
 }
 
 /// What one step computed: the command and everything worth recording about it.
@@ -126,9 +167,9 @@ pub enum ConfigError {
 pub struct StepOutput {
     /// Torque command for the amplifiers, inside `±τ_lim` (N m).
     pub torque_nm: JointVector<2>,
-    /// PD output after its bound `τ_max = τ_lim − δ̂` (N m).
+    /// PD output after its bound `τ_max = τ_lim − δ̂` (N m); in `topp`, the feedback part.
     pub pd_torque_nm: JointVector<2>,
-    /// Disturbance estimate `δ̂` (N m; zero in `pd` mode).
+    /// Disturbance estimate `δ̂` (N m; zero without a DOB).
     pub disturbance_nm: JointVector<2>,
     /// Filtered joint velocity estimate from the encoder positions (rad/s).
     pub velocity_rad_s: JointVector<2>,
@@ -136,16 +177,17 @@ pub struct StepOutput {
     pub setpoint: JointSetpoint<2>,
     /// The nominal reference `p_r(t)`.
     pub reference: TaskSample<2>,
-    /// The (modified) reference the setpoint came from: `p_m` in `proposed`, `p_r` otherwise.
+    /// The reference the setpoint came from: `p_m` in `proposed`, the time-scaled path in
+    /// `lookahead` and `topp`, `p_r` otherwise.
     pub modified: TaskSample<2>,
-    /// What the modifier did this period (`Nominal` outside `proposed`).
+    /// What the modifier or the time scaling did this period (`Nominal` otherwise).
     pub modification: Modification,
     /// Joints whose command sits at `±τ_lim`.
     pub at_limit: [bool; 2],
     /// The reference left the reachable, non-singular region; the setpoint was held.
     pub reference_unreachable: bool,
-    /// What the controller is following after this step.
-    pub motion: Motion,
+    /// What the controller is doing after this step.
+    pub motion: MotionKind,
 }
 
 /// The controller's state. Construct with [`Controller::new`], call [`Controller::step`] once
@@ -162,13 +204,20 @@ pub struct Controller {
     motion: Motion,
     /// Time since the motion started (s).
     motion_time_s: f64,
+    /// Progress along a path (time-scaled modes, and every mode while stopping on one).
+    progress: Progress,
+    /// A path motion is braking to rest along its path.
+    stopping: bool,
     setpoint: JointSetpoint<2>,
-    /// A jog's current velocity (rad/s or m/s) and, in Cartesian space, its tip setpoint.
+    /// A jog's current velocity (rad/s or m/s), its tip setpoint and elbow in Cartesian space.
     jog_velocity: JointVector<2>,
     jog_tip: Cartesian,
+    jog_elbow: Elbow,
     previous_position: Option<JointVector<2>>,
     velocity_pole: JointVector<2>,
     filtered_velocity: JointVector<2>,
+    /// The setpoint's position difference through the velocity filter (rad/s).
+    filtered_setpoint_velocity: JointVector<2>,
     /// The last command, for a one-period actuation delay.
     previous_command: JointVector<2>,
 }
@@ -191,11 +240,18 @@ impl Controller {
                 ("position gain kp (1/s²)", config.gains.kp_per_s2[j]),
                 ("velocity gain kd (1/s)", config.gains.kd_per_s[j]),
                 ("velocity filter cut-off (rad/s)", config.velocity_filter_rad_s[j]),
+                ("progress recovery bandwidth (rad/s)", config.lookahead.progress_bandwidth_rad_s),
             ] {
                 if !(value.is_finite() && value > 0.0) {
                     return Err(ConfigError::NotPositive { what, joint: j + 1, value });
                 }
             }
+        }
+        if !(0.0..1.0).contains(&config.lookahead.brake_margin) {
+            return Err(ConfigError::Margin(config.lookahead.brake_margin));
+        }
+        if config.mode == Mode::Topp && config.nominal_model.is_none() {
+            return Err(ConfigError::NoModel);
         }
         let period_s = 1.0 / config.pd_rate_hz;
         let start = config.kinematics.forward(&q_hold);
@@ -209,12 +265,16 @@ impl Controller {
             samples: 0,
             motion: Motion::Hold,
             motion_time_s: 0.0,
+            progress: Progress::default(),
+            stopping: false,
             setpoint: JointSetpoint::hold(q_hold),
             jog_velocity: JointVector::zeros(),
             jog_tip: start,
+            jog_elbow: Elbow::of(&q_hold),
             previous_position: None,
             velocity_pole: lowpass::pole(&config.velocity_filter_rad_s, period_s),
             filtered_velocity: JointVector::zeros(),
+            filtered_setpoint_velocity: JointVector::zeros(),
             previous_command: JointVector::zeros(),
         })
     }
@@ -235,20 +295,36 @@ impl Controller {
         &self.motion
     }
 
+    /// What the controller is doing.
+    pub fn motion_kind(&self) -> MotionKind {
+        match self.motion {
+            Motion::Hold => MotionKind::Hold,
+            Motion::Path(_) if self.stopping => MotionKind::Stopping,
+            Motion::Path(_) => MotionKind::Path,
+            Motion::Joint(_) => MotionKind::Joint,
+            Motion::Jog(_) => MotionKind::Jog,
+            Motion::JointBrake(_) => MotionKind::Stopping,
+        }
+    }
+
     /// The joint setpoint of the last step.
     pub fn setpoint(&self) -> &JointSetpoint<2> {
         &self.setpoint
     }
 
     /// Starts `motion` from its beginning on the next step. The caller has validated it
-    /// (limits, workspace) and that it starts where the setpoint is.
+    /// (limits, workspace), that it starts where the setpoint is, and planned a path motion
+    /// for this controller's mode.
     pub fn start(&mut self, motion: Motion) {
-        if let Motion::Line(trajectory) = motion {
-            self.modifier.restart(trajectory.sample(0.0));
+        if let Motion::Path(path) = &motion {
+            self.modifier.restart(path.nominal(0.0));
+            self.progress = Progress::default();
+            self.stopping = false;
         }
-        if let Motion::Jog(jog) = motion {
+        if let Motion::Jog(jog) = &motion {
             self.jog_velocity = JointVector::zeros();
             self.jog_tip = self.config.kinematics.forward(&self.setpoint.position);
+            self.jog_elbow = Elbow::of(&self.setpoint.position);
             debug_assert!(jog.accel.iter().all(|a| *a > 0.0));
         }
         self.motion = motion;
@@ -263,32 +339,31 @@ impl Controller {
         }
     }
 
-    /// A controlled stop: brake from the current reference velocity at the motion's own
-    /// deceleration, along the path for a line.
+    /// A controlled stop at the motion's own deceleration: along the path for a path, in
+    /// joint space for a joint move.
     pub fn stop(&mut self) {
-        let brake = match self.motion {
-            Motion::Hold | Motion::JointBrake(_) | Motion::CartesianBrake(_) => return,
-            Motion::Jog(_) => return self.set_jog_target(JointVector::zeros()),
-            Motion::Line(trajectory) => {
-                let now = self.cartesian_reference(&trajectory);
-                let decel = trajectory.line.direction().abs() * trajectory.profile.accel();
-                Motion::CartesianBrake(Brake::new(now.position, now.velocity, &decel))
+        match &self.motion {
+            Motion::Hold | Motion::JointBrake(_) => {}
+            Motion::Jog(_) => self.set_jog_target(JointVector::zeros()),
+            Motion::Path(path) => {
+                if !self.stopping && matches!(path.timing, Timing::Nominal) {
+                    // Time-indexed modes: start braking from where the reference is.
+                    let now = if self.config.mode == Mode::Proposed {
+                        *self.modifier.modified()
+                    } else {
+                        path.nominal(self.motion_time_s)
+                    };
+                    let s = path.path.nearest(&now.position);
+                    let sdot = now.velocity.dot(&path.path.at(s).tangent).max(0.0);
+                    self.progress = Progress { s, sdot, sddot: 0.0 };
+                }
+                self.stopping = true;
             }
             Motion::Joint(m) => {
-                Motion::JointBrake(Brake::new(self.setpoint.position, self.setpoint.velocity, &m.decel()))
+                self.motion =
+                    Motion::JointBrake(Brake::new(self.setpoint.position, self.setpoint.velocity, &m.decel()));
+                self.motion_time_s = 0.0;
             }
-        };
-        self.motion = brake;
-        self.motion_time_s = 0.0;
-    }
-
-    /// The Cartesian reference the setpoint of a line comes from now: `p_m` in `proposed`,
-    /// `p_r` otherwise.
-    fn cartesian_reference(&self, trajectory: &crate::trajectory::LineTrajectory) -> TaskSample<2> {
-        if self.config.mode == Mode::Proposed {
-            *self.modifier.modified()
-        } else {
-            trajectory.sample(self.motion_time_s)
         }
     }
 
@@ -303,22 +378,45 @@ impl Controller {
             if self.config.mode.uses_dob() { self.dob.estimate(&raw_velocity) } else { JointVector::zeros() };
         let pd_bounds = TorqueBounds::after_disturbance(&self.config.torque_limit_nm, &disturbance);
 
-        let (reference, modified, setpoint) = self.follow(q, &velocity, &pd_bounds);
+        let modifier_period = self.samples % self.modifier_every == 0;
+        let (reference, modified, setpoint) = self.follow(q, &velocity, &pd_bounds, modifier_period);
         let reference_unreachable = setpoint.is_none();
+        let previous_setpoint = self.setpoint.position;
         self.setpoint = setpoint.unwrap_or_else(|| JointSetpoint::hold(self.setpoint.position));
+        let setpoint_rate = (self.setpoint.position - previous_setpoint) / self.period_s;
+        self.filtered_setpoint_velocity =
+            lowpass::step(&self.filtered_setpoint_velocity, &setpoint_rate, &self.velocity_pole);
+        // What the PD tracks: the setpoint, its velocity seen through the measurement's filter.
+        let tracked = JointSetpoint { velocity: self.filtered_setpoint_velocity, ..self.setpoint };
 
         let nominal_inertia = *self.dob.nominal_inertia();
-        let pd = pd_bounds.clip(&pd_torque(&self.config.gains, &nominal_inertia, &self.setpoint, q, &velocity));
         let limit = TorqueBounds::symmetric(&self.config.torque_limit_nm);
-        let torque = limit.clip(&(pd + disturbance));
+        let (pd, torque) = match self.config.nominal_model.filter(|_| self.config.mode == Mode::Topp) {
+            Some(model) => {
+                // Computed torque of the nominal model along the setpoint, PD on the error.
+                let s = &self.setpoint;
+                let feedback = JointSetpoint { acceleration: JointVector::zeros(), ..tracked };
+                let pd = pd_torque(&self.config.gains, &nominal_inertia, &feedback, q, &velocity);
+                (pd, limit.clip(&(model.inverse_dynamics(&s.position, &s.velocity, &s.acceleration) + pd)))
+            }
+            None => {
+                let pd = pd_bounds.clip(&pd_torque(&self.config.gains, &nominal_inertia, &tracked, q, &velocity));
+                (pd, limit.clip(&(pd + disturbance)))
+            }
+        };
 
         let applied = if self.config.actuation_delay_cycles == 0 { torque } else { self.previous_command };
         self.previous_command = torque;
         if self.config.mode.uses_dob() {
             self.dob.advance(&raw_velocity, &applied);
         }
-        if self.config.mode == Mode::Proposed && matches!(self.motion, Motion::Line(_)) {
-            self.modifier.advance(self.period_s);
+        let on_path = matches!(self.motion, Motion::Path(_));
+        if on_path {
+            if self.time_scaled() {
+                self.progress.advance(self.period_s);
+            } else if self.config.mode == Mode::Proposed {
+                self.modifier.advance(self.period_s);
+            }
         }
         self.motion_time_s += self.period_s;
         self.samples += 1;
@@ -332,14 +430,18 @@ impl Controller {
             setpoint: self.setpoint,
             reference,
             modified,
-            modification: if self.config.mode == Mode::Proposed && matches!(self.motion, Motion::Line(_)) {
-                self.modification
-            } else {
-                Modification::Nominal
-            },
+            modification: if on_path { self.modification } else { Modification::Nominal },
             at_limit: limit.at_bound(&torque, 1e-9),
             reference_unreachable,
-            motion: self.motion,
+            motion: self.motion_kind(),
+        }
+    }
+
+    /// Whether progress along the current path comes from [`Progress`] rather than the clock.
+    fn time_scaled(&self) -> bool {
+        match &self.motion {
+            Motion::Path(path) => self.stopping || !matches!(path.timing, Timing::Nominal),
+            _ => false,
         }
     }
 
@@ -350,37 +452,23 @@ impl Controller {
         q: &JointVector<2>,
         velocity: &JointVector<2>,
         pd_bounds: &TorqueBounds<2>,
+        modifier_period: bool,
     ) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
         let t = self.motion_time_s;
-        match self.motion {
+        match &self.motion {
             Motion::Hold => {
                 let hold = JointSetpoint::hold(self.setpoint.position);
                 let sample = self.task_sample(&hold);
                 (sample, sample, Some(hold))
             }
-            Motion::Line(trajectory) => {
-                let reference = trajectory.sample(t);
-                let modified = if self.config.mode == Mode::Proposed {
-                    if self.samples % self.modifier_every == 0 {
-                        let request = self.period_reference(&trajectory, &reference);
-                        self.modification = self.modify(&request, q, velocity, pd_bounds);
-                    }
-                    *self.modifier.modified()
-                } else {
-                    reference
-                };
-                (reference, modified, self.joint_setpoint(&modified))
-            }
-            Motion::CartesianBrake(brake) => {
-                let sample = cartesian_brake_sample(&brake, t);
-                (sample, sample, self.joint_setpoint(&sample))
-            }
+            Motion::Path(_) => self.follow_path(q, velocity, pd_bounds, modifier_period),
             Motion::Joint(m) => self.joint_reference(m.sample(t)),
             Motion::JointBrake(brake) => {
                 let (position, velocity, acceleration) = brake.sample(t);
                 self.joint_reference(JointSetpoint { position, velocity, acceleration })
             }
             Motion::Jog(jog) => {
+                let jog = *jog;
                 let previous = self.jog_velocity;
                 let max_step = jog.accel * self.period_s;
                 self.jog_velocity = JointVector::from_fn(|i, _| {
@@ -397,7 +485,7 @@ impl Controller {
                     JogSpace::Cartesian => {
                         let sample =
                             TaskSample { position: self.jog_tip + step, velocity: self.jog_velocity, acceleration };
-                        let setpoint = self.joint_setpoint(&sample);
+                        let setpoint = self.joint_setpoint(&sample, self.jog_elbow);
                         if setpoint.is_some() {
                             self.jog_tip = sample.position;
                         } else {
@@ -408,6 +496,90 @@ impl Controller {
                 }
             }
         }
+    }
+
+    /// A path motion's step: the nominal reference, the modified or time-scaled one, and the
+    /// setpoint.
+    fn follow_path(
+        &mut self,
+        q: &JointVector<2>,
+        velocity: &JointVector<2>,
+        pd_bounds: &TorqueBounds<2>,
+        modifier_period: bool,
+    ) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
+        let Motion::Path(motion) = &self.motion else { unreachable!("follow_path on a path motion") };
+        let t = self.motion_time_s;
+        let reference = motion.nominal(t);
+        let modifier_period_s = self.period_s * self.modifier_every as f64;
+        if !self.time_scaled() {
+            let modified = if self.config.mode == Mode::Proposed {
+                if modifier_period {
+                    // The modifier holds its acceleration for the period: ask for the period's
+                    // mean `p̈_r`, or a profile corner inside it would leave a velocity deficit
+                    // that a velocity-only recovery turns into a permanent position error.
+                    let next = motion.nominal(t + modifier_period_s);
+                    let request = TaskSample {
+                        acceleration: (next.velocity - reference.velocity) / modifier_period_s,
+                        ..reference
+                    };
+                    self.modification = modify(&self.config, &mut self.modifier, &request, q, velocity, pd_bounds);
+                }
+                *self.modifier.modified()
+            } else {
+                reference
+            };
+            return (reference, modified, self.joint_setpoint(&modified, motion.elbow));
+        }
+
+        let kinematics = self.config.kinematics;
+        if modifier_period {
+            let here = JointPathPoint::of(&kinematics, motion.elbow, &motion.path.at(self.progress.s));
+            // Without a DOB the PD has the whole range.
+            let bounds = if self.config.mode.uses_dob() {
+                *pd_bounds
+            } else {
+                TorqueBounds::symmetric(&self.config.torque_limit_nm)
+            };
+            let serd = Serd { inertia_kgm2: *self.dob.nominal_inertia() };
+            let interval = here
+                .map(|point| accel_interval(&serd, &point, self.progress.sdot, &bounds))
+                .unwrap_or(Err(crate::modifier::Inadmissible::SingularMap));
+            let decel = motion.profile.accel();
+            self.modification = match (self.stopping, &motion.timing) {
+                (true, _) => {
+                    self.progress.brake(decel, interval);
+                    Modification::Braking
+                }
+                (false, Timing::Lookahead(limit)) => {
+                    let wanted = if t >= motion.profile.duration_s() {
+                        // The nominal is at rest at the end: get there as fast as the limits
+                        // allow; the backward pass stops the tip on the end point.
+                        f64::INFINITY
+                    } else {
+                        let next = motion.profile.sample(t + modifier_period_s);
+                        let now = motion.profile.sample(t);
+                        let w = self.config.lookahead.progress_bandwidth_rad_s;
+                        let speed = now.speed + catch_up_speed(now.s - self.progress.s, decel, w);
+                        (next.speed - now.speed) / modifier_period_s + 2.0 * w * (speed - self.progress.sdot)
+                    };
+                    self.progress.scale(wanted, interval, limit, decel, modifier_period_s)
+                }
+                (false, Timing::Optimal(profile)) => {
+                    self.progress.ride(profile, modifier_period_s);
+                    Modification::Nominal
+                }
+                (false, Timing::Nominal) => unreachable!("a nominal path is time-scaled only while stopping"),
+            };
+        }
+        let Progress { s, sdot, sddot } = self.progress;
+        let point = motion.path.at(s);
+        let modified = task_sample(&point, sdot, sddot);
+        let setpoint = JointPathPoint::of(&kinematics, motion.elbow, &point).map(|p| JointSetpoint {
+            position: p.q,
+            velocity: p.velocity(sdot),
+            acceleration: p.acceleration(sdot, sddot),
+        });
+        (reference, modified, setpoint)
     }
 
     /// A joint-space setpoint with its Cartesian image for telemetry.
@@ -429,56 +601,64 @@ impl Controller {
     /// Back to Hold when the motion has come to rest.
     fn finish_motion_if_done(&mut self, reference: &TaskSample<2>) {
         let t = self.motion_time_s;
-        let done = match self.motion {
+        let done = match &self.motion {
             Motion::Hold => false,
-            Motion::Line(trajectory) => t >= trajectory.duration_s() && reference.velocity.norm() < 1e-5,
+            Motion::Path(path) if self.stopping => self.progress.sdot == 0.0,
+            Motion::Path(path) => match path.timing {
+                Timing::Nominal => t >= path.profile.duration_s() && reference.velocity.norm() < 1e-5,
+                Timing::Lookahead(_) | Timing::Optimal(_) => {
+                    self.progress.sdot == 0.0 && self.progress.s >= path.path.length_m() - 1e-9
+                }
+            },
             Motion::Joint(m) => t >= m.duration_s(),
-            Motion::JointBrake(b) | Motion::CartesianBrake(b) => t >= b.duration_s(),
+            Motion::JointBrake(b) => t >= b.duration_s(),
             Motion::Jog(jog) => jog.target.iter().all(|v| *v == 0.0) && self.jog_velocity.iter().all(|v| *v == 0.0),
         };
         if done {
             self.motion = Motion::Hold;
             self.motion_time_s = 0.0;
+            self.stopping = false;
         }
     }
 
-    /// The reference for one modifier period, with `p̈_r` replaced by its mean over the period,
-    /// `(ṗ_r(t+T_m) − ṗ_r(t)) / T_m`. The modifier holds its acceleration for the period; with
-    /// the instantaneous `p̈_r` a profile corner inside the period would leave a velocity
-    /// deficit that a velocity-only recovery turns into a permanent position error.
-    fn period_reference(
-        &self,
-        trajectory: &crate::trajectory::LineTrajectory,
-        reference: &TaskSample<2>,
-    ) -> TaskSample<2> {
-        let modifier_period = self.period_s * self.modifier_every as f64;
-        let next = trajectory.sample(self.motion_time_s + modifier_period);
-        TaskSample { acceleration: (next.velocity - reference.velocity) / modifier_period, ..*reference }
-    }
-
-    /// Eq. 13–24 at the arm's measured state: `c = J̇(q,q̇)q̇`, `D = J(q) M̂⁻¹`.
-    fn modify(
-        &mut self,
-        reference: &TaskSample<2>,
-        q: &JointVector<2>,
-        velocity: &JointVector<2>,
-        bounds: &TorqueBounds<2>,
-    ) -> Modification {
-        let kin = &self.config.kinematics;
-        let inverse_inertia = JointMatrix::<2>::from_diagonal(&self.dob.nominal_inertia().map(|m| 1.0 / m));
-        let c = kin.jdot_qdot(q, velocity);
-        let d = kin.jacobian(q) * inverse_inertia;
-        self.modifier.update(reference, &c, &d, bounds)
-    }
-
-    /// The joint setpoint for a Cartesian sample: `q_d = IK(p)`, `q̇_d = J⁻¹ ṗ`,
+    /// The joint setpoint for a Cartesian sample on `elbow`: `q_d = IK(p)`, `q̇_d = J⁻¹ ṗ`,
     /// `q̈_d = J⁻¹ (p̈ − J̇(q_d, q̇_d) q̇_d)`; `None` where the sample is unreachable or singular.
-    fn joint_setpoint(&self, sample: &TaskSample<2>) -> Option<JointSetpoint<2>> {
+    fn joint_setpoint(&self, sample: &TaskSample<2>, elbow: Elbow) -> Option<JointSetpoint<2>> {
         let kin = &self.config.kinematics;
-        let position = kin.inverse(&sample.position, self.config.elbow).ok()?;
+        let position = kin.inverse(&sample.position, elbow).ok()?;
         let j_inv = kin.jacobian(&position).try_inverse()?;
         let velocity = j_inv * sample.velocity;
         let acceleration = j_inv * (sample.acceleration - kin.jdot_qdot(&position, &velocity));
         Some(JointSetpoint { position, velocity, acceleration })
     }
+}
+
+/// The speed to add to the nominal's to close a progress deficit `e` (m; negative when ahead):
+/// `ω e` near zero, and `√(2 a |e|)`-like beyond `a/ω²` (the speed from which decelerating at
+/// the profile's `a` closes the gap), joined with a continuous slope. A linear law alone would
+/// crawl over the last of a large deficit.
+fn catch_up_speed(e: f64, accel: f64, bandwidth_rad_s: f64) -> f64 {
+    let linear_up_to = accel / (bandwidth_rad_s * bandwidth_rad_s);
+    let magnitude = if e.abs() <= linear_up_to {
+        bandwidth_rad_s * e.abs()
+    } else {
+        (2.0 * accel * e.abs() - accel * linear_up_to).sqrt()
+    };
+    magnitude.copysign(e)
+}
+
+/// Eq. 13–24 at the arm's measured state: `c = J̇(q,q̇)q̇`, `D = J(q) M̂⁻¹`.
+fn modify(
+    config: &ControllerConfig,
+    modifier: &mut AccelerationModifier<2>,
+    reference: &TaskSample<2>,
+    q: &JointVector<2>,
+    velocity: &JointVector<2>,
+    bounds: &TorqueBounds<2>,
+) -> Modification {
+    let kin = &config.kinematics;
+    let inverse_inertia = JointMatrix::<2>::from_diagonal(&config.dob.nominal_inertia_kgm2.map(|m| 1.0 / m));
+    let c = kin.jdot_qdot(q, velocity);
+    let d = kin.jacobian(q) * inverse_inertia;
+    modifier.update(reference, &c, &d, bounds)
 }

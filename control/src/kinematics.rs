@@ -2,13 +2,13 @@
 //! kinematics with an explicit elbow choice, and workspace / singularity checks.
 
 use crate::{Cartesian, JointMatrix, JointVector};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Which of the two inverse-kinematics solutions to take.
 ///
 /// `Up` is the solution with `sin q2 > 0` (DESIGN.md §2: paper-line starts elbow up at
 /// q ≈ (−6°, 102°)); `Down` has `sin q2 < 0`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Elbow {
     /// `q2 ∈ (0, π)`.

@@ -19,6 +19,7 @@ pub mod metrics;
 pub mod modifier;
 pub mod motion;
 pub mod path;
+pub mod path_motion;
 pub mod pd;
 pub mod progress;
 pub mod time_scaling;

@@ -1,6 +1,6 @@
 //! The path metrics of DESIGN.md §3, computed the same way everywhere.
 
-use crate::trajectory::Line;
+use crate::path::Path;
 use crate::Cartesian;
 use serde::Serialize;
 
@@ -29,7 +29,8 @@ pub struct PathMetrics {
     pub rms_dev_mm: f64,
     /// Distance to the end point 0.2 s after arrival, or at the end of the run (mm).
     pub end_err_mm: f64,
-    /// Farthest the tip's projection went beyond the end point, along the path (mm).
+    /// Farthest the tip went beyond the end point along the end tangent, where the end was
+    /// the path's nearest point (mm).
     pub overshoot_mm: f64,
     /// From motion start until the tip is, and stays, within 0.5 mm of the end (s); `None`
     /// if it never does within the run.
@@ -38,10 +39,10 @@ pub struct PathMetrics {
     pub sat_s: [f64; 2],
 }
 
-/// Evaluates a run against the line it should have followed. `samples` are evenly spaced by
+/// Evaluates a run against the path it should have followed. `samples` are evenly spaced by
 /// `sample_period_s` and start at motion start.
-pub fn evaluate(line: &Line, samples: &[MetricSample], sample_period_s: f64) -> PathMetrics {
-    let end = line.end();
+pub fn evaluate(path: &Path, samples: &[MetricSample], sample_period_s: f64) -> PathMetrics {
+    let end = path.end();
     // The first sample after which the tip never again leaves the arrival ball.
     let arrived_from = samples
         .iter()
@@ -51,13 +52,13 @@ pub fn evaluate(line: &Line, samples: &[MetricSample], sample_period_s: f64) -> 
     let until = if arrival.is_some() { arrived_from + 1 } else { samples.len() };
     let tracked = &samples[..until];
 
-    let deviations = tracked.iter().map(|s| line.distance(&s.tip));
+    let deviations = tracked.iter().map(|s| path.distance(&s.tip));
     let max_dev = deviations.clone().fold(0.0, f64::max);
     let rms_dev = (deviations.map(|d| d * d).sum::<f64>() / tracked.len().max(1) as f64).sqrt();
 
     let end_sample = arrival.and_then(|t| samples.iter().find(|s| s.t_s >= t + END_ERROR_DELAY_S)).or(samples.last());
     let end_err = end_sample.map_or(f64::NAN, |s| (s.tip - end).norm());
-    let overshoot = samples.iter().map(|s| line.along(&s.tip) - line.length_m()).fold(0.0, f64::max);
+    let overshoot = samples.iter().map(|s| path.past_end(&s.tip)).fold(0.0, f64::max);
     let sat_s = std::array::from_fn(|j| samples.iter().filter(|s| s.at_limit[j]).count() as f64 * sample_period_s);
 
     PathMetrics {
@@ -74,8 +75,8 @@ pub fn evaluate(line: &Line, samples: &[MetricSample], sample_period_s: f64) -> 
 mod tests {
     use super::*;
 
-    fn line() -> Line {
-        Line::new(Cartesian::new(0.0, 0.0), Cartesian::new(1.0, 0.0), 1.0).unwrap()
+    fn line() -> Path {
+        Path::line(Cartesian::new(0.0, 0.0), Cartesian::new(1.0, 0.0), 1.0).unwrap()
     }
 
     #[test]
@@ -117,5 +118,24 @@ mod tests {
         assert_eq!(m.arrival_s, None);
         assert!((m.end_err_mm - 190.0).abs() < 1e-9);
         assert_eq!(m.overshoot_mm, 0.0);
+    }
+
+    #[test]
+    fn on_an_arc_the_deviation_is_radial_and_overshoot_follows_the_end_tangent() {
+        // Quarter circle of radius 0.2 about the origin from (0.2, 0) to (0, 0.2).
+        let arc = Path::arc(Cartesian::new(0.2, 0.0), Cartesian::zeros(), std::f64::consts::FRAC_PI_2).unwrap();
+        let samples: Vec<_> = (0..=100)
+            .map(|k| {
+                let a = std::f64::consts::FRAC_PI_2 * (k.min(90) as f64 / 90.0);
+                let r = if k == 45 { 0.201 } else { 0.2 };
+                let tip =
+                    if k > 90 && k < 95 { Cartesian::new(-0.002, 0.2) } else { Cartesian::new(a.cos(), a.sin()) * r };
+                MetricSample { t_s: k as f64 * 0.01, tip, at_limit: [false; 2] }
+            })
+            .collect();
+        let m = evaluate(&arc, &samples, 0.01);
+        assert!((m.overshoot_mm - 2.0).abs() < 1e-6, "{m:?}");
+        assert!((m.max_dev_mm - 2.0).abs() < 1e-6, "{m:?}");
+        assert!((m.arrival_s.unwrap() - 0.95).abs() < 1e-9);
     }
 }

@@ -1,12 +1,12 @@
-//! Motions the controller can follow besides holding still: a Cartesian line (time-indexed
-//! trapezoid, where the acceleration modifier applies), a synchronised joint-space
-//! point-to-point move, jogs in joint or Cartesian space, and the controlled stops of each.
-//! Every type here is `Copy` and is sampled without allocation.
+//! Motions the controller can follow besides holding still: a path (line, arc, blended
+//! polyline, timed by the controller's mode), a synchronised joint-space point-to-point move,
+//! jogs in joint or Cartesian space, and the controlled stops of each. Every type here is
+//! `Copy` and is sampled without allocation.
 
-use crate::modifier::TaskSample;
+use crate::path_motion::PathMotion;
 use crate::pd::JointSetpoint;
-use crate::trajectory::{LineTrajectory, TrajectoryError, Trapezoid};
-use crate::{Cartesian, JointVector};
+use crate::trajectory::{TrajectoryError, Trapezoid};
+use crate::JointVector;
 
 /// A point-to-point move in joint space: both joints follow one normalised trapezoid, so
 /// they start and arrive together, each within its own speed and acceleration limit.
@@ -127,40 +127,50 @@ impl Brake {
     }
 }
 
-/// What the controller is following.
+/// What the controller is asked to follow.
+// A path carries its speed table inline (a few kB): boxing it would make the real-time loop
+// free memory when a motion ends.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Motion {
     /// Standing still at the last setpoint.
     Hold,
-    /// A Cartesian line (the acceleration modifier applies in `proposed` mode).
-    Line(LineTrajectory),
+    /// A path in the plane.
+    Path(PathMotion),
     /// A joint-space point-to-point move.
     Joint(JointMove),
     /// A jog.
     Jog(Jog),
     /// Braking in joint space.
     JointBrake(Brake),
-    /// Braking in Cartesian space (keeps a line on its line).
-    CartesianBrake(Brake),
 }
 
-impl Motion {
+/// What the controller is doing, without the motion's data (for status and telemetry).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MotionKind {
+    /// Standing still.
+    Hold,
+    /// Following a path.
+    Path,
+    /// A joint-space move.
+    Joint,
+    /// A jog.
+    Jog,
+    /// A controlled stop (of a path or a joint move).
+    Stopping,
+}
+
+impl MotionKind {
     /// A short name for status displays.
     pub fn name(&self) -> &'static str {
         match self {
-            Motion::Hold => "hold",
-            Motion::Line(_) => "line",
-            Motion::Joint(_) => "joint move",
-            Motion::Jog(_) => "jog",
-            Motion::JointBrake(_) | Motion::CartesianBrake(_) => "stopping",
+            MotionKind::Hold => "hold",
+            MotionKind::Path => "path",
+            MotionKind::Joint => "joint move",
+            MotionKind::Jog => "jog",
+            MotionKind::Stopping => "stopping",
         }
     }
-}
-
-/// Cartesian sample of a brake.
-pub fn cartesian_brake_sample(brake: &Brake, t_s: f64) -> TaskSample<2> {
-    let (position, velocity, acceleration) = brake.sample(t_s);
-    TaskSample { position: Cartesian::from(position), velocity, acceleration }
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 
 use crate::kinematics::Elbow;
 use crate::Cartesian;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
 /// Most segments a path may have (a polyline of n points with every corner blended has
@@ -207,18 +207,16 @@ impl Path {
         let center = finite_point("arc centre", center)?;
         positive("arc sweep (rad)", sweep_rad.abs())?;
         if sweep_rad.abs() > 2.0 * PI {
-            return Err(PathError::NotPositive { what: "2π minus the arc sweep (rad)", value: 2.0 * PI - sweep_rad.abs() });
+            return Err(PathError::NotPositive {
+                what: "2π minus the arc sweep (rad)",
+                value: 2.0 * PI - sweep_rad.abs(),
+            });
         }
         let r = start - center;
         if r.norm() == 0.0 {
             return Err(PathError::ZeroRadius);
         }
-        Path::from_segments(&[Segment::Arc {
-            center,
-            radius_m: r.norm(),
-            start_angle_rad: r.y.atan2(r.x),
-            sweep_rad,
-        }])
+        Path::from_segments(&[Segment::Arc { center, radius_m: r.norm(), start_angle_rad: r.y.atan2(r.x), sweep_rad }])
     }
 
     /// The polyline through `points`, each interior corner replaced by the tangent arc that
@@ -274,8 +272,11 @@ impl Path {
         for i in 0..legs {
             let length = lengths[i] - cut[i] - cut[i + 1];
             if length > 1e-12 {
-                segments[n] =
-                    Segment::Line { start: points[i] + directions[i] * cut[i], direction: directions[i], length_m: length };
+                segments[n] = Segment::Line {
+                    start: points[i] + directions[i] * cut[i],
+                    direction: directions[i],
+                    length_m: length,
+                };
                 n += 1;
             }
             if let Some((radius, turn)) = arcs[i + 1] {
@@ -349,7 +350,7 @@ impl Path {
 }
 
 /// Which kind of path a [`PathSpec`] describes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PathKind {
     /// `start_m`, `direction`, `length_m`.
@@ -372,7 +373,7 @@ impl PathKind {
 
 /// A path as written in scenario files and daemon requests: its kind, the keys of that kind,
 /// and the elbow the arm follows it on.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PathSpec {
     /// `line`, `arc` or `polyline`.
@@ -380,25 +381,25 @@ pub struct PathSpec {
     /// Which inverse-kinematics solution the arm follows the path on.
     pub elbow: Elbow,
     /// Line and arc: start point (m).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_m: Option<[f64; 2]>,
     /// Line: direction (any length).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub direction: Option<[f64; 2]>,
     /// Line: length (m).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub length_m: Option<f64>,
     /// Arc: centre (m).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub center_m: Option<[f64; 2]>,
     /// Arc: angle swept, positive counter-clockwise (degrees).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep_deg: Option<f64>,
     /// Polyline: the points (m), the first being the start.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub points_m: Option<Vec<[f64; 2]>>,
     /// Polyline: largest distance of a blended corner from its point (m).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blend_tolerance_m: Option<f64>,
 }
 
@@ -430,14 +431,14 @@ impl PathSpec {
         let point = |p: [f64; 2]| Cartesian::new(p[0], p[1]);
         // The keys were checked above, so the unwraps hold.
         match self.kind {
-            PathKind::Line => Path::line(
-                point(self.start_m.unwrap()),
-                point(self.direction.unwrap()),
-                self.length_m.unwrap(),
-            ),
-            PathKind::Arc => {
-                Path::arc(point(self.start_m.unwrap()), point(self.center_m.unwrap()), self.sweep_deg.unwrap().to_radians())
+            PathKind::Line => {
+                Path::line(point(self.start_m.unwrap()), point(self.direction.unwrap()), self.length_m.unwrap())
             }
+            PathKind::Arc => Path::arc(
+                point(self.start_m.unwrap()),
+                point(self.center_m.unwrap()),
+                self.sweep_deg.unwrap().to_radians(),
+            ),
             PathKind::Polyline => {
                 let points: Vec<Cartesian> = self.points_m.as_deref().unwrap().iter().map(|p| point(*p)).collect();
                 Path::polyline(&points, self.blend_tolerance_m.unwrap())
@@ -486,7 +487,11 @@ mod tests {
             let ddp = (c.tangent - a.tangent) / (2.0 * h);
             assert!((dp - b.tangent).norm() < 1e-6, "p' at {s}: fd {dp} vs {}", b.tangent);
             assert!((b.tangent.norm() - 1.0).abs() < 1e-12, "tangent not unit at {s}");
-            assert!((ddp - b.curvature).norm() < 1e-4 * (1.0 + b.curvature.norm()), "p'' at {s}: fd {ddp} vs {}", b.curvature);
+            assert!(
+                (ddp - b.curvature).norm() < 1e-4 * (1.0 + b.curvature.norm()),
+                "p'' at {s}: fd {ddp} vs {}",
+                b.curvature
+            );
         }
     }
 
@@ -567,9 +572,10 @@ mod tests {
 
     #[test]
     fn spec_from_toml_builds_an_arc() {
-        let spec: PathSpec =
-            toml::from_str("kind = \"arc\"\nelbow = \"up\"\nstart_m = [0.5, 0.0]\ncenter_m = [0.3, 0.0]\nsweep_deg = 90.0")
-                .unwrap();
+        let spec: PathSpec = toml::from_str(
+            "kind = \"arc\"\nelbow = \"up\"\nstart_m = [0.5, 0.0]\ncenter_m = [0.3, 0.0]\nsweep_deg = 90.0",
+        )
+        .unwrap();
         let path = spec.build().unwrap();
         assert!((path.length_m() - 0.1 * PI).abs() < 1e-12);
         let e = toml::from_str::<PathSpec>("kind = \"spiral\"\nelbow = \"up\"").unwrap_err().to_string();

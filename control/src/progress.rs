@@ -44,6 +44,7 @@ impl Progress {
     /// `limit` (`ṡ² ≤ limit(s)`, and not past the end). Stopping at once always is, so
     /// bisection between that and `wanted` finds the largest that is.
     pub fn limited_accel(&self, wanted: f64, limit: &SpeedTable, period_s: f64) -> f64 {
+        let wanted = wanted.min(HARDEST_STOP_M_S2);
         let within = |sddot: f64| {
             let next = self.after(sddot, period_s);
             next.s <= limit.length_m() && next.sdot * next.sdot <= limit.sdot_sq(next.s)
@@ -80,7 +81,7 @@ impl Progress {
             Err(why) => (-fallback_decel, Modification::Inadmissible(why)),
             Ok(iv) if capped < iv.lower => (iv.lower, Modification::BrakeShort),
             Ok(iv) if capped > iv.upper => {
-                let alpha = if wanted > 0.0 { (iv.upper / wanted).clamp(0.0, 1.0) } else { 0.0 };
+                let alpha = if wanted > 0.0 { (iv.upper / wanted.min(HARDEST_STOP_M_S2)).clamp(0.0, 1.0) } else { 0.0 };
                 (iv.upper, Modification::Scaled { alpha, binding_joint: iv.upper_binding_joint })
             }
             Ok(_) if capped < wanted => (capped, Modification::Braking),
@@ -98,7 +99,7 @@ impl Progress {
 
     /// One period of a controlled stop on the path at `decel` (> 0), inside `interval` when
     /// there is one.
-    pub fn brake(&mut self, decel: f64, interval: Result<AlphaInterval, Inadmissible>, period_s: f64) {
+    pub fn brake(&mut self, decel: f64, interval: Result<AlphaInterval, Inadmissible>) {
         let sddot = match interval {
             Ok(iv) => (-decel).clamp(iv.lower, iv.upper.max(iv.lower)),
             Err(_) => -decel,

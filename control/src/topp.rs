@@ -100,6 +100,10 @@ mod tests {
         };
         let simulated = t + remaining;
         let planned = time_optimal(&path, &model, Elbow::Up, &JointVector::from(LIMIT), cap).unwrap();
-        assert!((planned.duration_s - simulated).abs() < 0.003 * simulated, "planner {} s, simulation {simulated} s", planned.duration_s);
+        assert!(
+            (planned.duration_s - simulated).abs() < 0.003 * simulated,
+            "planner {} s, simulation {simulated} s",
+            planned.duration_s
+        );
     }
 }

@@ -1,7 +1,4 @@
-//! A straight line with a trapezoidal speed profile, indexed by time as in the paper.
-
-use crate::modifier::TaskSample;
-use crate::Cartesian;
+//! The nominal speed profile along a path: a trapezoid in time, as in the paper.
 
 /// Why a trajectory could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -24,9 +21,9 @@ fn positive(what: &'static str, value: f64) -> Result<f64, TrajectoryError> {
     }
 }
 
-/// Distance, speed and acceleration along a path at one instant (m, m/s, m/s²).
+/// Distance, speed and acceleration along a path at one instant of a profile (m, m/s, m/s²).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PathPoint {
+pub struct ProfilePoint {
     /// Distance from the start `s` (m).
     pub s: f64,
     /// Speed `ṡ` (m/s).
@@ -76,111 +73,21 @@ impl Trapezoid {
 
     /// The profile at time `t_s` after its start; before 0 it is at rest at the start, after
     /// its end at rest at the end.
-    pub fn sample(&self, t_s: f64) -> PathPoint {
+    pub fn sample(&self, t_s: f64) -> ProfilePoint {
         let (a, v, ta) = (self.accel_m_s2, self.peak_speed_m_s, self.accel_time_s);
         let t_decel = ta + self.cruise_time_s;
         if t_s <= 0.0 {
-            PathPoint { s: 0.0, speed: 0.0, accel: 0.0 }
+            ProfilePoint { s: 0.0, speed: 0.0, accel: 0.0 }
         } else if t_s < ta {
-            PathPoint { s: 0.5 * a * t_s * t_s, speed: a * t_s, accel: a }
+            ProfilePoint { s: 0.5 * a * t_s * t_s, speed: a * t_s, accel: a }
         } else if t_s < t_decel {
-            PathPoint { s: 0.5 * v * ta + v * (t_s - ta), speed: v, accel: 0.0 }
+            ProfilePoint { s: 0.5 * v * ta + v * (t_s - ta), speed: v, accel: 0.0 }
         } else if t_s < self.duration_s() {
             let r = self.duration_s() - t_s;
-            PathPoint { s: self.length_m - 0.5 * a * r * r, speed: a * r, accel: -a }
+            ProfilePoint { s: self.length_m - 0.5 * a * r * r, speed: a * r, accel: -a }
         } else {
-            PathPoint { s: self.length_m, speed: 0.0, accel: 0.0 }
+            ProfilePoint { s: self.length_m, speed: 0.0, accel: 0.0 }
         }
-    }
-}
-
-/// A straight segment from `start` to `end`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Line {
-    start: Cartesian,
-    direction: Cartesian,
-    length_m: f64,
-}
-
-impl Line {
-    /// The segment from `start` along `direction` (any length, normalised here) for `length_m`.
-    pub fn new(start: Cartesian, direction: Cartesian, length_m: f64) -> Result<Self, TrajectoryError> {
-        let norm = positive("line direction length", direction.norm())?;
-        let length_m = positive("line length (m)", length_m)?;
-        Ok(Line { start, direction: direction / norm, length_m })
-    }
-
-    /// Start point (m).
-    pub fn start(&self) -> Cartesian {
-        self.start
-    }
-
-    /// End point (m).
-    pub fn end(&self) -> Cartesian {
-        self.point(self.length_m)
-    }
-
-    /// Unit tangent.
-    pub fn direction(&self) -> Cartesian {
-        self.direction
-    }
-
-    /// Length (m).
-    pub fn length_m(&self) -> f64 {
-        self.length_m
-    }
-
-    /// The point at distance `s` from the start (m; not clamped).
-    pub fn point(&self, s: f64) -> Cartesian {
-        self.start + self.direction * s
-    }
-
-    /// Distance along the line of the projection of `p`, unclamped: negative before the
-    /// start, above `length_m` past the end (m).
-    pub fn along(&self, p: &Cartesian) -> f64 {
-        (p - self.start).dot(&self.direction)
-    }
-
-    /// Distance from `p` to the nearest point of the segment (m).
-    pub fn distance(&self, p: &Cartesian) -> f64 {
-        let s = self.along(p).clamp(0.0, self.length_m);
-        (p - self.point(s)).norm()
-    }
-}
-
-/// A line traversed with a trapezoidal profile: the paper's time-indexed reference `p_r(t)`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LineTrajectory {
-    /// The geometric path.
-    pub line: Line,
-    /// The speed profile along it.
-    pub profile: Trapezoid,
-}
-
-impl LineTrajectory {
-    /// The line from `start` along `direction` for `length_m`, at `speed_m_s` cruise and
-    /// `accel_m_s2`.
-    pub fn new(
-        start: Cartesian,
-        direction: Cartesian,
-        length_m: f64,
-        speed_m_s: f64,
-        accel_m_s2: f64,
-    ) -> Result<Self, TrajectoryError> {
-        let line = Line::new(start, direction, length_m)?;
-        Ok(LineTrajectory { line, profile: Trapezoid::new(length_m, speed_m_s, accel_m_s2)? })
-    }
-
-    /// `p_r`, `ṗ_r`, `p̈_r` at `t_s` after the start.
-    pub fn sample(&self, t_s: f64) -> TaskSample<2> {
-        let PathPoint { s, speed, accel } = self.profile.sample(t_s);
-        let u = self.line.direction();
-        TaskSample { position: self.line.point(s), velocity: u * speed, acceleration: u * accel }
-    }
-
-    /// Duration of the nominal profile (s).
-    pub fn duration_s(&self) -> f64 {
-        self.profile.duration_s()
     }
 }
 
@@ -216,19 +123,9 @@ mod tests {
     }
 
     #[test]
-    fn line_distance_measures_to_the_segment_not_the_infinite_line() {
-        let l = Line::new(Cartesian::new(0.0, 0.0), Cartesian::new(2.0, 0.0), 1.0).unwrap();
-        assert_eq!(l.direction(), Cartesian::new(1.0, 0.0));
-        assert!((l.distance(&Cartesian::new(0.5, 0.2)) - 0.2).abs() < 1e-15);
-        assert!((l.distance(&Cartesian::new(1.3, 0.4)) - 0.5).abs() < 1e-15);
-        assert!((l.along(&Cartesian::new(1.3, 0.4)) - 1.3).abs() < 1e-15);
-    }
-
-    #[test]
     fn degenerate_inputs_are_rejected() {
         assert!(Trapezoid::new(0.0, 1.0, 1.0).is_err());
-        assert!(Trapezoid::new(1.0, f64::NAN, 1.0).is_err());
-        let e = Line::new(Cartesian::zeros(), Cartesian::zeros(), 1.0).unwrap_err();
-        assert!(e.to_string().contains("direction"));
+        let e = Trapezoid::new(1.0, f64::NAN, 1.0).unwrap_err();
+        assert!(e.to_string().contains("cruise speed"), "{e}");
     }
 }

@@ -1,13 +1,15 @@
 //! The controller step must not allocate (DESIGN.md §5): assert_no_alloc's allocator around
 //! thousands of steps in every mode, through saturation, recovery and the end of the move.
 
-use scarad_control::controller::{Controller, ControllerConfig, Mode};
+use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
+use scarad_control::dynamics::ArmModel;
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::modifier::RecoveryGains;
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::path::Path;
+use scarad_control::path_motion::PathMotion;
 use scarad_control::pd::PdGains;
-use scarad_control::trajectory::LineTrajectory;
 use scarad_control::{Cartesian, JointVector};
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
@@ -25,13 +27,12 @@ fn count_allocations(f: impl FnOnce()) -> u32 {
 #[test]
 fn controller_step_does_not_allocate() {
     let kin = TwoLink { l1: 0.45, l2: 0.45 };
-    let trajectory =
-        LineTrajectory::new(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8, 2.0, 82.0).unwrap();
+    let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let arc = Path::arc(Cartesian::new(0.4, 0.4), Cartesian::new(0.4, 0.2), -1.5).unwrap();
     for mode in Mode::ALL {
         let config = ControllerConfig {
             mode,
             kinematics: kin,
-            elbow: Elbow::Up,
             torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
             dob: DobConfig {
                 nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
@@ -41,13 +42,18 @@ fn controller_step_does_not_allocate() {
             gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
             velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
             recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 400.0 },
+            lookahead: LookaheadConfig::default(),
+            nominal_model: Some(ArmModel::cicese()),
             pd_rate_hz: 10_000.0,
             modifier_rate_hz: 1_000.0,
             actuation_delay_cycles: 1,
         };
         let q0 = kin.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap();
         let mut controller = Controller::new(config, q0).unwrap();
-        controller.start(Motion::Line(trajectory));
+        // Planning allocates; it happens before the motion reaches the real-time loop.
+        let along_line = Motion::Path(PathMotion::plan(&config, line, Elbow::Up, 2.0, 82.0).unwrap());
+        let along_arc = Motion::Path(PathMotion::plan(&config, arc, Elbow::Up, 1.5, 30.0).unwrap());
+        controller.start(along_line);
         // A crude stand-in for the arm: the measured position follows the setpoint one step
         // late, so the controller sees motion, saturation and the end of the move.
         let mut q = q0;
@@ -73,7 +79,9 @@ fn controller_step_does_not_allocate() {
                     2_500 => controller.stop(),
                     3_000 => controller.start(Motion::Jog(jog)),
                     4_000 => controller.set_jog_target(JointVector::zeros()),
-                    5_000 => controller.start(Motion::Line(trajectory)),
+                    4_500 => controller.start(along_arc),
+                    5_000 => controller.stop(),
+                    5_200 => controller.start(along_line),
                     _ => {}
                 }
                 let out = controller.step(&q);
@@ -82,7 +90,7 @@ fn controller_step_does_not_allocate() {
             }
         });
         assert_eq!(allocations, 0, "{mode}: {allocations} allocations in 6000 steps");
-        if mode == Mode::Proposed {
+        if matches!(mode, Mode::Proposed | Mode::Lookahead) {
             assert!(saturated > 0, "the run must exercise the modifier's saturated branch");
         }
     }

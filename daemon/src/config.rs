@@ -1,7 +1,7 @@
 //! `scarad --config FILE`: the daemon's configuration (TOML). Every key is checked; a wrong,
 //! unknown or missing key is an error naming the key and the file, and nothing starts.
 
-use scarad_control::controller::{ControllerConfig, Mode};
+use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
 use scarad_control::kinematics::TwoLink;
 use scarad_control::modifier::RecoveryGains;
@@ -166,7 +166,9 @@ pub struct RealtimeSection {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSection {
-    /// `pd`, `pd-dob` or `proposed`.
+    /// `lookahead` (default), `proposed`, `pd-dob` or `pd` (`topp` needs a full arm model,
+    /// which the daemon does not have).
+    #[serde(default = "default_mode")]
     pub mode: Mode,
     /// Link lengths (m).
     pub link_lengths_m: [f64; 2],
@@ -188,6 +190,24 @@ pub struct ControllerSection {
     pub recovery_kv_per_s: f64,
     /// Recovery gain on the position deficit (1/s²).
     pub recovery_kp_per_s2: f64,
+    /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
+    #[serde(default = "default_brake_margin")]
+    pub brake_margin: f64,
+    /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
+    #[serde(default = "default_progress_bandwidth")]
+    pub progress_bandwidth_rad_s: f64,
+}
+
+fn default_mode() -> Mode {
+    Mode::Lookahead
+}
+
+fn default_brake_margin() -> f64 {
+    LookaheadConfig::default().brake_margin
+}
+
+fn default_progress_bandwidth() -> f64 {
+    LookaheadConfig::default().progress_bandwidth_rad_s
 }
 
 /// `[limits]`.
@@ -287,7 +307,6 @@ impl Config {
         ControllerConfig {
             mode: k.mode,
             kinematics: TwoLink { l1: k.link_lengths_m[0], l2: k.link_lengths_m[1] },
-            elbow: scarad_control::kinematics::Elbow::Up,
             torque_limit_nm: vector(k.torque_limit_nm),
             dob: DobConfig {
                 nominal_inertia_kgm2: vector(k.nominal_inertia_kgm2),
@@ -297,6 +316,12 @@ impl Config {
             gains: PdGains { kp_per_s2: vector(k.kp_per_s2), kd_per_s: vector(k.kd_per_s) },
             velocity_filter_rad_s: vector(k.velocity_filter_rad_s),
             recovery: RecoveryGains { kv_per_s: k.recovery_kv_per_s, kp_per_s2: k.recovery_kp_per_s2 },
+            lookahead: LookaheadConfig {
+                brake_margin: k.brake_margin,
+                progress_bandwidth_rad_s: k.progress_bandwidth_rad_s,
+            },
+            // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
+            nominal_model: None,
             pd_rate_hz: self.cycle.rate_hz,
             modifier_rate_hz: self.cycle.rate_hz,
             actuation_delay_cycles: match self.drives.rpdo {

@@ -9,7 +9,7 @@ use crate::realtime::sleep_until;
 use scarad_control::controller::{Controller, Mode};
 use scarad_control::kinematics::TwoLink;
 use scarad_control::modifier::Modification;
-use scarad_control::motion::{JogSpace, Motion};
+use scarad_control::motion::{JogSpace, Motion, MotionKind};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
@@ -245,6 +245,13 @@ impl<B: CanBus> ControlLoop<B> {
                 if self.state != Holding {
                     return wrong(self.state, "Holding (enabled and at rest)");
                 }
+                if let Motion::Path(path) = &motion {
+                    if !path.planned_for(self.controller.config().mode) {
+                        return Err(Refusal::Unsupported(
+                            "the path was planned for another controller mode; send it again",
+                        ));
+                    }
+                }
                 self.controller.start(motion);
                 self.state = Moving;
                 Ok(())
@@ -274,6 +281,9 @@ impl<B: CanBus> ControlLoop<B> {
                 Holding | Stopping | Disabled => Ok(()),
                 state => wrong(state, "a motion to stop"),
             },
+            Command::SetMode(Mode::Topp) if self.controller.config().nominal_model.is_none() => {
+                Err(Refusal::Unsupported("topp needs a full rigid-body model of the arm, which scarad does not have"))
+            }
             Command::SetMode(mode) => match self.state {
                 Disabled | Holding => {
                     self.set_mode(mode);
@@ -345,7 +355,8 @@ impl<B: CanBus> ControlLoop<B> {
 
     /// Stops a jog whose lease lapsed or that would coast past a limit.
     fn guard_jog(&mut self, now: Instant) {
-        let Motion::Jog(jog) = *self.controller.motion() else { return };
+        let Motion::Jog(jog) = self.controller.motion() else { return };
+        let jog = *jog;
         if self.jog_lease.is_some_and(|lease| now > lease) {
             self.controller.set_jog_target(JointVector::zeros());
             self.jog_lease = None;
@@ -445,12 +456,12 @@ impl<B: CanBus> ControlLoop<B> {
                 let in_position = self.settled_cycles >= SETTLED_CYCLES;
                 self.state = match out.motion {
                     // A motion ends when the arm is in position, not when its setpoint stops.
-                    Motion::Hold if self.state != ArmState::Holding && !in_position => self.state,
-                    Motion::Hold => ArmState::Holding,
-                    Motion::JointBrake(_) | Motion::CartesianBrake(_) => ArmState::Stopping,
-                    Motion::Jog(_) if self.state == ArmState::Stopping => ArmState::Stopping,
-                    Motion::Jog(_) => ArmState::Jogging,
-                    Motion::Line(_) | Motion::Joint(_) => ArmState::Moving,
+                    MotionKind::Hold if self.state != ArmState::Holding && !in_position => self.state,
+                    MotionKind::Hold => ArmState::Holding,
+                    MotionKind::Stopping => ArmState::Stopping,
+                    MotionKind::Jog if self.state == ArmState::Stopping => ArmState::Stopping,
+                    MotionKind::Jog => ArmState::Jogging,
+                    MotionKind::Path | MotionKind::Joint => ArmState::Moving,
                 };
             }
             step = Some(out);
@@ -482,7 +493,7 @@ impl<B: CanBus> ControlLoop<B> {
             state: self.state,
             fault: self.fault,
             mode: self.controller.config().mode,
-            motion: self.controller.motion().name(),
+            motion: self.controller.motion_kind().name(),
             q_rad: pair(&q),
             qd_rad_s: pair(&velocity),
             torque_nm: pair(&torque),

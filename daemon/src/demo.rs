@@ -8,7 +8,6 @@ use crate::config::Config;
 use crate::recording::{LineMotion, Span};
 use anyhow::{bail, Context};
 use scarad_control::controller::Mode;
-use scarad_control::kinematics::Elbow;
 use serde_json::{json, Value};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -44,7 +43,7 @@ pub fn run(out: &Path) -> anyhow::Result<()> {
         scenario.name, config.cycle.rate_hz
     );
     print!("{}", vcan_sim::report::table(&runs));
-    vcan_sim::plots::write_all(&out, &scenario.trajectory().line, scenario.arm.amplifier_limit_nm, &runs)
+    vcan_sim::plots::write_all(&out, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
         .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", out.display()))?;
     println!("wrote telemetry CSV and SVG plots to {}", out.display());
     Ok(())
@@ -90,15 +89,8 @@ fn t_s(status: &Value) -> f64 {
 /// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
 /// the same).
 pub fn path_params(scenario: &Scenario) -> Value {
-    let elbow = match scenario.path.elbow {
-        Elbow::Up => "up",
-        Elbow::Down => "down",
-    };
     json!({
-        "start_m": scenario.path.start_m,
-        "direction": scenario.path.direction,
-        "length_m": scenario.path.length_m,
-        "elbow": elbow,
+        "path": scenario.path,
         "speed_m_s": scenario.profile.speed_m_s,
         "accel_m_s2": scenario.profile.accel_m_s2,
     })
@@ -106,11 +98,14 @@ pub fn path_params(scenario: &Scenario) -> Value {
 
 fn drive_modes(config: &Config, scenario: &Scenario, out: &Path) -> anyhow::Result<Vec<Run>> {
     let mut client = connect(&config.socket.path)?;
-    let start = scenario.path.start_m;
+    let geometry = scenario.path();
+    let start = [geometry.start().x, geometry.start().y];
     let path = path_params(scenario);
-    let (line, kinematics) = (scenario.trajectory().line, scenario.arm_model().kinematics());
+    let kinematics = scenario.arm_model().kinematics();
+    let t_opt_s = scenario.t_opt_s();
     let mut runs = Vec::new();
-    for mode in Mode::ALL {
+    // Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.
+    for mode in Mode::ALL.into_iter().filter(|m| *m != Mode::Topp) {
         client.call("set_mode", json!({ "mode": mode.name() }))?;
         client.call("enable", json!({}))?;
         wait_for(&mut client, "holding", |s| state(s) == "holding")?;
@@ -127,7 +122,7 @@ fn drive_modes(config: &Config, scenario: &Scenario, out: &Path) -> anyhow::Resu
         client.call("record", json!({ "action": "stop" }))?;
         client.call("disable", json!({}))?;
         let motion = LineMotion::read(&out.join(&file), Span::Seconds(scenario.run.duration_s))?;
-        runs.push(motion.run(&line, &kinematics, config.period().as_secs_f64()));
+        runs.push(Run { t_opt_s: Some(t_opt_s), ..motion.run(&geometry, &kinematics, config.period().as_secs_f64()) });
     }
     print_timing(&client.call("status", json!({}))?);
     Ok(runs)

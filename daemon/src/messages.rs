@@ -148,6 +148,8 @@ pub enum Refusal {
         /// The state (fault or e-stop).
         state: ArmState,
     },
+    /// The command cannot be carried out as given; why.
+    Unsupported(&'static str),
 }
 
 impl fmt::Display for Refusal {
@@ -155,6 +157,7 @@ impl fmt::Display for Refusal {
         match self {
             Refusal::WrongState { state, needs } => write!(f, "the arm is {state:?}; this needs {needs}"),
             Refusal::Latched { state } => write!(f, "the arm is in {state:?}, latched: `reset` first"),
+            Refusal::Unsupported(why) => f.write_str(why),
         }
     }
 }

@@ -7,7 +7,8 @@ use anyhow::{bail, Context};
 use scarad_control::controller::Mode;
 use scarad_control::kinematics::TwoLink;
 use scarad_control::metrics::{evaluate, MetricSample};
-use scarad_control::trajectory::Line;
+use scarad_control::motion::MotionKind;
+use scarad_control::path::Path as GeometricPath;
 use scarad_control::{Cartesian, JointVector};
 use std::collections::HashMap;
 use std::fs::File;
@@ -152,8 +153,8 @@ struct Row {
 }
 
 impl Row {
-    /// The offline record of this cycle: deviation from `line`, tip velocity through `kinematics`.
-    fn record(&self, line: &Line, kinematics: &TwoLink) -> Record {
+    /// The offline record of this cycle: deviation from `path`, tip velocity through `kinematics`.
+    fn record(&self, path: &GeometricPath, kinematics: &TwoLink) -> Record {
         let q = JointVector::<2>::from(self.q);
         let tip = Cartesian::from(self.tip);
         Record {
@@ -169,8 +170,8 @@ impl Row {
             reference_speed_m_s: self.reference_speed,
             modified_m: self.modified,
             modified_speed_m_s: self.modified_speed,
-            deviation_mm: line.distance(&tip) * 1e3,
-            along_m: line.along(&tip),
+            deviation_mm: path.distance(&tip) * 1e3,
+            along_m: path.nearest(&tip),
             alpha: self.alpha,
             saturated: self.saturated,
             at_limit: self.at_limit,
@@ -222,7 +223,10 @@ impl Header {
     }
 }
 
-/// The first line motion (`line` or `path`) of a recording, read back: time from its start.
+/// A recorded reference farther than this from its chord is a curved path (m).
+const CURVED_M: f64 = 1e-5;
+
+/// The first path motion (`line` or `path`) of a recording, read back: time from its start.
 #[derive(Debug, Clone)]
 pub struct LineMotion {
     /// The controller mode it ran in.
@@ -242,7 +246,7 @@ impl LineMotion {
             let record = record.with_context(context)?;
             let line_number = record.position().map_or(0, |p| p.line());
             let at = || format!("{}: line {line_number}", file.display());
-            let in_line = header.text(&record, "motion").with_context(at)? == "line";
+            let in_line = header.text(&record, "motion").with_context(at)? == MotionKind::Path.name();
             if start.is_none() && in_line {
                 let mode = header.text(&record, "mode").with_context(at)?;
                 let mode = mode.parse().map_err(anyhow::Error::msg).with_context(at)?;
@@ -263,22 +267,22 @@ impl LineMotion {
         match start {
             Some((_, mode)) => Ok(LineMotion { mode, rows }),
             None => bail!(
-                "{}: the recording has no line motion (record while `scaractl line` or `scaractl path` runs)",
+                "{}: the recording has no path motion (record while `scaractl line` or `scaractl path` runs)",
                 file.display()
             ),
         }
     }
 
-    /// The run measured against `line`, with the tip velocity through `kinematics` and
+    /// The run measured against `path`, with the tip velocity through `kinematics` and
     /// saturation times counted in periods of `period_s`.
-    pub fn run(&self, line: &Line, kinematics: &TwoLink, period_s: f64) -> Run {
-        let records: Vec<Record> = self.rows.iter().map(|r| r.record(line, kinematics)).collect();
+    pub fn run(&self, path: &GeometricPath, kinematics: &TwoLink, period_s: f64) -> Run {
+        let records: Vec<Record> = self.rows.iter().map(|r| r.record(path, kinematics)).collect();
         let samples: Vec<MetricSample> = records
             .iter()
             .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
             .collect();
-        let metrics = evaluate(line, &samples, period_s);
-        Run { mode: self.mode, records, metrics, start_accel_max: None }
+        let metrics = evaluate(path, &samples, period_s);
+        Run { mode: self.mode, records, metrics, start_accel_max: None, t_opt_s: None }
     }
 
     fn ends(&self) -> anyhow::Result<(&Row, &Row)> {
@@ -294,11 +298,19 @@ impl LineMotion {
         Ok((last.t_s - first.t_s) / (last.cycle - first.cycle) as f64)
     }
 
-    /// The recorded reference `p_r`: the straight line from its first to its last point.
-    pub fn reference_line(&self) -> anyhow::Result<Line> {
+    /// The recorded reference `p_r`: the straight line from its first to its last point. A
+    /// curved path (an arc, a blended polyline) is not recoverable from the samples: then its
+    /// scenario must be given.
+    pub fn reference_line(&self) -> anyhow::Result<GeometricPath> {
         let (first, last) = self.ends()?;
         let (start, end) = (Cartesian::from(first.reference), Cartesian::from(last.reference));
-        Line::new(start, end - start, (end - start).norm()).context("the recorded reference does not move")
+        let line = GeometricPath::line(start, end - start, (end - start).norm())
+            .context("the recorded reference does not move")?;
+        let off = self.rows.iter().map(|r| line.distance(&Cartesian::from(r.reference))).fold(0.0, f64::max);
+        if off > CURVED_M {
+            bail!("the recorded reference is not a straight line (it leaves the chord by {:.2} mm): give the path's scenario", off * 1e3);
+        }
+        Ok(line)
     }
 
     /// The link lengths the daemon computed the tip with, recovered from the q and tip columns:
@@ -355,7 +367,7 @@ mod tests {
             w.write_record(row(cycle, "hold", from)).unwrap();
         }
         for k in 0..=100 {
-            w.write_record(row(20 + k, "line", from + (to - from) * (k as f64 / 100.0))).unwrap();
+            w.write_record(row(20 + k, "path", from + (to - from) * (k as f64 / 100.0))).unwrap();
         }
         for cycle in 121..140 {
             w.write_record(row(cycle, "hold", to)).unwrap();
@@ -387,12 +399,12 @@ mod tests {
     }
 
     #[test]
-    fn a_recording_without_a_line_motion_says_so() {
+    fn a_recording_without_a_path_motion_says_so() {
         let dir = tempfile::tempdir().unwrap();
         let file = recording(dir.path(), Cartesian::new(0.4, 0.3), Cartesian::new(0.5, 0.1));
-        let text = std::fs::read_to_string(&file).unwrap().replace(",line,", ",joint move,");
+        let text = std::fs::read_to_string(&file).unwrap().replace(",path,", ",joint move,");
         std::fs::write(&file, text).unwrap();
         let e = LineMotion::read(&file, Span::Motion).unwrap_err().to_string();
-        assert!(e.contains("no line motion"), "{e}");
+        assert!(e.contains("no path motion"), "{e}");
     }
 }

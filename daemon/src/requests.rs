@@ -4,9 +4,12 @@
 
 use crate::config::Config;
 use crate::messages::Command;
+use scarad_control::controller::{ControllerConfig, Mode};
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
-use scarad_control::trajectory::LineTrajectory;
+use scarad_control::path::PathSpec;
+use scarad_control::path_motion::PathMotion;
+use scarad_control::time_scaling::JointPathPoint;
 use scarad_control::{Cartesian, JointVector};
 use serde::Deserialize;
 use std::time::{Duration, Instant};
@@ -47,18 +50,12 @@ pub struct LineParams {
     pub accel_m_s2: Option<f64>,
 }
 
-/// A path in the scenario format: a line from `start_m` (which must be where the tip is).
+/// A path in the scenario format (`[path]` and `[profile]`): it must start where the tip is.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PathParams {
-    /// Start (m).
-    pub start_m: [f64; 2],
-    /// Direction.
-    pub direction: [f64; 2],
-    /// Length (m).
-    pub length_m: f64,
-    /// Elbow the path is followed on.
-    pub elbow: Elbow,
+    /// The geometry and elbow, as a scenario's `[path]`.
+    pub path: PathSpec,
     /// Cruise speed (m/s).
     pub speed_m_s: f64,
     /// Acceleration (m/s²).
@@ -108,6 +105,8 @@ pub struct Validator {
     tip_speed: f64,
     tip_accel: f64,
     singularity_margin_rad: f64,
+    /// Paths are planned for the controller's mode with its nominal model and limits.
+    controller: ControllerConfig,
 }
 
 fn degrees(v: [f64; 2]) -> JointVector<2> {
@@ -133,6 +132,7 @@ impl Validator {
             tip_speed: l.tip_speed_m_s,
             tip_accel: l.tip_accel_m_s2,
             singularity_margin_rad: l.singularity_margin_deg.to_radians(),
+            controller: config.controller_config(),
         }
     }
 
@@ -182,55 +182,52 @@ impl Validator {
         Ok(Command::Start(Motion::Joint(m)))
     }
 
-    /// A line from the current tip.
-    pub fn line(&self, p: &LineParams, from: &JointVector<2>) -> Result<Command, String> {
+    /// A line from the current tip, for the controller in `mode`.
+    pub fn line(&self, p: &LineParams, from: &JointVector<2>, mode: Mode) -> Result<Command, String> {
         let start = self.kinematics.forward(from);
         let end = Cartesian::from(p.to);
         let path = PathParams {
-            start_m: start.into(),
-            direction: (end - start).into(),
-            length_m: (end - start).norm(),
-            elbow: Elbow::of(from),
+            path: PathSpec::line(start, end - start, (end - start).norm(), Elbow::of(from)),
             speed_m_s: p.speed_m_s.unwrap_or(0.5 * self.tip_speed),
             accel_m_s2: p.accel_m_s2.unwrap_or(0.5 * self.tip_accel),
         };
-        self.path(&path, from)
+        self.path(&path, from, mode)
     }
 
-    /// A path in the scenario format, starting where the tip is.
-    pub fn path(&self, p: &PathParams, from: &JointVector<2>) -> Result<Command, String> {
+    /// A path starting where the tip is, planned for the controller in `mode`.
+    pub fn path(&self, p: &PathParams, from: &JointVector<2>, mode: Mode) -> Result<Command, String> {
+        let path = p.path.build().map_err(|e| e.to_string())?;
+        let elbow = p.path.elbow;
         let tip = self.kinematics.forward(from);
-        let start = Cartesian::from(p.start_m);
+        let start = path.start();
         if (tip - start).norm() > START_TOLERANCE_M {
             return Err(format!(
                 "the path starts at ({:.4}, {:.4}) m but the tip is at ({:.4}, {:.4}) m: move there first",
                 start.x, start.y, tip.x, tip.y
             ));
         }
-        if p.elbow != Elbow::of(from) {
-            return Err(format!("the path is for elbow {:?} but the arm is elbow {:?}", p.elbow, Elbow::of(from)));
+        if elbow != Elbow::of(from) {
+            return Err(format!("the path is for elbow {:?} but the arm is elbow {:?}", elbow, Elbow::of(from)));
         }
-        if p.speed_m_s > self.tip_speed || p.accel_m_s2 > self.tip_accel {
+        if !(p.speed_m_s > 0.0 && p.speed_m_s <= self.tip_speed && p.accel_m_s2 > 0.0 && p.accel_m_s2 <= self.tip_accel)
+        {
             return Err(format!(
-                "speed {} m/s and acceleration {} m/s² must be within the limits {} m/s and {} m/s²",
+                "speed {} m/s and acceleration {} m/s² must be positive and within the limits {} m/s and {} m/s²",
                 p.speed_m_s, p.accel_m_s2, self.tip_speed, self.tip_accel
             ));
         }
-        let trajectory = LineTrajectory::new(tip, Cartesian::from(p.direction), p.length_m, p.speed_m_s, p.accel_m_s2)
-            .map_err(|e| e.to_string())?;
-        let line = trajectory.line;
         // The end first: an unreachable target is named as such, not by what fails on the way.
-        let end = self.kinematics.inverse(&line.end(), p.elbow).map_err(|e| format!("end point: {e}"))?;
+        let end = self.kinematics.inverse(&path.end(), elbow).map_err(|e| format!("end point: {e}"))?;
         self.check_configuration(&end, "end point")?;
-        let steps = (line.length_m() / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
-        let peak_speed = trajectory.profile.sample(0.5 * trajectory.duration_s()).speed;
+        let steps = (path.length_m() / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
         for k in 0..=steps {
-            let s = line.length_m() * k as f64 / steps as f64;
+            let s = path.length_m() * k as f64 / steps as f64;
             let what = format!("at {s:.3} m along the path");
-            let q = self.kinematics.inverse(&line.point(s), p.elbow).map_err(|e| format!("{what}: {e}"))?;
+            let q = self.kinematics.inverse(&path.at(s).position, elbow).map_err(|e| format!("{what}: {e}"))?;
             self.check_configuration(&q, &what)?;
-            let joint_rates = self.kinematics.jacobian(&q).try_inverse().map(|j| j * line.direction() * peak_speed);
-            if let Some(rates) = joint_rates {
+            // At the cruise speed, the joints turn at q'(s) ṡ.
+            if let Some(point) = JointPathPoint::of(&self.kinematics, elbow, &path.at(s)) {
+                let rates = point.velocity(p.speed_m_s);
                 for j in 0..2 {
                     if rates[j].abs() > self.joint_speed[j] {
                         return Err(format!(
@@ -243,7 +240,9 @@ impl Validator {
                 }
             }
         }
-        Ok(Command::Start(Motion::Line(trajectory)))
+        let config = ControllerConfig { mode, ..self.controller };
+        let motion = PathMotion::plan(&config, path, elbow, p.speed_m_s, p.accel_m_s2).map_err(|e| e.to_string())?;
+        Ok(Command::Start(Motion::Path(motion)))
     }
 
     /// A jog: continuous or incremental.

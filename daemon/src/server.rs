@@ -129,6 +129,12 @@ impl Shared {
         Ok(JointVector::from(t.setpoint_rad))
     }
 
+    /// The controller's mode now: paths are planned for it.
+    fn current_mode(&self) -> Result<Mode, ErrorObject> {
+        let t = self.latest().ok_or_else(|| ErrorObject::new(WRONG_STATE, "the control thread has not run yet"))?;
+        Ok(t.mode)
+    }
+
     /// Answers one request.
     pub async fn dispatch(&self, method: &str, params: Value) -> Result<Value, ErrorObject> {
         fn parse<T: for<'de> Deserialize<'de>>(params: Value) -> Result<T, ErrorObject> {
@@ -163,12 +169,14 @@ impl Shared {
             }
             "line" => {
                 let p: LineParams = parse(params)?;
-                let command = self.validator.line(&p, &self.current_setpoint(true)?).map_err(rejected)?;
+                let command =
+                    self.validator.line(&p, &self.current_setpoint(true)?, self.current_mode()?).map_err(rejected)?;
                 done(self.command(command).await)
             }
             "path" => {
                 let p: PathParams = parse(params)?;
-                let command = self.validator.path(&p, &self.current_setpoint(true)?).map_err(rejected)?;
+                let command =
+                    self.validator.path(&p, &self.current_setpoint(true)?, self.current_mode()?).map_err(rejected)?;
                 done(self.command(command).await)
             }
             "jog" => {

@@ -220,8 +220,8 @@ fn path_record_and_plot() {
         let mut args = vec!["plot", csv.to_str().unwrap(), "--out", dir.to_str().unwrap()];
         args.extend(scenario.iter().flat_map(|s| ["--path", s.as_str()]));
         let printed = scaractl(&args);
-        assert!(printed.ok().contains("max_dev_mm") && printed.stdout.contains("proposed"), "{printed:?}");
-        for svg in ["path.svg", "deviation.svg", "proposed-speed.svg", "proposed-torque.svg"] {
+        assert!(printed.ok().contains("max_dev_mm") && printed.stdout.contains("lookahead"), "{printed:?}");
+        for svg in ["path.svg", "deviation.svg", "lookahead-speed.svg", "lookahead-torque.svg"] {
             let text = std::fs::read_to_string(dir.join(svg)).expect("an SVG file");
             assert!(text.contains("<svg"), "{svg}");
         }

@@ -4,7 +4,7 @@
 
 use scarad_control::kinematics::TwoLink;
 use scarad_control::metrics::{evaluate, MetricSample};
-use scarad_control::trajectory::Line;
+use scarad_control::path::Path as GeometricPath;
 use scarad_control::{Cartesian, JointVector};
 use scarad_integration::*;
 use serde_json::{json, Value};
@@ -45,17 +45,16 @@ fn bring_up_enable_disable() {
     }
 }
 
-/// The offline 1 kHz result for paper-line with position recovery, as `vcan-sim offline`
-/// computes it with the bus's one-cycle actuation delay.
+/// The offline 1 kHz result for paper-line with `lookahead`, as `vcan-sim offline` computes it
+/// with the bus's one-cycle actuation delay.
 fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
-    let text = std::fs::read_to_string(workspace().join("examples/paper-line.toml")).unwrap();
-    let scenario = dir.join("paper-line-position-recovery.toml");
-    std::fs::write(&scenario, text.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0")).unwrap();
+    let scenario = dir.join("paper-line.toml");
+    std::fs::copy(workspace().join("examples/paper-line.toml"), &scenario).unwrap();
     let out = Command::new(bin("vcan-sim"))
         .args([
             "offline",
             "--controller",
-            "proposed",
+            "lookahead",
             "--pd-rate",
             "1000",
             "--actuation-delay",
@@ -73,8 +72,8 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
 
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
-fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
-    let mut b = Bench::start("paper_line", |c| c.replace("recovery_kp_per_s2 = 0.0", "recovery_kp_per_s2 = 400.0"));
+fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
+    let mut b = Bench::start("paper_line", |c| c);
     let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
     let log = b.dir.join("../paper-line.candump");
     let mut candump = Command::new("candump")
@@ -93,7 +92,7 @@ fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
     let _ = candump.wait();
 
     // The true tip from the simulator's recording, from motion start on.
-    let line = Line::new(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let rows = b.plant();
     let start = line.start();
     let moving = rows[rows_before..]
@@ -108,14 +107,15 @@ fn paper_line_with_proposed_matches_the_offline_result_and_arrives() {
     let m = evaluate(&line, &samples, 1e-3);
     assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
     // The offline figure comes from the same controller code, so it cannot catch a broken
-    // controller by itself; on the segment (before the end's overshoot) the proposed
-    // controller keeps within 1.5 mm of the line at the bus rate (1.05 mm offline).
+    // controller by itself: lookahead keeps within 1.5 mm of the line at the bus rate (0.92 mm
+    // offline) and does not pass the end.
     let on_segment_mm = samples
         .iter()
-        .filter(|s| (0.0..line.length_m()).contains(&line.along(&s.tip)))
+        .filter(|s| (0.0..line.length_m()).contains(&line.nearest(&s.tip)))
         .map(|s| line.distance(&s.tip) * 1e3)
         .fold(0.0, f64::max);
     assert!(on_segment_mm <= 1.5, "left the line by {on_segment_mm:.3} mm before its end");
+    assert!(m.overshoot_mm <= 0.2, "passed the end by {:.3} mm", m.overshoot_mm);
     let end = samples.last().unwrap().tip;
     assert!((end - line.end()).norm() < 0.5e-3, "ended {:.3} mm from the end point", (end - line.end()).norm() * 1e3);
     eprintln!(

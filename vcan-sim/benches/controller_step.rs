@@ -8,7 +8,8 @@ use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use std::hint::black_box;
 use std::path::Path;
-use vcan_sim::plant::{Encoder, Plant};
+use vcan_sim::offline::NOISE_SEED;
+use vcan_sim::plant::Plant;
 use vcan_sim::scenario::Scenario;
 
 /// A controller ready to start paper-line and the measurements a closed loop gave it.
@@ -16,12 +17,12 @@ fn closed_loop(scenario: &Scenario, mode: Mode) -> (Controller, Vec<JointVector<
     let mut plant = Plant::new(
         scenario.arm_model(),
         JointVector::<2>::from(scenario.arm.amplifier_limit_nm),
-        Encoder::new(scenario.encoder.counts_per_rev),
+        scenario.encoder.encoder(NOISE_SEED),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     );
     let mut initial = Controller::new(scenario.controller_config(mode), plant.measured_position()).unwrap();
-    initial.start(Motion::Line(scenario.trajectory()));
+    initial.start(Motion::Path(scenario.plan(mode)));
     let mut controller = initial.clone();
     let period = 1.0 / scenario.rates.pd_hz;
     let steps = (scenario.run.duration_s * scenario.rates.pd_hz) as usize;

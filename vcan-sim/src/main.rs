@@ -13,6 +13,8 @@ use vcan_sim::runner::{self, Recorder};
 use vcan_sim::scenario::Scenario;
 use vcan_sim::sim::{Injection, Sim, TimeMode};
 use vcan_sim::sim_config::SimConfig;
+use vcan_sim::sweep::{self, Axis, Grid, Sweep};
+use vcan_sim::toml_file::Validated;
 use vcan_sim::{control_socket, offline, plots, report};
 
 /// Without a subcommand: emulate the arm's two CiA 402 drives on a CAN interface.
@@ -84,6 +86,8 @@ fn parse_delay(s: &str) -> Result<Injection, String> {
 enum Command {
     /// Run controllers on the simulated arm without any bus and report DESIGN.md §3's metrics.
     Offline(OfflineArgs),
+    /// Run controllers offline over a grid of model mismatch, DOB bandwidth and encoder noise.
+    Sweep(SweepArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -91,7 +95,27 @@ enum ControllerChoice {
     Pd,
     PdDob,
     Proposed,
+    Lookahead,
+    Topp,
     All,
+}
+
+impl ControllerChoice {
+    fn includes(self, mode: Mode) -> bool {
+        match self {
+            ControllerChoice::Pd => mode == Mode::Pd,
+            ControllerChoice::PdDob => mode == Mode::PdDob,
+            ControllerChoice::Proposed => mode == Mode::Proposed,
+            ControllerChoice::Lookahead => mode == Mode::Lookahead,
+            ControllerChoice::Topp => mode == Mode::Topp,
+            ControllerChoice::All => true,
+        }
+    }
+}
+
+/// The chosen modes, in `Mode::ALL`'s order.
+fn modes(choices: &[ControllerChoice]) -> Vec<Mode> {
+    Mode::ALL.into_iter().filter(|&m| choices.iter().any(|c| c.includes(m))).collect()
 }
 
 #[derive(clap::Args)]
@@ -119,10 +143,51 @@ struct OfflineArgs {
     actuation_delay: Option<usize>,
 }
 
+/// The axes take comma-separated values. By default each axis is swept with the others at the
+/// centre (the scenario's value where a list holds it, else the list's first); `--full` runs
+/// every combination.
+#[derive(clap::Args)]
+struct SweepArgs {
+    /// Scenario file (TOML), e.g. examples/paper-line.toml.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Which controllers to run.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "all")]
+    controller: Vec<ControllerChoice>,
+    /// Tip payloads the controller does not know (kg).
+    #[arg(long, value_name = "KG", value_delimiter = ',', allow_hyphen_values = true, default_values_t = [0.0, 1.0, 2.0, 3.0])]
+    payload_kg: Vec<f64>,
+    /// Relative errors of the controller's nominal inertias (M̂, and topp's masses and inertias).
+    #[arg(long, value_name = "E", value_delimiter = ',', allow_hyphen_values = true, default_values_t = [-0.3, 0.0, 0.3])]
+    inertia_error: Vec<f64>,
+    /// Relative errors of the nominal friction (topp's model).
+    #[arg(long, value_name = "E", value_delimiter = ',', allow_hyphen_values = true, default_values_t = [-0.3, 0.0, 0.3])]
+    friction_error: Vec<f64>,
+    /// DOB bandwidths for both joints (rad/s) [default: the scenario's].
+    #[arg(long, value_name = "RAD_S", value_delimiter = ',', allow_hyphen_values = true)]
+    dob_bandwidth: Vec<f64>,
+    /// Standard deviations of the encoder noise (counts) [default: the scenario's].
+    #[arg(long, value_name = "COUNTS", value_delimiter = ',', allow_hyphen_values = true)]
+    encoder_noise: Vec<f64>,
+    /// Run every combination of the values instead of one axis at a time.
+    #[arg(long)]
+    full: bool,
+    /// Override the scenario's simulated time (s).
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+    /// Print a JSON array (one object per grid point and controller) instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Write sweep.json, sweep.csv and an SVG plot per swept axis into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Offline(args)) => run_offline(args),
+        Some(Command::Sweep(args)) => run_sweep(args),
         None => run_drives(cli.drives),
     }
 }
@@ -181,17 +246,17 @@ fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
     let scenario = Scenario::load(&args.scenario)?
         .with_rates(args.pd_rate, args.modifier_rate, args.actuation_delay)
         .with_context(|| format!("{}: the rates given on the command line", args.scenario.display()))?;
-    let modes: Vec<Mode> = match args.controller {
-        ControllerChoice::Pd => vec![Mode::Pd],
-        ControllerChoice::PdDob => vec![Mode::PdDob],
-        ControllerChoice::Proposed => vec![Mode::Proposed],
-        ControllerChoice::All => Mode::ALL.to_vec(),
-    };
-    let runs: Vec<_> = modes.iter().map(|&m| offline::run(&scenario, m)).collect();
+    let runs: Vec<_> = modes(&[args.controller]).into_iter().map(|m| offline::run(&scenario, m)).collect();
     if args.json {
         println!("{}", report::json(&runs)?);
     } else {
-        println!("{}: PD/DOB {} Hz, modifier {} Hz", scenario.name, scenario.rates.pd_hz, scenario.rates.modifier_hz);
+        println!(
+            "{}: PD/DOB {} Hz, modifier {} Hz; time-optimal traversal t_opt = {:.4} s",
+            scenario.name,
+            scenario.rates.pd_hz,
+            scenario.rates.modifier_hz,
+            scenario.t_opt_s()
+        );
         print!("{}", report::table(&runs));
     }
     if let Some(dir) = args.out {
@@ -200,10 +265,54 @@ fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
             let file = dir.join(format!("{}.csv", run.mode.name()));
             report::write_csv(run, &file).with_context(|| format!("writing {}", file.display()))?;
         }
-        plots::write_all(&dir, &scenario.trajectory().line, scenario.arm.amplifier_limit_nm, &runs)
+        plots::write_all(&dir, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
             .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", dir.display()))?;
         if !args.json {
             println!("wrote CSV and SVG plots to {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
+fn run_sweep(args: SweepArgs) -> anyhow::Result<()> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(duration) = args.duration {
+        scenario.run.duration_s = duration;
+        scenario.validate().map_err(|(key, message)| anyhow::anyhow!("--duration {duration}: `{key}`: {message}"))?;
+    }
+    let grid = Grid::new(
+        [
+            (Axis::PayloadKg, args.payload_kg),
+            (Axis::InertiaError, args.inertia_error),
+            (Axis::FrictionError, args.friction_error),
+            (Axis::DobBandwidth, args.dob_bandwidth),
+            (Axis::EncoderNoise, args.encoder_noise),
+        ],
+        args.full,
+    );
+    let sweep = Sweep::new(&scenario, grid, modes(&args.controller))
+        .with_context(|| format!("{}: a swept value the scenario cannot take", args.scenario.display()))?;
+    // On stderr, so that it shows before the runs and leaves --json's output clean.
+    eprintln!("{}: {}", scenario.name, sweep.plan());
+    let started = Instant::now();
+    let rows = sweep.run();
+    eprintln!("{}: {} runs in {:.1} s", scenario.name, rows.len(), started.elapsed().as_secs_f64());
+    let json = serde_json::to_string_pretty(&rows)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{}", sweep::table(&rows));
+    }
+    if let Some(dir) = args.out {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let file = dir.join("sweep.json");
+        std::fs::write(&file, json + "\n").with_context(|| format!("writing {}", file.display()))?;
+        let file = dir.join("sweep.csv");
+        sweep::write_csv(&rows, &file).with_context(|| format!("writing {}", file.display()))?;
+        let plots =
+            sweep.write_plots(&dir, &rows).map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", dir.display()))?;
+        if !args.json {
+            println!("wrote sweep.json, sweep.csv and {} to {}", plots.join(", "), dir.display());
         }
     }
     Ok(())

@@ -1,13 +1,17 @@
 //! Offline experiments: a controller on the simulated arm with no bus in between, one PD
 //! period at a time, measured on the true plant state.
 
-use crate::plant::{Encoder, Plant};
+use crate::plant::Plant;
 use crate::scenario::Scenario;
 use scarad_control::controller::{Controller, Mode};
 use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
 use scarad_control::modifier::Modification;
 use scarad_control::motion::Motion;
 use scarad_control::{Cartesian, JointVector};
+
+/// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and
+/// sweep points compare on equal terms.
+pub const NOISE_SEED: u64 = 0;
 
 /// One PD period of a run: the true state at the sample instant and what the controller did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,7 +42,7 @@ pub struct Record {
     pub modified_speed_m_s: f64,
     /// Distance of the true tip from the path (mm).
     pub deviation_mm: f64,
-    /// Distance of the true tip's projection along the path (m).
+    /// Arc length of the path point nearest the true tip (m).
     pub along_m: f64,
     /// The modifier's α.
     pub alpha: f64,
@@ -59,6 +63,9 @@ pub struct Run {
     pub metrics: PathMetrics,
     /// The first admissible acceleration the modifier computed (`proposed` only; m/s²).
     pub start_accel_max: Option<Cartesian>,
+    /// The physical limit: the time-optimal traversal of the path by the true arm (s), where
+    /// the arm is known.
+    pub t_opt_s: Option<f64>,
 }
 
 fn pair(v: &JointVector<2>) -> [f64; 2] {
@@ -69,18 +76,19 @@ fn pair(v: &JointVector<2>) -> [f64; 2] {
 pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let model = scenario.arm_model();
     let kin = model.kinematics();
-    let trajectory = scenario.trajectory();
+    let motion = scenario.plan(mode);
+    let path = motion.path;
     let limit = JointVector::<2>::from(scenario.arm.amplifier_limit_nm);
     let mut plant = Plant::new(
         model,
         limit,
-        Encoder::new(scenario.encoder.counts_per_rev),
+        scenario.encoder.encoder(NOISE_SEED),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     );
     let mut controller = Controller::new(scenario.controller_config(mode), plant.measured_position())
         .expect("scenario validated when loaded");
-    controller.start(Motion::Line(trajectory));
+    controller.start(Motion::Path(motion));
 
     let period = 1.0 / scenario.rates.pd_hz;
     let steps = (scenario.run.duration_s * scenario.rates.pd_hz).round() as usize;
@@ -111,8 +119,8 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
             reference_speed_m_s: out.reference.velocity.norm(),
             modified_m: pair(&out.modified.position),
             modified_speed_m_s: out.modified.velocity.norm(),
-            deviation_mm: trajectory.line.distance(&tip) * 1e3,
-            along_m: trajectory.line.along(&tip),
+            deviation_mm: path.distance(&tip) * 1e3,
+            along_m: path.nearest(&tip),
             alpha: out.modification.alpha(),
             saturated: out.modification.is_saturated(),
             at_limit: out.at_limit,
@@ -122,6 +130,12 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         .iter()
         .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
         .collect();
-    let metrics = evaluate(&trajectory.line, &samples, period);
-    Run { mode, records, metrics, start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None } }
+    let metrics = evaluate(&path, &samples, period);
+    Run {
+        mode,
+        records,
+        metrics,
+        start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None },
+        t_opt_s: Some(scenario.t_opt_s()),
+    }
 }

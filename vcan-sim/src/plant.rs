@@ -1,6 +1,9 @@
 //! The simulated arm: the full nonlinear dynamics integrated with RK4, sub-stepped well below
 //! the control period, behind the amplifiers' torque clip and quantising encoders.
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use scarad_control::dynamics::ArmModel;
 use scarad_control::JointVector;
 use std::f64::consts::TAU;
@@ -15,22 +18,68 @@ pub struct JointState {
 }
 
 /// An incremental encoder on each joint: reports whole counts, truncating towards −∞ as a
-/// counter does.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// counter does, optionally with Gaussian read noise.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Encoder {
     counts_per_rev: u32,
+    noise: Option<ReadNoise>,
 }
 
+/// Zero-mean Gaussian noise added to each joint's position before it is counted, drawn once
+/// per sample instant from a seeded stream so that a run can be repeated exactly.
+#[derive(Debug, Clone, PartialEq)]
+struct ReadNoise {
+    normal: Normal<f64>,
+    rng: ChaCha8Rng,
+    /// The noise of the current reading of each joint (counts).
+    current_counts: [f64; 2],
+}
+
+/// The ChaCha stream of the encoder noise: the same seed may drive other draws (the sim's
+/// fault injection uses stream 0) without the two being correlated.
+const NOISE_STREAM: u64 = 1;
+
 impl Encoder {
-    /// An encoder with `counts_per_rev` counts per joint revolution (≥ 1).
+    /// An exact encoder with `counts_per_rev` counts per joint revolution (≥ 1).
     pub fn new(counts_per_rev: u32) -> Self {
         assert!(counts_per_rev > 0, "an encoder has at least one count per revolution");
-        Encoder { counts_per_rev }
+        Encoder { counts_per_rev, noise: None }
     }
 
-    /// The count for an angle (rad).
+    /// The same encoder with read noise of standard deviation `sigma_counts` (≥ 0; 0 keeps it
+    /// exact) from the stream `seed` selects.
+    pub fn with_noise(self, sigma_counts: f64, seed: u64) -> Self {
+        assert!(sigma_counts.is_finite() && sigma_counts >= 0.0, "encoder noise {sigma_counts} counts");
+        if sigma_counts == 0.0 {
+            return Encoder { noise: None, ..self };
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(NOISE_STREAM);
+        let normal = Normal::new(0.0, sigma_counts).expect("checked above");
+        let mut noise = ReadNoise { normal, rng, current_counts: [0.0; 2] };
+        noise.draw();
+        Encoder { noise: Some(noise), ..self }
+    }
+
+    /// The count for an angle (rad), without noise.
     pub fn counts(&self, angle_rad: f64) -> i64 {
-        (angle_rad * f64::from(self.counts_per_rev) / TAU).floor() as i64
+        self.count(angle_rad, 0.0)
+    }
+
+    /// What joint `joint`'s encoder reads at `angle_rad` at the current sample instant.
+    pub fn reading(&self, joint: usize, angle_rad: f64) -> i64 {
+        self.count(angle_rad, self.noise.as_ref().map_or(0.0, |n| n.current_counts[joint]))
+    }
+
+    /// Moves on to the next sample instant: new noise (if any) for every joint.
+    pub fn next_sample(&mut self) {
+        if let Some(noise) = &mut self.noise {
+            noise.draw();
+        }
+    }
+
+    fn count(&self, angle_rad: f64, noise_counts: f64) -> i64 {
+        (angle_rad * f64::from(self.counts_per_rev) / TAU + noise_counts).floor() as i64
     }
 
     /// Counts per joint revolution.
@@ -41,6 +90,12 @@ impl Encoder {
     /// The angle a count stands for (rad).
     pub fn angle(&self, counts: i64) -> f64 {
         counts as f64 * TAU / f64::from(self.counts_per_rev)
+    }
+}
+
+impl ReadNoise {
+    fn draw(&mut self) {
+        self.current_counts = std::array::from_fn(|_| self.normal.sample(&mut self.rng));
     }
 }
 
@@ -90,7 +145,7 @@ impl Plant {
 
     /// The encoder counts now.
     pub fn encoder_counts(&self) -> [i64; 2] {
-        std::array::from_fn(|j| self.encoder.counts(self.state.position[j]))
+        std::array::from_fn(|j| self.encoder.reading(j, self.state.position[j]))
     }
 
     /// What the encoders report, as angles (rad).
@@ -104,7 +159,9 @@ impl Plant {
         JointVector::<2>::from_fn(|j, _| command_nm[j].clamp(-self.amplifier_limit_nm[j], self.amplifier_limit_nm[j]))
     }
 
-    /// Holds the command for `dt_s` and integrates; returns the torque actually applied.
+    /// Holds the command for `dt_s` and integrates; returns the torque actually applied. The
+    /// encoders then read at a new instant: every read until the next advance sees the same
+    /// noise, as a drive latches its position at the sample instant.
     pub fn advance(&mut self, command_nm: &JointVector<2>, dt_s: f64) -> JointVector<2> {
         let tau = self.applied_torque(command_nm);
         let steps = (dt_s / self.substep_s).ceil().max(1.0) as usize;
@@ -112,6 +169,7 @@ impl Plant {
         for _ in 0..steps {
             self.state = rk4(&self.model, &self.state, &tau, h);
         }
+        self.encoder.next_sample();
         tau
     }
 }
@@ -182,6 +240,60 @@ mod tests {
         assert!((enc.angle(enc.counts(1.0)) - 1.0).abs() <= step);
         let err = (plant.measured_position() - plant.state.position).abs();
         assert!(err.max() <= step && plant.measured_position() != plant.state.position);
+    }
+
+    fn noisy(sigma_counts: f64, seed: u64) -> Encoder {
+        Encoder::new(1 << 20).with_noise(sigma_counts, seed)
+    }
+
+    #[test]
+    fn without_noise_the_reading_is_the_quantised_angle() {
+        let mut enc = noisy(0.0, 7);
+        assert_eq!(enc, Encoder::new(1 << 20));
+        for k in 0..1000 {
+            let angle = -3.0 + 0.006 * k as f64;
+            assert_eq!(enc.reading(k % 2, angle), enc.counts(angle));
+            enc.next_sample();
+        }
+    }
+
+    #[test]
+    fn read_noise_has_the_configured_standard_deviation() {
+        let sigma = 10.0;
+        let mut enc = noisy(sigma, 3);
+        let angle = 0.7;
+        let exact = angle * f64::from(1u32 << 20) / TAU;
+        let errors: Vec<f64> = (0..20_000)
+            .flat_map(|_| {
+                let e = [0, 1].map(|j| enc.reading(j, angle) as f64 - exact);
+                enc.next_sample();
+                e
+            })
+            .collect();
+        let n = errors.len() as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let std = (errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        // The counter's truncation adds a uniform error on (−1, 0]: mean −0.5, variance 1/12.
+        assert!((std - sigma).abs() < 0.03 * sigma, "sample standard deviation {std}");
+        assert!((mean + 0.5).abs() < 0.2, "mean {mean}");
+    }
+
+    #[test]
+    fn read_noise_repeats_with_its_seed_and_holds_until_the_next_sample() {
+        let readings = |seed| {
+            let mut plant = free_arm(JointVector::zeros());
+            plant.encoder = noisy(5.0, seed);
+            (0..100)
+                .map(|_| {
+                    let counts = plant.encoder_counts();
+                    assert_eq!(plant.encoder_counts(), counts, "two reads at one instant");
+                    plant.advance(&JointVector::zeros(), 1e-4);
+                    counts
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(readings(1), readings(1));
+        assert_ne!(readings(1), readings(2));
     }
 
     #[test]

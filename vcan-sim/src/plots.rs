@@ -1,11 +1,13 @@
-//! SVG plots of offline runs: the tip path against the line, deviation along the path for
+//! SVG plots of offline runs: the tip path against the desired path, deviation along the path for
 //! all controllers (the paper's Fig. 10), and per controller the speed along the path and the
-//! joint torques with their limits (Fig. 7–9).
+//! joint torques with their limits (Fig. 7–9); and for sweeps, a metric against a swept quantity.
 
 use crate::offline::Run;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use scarad_control::trajectory::Line;
+use scarad_control::path::Path as GeometricPath;
+use std::ops::Range;
 use std::path::Path;
 
 /// One curve of a chart.
@@ -36,17 +38,43 @@ const LIMIT: RGBColor = RGBColor(0x99, 0x99, 0x99);
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
-fn range(values: impl Iterator<Item = f64> + Clone) -> std::ops::Range<f64> {
+fn range(values: impl Iterator<Item = f64> + Clone) -> Range<f64> {
     let lo = values.clone().fold(f64::INFINITY, f64::min);
     let hi = values.fold(f64::NEG_INFINITY, f64::max);
     let pad = ((hi - lo) * 0.05).max(1e-6);
     (lo - pad)..(hi + pad)
 }
 
-fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart) -> PlotResult {
+/// How a chart shows its curves.
+#[derive(Clone, Copy, PartialEq)]
+enum Style {
+    /// Time series and paths: lines on linear axes.
+    Curves,
+    /// Few points (a sweep): lines through dots, the y axis logarithmic where the curves span
+    /// more than a decade.
+    Points,
+}
+
+fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style) -> PlotResult {
     let all = chart.series.iter().flat_map(|s| s.points.iter());
     let x = range(all.clone().map(|p| p.0));
-    let y = range(all.map(|p| p.1));
+    let y = range(all.clone().map(|p| p.1));
+    let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
+    // With points, the top third is left to the legend so that it hides none of them.
+    match style {
+        Style::Curves => draw_on(area, chart, style, x, y),
+        Style::Points if lo > 0.0 && hi > 10.0 * lo => {
+            draw_on(area, chart, style, x, (lo / 1.2..hi * (hi / lo).sqrt()).log_scale())
+        }
+        Style::Points => draw_on(area, chart, style, x, y.start..y.end + (y.end - y.start) / 2.0),
+    }
+}
+
+fn draw_on<Y>(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style, x: Range<f64>, y: Y) -> PlotResult
+where
+    Y: AsRangedCoord<Value = f64>,
+    Y::CoordDescType: ValueFormatter<f64>,
+{
     let mut ctx = ChartBuilder::on(area)
         .caption(chart.title, ("sans-serif", 20))
         .margin(12)
@@ -55,10 +83,13 @@ fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart) -> PlotResult {
         .build_cartesian_2d(x, y)?;
     ctx.configure_mesh().x_desc(chart.x_label).y_desc(chart.y_label).draw()?;
     for s in &chart.series {
-        let style = ShapeStyle::from(&s.color).stroke_width(s.width);
-        let drawn = ctx.draw_series(LineSeries::new(s.points.iter().copied(), style))?;
+        let line = ShapeStyle::from(&s.color).stroke_width(s.width);
+        let drawn = ctx.draw_series(LineSeries::new(s.points.iter().copied(), line))?;
         if !s.label.is_empty() {
-            drawn.label(s.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            drawn.label(s.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], line));
+        }
+        if style == Style::Points {
+            ctx.draw_series(s.points.iter().map(|&p| Circle::new(p, 3, s.color.filled())))?;
         }
     }
     ctx.configure_series_labels()
@@ -70,11 +101,15 @@ fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart) -> PlotResult {
 }
 
 fn save(file: &Path, size: (u32, u32), charts: &[Chart]) -> PlotResult {
+    save_in_style(file, size, charts, Style::Curves)
+}
+
+fn save_in_style(file: &Path, size: (u32, u32), charts: &[Chart], style: Style) -> PlotResult {
     let root = SVGBackend::new(file, size).into_drawing_area();
     root.fill(&WHITE)?;
     let areas = root.split_evenly((charts.len(), 1));
     for (area, chart) in areas.iter().zip(charts) {
-        draw(area, chart)?;
+        draw(area, chart, style)?;
     }
     root.present()?;
     Ok(())
@@ -94,8 +129,7 @@ fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
 }
 
 /// Writes `path.svg`, `deviation.svg` and `<mode>-speed.svg`, `<mode>-torque.svg` for each run.
-pub fn write_all(dir: &Path, line: &Line, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
-    let (start, end) = (line.start(), line.end());
+pub fn write_all(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
     let mut path_series = Vec::new();
     let mut deviation_series = Vec::new();
     for (run, color) in runs.iter().zip(PALETTE.iter().cycle()) {
@@ -113,7 +147,7 @@ pub fn write_all(dir: &Path, line: &Line, limits_nm: [f64; 2], runs: &[Run]) -> 
     // Drawn last and thin, so the line stays visible under a controller that follows it.
     path_series.push(Series {
         label: "desired path".into(),
-        points: vec![(start.x, start.y), (end.x, end.y)],
+        points: (0..=400).map(|k| path.at(path.length_m() * k as f64 / 400.0).position).map(|p| (p.x, p.y)).collect(),
         color: REFERENCE,
         width: 1,
     });
@@ -167,4 +201,17 @@ pub fn write_all(dir: &Path, line: &Line, limits_nm: [f64; 2], runs: &[Run]) -> 
         )?;
     }
     Ok(())
+}
+
+/// Writes `file`: one chart of `y_label` against `x_label` at the points of a sweep, one curve
+/// per `(label, points)`, in the order and colours of the other plots.
+pub fn write_sweep(
+    file: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    curves: impl IntoIterator<Item = (String, Vec<(f64, f64)>)>,
+) -> PlotResult {
+    let series = curves.into_iter().zip(PALETTE.iter().cycle()).map(|((label, points), c)| series(label, *c, points));
+    save_in_style(file, (900, 500), &[Chart { title, x_label, y_label, series: series.collect() }], Style::Points)
 }

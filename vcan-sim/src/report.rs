@@ -18,6 +18,10 @@ pub struct ReportRow {
     /// The first admissible acceleration the modifier computed ([x, y] m/s²; `proposed`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub start_accel_max: Option<[f64; 2]>,
+    /// The time-optimal traversal of the path by the true arm (s), where the arm is known.
+    pub t_opt_s: Option<f64>,
+    /// `arrival_s / t_opt_s`: how close to the physical limit the controller arrived.
+    pub arrival_over_t_opt: Option<f64>,
 }
 
 impl From<&Run> for ReportRow {
@@ -26,36 +30,55 @@ impl From<&Run> for ReportRow {
             controller: run.mode.name(),
             metrics: run.metrics,
             start_accel_max: run.start_accel_max.map(|a| [a.x, a.y]),
+            t_opt_s: run.t_opt_s,
+            arrival_over_t_opt: arrival_over_t_opt(run),
         }
     }
+}
+
+fn arrival_over_t_opt(run: &Run) -> Option<f64> {
+    Some(run.metrics.arrival_s? / run.t_opt_s?)
+}
+
+/// An arrival time for a table: `never` when the tip did not arrive (s).
+pub fn arrival_cell(arrival_s: Option<f64>) -> String {
+    arrival_s.map_or("never".to_string(), |t| format!("{t:.4}"))
+}
+
+/// `arrival_s / t_opt_s` for a table: `-` when either is unknown.
+pub fn ratio_cell(ratio: Option<f64>) -> String {
+    ratio.map_or("-".to_string(), |r| format!("{r:.3}"))
 }
 
 /// The metrics of every run as a text table.
 pub fn table(runs: &[Run]) -> String {
     let mut out = format!(
-        "{:<10} {:>10} {:>10} {:>10} {:>12} {:>10} {:>9} {:>9}  {}\n",
+        "{:<10} {:>10} {:>10} {:>10} {:>12} {:>10} {:>9} {:>9} {:>9}  {}\n",
         "controller",
         "max_dev_mm",
         "rms_dev_mm",
         "end_err_mm",
         "overshoot_mm",
         "arrival_s",
+        "/t_opt",
         "sat1_s",
         "sat2_s",
         "start_accel_max"
     );
     for run in runs {
         let m = &run.metrics;
-        let arrival = m.arrival_s.map_or("never".to_string(), |t| format!("{t:.4}"));
+        let arrival = arrival_cell(m.arrival_s);
         let accel = run.start_accel_max.map_or(String::new(), |a| format!("({:.3}, {:.3}) m/s²", a.x, a.y));
+        let ratio = ratio_cell(arrival_over_t_opt(run));
         out.push_str(&format!(
-            "{:<10} {:>10.3} {:>10.3} {:>10.3} {:>12.3} {:>10} {:>9.4} {:>9.4}  {}\n",
+            "{:<10} {:>10.3} {:>10.3} {:>10.3} {:>12.3} {:>10} {:>9} {:>9.4} {:>9.4}  {}\n",
             run.mode.name(),
             m.max_dev_mm,
             m.rms_dev_mm,
             m.end_err_mm,
             m.overshoot_mm,
             arrival,
+            ratio,
             m.sat_s[0],
             m.sat_s[1],
             accel

@@ -2,17 +2,19 @@
 //! controller's gains and nominal model, and the rates. Unknown keys, wrong types and invalid
 //! values are errors that name the file and the key.
 
-use scarad_control::controller::{Controller, ControllerConfig, Mode};
+use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
 use scarad_control::dynamics::{ArmModel, LinkParams};
-use scarad_control::kinematics::Elbow;
 use scarad_control::modifier::RecoveryGains;
+use scarad_control::path::PathSpec;
+use scarad_control::path_motion::PathMotion;
 use scarad_control::pd::PdGains;
-use scarad_control::trajectory::LineTrajectory;
-use scarad_control::{Cartesian, JointVector};
+use scarad_control::topp::time_optimal;
+use scarad_control::JointVector;
 use serde::Deserialize;
 use std::path::Path;
 
+use crate::plant::Encoder;
 use crate::toml_file::Validated;
 pub use crate::toml_file::{BadKey, FileError as ScenarioError};
 
@@ -28,8 +30,8 @@ pub struct Scenario {
     /// The encoders.
     #[serde(default)]
     pub encoder: EncoderSection,
-    /// The geometric path.
-    pub path: PathSection,
+    /// The geometric path (`kind` = line, arc or polyline) and its elbow.
+    pub path: PathSpec,
     /// The speed profile along it.
     pub profile: ProfileSection,
     /// The controller under test.
@@ -75,33 +77,30 @@ impl Default for ArmSection {
 pub struct EncoderSection {
     /// Counts per joint revolution.
     pub counts_per_rev: u32,
+    /// Standard deviation of the zero-mean Gaussian noise on each reading (counts); 0 reads
+    /// exactly.
+    pub noise_counts: f64,
 }
 
 impl Default for EncoderSection {
     fn default() -> Self {
-        EncoderSection { counts_per_rev: 1 << 20 }
+        EncoderSection { counts_per_rev: 1 << 20, noise_counts: 0.0 }
     }
 }
 
-/// `[path]`: a straight line.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PathSection {
-    /// Start point (m).
-    pub start_m: [f64; 2],
-    /// Direction (any length).
-    pub direction: [f64; 2],
-    /// Length (m).
-    pub length_m: f64,
-    /// Elbow the line is followed on.
-    pub elbow: Elbow,
-    /// Every point of the path must keep the elbow this far from 0° and ±180° (degrees).
-    #[serde(default = "default_singularity_margin_deg")]
-    pub singularity_margin_deg: f64,
-}
+impl EncoderSection {
+    /// The encoders this section describes; `seed` makes their noise repeatable.
+    pub fn encoder(&self, seed: u64) -> Encoder {
+        Encoder::new(self.counts_per_rev).with_noise(self.noise_counts, seed)
+    }
 
-fn default_singularity_margin_deg() -> f64 {
-    5.0
+    /// Checks the values; on failure, the dotted key and what is wrong.
+    pub fn validate(&self) -> Result<(), BadKey> {
+        if self.counts_per_rev == 0 {
+            return Err(("encoder.counts_per_rev", "must be at least 1".into()));
+        }
+        non_negative("encoder.noise_counts", self.noise_counts)
+    }
 }
 
 /// `[profile]`: trapezoidal speed profile.
@@ -137,10 +136,31 @@ pub struct ControllerSection {
     pub recovery_kv_per_s: f64,
     /// Recovery gain on the position deficit (1/s²); 0 is the paper's eq. 24.
     pub recovery_kp_per_s2: f64,
+    /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
+    #[serde(default = "default_brake_margin")]
+    pub brake_margin: f64,
+    /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
+    #[serde(default = "default_progress_bandwidth")]
+    pub progress_bandwidth_rad_s: f64,
+    /// Relative error of the controller's inertias: `M̂` and the inertias and masses of the
+    /// `topp` model (the `[arm]` links without the payload) are `(1 + e)` times their values.
+    #[serde(default)]
+    pub model_inertia_error: f64,
+    /// Relative error of the `topp` model's friction.
+    #[serde(default)]
+    pub model_friction_error: f64,
 }
 
 fn default_dob_order() -> usize {
     1
+}
+
+fn default_brake_margin() -> f64 {
+    LookaheadConfig::default().brake_margin
+}
+
+fn default_progress_bandwidth() -> f64 {
+    LookaheadConfig::default().progress_bandwidth_rad_s
 }
 
 /// `[rates]`.
@@ -170,6 +190,13 @@ fn default_substep() -> f64 {
 pub struct RunSection {
     /// Simulated time from motion start (s).
     pub duration_s: f64,
+    /// Every point of the path must keep the elbow this far from 0° and ±180° (degrees).
+    #[serde(default = "default_singularity_margin_deg")]
+    pub singularity_margin_deg: f64,
+}
+
+fn default_singularity_margin_deg() -> f64 {
+    5.0
 }
 
 fn positive(key: &'static str, values: &[f64]) -> Result<(), BadKey> {
@@ -250,20 +277,56 @@ impl Scenario {
         self.arm.model()
     }
 
-    /// The nominal reference `p_r(t)`.
-    pub fn trajectory(&self) -> LineTrajectory {
-        self.try_trajectory().expect("validated when loaded")
+    /// The geometric path.
+    pub fn path(&self) -> scarad_control::path::Path {
+        self.path.build().expect("validated when loaded")
     }
 
-    fn try_trajectory(&self) -> Result<LineTrajectory, scarad_control::trajectory::TrajectoryError> {
-        let p = &self.path;
-        LineTrajectory::new(
-            vector(p.start_m),
-            vector(p.direction),
-            p.length_m,
+    /// The path motion as `mode` plans it.
+    pub fn plan(&self, mode: Mode) -> PathMotion {
+        self.try_plan(mode).expect("validated when loaded")
+    }
+
+    fn try_plan(&self, mode: Mode) -> Result<PathMotion, String> {
+        let path = self.path.build().map_err(|e| e.to_string())?;
+        PathMotion::plan(
+            &self.controller_config(mode),
+            path,
+            self.path.elbow,
             self.profile.speed_m_s,
             self.profile.accel_m_s2,
         )
+        .map_err(|e| e.to_string())
+    }
+
+    /// The physical limit: the time-optimal traversal of the path by the true arm within the
+    /// amplifier limits at the profile's cruise speed, with no friction in the bound
+    /// (DESIGN.md §2) (s).
+    pub fn t_opt_s(&self) -> f64 {
+        let model = self.arm_model().without_friction();
+        time_optimal(
+            &self.path(),
+            &model,
+            self.path.elbow,
+            &vector(self.arm.amplifier_limit_nm),
+            self.profile.speed_m_s,
+        )
+        .expect("validated when loaded")
+        .duration_s
+    }
+
+    /// The full model the controller believes: the `[arm]` links without the payload, with
+    /// the configured model errors.
+    pub fn nominal_model(&self) -> ArmModel {
+        let c = &self.controller;
+        let mut model = ArmModel { payload_kg: 0.0, ..self.arm_model() };
+        for link in &mut model.links {
+            link.mass_kg *= 1.0 + c.model_inertia_error;
+            link.inertia_kgm2 *= 1.0 + c.model_inertia_error;
+            link.viscous_nms_per_rad *= 1.0 + c.model_friction_error;
+            link.coulomb_nm *= 1.0 + c.model_friction_error;
+        }
+        model
     }
 
     /// The controller configuration for `mode`.
@@ -272,16 +335,20 @@ impl Scenario {
         ControllerConfig {
             mode,
             kinematics: self.arm_model().kinematics(),
-            elbow: self.path.elbow,
             torque_limit_nm: vector(c.torque_limit_nm),
             dob: DobConfig {
-                nominal_inertia_kgm2: vector(c.nominal_inertia_kgm2),
+                nominal_inertia_kgm2: vector(c.nominal_inertia_kgm2) * (1.0 + c.model_inertia_error),
                 bandwidth_rad_s: vector(c.dob_bandwidth_rad_s),
                 order: c.dob_order,
             },
             gains: PdGains { kp_per_s2: vector(c.kp_per_s2), kd_per_s: vector(c.kd_per_s) },
             velocity_filter_rad_s: vector(c.velocity_filter_rad_s),
             recovery: RecoveryGains { kv_per_s: c.recovery_kv_per_s, kp_per_s2: c.recovery_kp_per_s2 },
+            lookahead: LookaheadConfig {
+                brake_margin: c.brake_margin,
+                progress_bandwidth_rad_s: c.progress_bandwidth_rad_s,
+            },
+            nominal_model: Some(self.nominal_model()),
             pd_rate_hz: self.rates.pd_hz,
             modifier_rate_hz: self.rates.modifier_hz,
             actuation_delay_cycles: self.rates.actuation_delay_cycles,
@@ -290,25 +357,20 @@ impl Scenario {
 
     /// The joint configuration at the path's start (rad).
     pub fn start_configuration(&self) -> JointVector<2> {
-        self.arm_model()
-            .kinematics()
-            .inverse(&vector(self.path.start_m), self.path.elbow)
-            .expect("validated when loaded")
+        self.arm_model().kinematics().inverse(&self.path().start(), self.path.elbow).expect("validated when loaded")
     }
 
-    /// Every millimetre of the line must be reachable on the chosen elbow and keep clear of
+    /// Every millimetre of the path must be reachable on the chosen elbow and keep clear of
     /// the singularities.
-    fn check_path_reachable(&self, trajectory: &LineTrajectory) -> Result<(), BadKey> {
+    fn check_path_reachable(&self, path: &scarad_control::path::Path) -> Result<(), BadKey> {
         let kin = self.arm_model().kinematics();
-        let margin = self.path.singularity_margin_deg.to_radians();
-        let line = trajectory.line;
-        let steps = (line.length_m() / 1e-3).ceil() as usize;
+        let margin = self.run.singularity_margin_deg.to_radians();
+        let steps = (path.length_m() / 1e-3).ceil() as usize;
         for k in 0..=steps {
-            let s = line.length_m() * k as f64 / steps as f64;
-            let p: Cartesian = line.point(s);
-            kin.inverse(&p, self.path.elbow)
+            let s = path.length_m() * k as f64 / steps as f64;
+            kin.inverse(&path.at(s).position, self.path.elbow)
                 .and_then(|q| kin.check_away_from_singularity(&q, margin))
-                .map_err(|e| ("path", format!("at {s:.3} m along the line: {e}")))?;
+                .map_err(|e| ("path", format!("at {s:.3} m along the path: {e}")))?;
         }
         Ok(())
     }
@@ -317,9 +379,7 @@ impl Scenario {
 impl Validated for Scenario {
     fn validate(&self) -> Result<(), BadKey> {
         self.arm.validate()?;
-        if self.encoder.counts_per_rev == 0 {
-            return Err(("encoder.counts_per_rev", "must be at least 1".into()));
-        }
+        self.encoder.validate()?;
         let c = &self.controller;
         positive("controller.nominal_inertia_kgm2", &c.nominal_inertia_kgm2)?;
         positive("controller.torque_limit_nm", &c.torque_limit_nm)?;
@@ -342,6 +402,14 @@ impl Validated for Scenario {
         }
         positive("run.duration_s", &[self.run.duration_s])?;
         // Rates, gains, DOB: the controller's own checks, reported against [controller]/[rates].
+        for (key, e) in [
+            ("controller.model_inertia_error", c.model_inertia_error),
+            ("controller.model_friction_error", c.model_friction_error),
+        ] {
+            if !(e.is_finite() && e > -1.0) {
+                return Err((key, format!("must be a relative error above -1, got {e}")));
+            }
+        }
         Controller::new(self.controller_config(Mode::Proposed), JointVector::<2>::new(0.0, 1.0)).map_err(|e| {
             let key = match e {
                 scarad_control::controller::ConfigError::Rates { .. } => "rates",
@@ -349,9 +417,13 @@ impl Validated for Scenario {
             };
             (key, e.to_string())
         })?;
-        let trajectory = self.try_trajectory().map_err(|e| ("path", e.to_string()))?;
-        positive("path.singularity_margin_deg", &[self.path.singularity_margin_deg])?;
-        self.check_path_reachable(&trajectory)
+        let path = self.path.build().map_err(|e| ("path", e.to_string()))?;
+        positive("run.singularity_margin_deg", &[self.run.singularity_margin_deg])?;
+        self.check_path_reachable(&path)?;
+        for mode in Mode::ALL {
+            self.try_plan(mode).map_err(|e| ("profile", format!("{mode}: {e}")))?;
+        }
+        Ok(())
     }
 }
 
@@ -371,7 +443,7 @@ mod tests {
     fn the_shipped_scenario_loads() {
         let s = Scenario::parse(&paper_line(), Path::new("paper-line.toml")).unwrap();
         assert_eq!(s.name, "paper-line");
-        assert!((s.trajectory().line.end() - Cartesian::new(0.5756, -0.3805)).norm() < 1e-3);
+        assert!((s.path().end() - scarad_control::Cartesian::new(0.5756, -0.3805)).norm() < 1e-3);
     }
 
     #[test]
@@ -415,6 +487,6 @@ mod tests {
     #[test]
     fn a_path_outside_the_workspace_says_where() {
         let e = error_of(&paper_line().replacen("start_m = [0.4, 0.4]", "start_m = [0.9, 0.4]", 1));
-        assert!(e.contains("outside the workspace") && e.contains("m along the line"), "{e}");
+        assert!(e.contains("outside the workspace") && e.contains("m along the path"), "{e}");
     }
 }

@@ -164,7 +164,7 @@ impl Sim {
             .kinematics()
             .inverse(&Cartesian::from(config.start.position_m), config.start.elbow)
             .expect("validated start position");
-        let encoder = Encoder::new(config.encoder.counts_per_rev);
+        let encoder = config.encoder.encoder(config.seed);
         let limit = config.arm.amplifier_limit_nm;
         let mut scratch = Vec::new();
         let drives = std::array::from_fn(|j| {
@@ -182,7 +182,7 @@ impl Sim {
         out.append(&mut scratch);
         Sim {
             drives,
-            plant: Plant::new(model, JointVector::<2>::from(limit), encoder, config.time.plant_substep_s, q0),
+            plant: Plant::new(model, JointVector::<2>::from(limit), encoder.clone(), config.time.plant_substep_s, q0),
             encoder,
             mode,
             cycle_s: 1.0 / config.time.cycle_hz,

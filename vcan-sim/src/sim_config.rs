@@ -22,7 +22,7 @@ pub struct SimConfig {
     pub start: StartSection,
     /// Time base.
     pub time: TimeSection,
-    /// Seed of the random drops and delays of fault injection.
+    /// Seed of the random drops and delays of fault injection, and of the encoder noise.
     pub seed: u64,
 }
 
@@ -124,9 +124,7 @@ impl Validated for SimConfig {
             return Err(("time.plant_substep_s", "must be positive and at most a tenth of the cycle".into()));
         }
         self.arm.validate()?;
-        if self.encoder.counts_per_rev == 0 {
-            return Err(("encoder.counts_per_rev", "must be at least 1".into()));
-        }
+        self.encoder.validate()?;
         self.arm
             .model()
             .kinematics()

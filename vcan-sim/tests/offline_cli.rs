@@ -16,8 +16,16 @@ fn json_has_one_object_per_controller_with_the_documented_keys() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
     let names: Vec<_> = rows.iter().map(|r| r["controller"].as_str().unwrap()).collect();
-    assert_eq!(names, ["pd", "pd-dob", "proposed"]);
+    assert_eq!(names, ["pd", "pd-dob", "proposed", "lookahead", "topp"]);
     for row in &rows {
+        let t_opt = row["t_opt_s"].as_f64().unwrap();
+        assert!((t_opt - 0.460).abs() < 0.005, "{row}");
+        match row["arrival_s"].as_f64() {
+            Some(arrival) => {
+                assert!((row["arrival_over_t_opt"].as_f64().unwrap() - arrival / t_opt).abs() < 1e-12, "{row}")
+            }
+            None => assert!(row["arrival_over_t_opt"].is_null(), "{row}"),
+        }
         for key in ["max_dev_mm", "rms_dev_mm", "end_err_mm", "overshoot_mm"] {
             assert!(row[key].as_f64().is_some(), "{key} in {row}");
         }

@@ -10,8 +10,9 @@ fn scenario() -> Scenario {
     Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-line.toml")).unwrap()
 }
 
+/// The paper's three controllers.
 fn runs(s: &Scenario) -> [Run; 3] {
-    Mode::ALL.map(|m| run(s, m))
+    [Mode::Pd, Mode::PdDob, Mode::Proposed].map(|m| run(s, m))
 }
 
 /// Largest deviation before the modified reference starts to decelerate at the end of the
@@ -26,7 +27,7 @@ fn max_dev_before_final_deceleration(run: &Run, decel_start_s: f64) -> f64 {
 }
 
 fn decel_start_s(s: &Scenario) -> f64 {
-    let p = s.trajectory().profile;
+    let p = s.plan(Mode::Proposed).profile;
     p.duration_s() - s.profile.speed_m_s / s.profile.accel_m_s2
 }
 

@@ -784,7 +784,7 @@ fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
         Some(file) => {
             let scenario = Scenario::load(file).map_err(anyhow::Error::from)?;
             let motion = LineMotion::read(&args.recording, Span::Seconds(scenario.run.duration_s))?;
-            let line = scenario.trajectory().line;
+            let line = scenario.path();
             (
                 motion.run(&line, &scenario.arm_model().kinematics(), motion.period_s()?),
                 line,

@@ -1,0 +1,73 @@
+//! The project's look-ahead time scaling against the physical limit (the time-optimal
+//! traversal) on the shipped scenarios, and the paper's time-optimal feed-forward beside it.
+
+use scarad_control::controller::Mode;
+use std::path::Path;
+use vcan_sim::offline::run;
+use vcan_sim::scenario::Scenario;
+
+fn scenario(name: &str) -> Scenario {
+    Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples").join(name)).unwrap()
+}
+
+#[test]
+fn paper_line_time_optimal_traversal_is_the_independent_figure() {
+    // DESIGN.md §2: about 0.460 s under the torque limits with a 2 m/s cap.
+    let t = scenario("paper-line.toml").t_opt_s();
+    assert!((t - 0.460).abs() < 0.01 * 0.460, "t_opt {t} s");
+}
+
+#[test]
+fn lookahead_keeps_to_paper_line_and_stops_on_its_end() {
+    let s = scenario("paper-line.toml");
+    let r = run(&s, Mode::Lookahead);
+    let m = r.metrics;
+    assert!(m.max_dev_mm <= 0.5, "{m:?}");
+    assert!(m.overshoot_mm <= 0.1, "{m:?}");
+    assert!(m.end_err_mm <= 0.05, "{m:?}");
+    let ratio = m.arrival_s.expect("arrives") / r.t_opt_s.unwrap();
+    assert!(ratio <= 1.05, "arrival {ratio:.3} × t_opt");
+    // The paper's method on the same file stops 74 mm short (eq. 24, velocity recovery only).
+    assert!(run(&s, Mode::Proposed).metrics.arrival_s.is_none());
+}
+
+#[test]
+fn lookahead_at_the_bus_rate_with_its_delay_stays_within_1_5_mm() {
+    let s = scenario("paper-line.toml").with_rates(Some(1_000.0), Some(1_000.0), Some(1)).unwrap();
+    let m = run(&s, Mode::Lookahead).metrics;
+    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.1 && m.arrival_s.is_some(), "{m:?}");
+}
+
+#[test]
+fn lookahead_follows_the_arc_and_the_blended_polyline_without_overshoot() {
+    for file in ["quarter-circle.toml", "polyline.toml"] {
+        let s = scenario(file);
+        let m = run(&s, Mode::Lookahead).metrics;
+        assert!(m.max_dev_mm <= 1.0, "{file}: {m:?}");
+        assert!(m.overshoot_mm <= 0.1 && m.end_err_mm <= 0.1 && m.arrival_s.is_some(), "{file}: {m:?}");
+        // The paper's controllers leave the polyline's corners by centimetres.
+        if file == "polyline.toml" {
+            let pd_dob = run(&s, Mode::PdDob).metrics;
+            assert!(pd_dob.max_dev_mm > 10.0, "pd-dob: {pd_dob:?}");
+        }
+    }
+}
+
+#[test]
+fn an_unknown_payload_throws_the_time_optimal_feed_forward_off_the_line() {
+    // The paper's Fig. 11 argument: the time-optimal trajectory of the nominal model uses all
+    // the torque there is, so an unmodelled 2 kg at the tip leaves nothing to correct with.
+    let mut s = scenario("paper-line.toml");
+    s.arm.payload_kg = 2.0;
+    let topp = run(&s, Mode::Topp).metrics;
+    assert!(topp.max_dev_mm > 5.0, "{topp:?}");
+}
+
+#[test]
+fn topp_feed_forward_with_the_nominal_model_tracks_and_is_near_optimal() {
+    let s = scenario("paper-line.toml");
+    let r = run(&s, Mode::Topp);
+    let m = r.metrics;
+    assert!(m.max_dev_mm < 2.0 && m.arrival_s.is_some(), "{m:?}");
+    assert!(m.arrival_s.unwrap() / r.t_opt_s.unwrap() < 1.02, "{m:?}");
+}
