@@ -4,9 +4,11 @@
 //! else ([`server`], [`status`], [`recording`]) runs on the non-real-time side and talks to
 //! it through the wait-free queues of [`messages`].
 
+pub mod cli;
 pub mod client;
 pub mod config;
 pub mod control_loop;
+pub mod ctl_cli;
 pub mod daemon;
 pub mod demo;
 pub mod messages;

@@ -1,38 +1,12 @@
 //! `scarad`: the real-time daemon that owns the arm.
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::Parser;
+use scarad::cli::{Cli, Command};
 use scarad::config::Config;
 use std::io::IsTerminal;
-use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-
-#[derive(Parser)]
-#[command(
-    name = "scarad",
-    version,
-    about = "Real-time controller daemon for a 2-DOF SCARA arm on CANopen CiA 402 drives",
-    args_conflicts_with_subcommands = true
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Option<Command>,
-    /// Configuration file (TOML; see systemd/scarad.toml).
-    #[arg(long)]
-    config: Option<PathBuf>,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// The paper's experiment through the full stack on the embedded simulated arm: each
-    /// controller drives paper-line; prints the metrics, writes CSV and SVG plots.
-    Demo {
-        /// Directory for the CSV files and plots.
-        #[arg(long, default_value = "target/demo")]
-        out: PathBuf,
-    },
-}
 
 fn init_logging() {
     use tracing_subscriber::prelude::*;

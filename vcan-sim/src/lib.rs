@@ -2,6 +2,7 @@
 //! run the scarad controller on the plant without a bus, and the two emulated CiA 402 drives
 //! that put the plant on a CAN bus.
 
+pub mod cli;
 pub mod control_socket;
 pub mod drive;
 pub mod offline;

@@ -1,123 +1,19 @@
 //! `vcan-sim`: the simulated arm's command line.
 
 use anyhow::{bail, Context};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::Parser;
 use scarad_control::controller::Mode;
 use scarad_drivers::bus::SocketCanBus;
 use std::io::IsTerminal;
-use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
+use vcan_sim::cli::{Cli, Command, ControllerChoice, DriveArgs, OfflineArgs};
 use vcan_sim::runner::{self, Recorder};
 use vcan_sim::scenario::Scenario;
 use vcan_sim::sim::{Injection, Sim, TimeMode};
 use vcan_sim::sim_config::SimConfig;
 use vcan_sim::{control_socket, offline, plots, report};
-
-/// Without a subcommand: emulate the arm's two CiA 402 drives on a CAN interface.
-#[derive(Parser)]
-#[command(
-    name = "vcan-sim",
-    version,
-    about = "The simulated 2-DOF SCARA arm for scarad",
-    args_conflicts_with_subcommands = true
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Option<Command>,
-    #[command(flatten)]
-    drives: DriveArgs,
-}
-
-#[derive(clap::Args)]
-struct DriveArgs {
-    /// SocketCAN interface to put the drives on (e.g. vcan0, can0).
-    #[arg(long)]
-    iface: Option<String>,
-    /// Arm and drive parameters (TOML); defaults are DESIGN.md §2's arm at paper-line's start.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Advance the plant exactly one cycle per SYNC instead of following the wall clock.
-    #[arg(long)]
-    lockstep: bool,
-    /// Write the true plant state at every SYNC to this CSV file.
-    #[arg(long)]
-    record: Option<PathBuf>,
-    /// Serve fault injection on this Unix socket (JSON lines; see the README).
-    #[arg(long)]
-    control_socket: Option<PathBuf>,
-    /// Drop a node's TPDOs with a probability: NODE:P (e.g. 1:0.01). Repeatable.
-    #[arg(long, value_parser = parse_drop)]
-    drop_tpdo: Vec<Injection>,
-    /// Delay a node's TPDOs with a probability: NODE:P:MS (e.g. 2:0.1:5). Repeatable.
-    #[arg(long, value_parser = parse_delay)]
-    delay_tpdo: Vec<Injection>,
-    /// Silence a node from the start (no heartbeat, no PDOs). Repeatable.
-    #[arg(long)]
-    silence: Vec<u8>,
-}
-
-fn fields<const N: usize>(s: &str, what: &str) -> Result<[String; N], String> {
-    let parts: Vec<String> = s.split(':').map(str::to_string).collect();
-    parts.try_into().map_err(|_| format!("expected {what}, got `{s}`"))
-}
-
-fn parse_drop(s: &str) -> Result<Injection, String> {
-    let [node, p] = fields(s, "NODE:PROBABILITY")?;
-    Ok(Injection::DropTpdo {
-        node: node.parse().map_err(|e| format!("node: {e}"))?,
-        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
-    })
-}
-
-fn parse_delay(s: &str) -> Result<Injection, String> {
-    let [node, p, ms] = fields(s, "NODE:PROBABILITY:MS")?;
-    Ok(Injection::DelayTpdo {
-        node: node.parse().map_err(|e| format!("node: {e}"))?,
-        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
-        delay_ms: ms.parse().map_err(|e| format!("delay: {e}"))?,
-    })
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Run controllers on the simulated arm without any bus and report DESIGN.md §3's metrics.
-    Offline(OfflineArgs),
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum ControllerChoice {
-    Pd,
-    PdDob,
-    Proposed,
-    All,
-}
-
-#[derive(clap::Args)]
-struct OfflineArgs {
-    /// Scenario file (TOML), e.g. examples/paper-line.toml.
-    #[arg(long)]
-    scenario: PathBuf,
-    /// Which controller to run.
-    #[arg(long, value_enum, default_value = "all")]
-    controller: ControllerChoice,
-    /// Print a JSON array (one object per controller) instead of the table.
-    #[arg(long)]
-    json: bool,
-    /// Write per-controller CSV time series and SVG plots into this directory.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Override the scenario's PD/DOB rate (Hz).
-    #[arg(long)]
-    pd_rate: Option<f64>,
-    /// Override the scenario's modifier rate (Hz).
-    #[arg(long)]
-    modifier_rate: Option<f64>,
-    /// Override the scenario's actuation delay (PD periods; 1 models a synchronous RPDO).
-    #[arg(long)]
-    actuation_delay: Option<usize>,
-}
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();

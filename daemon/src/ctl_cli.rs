@@ -1,0 +1,317 @@
+//! `scaractl`'s command line and the checks clap cannot express, in the library so that the
+//! man page and shell completions are generated from the same definition (`scarad-packaging`).
+
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use clap::error::ErrorKind;
+use clap::{Args, CommandFactory, Parser, Subcommand};
+use scarad_control::controller::Mode;
+use std::path::PathBuf;
+use std::time::Duration;
+
+const AFTER_HELP: &str = "\
+Examples:
+  scaractl enable                          drives on: the arm holds where it is
+  scaractl move --xy 0.45,0.3              to a tip position (m); waits until it is there
+  scaractl line 0.5,0.1 --speed 0.5        a straight line of the tip from where it is
+  scaractl path examples/paper-line.toml   a scenario's path and speed profile
+  scaractl jog --joint 1 --velocity 0.2    turn joint 1 at 0.2 rad/s until Ctrl-C
+  scaractl record start --name run.csv     ... then `scaractl record stop`
+  scaractl plot /var/lib/scarad/recordings/run.csv --out plots
+
+Ctrl-C while move, line, path or jog waits stops the arm (controlled stop).
+Exit status: 0 done; 1 the daemon refused, or the motion did not end holding; 2 bad command
+line, or no daemon at the socket; 130 interrupted.";
+
+#[derive(Parser)]
+#[command(
+    name = "scaractl",
+    version,
+    about = "Command the scarad SCARA arm daemon through its control socket",
+    after_help = AFTER_HELP
+)]
+pub struct Cli {
+    /// The daemon's control socket [default: $SCARAD_SOCKET, else /run/scarad/scarad.sock]
+    #[arg(long, global = true, value_name = "PATH", help_heading = "Global options")]
+    pub socket: Option<PathBuf>,
+    /// Print JSON: the result, or the status document once a command that waits is done
+    #[arg(long, global = true, help_heading = "Global options")]
+    pub json: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// The arm's state, fault, position, drives, cycle timing and recording
+    Status,
+    /// Follow the status, one line per update, until Ctrl-C
+    Watch {
+        /// Updates per second (1 to 100)
+        #[arg(long, value_name = "HZ", default_value_t = 10.0, value_parser = rate_hz)]
+        rate: f64,
+    },
+    /// Enable the drives; the arm then holds where it is
+    Enable,
+    /// Disable the drives: torque off
+    Disable,
+    /// Bring the current motion or jog to a controlled stop
+    Stop,
+    /// Emergency stop: torque off at once, latched until `reset`
+    Estop,
+    /// Clear a latched fault or e-stop; the arm is then disabled
+    Reset,
+    /// Switch the controller (while disabled or holding)
+    Mode {
+        /// pd: PD only; pd-dob: PD with the disturbance observer; proposed: also the
+        /// acceleration modifier
+        #[arg(value_parser = mode())]
+        mode: Mode,
+    },
+    /// Jog one joint or the tip: continuous (--velocity) or by a step (--step)
+    #[command(long_about = "Jog one joint (--joint J) or the tip (--cartesian).
+
+--velocity jogs continuously, until --duration has passed or Ctrl-C, then stops the arm.
+The jog is leased: scaractl renews it every third of --lease-ms, and if scaractl goes away
+the daemon brings the arm to rest when the lease lapses.
+--step moves by a fixed amount and waits until the arm holds again (unless --no-wait).")]
+    Jog(JogArgs),
+    /// Point-to-point move in joint space, to joint angles or a tip position
+    Move(MoveArgs),
+    /// A straight line of the tip from where it is to X,Y (m)
+    Line(LineArgs),
+    /// Follow the path and speed profile of a scenario file (the tip must be at its start)
+    Path(PathArgs),
+    /// Record telemetry (CSV, one row per control cycle) in the daemon's recording directory
+    Record {
+        #[command(subcommand)]
+        action: RecordAction,
+    },
+    /// Plot a recording as SVG files (local: no daemon needed)
+    #[command(long_about = "Plot the first line motion (`line` or `path`) of a recording as SVG files, and print
+its metrics (deviation from the line, end error, arrival, saturation).
+
+--out is a directory: plot writes path.svg (tip path), deviation.svg (deviation along the
+path) and MODE-speed.svg, MODE-torque.svg into it, the plots of `scarad demo`.
+With --path, the deviation is measured against the scenario's line, for its run duration,
+as `scarad demo` does. Without it, against the recorded reference: the straight line from
+its first to its last point, while the line motion lasts.")]
+    Plot(PlotArgs),
+}
+
+#[derive(Args)]
+pub struct JogArgs {
+    #[command(flatten)]
+    space: JogSpace,
+    #[command(flatten)]
+    amount: JogAmount,
+    /// Continuous jog: the lease (ms, 1 to 5000), renewed every third of it
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 300,
+        value_parser = clap::value_parser!(u64).range(1..=5000),
+        conflicts_with = "step"
+    )]
+    lease_ms: u64,
+    /// Continuous jog: how long (s) [default: until Ctrl-C]
+    #[arg(long, value_name = "S", value_parser = seconds, conflicts_with = "step")]
+    duration: Option<Duration>,
+    /// Step: return once the daemon accepted it
+    #[arg(long, conflicts_with = "velocity")]
+    no_wait: bool,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+struct JogSpace {
+    /// Jog joint J (1 or 2): --velocity RAD_S or --step RAD
+    #[arg(long, value_name = "J", value_parser = clap::value_parser!(u8).range(1..=2))]
+    joint: Option<u8>,
+    /// Jog the tip: --velocity VX,VY (m/s) or --step DX,DY (m)
+    #[arg(long)]
+    cartesian: bool,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+struct JogAmount {
+    /// Continuous jog at this velocity: RAD_S with --joint, VX,VY (m/s) with --cartesian
+    #[arg(long, value_name = "V", value_parser = one_or_two, allow_hyphen_values = true)]
+    velocity: Option<Amount>,
+    /// Move by this much: RAD with --joint, DX,DY (m) with --cartesian
+    #[arg(long, value_name = "D", value_parser = one_or_two, allow_hyphen_values = true)]
+    step: Option<Amount>,
+}
+
+#[derive(Args)]
+pub struct MoveArgs {
+    #[command(flatten)]
+    pub target: MoveTarget,
+    /// Fraction (0, 1] of the joint speed and acceleration limits [default: 1]
+    #[arg(long, value_name = "F", value_parser = number)]
+    pub speed_scale: Option<f64>,
+    #[command(flatten)]
+    pub wait: Wait,
+}
+
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+pub struct MoveTarget {
+    /// Joint angles (rad)
+    #[arg(long, value_name = "Q1,Q2", value_parser = pair, allow_hyphen_values = true)]
+    pub joint: Option<[f64; 2]>,
+    /// Joint angles (degrees)
+    #[arg(long, value_name = "A1,A2", value_parser = pair, allow_hyphen_values = true)]
+    pub joint_deg: Option<[f64; 2]>,
+    /// Tip position (m), reached on the current elbow
+    #[arg(long, value_name = "X,Y", value_parser = pair, allow_hyphen_values = true)]
+    pub xy: Option<[f64; 2]>,
+}
+
+#[derive(Args)]
+pub struct LineArgs {
+    /// End point of the tip (m)
+    #[arg(value_name = "X,Y", value_parser = pair, allow_hyphen_values = true)]
+    pub to: [f64; 2],
+    /// Cruise speed (m/s) [default: half the tip speed limit]
+    #[arg(long, value_name = "M_S", value_parser = number)]
+    pub speed: Option<f64>,
+    /// Acceleration (m/s²) [default: half the tip acceleration limit]
+    #[arg(long, value_name = "M_S2", value_parser = number)]
+    pub accel: Option<f64>,
+    #[command(flatten)]
+    pub wait: Wait,
+}
+
+#[derive(Args)]
+pub struct PathArgs {
+    /// Scenario file (TOML, e.g. examples/paper-line.toml): its [path] and [profile]
+    #[arg(value_name = "SCENARIO.toml")]
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub wait: Wait,
+}
+
+#[derive(Args)]
+pub struct Wait {
+    /// Return once the daemon accepted the motion, without waiting for it to end
+    #[arg(long)]
+    pub no_wait: bool,
+}
+
+#[derive(Subcommand)]
+pub enum RecordAction {
+    /// Start recording
+    Start {
+        /// File name in the recording directory [default: scarad-UNIXTIME.csv]
+        #[arg(long, value_name = "FILE.csv")]
+        name: Option<String>,
+    },
+    /// Stop recording; prints the file and its rows
+    Stop,
+}
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// A recording (the CSV `scaractl record` writes)
+    #[arg(value_name = "FILE.csv")]
+    pub recording: PathBuf,
+    /// Directory for the SVG files (created if missing)
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Scenario whose line and run duration the recording is measured against
+    #[arg(long, value_name = "SCENARIO.toml")]
+    pub path: Option<PathBuf>,
+    /// Torque limits drawn on the torque plots (N m) [default: the scenario's amplifier
+    /// limits with --path, else the simulated arm's, 115,15]
+    #[arg(long, value_name = "T1,T2", value_parser = pair)]
+    pub torque_limit_nm: Option<[f64; 2]>,
+}
+
+/// A number or a pair of numbers, for jogs of a joint or the tip.
+#[derive(Debug, Clone, Copy)]
+enum Amount {
+    One(f64),
+    Two([f64; 2]),
+}
+
+fn number(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{text}` is not a finite number")),
+    }
+}
+
+fn numbers(text: &str) -> Result<Vec<f64>, String> {
+    text.split(',').map(number).collect()
+}
+
+fn pair(text: &str) -> Result<[f64; 2], String> {
+    match numbers(text)?[..] {
+        [a, b] => Ok([a, b]),
+        _ => Err("expected two numbers separated by a comma, e.g. 0.45,0.3".into()),
+    }
+}
+
+fn one_or_two(text: &str) -> Result<Amount, String> {
+    match numbers(text)?[..] {
+        [a] => Ok(Amount::One(a)),
+        [a, b] => Ok(Amount::Two([a, b])),
+        _ => Err("expected one number (joint) or two separated by a comma (cartesian)".into()),
+    }
+}
+
+fn seconds(text: &str) -> Result<Duration, String> {
+    match number(text)? {
+        v if v > 0.0 => Duration::try_from_secs_f64(v).map_err(|e| e.to_string()),
+        _ => Err("must be positive".into()),
+    }
+}
+
+fn rate_hz(text: &str) -> Result<f64, String> {
+    number(text).and_then(|v| if (1.0..=100.0).contains(&v) { Ok(v) } else { Err("must be in 1..=100".into()) })
+}
+
+fn mode() -> impl TypedValueParser<Value = Mode> {
+    PossibleValuesParser::new(Mode::ALL.map(|m| m.name())).try_map(|name| name.parse::<Mode>())
+}
+
+/// A jog, checked against its space.
+pub enum Jog {
+    Continuous { space: &'static str, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration> },
+    Step { space: &'static str, increment: [f64; 2], wait: Wait },
+}
+
+impl JogArgs {
+    pub fn resolve(self) -> Result<Jog, clap::Error> {
+        let (flag, amount) = match (self.amount.velocity, self.amount.step) {
+            (Some(v), _) => ("--velocity", v),
+            (None, Some(d)) => ("--step", d),
+            (None, None) => return Err(usage_error("jog", "give --velocity or --step".into())),
+        };
+        let (space, vector) = match (self.space.joint, amount) {
+            (Some(j), Amount::One(v)) => ("joint", if j == 1 { [v, 0.0] } else { [0.0, v] }),
+            (None, Amount::Two(v)) => ("cartesian", v),
+            (Some(_), Amount::Two(_)) => {
+                return Err(usage_error("jog", format!("{flag} takes one number with --joint (rad/s or rad)")))
+            }
+            (None, Amount::One(_)) => {
+                return Err(usage_error("jog", format!("{flag} takes two numbers X,Y with --cartesian (m/s or m)")))
+            }
+        };
+        Ok(match self.amount.velocity {
+            Some(_) => Jog::Continuous { space, velocity: vector, lease_ms: self.lease_ms, duration: self.duration },
+            None => Jog::Step { space, increment: vector, wait: Wait { no_wait: self.no_wait } },
+        })
+    }
+}
+
+/// A command line clap accepted but that does not make sense, as clap reports its own.
+pub fn usage_error(subcommand: &str, message: String) -> clap::Error {
+    let mut command = Cli::command();
+    command.build();
+    match command.find_subcommand_mut(subcommand) {
+        Some(sub) => sub.error(ErrorKind::ArgumentConflict, message),
+        None => command.error(ErrorKind::ArgumentConflict, message),
+    }
+}

@@ -1,0 +1,110 @@
+//! `vcan-sim`'s command line, in the library so that the man page and shell completions are
+//! generated from the same definition (`scarad-packaging`).
+
+use crate::sim::Injection;
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// Without a subcommand: emulate the arm's two CiA 402 drives on a CAN interface.
+#[derive(Parser)]
+#[command(
+    name = "vcan-sim",
+    version,
+    about = "The simulated 2-DOF SCARA arm for scarad",
+    args_conflicts_with_subcommands = true
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    #[command(flatten)]
+    pub drives: DriveArgs,
+}
+
+#[derive(clap::Args)]
+pub struct DriveArgs {
+    /// SocketCAN interface to put the drives on (e.g. vcan0, can0).
+    #[arg(long)]
+    pub iface: Option<String>,
+    /// Arm and drive parameters (TOML); defaults are DESIGN.md §2's arm at paper-line's start.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Advance the plant exactly one cycle per SYNC instead of following the wall clock.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Write the true plant state at every SYNC to this CSV file.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Serve fault injection on this Unix socket (JSON lines; see the README).
+    #[arg(long)]
+    pub control_socket: Option<PathBuf>,
+    /// Drop a node's TPDOs with a probability: NODE:P (e.g. 1:0.01). Repeatable.
+    #[arg(long, value_parser = parse_drop)]
+    pub drop_tpdo: Vec<Injection>,
+    /// Delay a node's TPDOs with a probability: NODE:P:MS (e.g. 2:0.1:5). Repeatable.
+    #[arg(long, value_parser = parse_delay)]
+    pub delay_tpdo: Vec<Injection>,
+    /// Silence a node from the start (no heartbeat, no PDOs). Repeatable.
+    #[arg(long)]
+    pub silence: Vec<u8>,
+}
+
+fn fields<const N: usize>(s: &str, what: &str) -> Result<[String; N], String> {
+    let parts: Vec<String> = s.split(':').map(str::to_string).collect();
+    parts.try_into().map_err(|_| format!("expected {what}, got `{s}`"))
+}
+
+fn parse_drop(s: &str) -> Result<Injection, String> {
+    let [node, p] = fields(s, "NODE:PROBABILITY")?;
+    Ok(Injection::DropTpdo {
+        node: node.parse().map_err(|e| format!("node: {e}"))?,
+        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
+    })
+}
+
+fn parse_delay(s: &str) -> Result<Injection, String> {
+    let [node, p, ms] = fields(s, "NODE:PROBABILITY:MS")?;
+    Ok(Injection::DelayTpdo {
+        node: node.parse().map_err(|e| format!("node: {e}"))?,
+        probability: p.parse().map_err(|e| format!("probability: {e}"))?,
+        delay_ms: ms.parse().map_err(|e| format!("delay: {e}"))?,
+    })
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run controllers on the simulated arm without any bus and report DESIGN.md §3's metrics.
+    Offline(OfflineArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ControllerChoice {
+    Pd,
+    PdDob,
+    Proposed,
+    All,
+}
+
+#[derive(clap::Args)]
+pub struct OfflineArgs {
+    /// Scenario file (TOML), e.g. examples/paper-line.toml.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Which controller to run.
+    #[arg(long, value_enum, default_value = "all")]
+    pub controller: ControllerChoice,
+    /// Print a JSON array (one object per controller) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write per-controller CSV time series and SVG plots into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override the scenario's PD/DOB rate (Hz).
+    #[arg(long)]
+    pub pd_rate: Option<f64>,
+    /// Override the scenario's modifier rate (Hz).
+    #[arg(long)]
+    pub modifier_rate: Option<f64>,
+    /// Override the scenario's actuation delay (PD periods; 1 models a synchronous RPDO).
+    #[arg(long)]
+    pub actuation_delay: Option<usize>,
+}
