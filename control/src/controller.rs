@@ -83,9 +83,24 @@ pub struct LookaheadConfig {
     pub progress_bandwidth_rad_s: f64,
 }
 
+impl LookaheadConfig {
+    /// The default `brake_margin` (also of configuration files).
+    pub fn default_brake_margin() -> f64 {
+        0.1
+    }
+
+    /// The default `progress_bandwidth_rad_s` (also of configuration files).
+    pub fn default_progress_bandwidth() -> f64 {
+        20.0
+    }
+}
+
 impl Default for LookaheadConfig {
     fn default() -> Self {
-        LookaheadConfig { brake_margin: 0.1, progress_bandwidth_rad_s: 20.0 }
+        LookaheadConfig {
+            brake_margin: Self::default_brake_margin(),
+            progress_bandwidth_rad_s: Self::default_progress_bandwidth(),
+        }
     }
 }
 
@@ -531,9 +546,11 @@ impl Controller {
             return (reference, modified, self.joint_setpoint(&modified, motion.elbow));
         }
 
-        let kinematics = self.config.kinematics;
+        // Progress moves on in `step`, after this: the point now serves the period's choice of
+        // s̈ and the setpoint alike.
+        let point = motion.path.at(self.progress.s);
+        let here = JointPathPoint::of(&self.config.kinematics, motion.elbow, &point);
         if modifier_period {
-            let here = JointPathPoint::of(&kinematics, motion.elbow, &motion.path.at(self.progress.s));
             // Without a DOB the PD has the whole range.
             let bounds = if self.config.mode.uses_dob() {
                 *pd_bounds
@@ -571,10 +588,9 @@ impl Controller {
                 (false, Timing::Nominal) => unreachable!("a nominal path is time-scaled only while stopping"),
             };
         }
-        let Progress { s, sdot, sddot } = self.progress;
-        let point = motion.path.at(s);
+        let Progress { sdot, sddot, .. } = self.progress;
         let modified = task_sample(&point, sdot, sddot);
-        let setpoint = JointPathPoint::of(&kinematics, motion.elbow, &point).map(|p| JointSetpoint {
+        let setpoint = here.map(|p| JointSetpoint {
             position: p.q,
             velocity: p.velocity(sdot),
             acceleration: p.acceleration(sdot, sddot),
@@ -621,14 +637,11 @@ impl Controller {
         }
     }
 
-    /// The joint setpoint for a Cartesian sample on `elbow`: `q_d = IK(p)`, `q̇_d = J⁻¹ ṗ`,
-    /// `q̈_d = J⁻¹ (p̈ − J̇(q_d, q̇_d) q̇_d)`; `None` where the sample is unreachable or singular.
+    /// The joint setpoint for a Cartesian sample on `elbow`; `None` where the sample is
+    /// unreachable or singular.
     fn joint_setpoint(&self, sample: &TaskSample<2>, elbow: Elbow) -> Option<JointSetpoint<2>> {
-        let kin = &self.config.kinematics;
-        let position = kin.inverse(&sample.position, elbow).ok()?;
-        let j_inv = kin.jacobian(&position).try_inverse()?;
-        let velocity = j_inv * sample.velocity;
-        let acceleration = j_inv * (sample.acceleration - kin.jdot_qdot(&position, &velocity));
+        let (position, velocity, acceleration) =
+            self.config.kinematics.inverse_motion(&sample.position, &sample.velocity, &sample.acceleration, elbow)?;
         Some(JointSetpoint { position, velocity, acceleration })
     }
 }

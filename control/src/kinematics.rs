@@ -122,6 +122,24 @@ impl TwoLink {
         Ok(JointVector::<2>::new(wrap_angle(q1), q2))
     }
 
+    /// The joint motion for a tip motion on `elbow`: `q = IK(p)`, `q̇ = J⁻¹ ṗ`,
+    /// `q̈ = J⁻¹ (p̈ − J̇(q, q̇) q̇)`, as `(q, q̇, q̈)`; `None` where `p` is out of reach or the
+    /// Jacobian is singular. With arc length in place of time it gives `q`, `q'`, `q''` along a
+    /// path from `p`, `p'`, `p''`.
+    pub fn inverse_motion(
+        &self,
+        p: &Cartesian,
+        pd: &Cartesian,
+        pdd: &Cartesian,
+        elbow: Elbow,
+    ) -> Option<(JointVector<2>, JointVector<2>, JointVector<2>)> {
+        let q = self.inverse(p, elbow).ok()?;
+        let j_inv = self.jacobian(&q).try_inverse()?;
+        let qd = j_inv * pd;
+        let qdd = j_inv * (pdd - self.jdot_qdot(&q, &qd));
+        Some((q, qd, qdd))
+    }
+
     /// Checks that the elbow angle is at least `margin_rad` away from 0 and ±π, where the
     /// Jacobian (det J = l1 l2 sin q2) loses rank and Cartesian motion is not controllable.
     pub fn check_away_from_singularity(&self, q: &JointVector<2>, margin_rad: f64) -> Result<(), KinematicsError> {

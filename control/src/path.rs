@@ -111,6 +111,10 @@ pub enum Segment {
 }
 
 impl Segment {
+    /// Fills the unused slots of fixed-capacity arrays.
+    const UNUSED: Segment =
+        Segment::Line { start: Cartesian::new(0.0, 0.0), direction: Cartesian::new(1.0, 0.0), length_m: 0.0 };
+
     /// Length (m).
     pub fn length_m(&self) -> f64 {
         match *self {
@@ -180,9 +184,8 @@ impl Path {
         if segments.len() > MAX_SEGMENTS {
             return Err(PathError::TooManySegments(segments.len()));
         }
-        let placeholder = Segment::Line { start: Cartesian::zeros(), direction: Cartesian::x(), length_m: 0.0 };
         let mut path =
-            Path { segments: [placeholder; MAX_SEGMENTS], offsets_m: [0.0; MAX_SEGMENTS], count: 0, length_m: 0.0 };
+            Path { segments: [Segment::UNUSED; MAX_SEGMENTS], offsets_m: [0.0; MAX_SEGMENTS], count: 0, length_m: 0.0 };
         for segment in segments {
             path.segments[path.count] = *segment;
             path.offsets_m[path.count] = path.length_m;
@@ -266,8 +269,7 @@ impl Path {
             cut[k] = radius * half.tan();
             arcs[k] = Some((radius, turn));
         }
-        let mut segments = [Segment::Line { start: Cartesian::zeros(), direction: Cartesian::x(), length_m: 0.0 };
-            2 * MAX_SEGMENTS + 1];
+        let mut segments = [Segment::UNUSED; 2 * MAX_SEGMENTS + 1];
         let mut n = 0;
         for i in 0..legs {
             let length = lengths[i] - cut[i] - cut[i + 1];

@@ -8,7 +8,7 @@
 //! of lost progress.
 
 use crate::modifier::{AlphaInterval, Inadmissible, Modification};
-use crate::time_scaling::SpeedTable;
+use crate::time_scaling::{largest_where, SpeedTable};
 
 /// A path acceleration beyond anything an arm does (m/s²): the bracket of the searches.
 const HARDEST_STOP_M_S2: f64 = 1e6;
@@ -41,27 +41,15 @@ impl Progress {
     }
 
     /// The largest `s̈ ≤ wanted` after which, one period ahead, the state is still within
-    /// `limit` (`ṡ² ≤ limit(s)`, and not past the end). Stopping at once always is, so
-    /// bisection between that and `wanted` finds the largest that is.
+    /// `limit` (`ṡ² ≤ limit(s)`, and not past the end). Stopping at once always is, so the
+    /// largest is found between that and `wanted`.
     pub fn limited_accel(&self, wanted: f64, limit: &SpeedTable, period_s: f64) -> f64 {
         let wanted = wanted.min(HARDEST_STOP_M_S2);
         let within = |sddot: f64| {
             let next = self.after(sddot, period_s);
             next.s <= limit.length_m() && next.sdot * next.sdot <= limit.sdot_sq(next.s)
         };
-        if within(wanted) {
-            return wanted;
-        }
-        let (mut lo, mut hi) = (-HARDEST_STOP_M_S2, wanted);
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if within(mid) {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        lo
+        largest_where(-HARDEST_STOP_M_S2, wanted, within)
     }
 
     /// One `lookahead` period: `wanted` is the nominal profile's acceleration with the progress

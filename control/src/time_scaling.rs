@@ -20,6 +20,25 @@ use crate::JointVector;
 /// Grid intervals of a [`SpeedTable`] along the path.
 pub const GRID_INTERVALS: usize = 512;
 
+/// The largest `x ≤ hi` for which `holds(x)`, given that it holds at `lo` and everything that
+/// holds lies in one interval from `lo` (a convex feasible set): `hi` itself if it holds, else
+/// bisection to 2⁻⁶⁰ of `hi − lo`.
+pub fn largest_where(lo: f64, hi: f64, holds: impl Fn(f64) -> bool) -> f64 {
+    if holds(hi) {
+        return hi;
+    }
+    let (mut lo, mut hi) = (lo, hi);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if holds(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
 /// The joint-space image of one path point: `q(s)`, `q'(s)`, `q''(s)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointPathPoint {
@@ -35,10 +54,8 @@ impl JointPathPoint {
     /// `q = IK(p)`, `q' = J⁻¹ p'`, `q'' = J⁻¹ (p'' − J̇(q, q') q')`; `None` where `p` is out of
     /// reach or the Jacobian is singular.
     pub fn of(kinematics: &TwoLink, elbow: Elbow, point: &PathPoint) -> Option<JointPathPoint> {
-        let q = kinematics.inverse(&point.position, elbow).ok()?;
-        let j_inv = kinematics.jacobian(&q).try_inverse()?;
-        let dq_ds = j_inv * point.tangent;
-        let d2q_ds2 = j_inv * (point.curvature - kinematics.jdot_qdot(&q, &dq_ds));
+        let (q, dq_ds, d2q_ds2) =
+            kinematics.inverse_motion(&point.position, &point.tangent, &point.curvature, elbow)?;
         Some(JointPathPoint { q, dq_ds, d2q_ds2 })
     }
 
@@ -201,27 +218,15 @@ impl<'a, T: PathTorque> Planner<'a, T> {
     }
 
     /// The maximum-velocity curve: at each grid point the largest `ṡ² ≤ cap²` at which some
-    /// `s̈` is admissible (bisection on `ṡ`: the interval is non-empty from 0 up to it).
+    /// `s̈` is admissible (the interval is non-empty from 0 up to it).
     pub fn max_velocity_curve(&self) -> Result<Vec<f64>, PlanError> {
         (0..=GRID_INTERVALS)
             .map(|k| {
                 if self.interval(k, 0.0).is_err() {
                     return Err(PlanError::NoMotion { s_m: self.s(k) });
                 }
-                let cap = self.speed_cap_m_s;
-                if self.interval(k, cap * cap).is_ok() {
-                    return Ok(cap * cap);
-                }
-                let (mut lo, mut hi) = (0.0, cap);
-                for _ in 0..60 {
-                    let mid = 0.5 * (lo + hi);
-                    if self.interval(k, mid * mid).is_ok() {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
-                }
-                Ok(lo * lo)
+                let sdot = largest_where(0.0, self.speed_cap_m_s, |v| self.interval(k, v * v).is_ok());
+                Ok(sdot * sdot)
             })
             .collect()
     }
@@ -242,20 +247,7 @@ impl<'a, T: PathTorque> Planner<'a, T> {
             let feasible = |x: f64| {
                 self.interval(k, x).is_ok_and(|iv| iv.lower.max(-x / two_ds) <= iv.upper.min((next - x) / two_ds))
             };
-            sdot_sq[k] = if feasible(mvc[k]) {
-                mvc[k]
-            } else {
-                let (mut lo, mut hi) = (0.0, mvc[k]);
-                for _ in 0..60 {
-                    let mid = 0.5 * (lo + hi);
-                    if feasible(mid) {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
-                }
-                lo
-            };
+            sdot_sq[k] = largest_where(0.0, mvc[k], feasible);
         }
         Ok(SpeedTable { step_m: self.step_m, sdot_sq })
     }

@@ -191,23 +191,15 @@ pub struct ControllerSection {
     /// Recovery gain on the position deficit (1/s²).
     pub recovery_kp_per_s2: f64,
     /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
-    #[serde(default = "default_brake_margin")]
+    #[serde(default = "LookaheadConfig::default_brake_margin")]
     pub brake_margin: f64,
     /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
-    #[serde(default = "default_progress_bandwidth")]
+    #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
     pub progress_bandwidth_rad_s: f64,
 }
 
 fn default_mode() -> Mode {
     Mode::Lookahead
-}
-
-fn default_brake_margin() -> f64 {
-    LookaheadConfig::default().brake_margin
-}
-
-fn default_progress_bandwidth() -> f64 {
-    LookaheadConfig::default().progress_bandwidth_rad_s
 }
 
 /// `[limits]`.
@@ -286,10 +278,6 @@ fn all_positive(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite() && *v > 0.0)
 }
 
-fn vector(v: [f64; 2]) -> JointVector<2> {
-    JointVector::<2>::new(v[0], v[1])
-}
-
 impl Config {
     /// Reads and checks a configuration file.
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
@@ -307,14 +295,14 @@ impl Config {
         ControllerConfig {
             mode: k.mode,
             kinematics: TwoLink { l1: k.link_lengths_m[0], l2: k.link_lengths_m[1] },
-            torque_limit_nm: vector(k.torque_limit_nm),
+            torque_limit_nm: JointVector::from(k.torque_limit_nm),
             dob: DobConfig {
-                nominal_inertia_kgm2: vector(k.nominal_inertia_kgm2),
-                bandwidth_rad_s: vector(k.dob_bandwidth_rad_s),
+                nominal_inertia_kgm2: JointVector::from(k.nominal_inertia_kgm2),
+                bandwidth_rad_s: JointVector::from(k.dob_bandwidth_rad_s),
                 order: k.dob_order,
             },
-            gains: PdGains { kp_per_s2: vector(k.kp_per_s2), kd_per_s: vector(k.kd_per_s) },
-            velocity_filter_rad_s: vector(k.velocity_filter_rad_s),
+            gains: PdGains { kp_per_s2: JointVector::from(k.kp_per_s2), kd_per_s: JointVector::from(k.kd_per_s) },
+            velocity_filter_rad_s: JointVector::from(k.velocity_filter_rad_s),
             recovery: RecoveryGains { kv_per_s: k.recovery_kv_per_s, kp_per_s2: k.recovery_kp_per_s2 },
             lookahead: LookaheadConfig {
                 brake_margin: k.brake_margin,

@@ -9,7 +9,6 @@ use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::PathSpec;
 use scarad_control::path_motion::PathMotion;
-use scarad_control::time_scaling::JointPathPoint;
 use scarad_control::{Cartesian, JointVector};
 use serde::Deserialize;
 use std::time::{Duration, Instant};
@@ -223,11 +222,12 @@ impl Validator {
         for k in 0..=steps {
             let s = path.length_m() * k as f64 / steps as f64;
             let what = format!("at {s:.3} m along the path");
-            let q = self.kinematics.inverse(&path.at(s).position, elbow).map_err(|e| format!("{what}: {e}"))?;
+            let point = path.at(s);
+            let q = self.kinematics.inverse(&point.position, elbow).map_err(|e| format!("{what}: {e}"))?;
             self.check_configuration(&q, &what)?;
-            // At the cruise speed, the joints turn at q'(s) ṡ.
-            if let Some(point) = JointPathPoint::of(&self.kinematics, elbow, &path.at(s)) {
-                let rates = point.velocity(p.speed_m_s);
+            // At the cruise speed, the joints turn at q'(s) ṡ = J⁻¹ p'(s) ṡ.
+            if let Some(j_inv) = self.kinematics.jacobian(&q).try_inverse() {
+                let rates = j_inv * point.tangent * p.speed_m_s;
                 for j in 0..2 {
                     if rates[j].abs() > self.joint_speed[j] {
                         return Err(format!(

@@ -137,10 +137,10 @@ pub struct ControllerSection {
     /// Recovery gain on the position deficit (1/s²); 0 is the paper's eq. 24.
     pub recovery_kp_per_s2: f64,
     /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
-    #[serde(default = "default_brake_margin")]
+    #[serde(default = "LookaheadConfig::default_brake_margin")]
     pub brake_margin: f64,
     /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
-    #[serde(default = "default_progress_bandwidth")]
+    #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
     pub progress_bandwidth_rad_s: f64,
     /// Relative error of the controller's inertias: `M̂` and the inertias and masses of the
     /// `topp` model (the `[arm]` links without the payload) are `(1 + e)` times their values.
@@ -153,14 +153,6 @@ pub struct ControllerSection {
 
 fn default_dob_order() -> usize {
     1
-}
-
-fn default_brake_margin() -> f64 {
-    LookaheadConfig::default().brake_margin
-}
-
-fn default_progress_bandwidth() -> f64 {
-    LookaheadConfig::default().progress_bandwidth_rad_s
 }
 
 /// `[rates]`.
@@ -241,10 +233,6 @@ impl ArmSection {
     }
 }
 
-fn vector(v: [f64; 2]) -> JointVector<2> {
-    JointVector::<2>::new(v[0], v[1])
-}
-
 impl Scenario {
     /// Reads, parses and validates a scenario file.
     pub fn load(file: &Path) -> Result<Scenario, ScenarioError> {
@@ -308,7 +296,7 @@ impl Scenario {
             &self.path(),
             &model,
             self.path.elbow,
-            &vector(self.arm.amplifier_limit_nm),
+            &JointVector::from(self.arm.amplifier_limit_nm),
             self.profile.speed_m_s,
         )
         .expect("validated when loaded")
@@ -335,14 +323,14 @@ impl Scenario {
         ControllerConfig {
             mode,
             kinematics: self.arm_model().kinematics(),
-            torque_limit_nm: vector(c.torque_limit_nm),
+            torque_limit_nm: JointVector::from(c.torque_limit_nm),
             dob: DobConfig {
-                nominal_inertia_kgm2: vector(c.nominal_inertia_kgm2) * (1.0 + c.model_inertia_error),
-                bandwidth_rad_s: vector(c.dob_bandwidth_rad_s),
+                nominal_inertia_kgm2: JointVector::from(c.nominal_inertia_kgm2) * (1.0 + c.model_inertia_error),
+                bandwidth_rad_s: JointVector::from(c.dob_bandwidth_rad_s),
                 order: c.dob_order,
             },
-            gains: PdGains { kp_per_s2: vector(c.kp_per_s2), kd_per_s: vector(c.kd_per_s) },
-            velocity_filter_rad_s: vector(c.velocity_filter_rad_s),
+            gains: PdGains { kp_per_s2: JointVector::from(c.kp_per_s2), kd_per_s: JointVector::from(c.kd_per_s) },
+            velocity_filter_rad_s: JointVector::from(c.velocity_filter_rad_s),
             recovery: RecoveryGains { kv_per_s: c.recovery_kv_per_s, kp_per_s2: c.recovery_kp_per_s2 },
             lookahead: LookaheadConfig {
                 brake_margin: c.brake_margin,
