@@ -91,7 +91,7 @@ impl LookaheadConfig {
 
     /// The default `progress_bandwidth_rad_s` (also of configuration files).
     pub fn default_progress_bandwidth() -> f64 {
-        20.0
+        100.0
     }
 }
 
