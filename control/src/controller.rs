@@ -4,16 +4,17 @@
 //! `pd_rate / modifier_rate` samples.
 
 use crate::bounds::TorqueBounds;
-use crate::dob::{DisturbanceObserver, DobConfig, DobError};
+use crate::dob::{DisturbanceObserver, DobConfig, DobError, FilteredMotion};
 use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
 use crate::lowpass;
 use crate::modifier::{AccelerationModifier, Modification, RecoveryGains, TaskSample};
 use crate::motion::{Brake, JogSpace, Motion, MotionKind};
-use crate::path_motion::{task_sample, Timing};
+use crate::online_model::{CorrectionEstimate, CorrectionEstimator};
+use crate::path_motion::{task_sample, Braking, BrakingReplan, PathMotion, Timing};
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
 use crate::progress::Progress;
-use crate::time_scaling::{accel_interval, JointPathPoint, Serd};
+use crate::time_scaling::{accel_interval, JointPathPoint, Serd, SerdCorrection};
 use crate::{Cartesian, JointMatrix, JointVector};
 use serde::{Deserialize, Serialize};
 
@@ -81,6 +82,10 @@ pub struct LookaheadConfig {
     /// Bandwidth of the recovery of lost progress (rad/s): the progress deficit against the
     /// nominal profile is driven to zero with both poles at `−ω` (`K_v = 2ω`, `K_p = ω²`).
     pub progress_bandwidth_rad_s: f64,
+    /// Fraction of `τ_lim` (0 ≤ h < 1) the admissible `s̈` leaves to the PD: under saturation
+    /// the PD must still have torque to correct the error that the DOB's lag lets through,
+    /// or the tip drifts off the path while a joint sits at its limit.
+    pub feedback_headroom: f64,
 }
 
 impl LookaheadConfig {
@@ -93,6 +98,11 @@ impl LookaheadConfig {
     pub fn default_progress_bandwidth() -> f64 {
         100.0
     }
+
+    /// The default `feedback_headroom` (also of configuration files).
+    pub fn default_feedback_headroom() -> f64 {
+        0.02
+    }
 }
 
 impl Default for LookaheadConfig {
@@ -100,6 +110,7 @@ impl Default for LookaheadConfig {
         LookaheadConfig {
             brake_margin: Self::default_brake_margin(),
             progress_bandwidth_rad_s: Self::default_progress_bandwidth(),
+            feedback_headroom: Self::default_feedback_headroom(),
         }
     }
 }
@@ -169,12 +180,47 @@ pub enum ConfigError {
     /// More actuation delay than modelled.
     #[error("an actuation delay of {0} cycles is not supported (0 or 1)")]
     Delay(usize),
-    /// The look-ahead margin is not in [0, 1).
-    #[error("the look-ahead brake margin must be in [0, 1), got {0}")]
-    Margin(f64),
+    /// A look-ahead fraction of the torque limit is not in [0, 1).
+    #[error("the look-ahead {what} must be in [0, 1), got {value}")]
+    Fraction {
+        /// Which setting.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+    },
     /// `topp` without a model.
     #[error("the topp mode needs a nominal arm model")]
     NoModel,
+}
+
+/// The identified correction is used once one standard error of its effect on the inertia
+/// (at the arm's configuration) is below this fraction of the identified inertia on each
+/// joint.
+const DETERMINED_FRACTION: f64 = 0.1;
+
+/// Standard errors added to the identified tip mass for the braking plan: a heavier tip only
+/// brakes earlier.
+const TIP_MASS_SAFETY_SIGMAS: f64 = 2.0;
+
+/// A new braking plan is asked for when the identified inertia at the arm's configuration
+/// differs from the one the plan was made with by more than this fraction on a joint.
+const REPLAN_FRACTION: f64 = 0.05;
+
+/// What the DOB made of this sample: its estimate and the motion behind it.
+struct DobView {
+    disturbance: JointVector<2>,
+    motion: FilteredMotion<2>,
+}
+
+/// Where a re-plan of the braking limit stands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Replan {
+    /// The limit fits the estimate, or there is none.
+    Idle,
+    /// A plan with this correction is wanted and not yet asked for.
+    Wanted(SerdCorrection),
+    /// Asked for, not yet installed.
+    Pending,
 }
 
 /// What one step computed: the command and everything worth recording about it.
@@ -203,6 +249,9 @@ pub struct StepOutput {
     pub reference_unreachable: bool,
     /// What the controller is doing after this step.
     pub motion: MotionKind,
+    /// What the controller has identified of the arm beyond SERD on the current `lookahead`
+    /// path, once the data determine it.
+    pub serd_correction: Option<CorrectionEstimate>,
 }
 
 /// The controller's state. Construct with [`Controller::new`], call [`Controller::step`] once
@@ -235,6 +284,15 @@ pub struct Controller {
     filtered_setpoint_velocity: JointVector<2>,
     /// The last command, for a one-period actuation delay.
     previous_command: JointVector<2>,
+    /// Numbers the motions, so that a braking limit planned outside the loop reaches the
+    /// motion it was planned for.
+    motion_serial: u32,
+    /// What SERD misses, identified on the current path from what the DOB compensates.
+    correction: CorrectionEstimator,
+    correction_estimate: Option<CorrectionEstimate>,
+    /// The correction the current path's braking limit is planned with.
+    braking_correction: SerdCorrection,
+    replan: Replan,
 }
 
 impl Controller {
@@ -262,8 +320,12 @@ impl Controller {
                 }
             }
         }
-        if !(0.0..1.0).contains(&config.lookahead.brake_margin) {
-            return Err(ConfigError::Margin(config.lookahead.brake_margin));
+        for (what, value) in
+            [("brake margin", config.lookahead.brake_margin), ("feedback headroom", config.lookahead.feedback_headroom)]
+        {
+            if !(0.0..1.0).contains(&value) {
+                return Err(ConfigError::Fraction { what, value });
+            }
         }
         if config.mode == Mode::Topp && config.nominal_model.is_none() {
             return Err(ConfigError::NoModel);
@@ -291,6 +353,11 @@ impl Controller {
             filtered_velocity: JointVector::zeros(),
             filtered_setpoint_velocity: JointVector::zeros(),
             previous_command: JointVector::zeros(),
+            motion_serial: 0,
+            correction: CorrectionEstimator::new(period_s),
+            correction_estimate: None,
+            braking_correction: SerdCorrection::default(),
+            replan: Replan::Idle,
         })
     }
 
@@ -335,7 +402,12 @@ impl Controller {
             self.modifier.restart(path.nominal(0.0));
             self.progress = Progress::default();
             self.stopping = false;
+            self.correction = CorrectionEstimator::new(self.period_s);
+            self.correction_estimate = None;
+            self.braking_correction = SerdCorrection::default();
+            self.replan = Replan::Idle;
         }
+        self.motion_serial = self.motion_serial.wrapping_add(1);
         if let Motion::Jog(jog) = &motion {
             self.jog_velocity = JointVector::zeros();
             self.jog_tip = self.config.kinematics.forward(&self.setpoint.position);
@@ -352,6 +424,46 @@ impl Controller {
         if let Motion::Jog(jog) = &mut self.motion {
             jog.target = target;
         }
+    }
+
+    /// The number of the current motion (each [`Controller::start`] counts one).
+    pub fn motion_serial(&self) -> u32 {
+        self.motion_serial
+    }
+
+    /// The re-plan of the current path's braking limit that the identified model calls for,
+    /// once: plan it outside the real-time loop ([`BrakingReplan::plan`]) and hand the result
+    /// to [`Controller::install_braking`].
+    pub fn take_braking_replan(&mut self) -> Option<BrakingReplan> {
+        let (Replan::Wanted(correction), Motion::Path(motion)) = (self.replan, &self.motion) else { return None };
+        self.replan = Replan::Pending;
+        Some(BrakingReplan {
+            motion_serial: self.motion_serial,
+            path: motion.path,
+            elbow: motion.elbow,
+            speed_cap_m_s: motion.speed_cap_m_s,
+            correction,
+        })
+    }
+
+    /// Installs a re-planned braking limit, if it is for the path being followed (else it is
+    /// stale and ignored: `false`). Where the path cannot be braked on with the identified
+    /// model, the controller stops along the path.
+    pub fn install_braking(&mut self, braking: &Braking) -> bool {
+        let current = braking.motion_serial == self.motion_serial && !self.stopping;
+        let Motion::Path(PathMotion { timing: Timing::Lookahead(limit), .. }) = &mut self.motion else { return false };
+        if !current {
+            return false;
+        }
+        self.replan = Replan::Idle;
+        match braking.limit {
+            Ok(table) => {
+                *limit = table;
+                self.braking_correction = braking.correction;
+            }
+            Err(_) => self.stop(),
+        }
+        true
     }
 
     /// A controlled stop at the motion's own deceleration: along the path for a path, in
@@ -394,7 +506,8 @@ impl Controller {
         let pd_bounds = TorqueBounds::after_disturbance(&self.config.torque_limit_nm, &disturbance);
 
         let modifier_period = self.samples % self.modifier_every == 0;
-        let (reference, modified, setpoint) = self.follow(q, &velocity, &pd_bounds, modifier_period);
+        let seen = DobView { disturbance, motion: self.dob.filtered_motion(&raw_velocity) };
+        let (reference, modified, setpoint) = self.follow(q, &velocity, &seen, &pd_bounds, modifier_period);
         let reference_unreachable = setpoint.is_none();
         let previous_setpoint = self.setpoint.position;
         self.setpoint = setpoint.unwrap_or_else(|| JointSetpoint::hold(self.setpoint.position));
@@ -449,6 +562,7 @@ impl Controller {
             at_limit: limit.at_bound(&torque, 1e-9),
             reference_unreachable,
             motion: self.motion_kind(),
+            serd_correction: self.correction_estimate.filter(|_| on_path),
         }
     }
 
@@ -466,6 +580,7 @@ impl Controller {
         &mut self,
         q: &JointVector<2>,
         velocity: &JointVector<2>,
+        seen: &DobView,
         pd_bounds: &TorqueBounds<2>,
         modifier_period: bool,
     ) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
@@ -476,7 +591,7 @@ impl Controller {
                 let sample = self.task_sample(&hold);
                 (sample, sample, Some(hold))
             }
-            Motion::Path(_) => self.follow_path(q, velocity, pd_bounds, modifier_period),
+            Motion::Path(_) => self.follow_path(q, velocity, seen, pd_bounds, modifier_period),
             Motion::Joint(m) => self.joint_reference(m.sample(t)),
             Motion::JointBrake(brake) => {
                 let (position, velocity, acceleration) = brake.sample(t);
@@ -519,9 +634,13 @@ impl Controller {
         &mut self,
         q: &JointVector<2>,
         velocity: &JointVector<2>,
+        seen: &DobView,
         pd_bounds: &TorqueBounds<2>,
         modifier_period: bool,
     ) -> (TaskSample<2>, TaskSample<2>, Option<JointSetpoint<2>>) {
+        if !self.stopping && matches!(&self.motion, Motion::Path(PathMotion { timing: Timing::Lookahead(_), .. })) {
+            self.identify(q, seen, modifier_period);
+        }
         let Motion::Path(motion) = &self.motion else { unreachable!("follow_path on a path motion") };
         let t = self.motion_time_s;
         let reference = motion.nominal(t);
@@ -553,11 +672,14 @@ impl Controller {
         if modifier_period {
             // Without a DOB the PD has the whole range.
             let bounds = if self.config.mode.uses_dob() {
-                *pd_bounds
+                // Leave the PD room to correct what the time scaling cannot foresee (δ̂ lags
+                // the disturbance it estimates).
+                let headroom = self.config.torque_limit_nm * self.config.lookahead.feedback_headroom;
+                TorqueBounds { lower: pd_bounds.lower + headroom, upper: pd_bounds.upper - headroom }
             } else {
                 TorqueBounds::symmetric(&self.config.torque_limit_nm)
             };
-            let serd = Serd { inertia_kgm2: *self.dob.nominal_inertia() };
+            let serd = Serd::nominal(*self.dob.nominal_inertia());
             let interval = here
                 .map(|point| accel_interval(&serd, &point, self.progress.sdot, &bounds))
                 .unwrap_or(Err(crate::modifier::Inadmissible::SingularMap));
@@ -596,6 +718,37 @@ impl Controller {
             acceleration: p.acceleration(sdot, sddot),
         });
         (reference, modified, setpoint)
+    }
+
+    /// Identifies what SERD misses from what the DOB compensates, and asks for a braking plan
+    /// with it once it is determined and differs from what the plan was made with.
+    fn identify(&mut self, q: &JointVector<2>, seen: &DobView, modifier_period: bool) {
+        self.correction.filter(&self.config.kinematics, q, &seen.motion, &seen.disturbance);
+        if !modifier_period {
+            return;
+        }
+        self.correction.observe();
+        self.correction_estimate = self.correction.estimate();
+        let (Some(estimate), Replan::Idle) = (self.correction_estimate, self.replan) else { return };
+        let jacobian = self.config.kinematics.jacobian(q);
+        let nominal = *self.dob.nominal_inertia();
+        let inertia = |correction| Serd { inertia_kgm2: nominal, correction }.mass_matrix(&jacobian);
+        // A row sum of |ΔM|: the torque on a joint per unit joint acceleration.
+        let effect = |m: JointMatrix<2>, j: usize| m[(j, 0)].abs() + m[(j, 1)].abs();
+        let identified = inertia(estimate.correction);
+        let uncertainty = inertia(estimate.std_error) - inertia(SerdCorrection::default());
+        if !(0..2).all(|j| effect(uncertainty, j) < DETERMINED_FRACTION * effect(identified, j)) {
+            return;
+        }
+        let SerdCorrection { coupling_kgm2, tip_mass_kg } = estimate.correction;
+        let wanted = SerdCorrection {
+            coupling_kgm2,
+            tip_mass_kg: (tip_mass_kg + TIP_MASS_SAFETY_SIGMAS * estimate.std_error.tip_mass_kg).max(0.0),
+        };
+        let planned = inertia(self.braking_correction);
+        if (0..2).any(|j| effect(inertia(wanted) - planned, j) > REPLAN_FRACTION * effect(planned, j)) {
+            self.replan = Replan::Wanted(wanted);
+        }
     }
 
     /// A joint-space setpoint with its Cartesian image for telemetry.

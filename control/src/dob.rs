@@ -66,13 +66,25 @@ pub enum DobError {
 pub struct DisturbanceObserver<const N: usize> {
     nominal_inertia: JointVector<N>,
     pole: JointVector<N>,
+    /// The discrete bandwidth `g_d = (1−a)/T` per joint (rad/s).
+    discrete_bandwidth: JointVector<N>,
     /// `g_d M̂` per joint (N m s/rad).
     velocity_gain: JointVector<N>,
     order: usize,
     /// Outputs of `Q_1 … Q_r` applied to `τ + g_d M̂ q̇`.
     torque_chain: [JointVector<N>; MAX_ORDER],
-    /// Outputs of `Q_1 … Q_{r−1}` applied to `q̇`.
+    /// Outputs of `Q_1 … Q_r` applied to `q̇` (the estimate uses up to `Q_{r−1}`).
     velocity_chain: [JointVector<N>; MAX_ORDER],
+}
+
+/// The joint motion as the DOB sees it: velocity and acceleration through the same `Q` as
+/// the estimate, so that `δ̂ = Q[τ] − M̂ q̈_Q` holds sample by sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilteredMotion<const N: usize> {
+    /// `Q[q̇]` (rad/s).
+    pub velocity: JointVector<N>,
+    /// `(s Q)[q̇]` (rad/s²).
+    pub acceleration: JointVector<N>,
 }
 
 impl<const N: usize> DisturbanceObserver<N> {
@@ -97,6 +109,7 @@ impl<const N: usize> DisturbanceObserver<N> {
         Ok(DisturbanceObserver {
             nominal_inertia: config.nominal_inertia_kgm2,
             pole,
+            discrete_bandwidth,
             velocity_gain: discrete_bandwidth.component_mul(&config.nominal_inertia_kgm2),
             order: config.order,
             torque_chain: [JointVector::zeros(); MAX_ORDER],
@@ -109,10 +122,28 @@ impl<const N: usize> DisturbanceObserver<N> {
         &self.nominal_inertia
     }
 
+    /// `Q_{r−1}[q̇]` at this sample (`Q_0 = 1`).
+    fn velocity_below(&self, qd: &JointVector<N>) -> JointVector<N> {
+        if self.order == 1 {
+            *qd
+        } else {
+            self.velocity_chain[self.order - 2]
+        }
+    }
+
     /// The disturbance estimate `δ̂[k]` (N m) given this sample's velocity `q̇[k]` (rad/s).
     pub fn estimate(&self, qd: &JointVector<N>) -> JointVector<N> {
-        let filtered_velocity = if self.order == 1 { *qd } else { self.velocity_chain[self.order - 2] };
-        self.torque_chain[self.order - 1] - self.velocity_gain.component_mul(&filtered_velocity)
+        self.torque_chain[self.order - 1] - self.velocity_gain.component_mul(&self.velocity_below(qd))
+    }
+
+    /// The motion behind [`DisturbanceObserver::estimate`] at this sample, given the same
+    /// `q̇[k]`: `s Q_r = g_d (Q_{r−1} − Q_r)`.
+    pub fn filtered_motion(&self, qd: &JointVector<N>) -> FilteredMotion<N> {
+        let velocity = self.velocity_chain[self.order - 1];
+        FilteredMotion {
+            velocity,
+            acceleration: self.discrete_bandwidth.component_mul(&(self.velocity_below(qd) - velocity)),
+        }
     }
 
     /// Moves the filters on by one sample with this sample's velocity and the torque that was
@@ -120,7 +151,7 @@ impl<const N: usize> DisturbanceObserver<N> {
     pub fn advance(&mut self, qd: &JointVector<N>, applied_torque: &JointVector<N>) {
         let input = applied_torque + self.velocity_gain.component_mul(qd);
         step_chain(&mut self.torque_chain[..self.order], input, &self.pole);
-        step_chain(&mut self.velocity_chain[..self.order - 1], *qd, &self.pole);
+        step_chain(&mut self.velocity_chain[..self.order], *qd, &self.pole);
     }
 
     /// Forgets the estimate (a new start from rest).
@@ -210,6 +241,47 @@ mod tests {
             let expected = d + (m - m_hat) * tau_ref / m_hat;
             let est = converge(order, m, m_hat, d, tau_ref);
             assert!((est - expected).abs() < 1e-6, "order {order}: {est} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn filtered_motion_is_the_estimates_own_acceleration() {
+        // δ̂ + M̂ q̈_Q = Q[τ] for any signals: feed a torque step and an arbitrary velocity and
+        // compare with Q_r[τ] filtered independently.
+        for order in 1..=MAX_ORDER {
+            let dt = 1e-3;
+            let mut dob = observer(order, 0.3, 200.0, dt);
+            let pole = lowpass::pole(&JointVector::<1>::new(200.0), dt);
+            let mut q_tau = [JointVector::<1>::zeros(); MAX_ORDER];
+            for k in 0..400 {
+                let t = k as f64 * dt;
+                let qd = JointVector::<1>::new((7.0 * t).sin() + 0.5 * t);
+                let tau = JointVector::<1>::new(if k > 50 { 2.0 } else { -1.0 });
+                let seen = dob.estimate(&qd) + dob.filtered_motion(&qd).acceleration * 0.3;
+                assert!(
+                    (seen[0] - q_tau[order - 1][0]).abs() < 1e-9,
+                    "order {order} at {k}: {seen} vs {}",
+                    q_tau[order - 1]
+                );
+                dob.advance(&qd, &tau);
+                step_chain(&mut q_tau[..order], tau, &pole);
+            }
+        }
+    }
+
+    #[test]
+    fn ramp_acceleration_is_seen_without_bias() {
+        for order in 1..=MAX_ORDER {
+            let dt = 1e-4;
+            let mut dob = observer(order, 0.1, 500.0, dt);
+            let mut qd = JointVector::<1>::zeros();
+            for k in 0..5000 {
+                qd = JointVector::<1>::new(3.0 * k as f64 * dt);
+                dob.advance(&qd, &JointVector::<1>::zeros());
+            }
+            let next = qd + JointVector::<1>::new(3.0 * dt);
+            let a = dob.filtered_motion(&next).acceleration[0];
+            assert!((a - 3.0).abs() < 1e-6, "order {order}: {a}");
         }
     }
 

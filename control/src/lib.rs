@@ -18,6 +18,7 @@ pub mod lowpass;
 pub mod metrics;
 pub mod modifier;
 pub mod motion;
+pub mod online_model;
 pub mod path;
 pub mod path_motion;
 pub mod pd;

@@ -8,7 +8,7 @@ use crate::controller::{ControllerConfig, Mode};
 use crate::kinematics::Elbow;
 use crate::modifier::TaskSample;
 use crate::path::{Path, PathPoint};
-use crate::time_scaling::{PlanError, Planner, Serd, SpeedTable};
+use crate::time_scaling::{PathTorque, PlanError, Planner, Serd, SerdCorrection, SpeedTable};
 use crate::topp::time_optimal;
 use crate::trajectory::{ProfilePoint, Trapezoid};
 
@@ -17,7 +17,8 @@ use crate::trajectory::{ProfilePoint, Trapezoid};
 pub enum Timing {
     /// The nominal profile in time, as in the paper (`pd`, `pd-dob`, `proposed`).
     Nominal,
-    /// Online time scaling under this speed limit: the SERD backward pass (`lookahead`).
+    /// Online time scaling under this speed limit: the backward pass of SERD, corrected by
+    /// what the controller identifies on the way (`lookahead`).
     Lookahead(SpeedTable),
     /// This time-optimal profile of the nominal full model (`topp`).
     Optimal(SpeedTable),
@@ -30,8 +31,10 @@ pub struct PathMotion {
     pub path: Path,
     /// The inverse-kinematics solution it is followed on.
     pub elbow: Elbow,
-    /// The nominal speed profile along it; its cruise speed is also the tip-speed cap.
+    /// The nominal speed profile along it.
     pub profile: Trapezoid,
+    /// The tip-speed cap of the time scaling (m/s): the profile's cruise speed.
+    pub speed_cap_m_s: f64,
     /// What the mode planned.
     pub timing: Timing,
 }
@@ -64,18 +67,15 @@ impl PathMotion {
         let timing = match config.mode {
             Mode::Pd | Mode::PdDob | Mode::Proposed => Timing::Nominal,
             Mode::Lookahead => {
-                let serd = Serd { inertia_kgm2: config.dob.nominal_inertia_kgm2 };
-                // The DOB's share of the torque is unknown in advance: keep a margin of τ_lim.
-                let bounds = TorqueBounds::symmetric(&(config.torque_limit_nm * (1.0 - config.lookahead.brake_margin)));
-                let planner = Planner::new(&path, &config.kinematics, elbow, &serd, bounds, speed_m_s)?;
-                Timing::Lookahead(planner.backward()?)
+                let serd = Serd::nominal(config.dob.nominal_inertia_kgm2);
+                Timing::Lookahead(braking_limit(config, &path, elbow, speed_m_s, &serd)?)
             }
             Mode::Topp => {
                 let model = config.nominal_model.ok_or(PathMotionError::NoModel)?;
                 Timing::Optimal(time_optimal(&path, &model, elbow, &config.torque_limit_nm, speed_m_s)?.profile)
             }
         };
-        Ok(PathMotion { path, elbow, profile, timing })
+        Ok(PathMotion { path, elbow, profile, speed_cap_m_s: speed_m_s, timing })
     }
 
     /// Whether this motion's timing is the one `mode` plans.
@@ -92,6 +92,65 @@ impl PathMotion {
     pub fn nominal(&self, t_s: f64) -> TaskSample<2> {
         let ProfilePoint { s, speed, accel } = self.profile.sample(t_s);
         task_sample(&self.path.at(s), speed, accel)
+    }
+}
+
+/// The look-ahead mode's speed limit along `path`: the backward pass of `torque` within
+/// `τ_lim` less the configured brake margin (the share of the torque the DOB will need beyond
+/// the model is not known in advance).
+fn braking_limit(
+    config: &ControllerConfig,
+    path: &Path,
+    elbow: Elbow,
+    speed_cap_m_s: f64,
+    torque: &impl PathTorque,
+) -> Result<SpeedTable, PlanError> {
+    let bounds = TorqueBounds::symmetric(&(config.torque_limit_nm * (1.0 - config.lookahead.brake_margin)));
+    Planner::new(path, &config.kinematics, elbow, torque, bounds, speed_cap_m_s)?.backward()
+}
+
+/// The controller's request to re-plan the braking of the path it is on, with what it has
+/// identified of the arm beyond SERD ([`crate::online_model`]). Planning takes milliseconds and
+/// allocates, so it runs outside the real-time loop; the answer goes back through
+/// [`crate::controller::Controller::install_braking`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BrakingReplan {
+    /// Which motion it is for (the controller numbers its motions).
+    pub motion_serial: u32,
+    /// That motion's path.
+    pub path: Path,
+    /// The elbow the path is followed on.
+    pub elbow: Elbow,
+    /// Tip-speed cap (m/s).
+    pub speed_cap_m_s: f64,
+    /// The correction of SERD to plan with.
+    pub correction: SerdCorrection,
+}
+
+/// A re-planned braking limit for one motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Braking {
+    /// The motion it is for.
+    pub motion_serial: u32,
+    /// The correction of SERD it was planned with.
+    pub correction: SerdCorrection,
+    /// The new speed limit, or why the path cannot be braked on with that model.
+    pub limit: Result<SpeedTable, PlanError>,
+}
+
+impl BrakingReplan {
+    /// The model the plan is made on.
+    pub fn serd(&self, config: &ControllerConfig) -> Serd {
+        Serd { inertia_kgm2: config.dob.nominal_inertia_kgm2, correction: self.correction }
+    }
+
+    /// Plans it (allocates; milliseconds).
+    pub fn plan(&self, config: &ControllerConfig) -> Braking {
+        Braking {
+            motion_serial: self.motion_serial,
+            correction: self.correction,
+            limit: braking_limit(config, &self.path, self.elbow, self.speed_cap_m_s, &self.serd(config)),
+        }
     }
 }
 

@@ -112,7 +112,7 @@ mod tests {
     #[test]
     fn lookahead_on_serd_stops_at_the_end_without_overshoot() {
         let path = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
-        let serd = Serd { inertia_kgm2: JointVector::<2>::new(2.28, 0.1) };
+        let serd = Serd::nominal(JointVector::<2>::new(2.28, 0.1));
         let bounds = TorqueBounds::symmetric(&JointVector::<2>::new(115.0, 15.0));
         // Planned with 2 % of the torque in reserve: the grid's discretisation needs less.
         let planning = TorqueBounds::symmetric(&JointVector::<2>::new(115.0, 15.0).scale(0.98));

@@ -15,7 +15,7 @@ use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
 use crate::modifier::{affine_interval, AlphaInterval, Inadmissible};
 use crate::path::{Path, PathPoint};
-use crate::JointVector;
+use crate::{Cartesian, JointMatrix, JointVector};
 
 /// Grid intervals of a [`SpeedTable`] along the path.
 pub const GRID_INTERVALS: usize = 512;
@@ -39,9 +39,14 @@ pub fn largest_where(lo: f64, hi: f64, holds: impl Fn(f64) -> bool) -> f64 {
     lo
 }
 
-/// The joint-space image of one path point: `q(s)`, `q'(s)`, `q''(s)`.
+/// The joint-space image of one path point: `q(s)`, `q'(s)`, `q''(s)`, with the point itself
+/// and the Jacobian there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointPathPoint {
+    /// The path point: `p`, `p'`, `p''`.
+    pub tip: PathPoint,
+    /// `J(q)`.
+    pub jacobian: JointMatrix<2>,
     /// Joint angles (rad).
     pub q: JointVector<2>,
     /// `dq/ds` (rad/m).
@@ -56,7 +61,7 @@ impl JointPathPoint {
     pub fn of(kinematics: &TwoLink, elbow: Elbow, point: &PathPoint) -> Option<JointPathPoint> {
         let (q, dq_ds, d2q_ds2) =
             kinematics.inverse_motion(&point.position, &point.tangent, &point.curvature, elbow)?;
-        Some(JointPathPoint { q, dq_ds, d2q_ds2 })
+        Some(JointPathPoint { tip: *point, jacobian: kinematics.jacobian(&q), q, dq_ds, d2q_ds2 })
     }
 
     /// Joint velocity at path speed `ṡ` (rad/s).
@@ -76,16 +81,58 @@ pub trait PathTorque {
     fn affine(&self, point: &JointPathPoint, sdot: f64) -> (JointVector<2>, JointVector<2>);
 }
 
-/// SERD, `τ = M̂ q̈`: what the arm looks like to the PD once the DOB has taken the rest.
+/// SERD, `τ = M̂ q̈`, what the arm looks like to the PD once the DOB has taken the rest; with
+/// what the controller has identified of the rest on the way ([`SerdCorrection`]), the part
+/// of the DOB's work that grows with the acceleration the path asks for, which a braking plan
+/// must budget for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Serd {
     /// Nominal inertias `M̂_ii` (kg m²).
     pub inertia_kgm2: JointVector<2>,
+    /// The identified inertia beyond `M̂` (zero: SERD alone).
+    pub correction: SerdCorrection,
+}
+
+impl Serd {
+    /// SERD alone.
+    pub fn nominal(inertia_kgm2: JointVector<2>) -> Serd {
+        Serd { inertia_kgm2, correction: SerdCorrection::default() }
+    }
+
+    /// The inertia matrix the model stands for at `q` with Jacobian `J(q)` (kg m²): `M̂`, the
+    /// coupling off the diagonal, and `m JᵀJ` of the tip mass (its velocity-product part,
+    /// `m Jᵀ J̇ q̇`, is the rest of `m Jᵀ p̈`).
+    pub fn mass_matrix(&self, jacobian: &JointMatrix<2>) -> JointMatrix<2> {
+        self.joint_inertia() + jacobian.transpose() * jacobian * self.correction.tip_mass_kg
+    }
+
+    /// `M̂` with the coupling (kg m²).
+    fn joint_inertia(&self) -> JointMatrix<2> {
+        let c = self.correction.coupling_kgm2;
+        JointMatrix::<2>::new(self.inertia_kgm2[0], c, c, self.inertia_kgm2[1])
+    }
+}
+
+/// What SERD misses of an arm, as far as a braking plan is concerned: the inertial coupling
+/// between the joints (`M₁₂`, which a per-joint DOB leaves out) and a point mass at the tip (a
+/// payload). Identified online by [`crate::online_model`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SerdCorrection {
+    /// `M₁₂` (kg m²).
+    pub coupling_kgm2: f64,
+    /// Point mass at the tip (kg).
+    pub tip_mass_kg: f64,
 }
 
 impl PathTorque for Serd {
     fn affine(&self, point: &JointPathPoint, sdot: f64) -> (JointVector<2>, JointVector<2>) {
-        (self.inertia_kgm2.component_mul(&point.dq_ds), self.inertia_kgm2.component_mul(&point.acceleration(sdot, 0.0)))
+        let inertia = self.joint_inertia();
+        // The tip accelerates at p̈ = p' s̈ + p'' ṡ²; a point mass there takes Jᵀ m p̈.
+        let tip = |direction: &Cartesian| point.jacobian.transpose() * (direction * self.correction.tip_mass_kg);
+        (
+            inertia * point.dq_ds + tip(&point.tip.tangent),
+            inertia * point.acceleration(sdot, 0.0) + tip(&(point.tip.curvature * (sdot * sdot))),
+        )
     }
 }
 
@@ -110,7 +157,7 @@ pub fn accel_interval(
 }
 
 /// Why a path could not be time-scaled.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum PlanError {
     /// A point of the path is out of reach or singular.
     #[error("the path is not followable at s = {s_m:.4} m (out of reach or singular on this elbow)")]
@@ -302,27 +349,37 @@ mod tests {
 
     proptest! {
         /// The s̈ interval is exactly the set of s̈ whose torque, computed independently by
-        /// inverse dynamics from q̈ = q' s̈ + q'' ṡ², stays within the bounds.
+        /// inverse dynamics from q̈ = q' s̈ + q'' ṡ², stays within the bounds: on the full model,
+        /// and on SERD with a coupling and a tip mass (`m Jᵀ p̈` with `p̈ = J q̈ + J̇ q̇`).
         #[test]
         fn accel_interval_matches_brute_force_over_torque_space(
             frac in 0.0f64..1.0, sdot in 0.0f64..3.0, d1 in -40.0f64..40.0, d2 in -6.0f64..6.0, serd in any::<bool>(),
+            coupling in -0.1f64..0.2, tip_mass in 0.0f64..3.0,
         ) {
             let path = paper_line();
             let point = JointPathPoint::of(&ARM, Elbow::Up, &path.at(frac * path.length_m())).unwrap();
             let b = TorqueBounds::after_disturbance(&JointVector::<2>::from(LIMIT), &JointVector::<2>::new(d1, d2));
             let model = ArmModel::cicese();
             let m_hat = JointVector::<2>::new(2.28, 0.1);
+            let corrected = Serd { inertia_kgm2: m_hat, correction: SerdCorrection { coupling_kgm2: coupling, tip_mass_kg: tip_mass } };
             let torque_of = |sddot: f64| -> JointVector<2> {
                 let qd = point.velocity(sdot);
                 let qdd = point.acceleration(sdot, sddot);
-                if serd { m_hat.component_mul(&qdd) } else { model.inverse_dynamics(&point.q, &qd, &qdd) }
+                if serd {
+                    let tip_accel = ARM.jacobian(&point.q) * qdd + ARM.jdot_qdot(&point.q, &qd);
+                    m_hat.component_mul(&qdd)
+                        + JointVector::<2>::new(coupling * qdd[1], coupling * qdd[0])
+                        + ARM.jacobian(&point.q).transpose() * tip_accel * tip_mass
+                } else {
+                    model.inverse_dynamics(&point.q, &qd, &qdd)
+                }
             };
             let inside = |sddot: f64| {
                 let t = torque_of(sddot);
                 (0..2).all(|i| t[i] >= b.lower[i] - 1e-9 && t[i] <= b.upper[i] + 1e-9)
             };
             let iv = if serd {
-                accel_interval(&Serd { inertia_kgm2: m_hat }, &point, sdot, &b)
+                accel_interval(&corrected, &point, sdot, &b)
             } else {
                 accel_interval(&model, &point, sdot, &b)
             };
@@ -347,7 +404,7 @@ mod tests {
     fn straight_line_has_a_finite_max_velocity_curve_from_the_joint_space_curvature() {
         // A Cartesian line is curved in joint space: q'' ṡ² alone saturates joint 2 at speed.
         let path = paper_line();
-        let serd = Serd { inertia_kgm2: JointVector::<2>::new(2.28, 0.1) };
+        let serd = Serd::nominal(JointVector::<2>::new(2.28, 0.1));
         let planner = Planner::new(&path, &ARM, Elbow::Up, &serd, bounds(), 50.0).unwrap();
         let mvc = planner.max_velocity_curve().unwrap();
         assert!(mvc.iter().all(|v| v.is_finite() && *v > 4.0 && *v < 2500.0), "{:?}", &mvc[..4]);
@@ -385,7 +442,7 @@ mod tests {
         ) {
             let Some(path) = random_path(kind, a, b, c) else { return Ok(()) };
             let m_hat = JointVector::<2>::new(2.28, 0.1);
-            let serd = Serd { inertia_kgm2: m_hat };
+            let serd = Serd::nominal(m_hat);
             let Ok(planner) = Planner::new(&path, &ARM, Elbow::Up, &serd, bounds(), 3.0) else { return Ok(()) };
             let table = planner.backward().unwrap();
             // From the table at each grid point, some admissible s̈ stays at or below it.

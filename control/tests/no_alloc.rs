@@ -1,5 +1,6 @@
 //! The controller step must not allocate (DESIGN.md §5): assert_no_alloc's allocator around
-//! thousands of steps in every mode, through saturation, recovery and the end of the move.
+//! thousands of steps in every mode, through saturation, recovery, the end of the move and
+//! the exchange of a braking re-plan.
 
 use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
@@ -8,8 +9,9 @@ use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::modifier::RecoveryGains;
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::Path;
-use scarad_control::path_motion::PathMotion;
+use scarad_control::path_motion::{Braking, BrakingReplan, PathMotion};
 use scarad_control::pd::PdGains;
+use scarad_control::time_scaling::SerdCorrection;
 use scarad_control::{Cartesian, JointVector};
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
@@ -53,6 +55,15 @@ fn controller_step_does_not_allocate() {
         // Planning allocates; it happens before the motion reaches the real-time loop.
         let along_line = Motion::Path(PathMotion::plan(&config, line, Elbow::Up, 2.0, 82.0).unwrap());
         let along_arc = Motion::Path(PathMotion::plan(&config, arc, Elbow::Up, 1.5, 30.0).unwrap());
+        // A braking re-plan, made outside the loop, to install in it.
+        let replan = BrakingReplan {
+            motion_serial: 0,
+            path: line,
+            elbow: Elbow::Up,
+            speed_cap_m_s: 2.0,
+            correction: SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 },
+        };
+        let braking = replan.plan(&config);
         controller.start(along_line);
         // A crude stand-in for the arm: the measured position follows the setpoint one step
         // late, so the controller sees motion, saturation and the end of the move.
@@ -82,8 +93,13 @@ fn controller_step_does_not_allocate() {
                     4_500 => controller.start(along_arc),
                     5_000 => controller.stop(),
                     5_200 => controller.start(along_line),
+                    5_300 if mode == Mode::Lookahead => {
+                        let current = Braking { motion_serial: controller.motion_serial(), ..braking };
+                        assert!(controller.install_braking(&current), "the re-plan is for this motion");
+                    }
                     _ => {}
                 }
+                std::hint::black_box(controller.take_braking_replan());
                 let out = controller.step(&q);
                 saturated += usize::from(out.modification.is_saturated());
                 q = out.setpoint.position;

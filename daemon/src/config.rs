@@ -196,6 +196,9 @@ pub struct ControllerSection {
     /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
     #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
     pub progress_bandwidth_rad_s: f64,
+    /// `lookahead`: fraction of the torque limit the time scaling leaves to the PD.
+    #[serde(default = "LookaheadConfig::default_feedback_headroom")]
+    pub feedback_headroom: f64,
 }
 
 fn default_mode() -> Mode {
@@ -307,6 +310,7 @@ impl Config {
             lookahead: LookaheadConfig {
                 brake_margin: k.brake_margin,
                 progress_bandwidth_rad_s: k.progress_bandwidth_rad_s,
+                feedback_headroom: k.feedback_headroom,
             },
             // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
             nominal_model: None,

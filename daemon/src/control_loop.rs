@@ -10,6 +10,7 @@ use scarad_control::controller::{Controller, Mode};
 use scarad_control::kinematics::TwoLink;
 use scarad_control::modifier::Modification;
 use scarad_control::motion::{JogSpace, Motion, MotionKind};
+use scarad_control::path_motion::{Braking, BrakingReplan};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
@@ -63,6 +64,10 @@ pub struct Queues {
     pub replies: rtrb::Producer<Reply>,
     /// Telemetry out.
     pub telemetry: rtrb::Producer<Telemetry>,
+    /// Braking re-plans the controller asks for, out to the planner thread.
+    pub replans: rtrb::Producer<BrakingReplan>,
+    /// The planner thread's answers.
+    pub brakings: rtrb::Consumer<Braking>,
 }
 
 /// The control thread's state.
@@ -123,6 +128,11 @@ impl<B: CanBus> ControlLoop<B> {
         }
     }
 
+    /// The controller's configuration.
+    pub fn controller_config(&self) -> &scarad_control::controller::ControllerConfig {
+        self.controller.config()
+    }
+
     /// Runs cycles until `stop` is set, then disables the drives and returns the master (so
     /// the caller can stop the bus cleanly).
     pub fn run(mut self, queues: &mut Queues, stop: &AtomicBool) -> Master<B, 2> {
@@ -153,6 +163,7 @@ impl<B: CanBus> ControlLoop<B> {
                 self.handle_commands(queues);
             }
             let telemetry = self.cycle_once(woke, latency);
+            self.exchange_replans(queues);
             if queues.telemetry.push(telemetry).is_err() {
                 self.telemetry_drops += 1;
             }
@@ -170,6 +181,20 @@ impl<B: CanBus> ControlLoop<B> {
                     }
                 }
                 Pacing::Lockstep => {}
+            }
+        }
+    }
+
+    /// Hands the controller's braking re-plan to the planner thread, and the planner's answer
+    /// to the controller (which ignores one for a motion that has ended).
+    fn exchange_replans(&mut self, queues: &mut Queues) {
+        if let Ok(braking) = queues.brakings.pop() {
+            self.controller.install_braking(&braking);
+        }
+        if queues.replans.slots() > 0 {
+            if let Some(replan) = self.controller.take_braking_replan() {
+                // A slot is free and this thread is the only producer: the push succeeds.
+                let _ = queues.replans.push(replan);
             }
         }
     }
@@ -474,6 +499,7 @@ impl<B: CanBus> ControlLoop<B> {
         let kin = &self.kinematics;
         let tip = kin.forward(&q);
         let rest = scarad_control::modifier::TaskSample::at_rest(tip);
+        let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
         let (setpoint, reference, modified, disturbance, velocity, alpha, saturated, at_limit) = match &step {
             Some(o) => (
                 o.setpoint.position,
@@ -514,6 +540,8 @@ impl<B: CanBus> ControlLoop<B> {
             compute_us: compute.as_secs_f64() * 1e6,
             overrun: self.pacing == Pacing::Clock && compute > self.period,
             telemetry_drops: self.telemetry_drops,
+            identified_tip_mass_kg: correction.map(|c| c.tip_mass_kg),
+            identified_coupling_kgm2: correction.map(|c| c.coupling_kgm2),
         }
     }
 }

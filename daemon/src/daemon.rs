@@ -4,6 +4,7 @@
 use crate::config::{BusKind, Config, Pacing};
 use crate::control_loop::{ControlLoop, Queues, Supervision};
 use crate::messages::Telemetry;
+use crate::planner::spawn_planner;
 use crate::realtime::make_current_thread_realtime;
 use crate::server::{self, Shared};
 use anyhow::{bail, Context};
@@ -152,7 +153,16 @@ fn run_on<B: CanBus + Send + 'static>(
     let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::new(64);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);
-    let mut queues = Queues { commands: command_rx, replies: reply_tx, telemetry: telemetry_tx };
+    let (replan_tx, replan_rx) = rtrb::RingBuffer::new(1);
+    let (braking_tx, braking_rx) = rtrb::RingBuffer::new(1);
+    let mut queues = Queues {
+        commands: command_rx,
+        replies: reply_tx,
+        telemetry: telemetry_tx,
+        replans: replan_tx,
+        brakings: braking_rx,
+    };
+    let planner = spawn_planner(*control.controller_config(), replan_rx, braking_tx, Arc::clone(&stop))?;
     let shared = Shared::new(&config, command_tx);
 
     let rt = config.realtime.clone();
@@ -228,6 +238,7 @@ fn run_on<B: CanBus + Send + 'static>(
         anyhow::Ok(())
     });
     let _ = control_thread.join();
+    let _ = planner.join();
     shared.pump(&mut telemetry_rx, &mut reply_rx);
     let _ = std::fs::remove_file(&config.socket.path);
     let last = shared.latest();

@@ -1,7 +1,7 @@
 //! scarad: the real-time daemon that owns the arm, and the pieces `scaractl` shares with it.
 //!
 //! The control thread ([`control_loop`]) runs the bus cycle and the controller; everything
-//! else ([`server`], [`status`], [`recording`]) runs on the non-real-time side and talks to
+//! else ([`server`], [`status`], [`recording`], [`planner`]) runs on the non-real-time side and talks to
 //! it through the wait-free queues of [`messages`].
 
 pub mod cli;
@@ -12,6 +12,7 @@ pub mod ctl_cli;
 pub mod daemon;
 pub mod demo;
 pub mod messages;
+pub mod planner;
 pub mod protocol;
 pub mod realtime;
 pub mod recording;

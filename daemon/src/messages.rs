@@ -238,6 +238,10 @@ pub struct Telemetry {
     pub overrun: bool,
     /// Telemetry records lost so far because the queue was full.
     pub telemetry_drops: u64,
+    /// `lookahead`: the tip mass identified on the current path (kg), once determined.
+    pub identified_tip_mass_kg: Option<f64>,
+    /// `lookahead`: the joints' inertial coupling `M₁₂` identified on the current path (kg m²).
+    pub identified_coupling_kgm2: Option<f64>,
 }
 
 fn drive_state_names<S: serde::Serializer>(states: &[Option<DriveState>; 2], s: S) -> Result<S::Ok, S::Error> {

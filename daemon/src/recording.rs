@@ -282,7 +282,7 @@ impl LineMotion {
             .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
             .collect();
         let metrics = evaluate(path, &samples, period_s);
-        Run { mode: self.mode, records, metrics, start_accel_max: None, t_opt_s: None }
+        Run { mode: self.mode, records, metrics, start_accel_max: None, t_opt_s: None, identified: None }
     }
 
     fn ends(&self) -> anyhow::Result<(&Row, &Row)> {

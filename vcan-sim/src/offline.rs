@@ -7,11 +7,18 @@ use scarad_control::controller::{Controller, Mode};
 use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
 use scarad_control::modifier::Modification;
 use scarad_control::motion::Motion;
+use scarad_control::time_scaling::SerdCorrection;
 use scarad_control::{Cartesian, JointVector};
 
 /// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and
 /// sweep points compare on equal terms.
 pub const NOISE_SEED: u64 = 0;
+
+/// How long a re-plan of the braking limit takes to reach the controller (s). The daemon plans
+/// on a thread beside the control loop, in a few milliseconds (`scarad`'s planner thread);
+/// offline the plan is made at once and installed this much later, so the experiments see
+/// the delay the arm would.
+pub const REPLAN_LATENCY_S: f64 = 0.02;
 
 /// One PD period of a run: the true state at the sample instant and what the controller did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,6 +73,8 @@ pub struct Run {
     /// The physical limit: the time-optimal traversal of the path by the true arm (s), where
     /// the arm is known.
     pub t_opt_s: Option<f64>,
+    /// What `lookahead` identified of the arm beyond SERD by the end of the path.
+    pub identified: Option<SerdCorrection>,
 }
 
 fn pair(v: &JointVector<2>) -> [f64; 2] {
@@ -86,8 +95,8 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     );
-    let mut controller = Controller::new(scenario.controller_config(mode), plant.measured_position())
-        .expect("scenario validated when loaded");
+    let config = scenario.controller_config(mode);
+    let mut controller = Controller::new(config, plant.measured_position()).expect("scenario validated when loaded");
     controller.start(Motion::Path(motion));
 
     let period = 1.0 / scenario.rates.pd_hz;
@@ -95,9 +104,20 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let mut records = Vec::with_capacity(steps);
     let mut start_accel_max = None;
     let mut in_flight = JointVector::<2>::zeros();
+    let mut replan = None;
+    let mut identified = None;
     for k in 0..steps {
+        let t_s = k as f64 * period;
         let truth = *plant.state();
         let out = controller.step(&plant.measured_position());
+        identified = out.serd_correction.map(|e| e.correction).or(identified);
+        if let Some(request) = controller.take_braking_replan() {
+            replan = Some((t_s + REPLAN_LATENCY_S, request.plan(&config)));
+        }
+        if let Some((_, braking)) = replan.filter(|(due, _)| t_s >= *due) {
+            controller.install_braking(&braking);
+            replan = None;
+        }
         if let (None, Modification::Scaled { .. }) = (start_accel_max, out.modification) {
             start_accel_max = Some(out.modified.acceleration);
         }
@@ -107,7 +127,7 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         let applied = plant.advance(&command, period);
         let tip = kin.forward(&truth.position);
         records.push(Record {
-            t_s: k as f64 * period,
+            t_s,
             q_rad: pair(&truth.position),
             qd_rad_s: pair(&truth.velocity),
             tau_cmd_nm: pair(&out.torque_nm),
@@ -137,5 +157,6 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         metrics,
         start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None },
         t_opt_s: Some(scenario.t_opt_s()),
+        identified,
     }
 }

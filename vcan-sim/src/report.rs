@@ -22,6 +22,12 @@ pub struct ReportRow {
     pub t_opt_s: Option<f64>,
     /// `arrival_s / t_opt_s`: how close to the physical limit the controller arrived.
     pub arrival_over_t_opt: Option<f64>,
+    /// `lookahead`: the tip mass it identified by the end of the path (kg).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identified_tip_mass_kg: Option<f64>,
+    /// `lookahead`: the joints' inertial coupling it identified (kg m²).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identified_coupling_kgm2: Option<f64>,
 }
 
 impl From<&Run> for ReportRow {
@@ -32,6 +38,8 @@ impl From<&Run> for ReportRow {
             start_accel_max: run.start_accel_max.map(|a| [a.x, a.y]),
             t_opt_s: run.t_opt_s,
             arrival_over_t_opt: arrival_over_t_opt(run),
+            identified_tip_mass_kg: run.identified.map(|c| c.tip_mass_kg),
+            identified_coupling_kgm2: run.identified.map(|c| c.coupling_kgm2),
         }
     }
 }

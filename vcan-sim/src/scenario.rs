@@ -142,6 +142,9 @@ pub struct ControllerSection {
     /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
     #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
     pub progress_bandwidth_rad_s: f64,
+    /// `lookahead`: fraction of the torque limit the time scaling leaves to the PD.
+    #[serde(default = "LookaheadConfig::default_feedback_headroom")]
+    pub feedback_headroom: f64,
     /// Relative error of the controller's inertias: `M̂` and the inertias and masses of the
     /// `topp` model (the `[arm]` links without the payload) are `(1 + e)` times their values.
     #[serde(default)]
@@ -335,6 +338,7 @@ impl Scenario {
             lookahead: LookaheadConfig {
                 brake_margin: c.brake_margin,
                 progress_bandwidth_rad_s: c.progress_bandwidth_rad_s,
+                feedback_headroom: c.feedback_headroom,
             },
             nominal_model: Some(self.nominal_model()),
             pd_rate_hz: self.rates.pd_hz,

@@ -54,13 +54,34 @@ fn lookahead_follows_the_arc_and_the_blended_polyline_without_overshoot() {
 }
 
 #[test]
-fn an_unknown_payload_throws_the_time_optimal_feed_forward_off_the_line() {
+fn an_unknown_payload_throws_the_time_optimal_feed_forward_off_the_line_but_not_lookahead() {
     // The paper's Fig. 11 argument: the time-optimal trajectory of the nominal model uses all
     // the torque there is, so an unmodelled 2 kg at the tip leaves nothing to correct with.
+    // The look-ahead time scaling keeps to the line: its admissible s̈ comes from τ_lim − δ̂,
+    // and its braking is re-planned with the tip mass it identifies on the way.
     let mut s = scenario("paper-line.toml");
     s.arm.payload_kg = 2.0;
     let topp = run(&s, Mode::Topp).metrics;
     assert!(topp.max_dev_mm > 5.0, "{topp:?}");
+    let lookahead = run(&s, Mode::Lookahead).metrics;
+    assert!(lookahead.max_dev_mm <= 1.0, "{lookahead:?}");
+    assert!(lookahead.overshoot_mm <= 0.1 && lookahead.end_err_mm <= 0.05, "{lookahead:?}");
+}
+
+#[test]
+fn lookahead_identifies_the_unknown_payload() {
+    // The tip mass the controller identifies, against the truth, with and without a payload.
+    for payload_kg in [0.0, 2.0] {
+        let mut s = scenario("paper-line.toml");
+        s.arm.payload_kg = payload_kg;
+        let r = run(&s, Mode::Lookahead);
+        let identified = r.identified.expect("identified on paper-line");
+        assert!((identified.tip_mass_kg - payload_kg).abs() < 0.2, "{payload_kg} kg: {identified:?}");
+        // The coupling stands for M₁₂ = d + b cos q₂ of DESIGN.md §2's arm (0.060 to 0.084 kg m²
+        // along the line) and for what else of M − M̂ looks like it; a payload's share of M₁₂
+        // belongs to the tip mass.
+        assert!((0.05..0.12).contains(&identified.coupling_kgm2), "{payload_kg} kg: {identified:?}");
+    }
 }
 
 #[test]
