@@ -250,7 +250,7 @@ pub struct StepOutput {
     /// What the controller is doing after this step.
     pub motion: MotionKind,
     /// What the controller has identified of the arm beyond SERD on the current `lookahead`
-    /// path, once the data determine it.
+    /// path so far, with its standard errors (from the 30th modifier period of the path on).
     pub serd_correction: Option<CorrectionEstimate>,
 }
 

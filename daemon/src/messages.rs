@@ -238,9 +238,10 @@ pub struct Telemetry {
     pub overrun: bool,
     /// Telemetry records lost so far because the queue was full.
     pub telemetry_drops: u64,
-    /// `lookahead`: the tip mass identified on the current path (kg), once determined.
+    /// `lookahead`: the tip mass identified so far on the current path (kg).
     pub identified_tip_mass_kg: Option<f64>,
-    /// `lookahead`: the joints' inertial coupling `M₁₂` identified on the current path (kg m²).
+    /// `lookahead`: the joints' inertial coupling `M₁₂` identified so far on the current path
+    /// (kg m²).
     pub identified_coupling_kgm2: Option<f64>,
 }
 

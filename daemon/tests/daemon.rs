@@ -5,6 +5,10 @@ use scarad::client::{Client, ClientError};
 use scarad::config::Config;
 use scarad::messages::Telemetry;
 use scarad::protocol;
+use scarad::recording::{LineMotion, Span};
+use scarad_control::kinematics::TwoLink;
+use scarad_control::path::Path as GeometricPath;
+use scarad_control::Cartesian;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -195,6 +199,46 @@ fn a_path_from_a_scenario_file_and_a_controlled_stop() {
     let s = wait_state(&mut c, "holding");
     let end = pair(&s["telemetry"]["tip_m"]);
     assert!(end[1] - here[1] > 0.01 && end[1] - here[1] < 0.29, "stopped at {end:?} from {here:?}");
+}
+
+#[test]
+fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
+    let daemon = Daemon::start();
+    daemon.inject(json!({ "fault": "payload", "kg": 2.0 }));
+    let mut c = daemon.client();
+    enable(&mut c);
+    // The simulated arm starts at paper-line's start.
+    let (start, direction) = (Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0));
+    let tip = pair(&status(&mut c)["telemetry"]["tip_m"]);
+    assert!((tip[0] - start.x).hypot(tip[1] - start.y) < 1e-4, "{tip:?}");
+    c.call("record", json!({ "action": "start", "name": "payload.csv" })).unwrap();
+    let path = json!({ "path": { "kind": "line", "start_m": [start.x, start.y], "direction": [direction.x, direction.y],
+                                 "length_m": 0.8, "elbow": "up" },
+                       "speed_m_s": 2.0, "accel_m_s2": 82.0 });
+    c.call("path", path).unwrap();
+    wait_for(&mut c, "the path motion", |s| s["telemetry"]["motion"] == "path");
+    // The tip mass as identified by the end of the motion.
+    let mut mass = None;
+    loop {
+        let s = status(&mut c);
+        if s["telemetry"]["motion"] != "path" {
+            break;
+        }
+        mass = s["telemetry"]["identified_tip_mass_kg"].as_f64().or(mass);
+    }
+    let settled = wait_state(&mut c, "holding")["telemetry"]["t_s"].as_f64().unwrap() + 0.5;
+    wait_for(&mut c, "the arm to settle", |s| s["telemetry"]["t_s"].as_f64().unwrap() >= settled);
+    c.call("record", json!({ "action": "stop" })).unwrap();
+    let mass = mass.expect("a tip mass identified during the motion");
+    assert!((mass - 2.0).abs() < 0.3, "identified {mass} kg");
+    // Measured on the encoders through the whole motion: within 1.5 mm of the line at the
+    // bus rate with its actuation delay (the offline figure: 1.07 mm), no overshoot. Planned
+    // on SERD alone it overshot by 95 mm.
+    let recording = daemon._dir.path().join("payload.csv");
+    let motion = LineMotion::read(&recording, Span::Seconds(1.0)).unwrap();
+    let line = GeometricPath::line(start, direction, 0.8).unwrap();
+    let m = motion.run(&line, &TwoLink { l1: 0.45, l2: 0.45 }, 1e-3).metrics;
+    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.2 && m.end_err_mm <= 0.1, "{m:?}");
 }
 
 #[test]

@@ -187,11 +187,12 @@ fn a_level_instead_of_an_edge_does_not_reset() {
     let mut raw = rig.bus.endpoint();
     let rpdo = |cw: u16| Frame::from_raw(0x201, &[cw as u8, (cw >> 8) as u8, 0, 0]).unwrap();
     let sync = Frame::from_raw(0x080, &[]).unwrap();
+    // The drive takes frames in order: the RPDO is latched before the SYNC applies it.
     let step = |raw: &mut MemoryEndpoint, cw: u16| {
+        let handled = rig.drives[0].syncs_handled();
         raw.send(&rpdo(cw)).unwrap();
-        std::thread::sleep(Duration::from_millis(5));
         raw.send(&sync).unwrap();
-        std::thread::sleep(Duration::from_millis(5));
+        rig.drives[0].wait_past_sync(handled);
     };
     step(&mut raw, 0x80); // rising edge from the master's 0x00: reset
     assert_eq!(rig.drives[0].last_state(), Some(DriveState::SwitchOnDisabled));

@@ -62,6 +62,18 @@ impl DriveHandle {
     pub fn last_state(&self) -> Option<DriveState> {
         self.observed.lock().unwrap().states.last().copied()
     }
+    /// SYNCs the drive has handled so far.
+    pub fn syncs_handled(&self) -> usize {
+        self.observed.lock().unwrap().states.len()
+    }
+    /// Waits (up to 2 s) until the drive has handled more than `syncs` SYNCs.
+    pub fn wait_past_sync(&self, syncs: usize) {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while self.syncs_handled() <= syncs {
+            assert!(Instant::now() < deadline, "the drive did not handle the SYNC");
+            thread::sleep(Duration::from_micros(200));
+        }
+    }
 }
 
 impl Drop for DriveHandle {
