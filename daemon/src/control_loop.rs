@@ -68,6 +68,8 @@ pub struct Queues {
     pub replans: rtrb::Producer<BrakingReplan>,
     /// The planner thread's answers.
     pub brakings: rtrb::Consumer<Braking>,
+    /// The planner thread, to wake when a request is pushed.
+    pub planner: std::thread::Thread,
 }
 
 /// The control thread's state.
@@ -186,8 +188,9 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     /// Hands the controller's braking re-plan to the planner thread, and the planner's answer
-    /// to the controller (which ignores one for a motion that has ended).
-    fn exchange_replans(&mut self, queues: &mut Queues) {
+    /// to the controller (which ignores one for a motion that has ended). Once per cycle, after
+    /// [`ControlLoop::cycle_once`].
+    pub fn exchange_replans(&mut self, queues: &mut Queues) {
         if let Ok(braking) = queues.brakings.pop() {
             self.controller.install_braking(&braking);
         }
@@ -195,6 +198,8 @@ impl<B: CanBus> ControlLoop<B> {
             if let Some(replan) = self.controller.take_braking_replan() {
                 // A slot is free and this thread is the only producer: the push succeeds.
                 let _ = queues.replans.push(replan);
+                // A futex wake, no allocation or lock; rare (a few per path).
+                queues.planner.unpark();
             }
         }
     }

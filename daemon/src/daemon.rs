@@ -155,14 +155,15 @@ fn run_on<B: CanBus + Send + 'static>(
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);
     let (replan_tx, replan_rx) = rtrb::RingBuffer::new(1);
     let (braking_tx, braking_rx) = rtrb::RingBuffer::new(1);
+    let planner = spawn_planner(*control.controller_config(), replan_rx, braking_tx, Arc::clone(&stop))?;
     let mut queues = Queues {
         commands: command_rx,
         replies: reply_tx,
         telemetry: telemetry_tx,
         replans: replan_tx,
         brakings: braking_rx,
+        planner: planner.thread().clone(),
     };
-    let planner = spawn_planner(*control.controller_config(), replan_rx, braking_tx, Arc::clone(&stop))?;
     let shared = Shared::new(&config, command_tx);
 
     let rt = config.realtime.clone();

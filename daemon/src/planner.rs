@@ -11,10 +11,15 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// How often the planner looks for work: small against the time a path takes to brake.
-const POLL: Duration = Duration::from_millis(1);
+/// How long the idle planner sleeps between looks at `stop`; the control thread wakes it
+/// (`Thread::unpark`) when it pushes a request.
+const IDLE: Duration = Duration::from_millis(100);
 
-/// Starts the planner thread; it returns when `stop` is set.
+/// While the control thread has not taken the last answer: small against a braking.
+const RETRY: Duration = Duration::from_millis(1);
+
+/// Starts the planner thread; it returns when `stop` is set. The control thread unparks it
+/// after each request it pushes.
 pub fn spawn_planner(
     config: ControllerConfig,
     mut requests: rtrb::Consumer<BrakingReplan>,
@@ -26,7 +31,7 @@ pub fn spawn_planner(
         .spawn(move || {
             while !stop.load(Ordering::Relaxed) {
                 let Ok(request) = requests.pop() else {
-                    std::thread::sleep(POLL);
+                    std::thread::park_timeout(IDLE);
                     continue;
                 };
                 let started = Instant::now();
@@ -46,7 +51,7 @@ pub fn spawn_planner(
                 }
                 // The control thread takes one answer per cycle and asks again only after it.
                 while answers.push(braking).is_err() && !stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(POLL);
+                    std::thread::sleep(RETRY);
                 }
             }
         })

@@ -1,13 +1,18 @@
 //! The daemon's control cycle allocates nothing (DESIGN.md §5): assert_no_alloc's allocator
-//! around `ControlLoop::cycle_once` and the commands it applies, on the in-memory bus with the
+//! around `ControlLoop::cycle_once`, the commands it applies and the exchange of braking
+//! re-plans with the planner thread, on the in-memory bus with the
 //! simulated drives answering. Only the control thread's allocations are counted; the
 //! simulated arm's thread allocates freely. Also: a bus-off reported by the bus is a fault.
 
 use scarad::config::Config;
-use scarad::control_loop::ControlLoop;
+use scarad::control_loop::{ControlLoop, Queues};
 use scarad::daemon::{control_loop, EmbeddedSim};
 use scarad::messages::{ArmState, Command, Fault};
+use scarad_control::kinematics::Elbow;
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::path::Path as GeometricPath;
+use scarad_control::path_motion::PathMotion;
+use scarad_control::Cartesian;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryBus, MemoryEndpoint};
 use std::path::Path;
@@ -63,6 +68,16 @@ fn the_control_cycle_does_not_allocate() {
     )
     .unwrap();
     let jog = Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(5.0) };
+    // paper-line from the simulated arm's start, planned (which allocates) before the count.
+    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
+    let (_commands_in, commands) = rtrb::RingBuffer::new(1);
+    let (replies, _replies_out) = rtrb::RingBuffer::new(1);
+    let (telemetry_in, _telemetry_out) = rtrb::RingBuffer::new(1);
+    let (replans, mut requests) = rtrb::RingBuffer::new(1);
+    let (_answers, brakings) = rtrb::RingBuffer::new(1);
+    let mut queues =
+        Queues { commands, replies, telemetry: telemetry_in, replans, brakings, planner: std::thread::current() };
     let mut states = Vec::with_capacity(4000);
     let allocations = count_allocations(|| {
         for k in 0..3000 {
@@ -78,14 +93,18 @@ fn the_control_cycle_does_not_allocate() {
                 2500 => Some(Command::EStop),
                 2600 => Some(Command::Reset),
                 2700 => Some(Command::Enable),
+                2800 => Some(Command::Start(Motion::Path(path))),
                 _ => None,
             };
             if let Some(c) = command {
                 let _ = control.apply(c);
             }
             states.push(cycle(&mut control, &mut telemetry));
+            control.exchange_replans(&mut queues);
         }
     });
+    // lookahead on the simulated arm identifies the joints' coupling and asks for a re-plan.
+    assert!(requests.pop().is_ok(), "a braking re-plan went to the planner");
     assert_eq!(allocations, 0, "{allocations} allocations in 3000 control cycles");
     assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");
     for state in [ArmState::Moving, ArmState::Stopping, ArmState::Jogging, ArmState::EStop, ArmState::Holding] {
