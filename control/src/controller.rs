@@ -292,6 +292,9 @@ pub struct Controller {
     correction_estimate: Option<CorrectionEstimate>,
     /// The correction the current path's braking limit is planned with.
     braking_correction: SerdCorrection,
+    /// The correction the last braking limit was planned with: a payload stays on between
+    /// paths, so the next path asks for a plan with it at once.
+    identified_before: SerdCorrection,
     replan: Replan,
 }
 
@@ -357,6 +360,7 @@ impl Controller {
             correction: CorrectionEstimator::new(period_s),
             correction_estimate: None,
             braking_correction: SerdCorrection::default(),
+            identified_before: SerdCorrection::default(),
             replan: Replan::Idle,
         })
     }
@@ -405,7 +409,9 @@ impl Controller {
             self.correction = CorrectionEstimator::new(self.period_s);
             self.correction_estimate = None;
             self.braking_correction = SerdCorrection::default();
-            self.replan = Replan::Idle;
+            let carried =
+                matches!(path.timing, Timing::Lookahead(_)) && self.identified_before != SerdCorrection::default();
+            self.replan = if carried { Replan::Wanted(self.identified_before) } else { Replan::Idle };
         }
         self.motion_serial = self.motion_serial.wrapping_add(1);
         if let Motion::Jog(jog) = &motion {
@@ -460,6 +466,7 @@ impl Controller {
             Ok(table) => {
                 *limit = table;
                 self.braking_correction = braking.correction;
+                self.identified_before = braking.correction;
             }
             Err(_) => self.stop(),
         }

@@ -1,0 +1,72 @@
+//! The exchange of braking re-plans between the controller and whoever plans outside its
+//! loop: an answer reaches only the motion it was made for, and what one path identified is
+//! planned for from the start of the next.
+
+use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::dob::DobConfig;
+use scarad_control::kinematics::{Elbow, TwoLink};
+use scarad_control::modifier::RecoveryGains;
+use scarad_control::motion::Motion;
+use scarad_control::path::Path;
+use scarad_control::path_motion::{Braking, BrakingReplan, PathMotion, Timing};
+use scarad_control::pd::PdGains;
+use scarad_control::time_scaling::SerdCorrection;
+use scarad_control::{Cartesian, JointVector};
+
+fn config() -> ControllerConfig {
+    ControllerConfig {
+        mode: Mode::Lookahead,
+        kinematics: TwoLink { l1: 0.45, l2: 0.45 },
+        torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
+        dob: DobConfig {
+            nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
+            bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
+            order: 2,
+        },
+        gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
+        velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
+        recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 0.0 },
+        lookahead: LookaheadConfig::default(),
+        nominal_model: None,
+        pd_rate_hz: 1_000.0,
+        modifier_rate_hz: 1_000.0,
+        actuation_delay_cycles: 1,
+    }
+}
+
+#[test]
+fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
+    let config = config();
+    let start = Cartesian::new(0.4, 0.4);
+    let line = Path::line(start, Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let motion = PathMotion::plan(&config, line, Elbow::Up, 2.0, 82.0).unwrap();
+    let mut controller = Controller::new(config, config.kinematics.inverse(&start, Elbow::Up).unwrap()).unwrap();
+    controller.start(Motion::Path(motion));
+    assert_eq!(controller.take_braking_replan(), None, "nothing identified yet");
+
+    let payload = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
+    let request = |serial| BrakingReplan {
+        motion_serial: serial,
+        path: line,
+        elbow: Elbow::Up,
+        speed_cap_m_s: 2.0,
+        correction: payload,
+    };
+    let braking = request(controller.motion_serial()).plan(&config);
+    let stale = Braking { motion_serial: controller.motion_serial().wrapping_sub(1), ..braking };
+    assert!(!controller.install_braking(&stale), "an answer for another motion is ignored");
+    assert!(controller.install_braking(&braking));
+    let Motion::Path(PathMotion { timing: Timing::Lookahead(limit), .. }) = controller.motion() else { panic!() };
+    assert_eq!(Ok(*limit), braking.limit);
+    // A payload must brake earlier: near the end the limit with it is below SERD's.
+    let Timing::Lookahead(serd) = motion.timing else { panic!() };
+    let s = 0.7;
+    assert!(limit.sdot_sq(s) < serd.sdot_sq(s), "{} vs {}", limit.sdot_sq(s), serd.sdot_sq(s));
+
+    // The next path asks for a plan with what was identified, at once, for itself.
+    controller.start(Motion::Path(motion));
+    let next = controller.take_braking_replan().expect("the payload is carried over");
+    assert_eq!(next.correction, payload);
+    assert_eq!(next.motion_serial, controller.motion_serial());
+    assert_eq!(controller.take_braking_replan(), None, "asked once");
+}
