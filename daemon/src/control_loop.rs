@@ -12,6 +12,7 @@ use scarad_control::modifier::Modification;
 use scarad_control::motion::{JogSpace, Motion, MotionKind};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusFault, CanBus};
+use scarad_drivers::bus_load::Traffic;
 use scarad_drivers::cia402::{DriveState, DriveTarget};
 use scarad_drivers::cycle::Feedback;
 use scarad_drivers::master::Master;
@@ -86,6 +87,8 @@ pub struct ControlLoop<B: CanBus> {
     jog_lease: Option<Instant>,
     telemetry_drops: u64,
     settled_cycles: u32,
+    /// The master's traffic when the loop took over (bring-up's SDOs are not the cycle's).
+    traffic_at_start: Traffic,
 }
 
 impl<B: CanBus> ControlLoop<B> {
@@ -101,6 +104,7 @@ impl<B: CanBus> ControlLoop<B> {
         let kinematics = controller.config().kinematics;
         let mut master = master;
         master.set_all_targets(DriveTarget::Disabled);
+        let traffic_at_start = master.traffic();
         ControlLoop {
             master,
             controller,
@@ -120,6 +124,7 @@ impl<B: CanBus> ControlLoop<B> {
             jog_lease: None,
             telemetry_drops: 0,
             settled_cycles: 0,
+            traffic_at_start,
         }
     }
 
@@ -394,6 +399,7 @@ impl<B: CanBus> ControlLoop<B> {
                 None
             }
         };
+        let tpdo_wait = feedback.as_ref().map_or(Duration::ZERO, |f| f.tpdo_wait);
         let mut drive_state = [None; 2];
         let mut missing = [true; 2];
         if let Some(feedback) = &feedback {
@@ -512,6 +518,8 @@ impl<B: CanBus> ControlLoop<B> {
             missing,
             latency_us: latency.as_secs_f64() * 1e6,
             compute_us: compute.as_secs_f64() * 1e6,
+            tpdo_wait_us: tpdo_wait.as_secs_f64() * 1e6,
+            bus_bits: self.master.traffic().since(&self.traffic_at_start).bits(),
             overrun: self.pacing == Pacing::Clock && compute > self.period,
             telemetry_drops: self.telemetry_drops,
         }

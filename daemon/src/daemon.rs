@@ -6,6 +6,7 @@ use crate::control_loop::{ControlLoop, Queues, Supervision};
 use crate::messages::Telemetry;
 use crate::realtime::make_current_thread_realtime;
 use crate::server::{self, Shared};
+use crate::status::BusBudget;
 use anyhow::{bail, Context};
 use scarad_control::controller::Controller;
 use scarad_control::JointVector;
@@ -153,7 +154,9 @@ fn run_on<B: CanBus + Send + 'static>(
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::new(64);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);
     let mut queues = Queues { commands: command_rx, replies: reply_tx, telemetry: telemetry_tx };
-    let shared = Shared::new(&config, command_tx);
+    let budget =
+        BusBudget { bitrate: config.bus.bitrate, frames: master_config(&config)?.frame_set(), period: config.period() };
+    let shared = Shared::new(&config, budget, command_tx);
 
     let rt = config.realtime.clone();
     let (report_tx, report_rx) = std::sync::mpsc::channel();

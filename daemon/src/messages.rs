@@ -232,8 +232,12 @@ pub struct Telemetry {
     pub missing: [bool; 2],
     /// Wake-up latency: how late the cycle started after its deadline (µs).
     pub latency_us: f64,
-    /// Time from SYNC to RPDOs sent (µs).
+    /// Time from the wake-up to the RPDOs sent (µs), the wait for the TPDOs included.
     pub compute_us: f64,
+    /// Of `compute_us`, the wait after the SYNC for the drives' TPDOs (µs).
+    pub tpdo_wait_us: f64,
+    /// Worst-case bits of the frames the master sent and received since the loop started.
+    pub bus_bits: u64,
     /// The cycle overran its period.
     pub overrun: bool,
     /// Telemetry records lost so far because the queue was full.

@@ -7,7 +7,7 @@ use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, T
 use crate::protocol::*;
 use crate::recording::Recorder;
 use crate::requests::{JogParams, LineParams, MoveParams, PathParams, Validator};
-use crate::status::Tracker;
+use crate::status::{BusBudget, Tracker};
 use scarad_control::controller::Mode;
 use scarad_control::JointVector;
 use serde::Deserialize;
@@ -38,11 +38,11 @@ pub struct Shared {
 
 impl Shared {
     /// The shared state over the command queue's producer end.
-    pub fn new(config: &Config, commands: rtrb::Producer<RtRequest>) -> Arc<Shared> {
+    pub fn new(config: &Config, bus: BusBudget, commands: rtrb::Producer<RtRequest>) -> Arc<Shared> {
         Arc::new(Shared {
             validator: Validator::new(config),
             recording_dir: config.recording.directory.clone(),
-            tracker: Mutex::new(Tracker::default()),
+            tracker: Mutex::new(Tracker::new(bus)),
             commands: Mutex::new(commands),
             pending: Mutex::new(HashMap::new()),
             next_id: AtomicU64::new(1),

@@ -1,8 +1,10 @@
 //! The non-real-time view of the control thread: the latest telemetry, the wake-up latency
-//! histogram and overrun count, and the status document `status` returns.
+//! histogram and overrun count, the bus accounting, and the status document `status` returns.
 
 use crate::messages::Telemetry;
+use scarad_drivers::bus_load::FrameSet;
 use serde::Serialize;
+use std::time::Duration;
 
 /// Latency histogram bins: 1 µs wide up to this, then one overflow bin (µs).
 const HISTOGRAM_RANGE_US: usize = 20_000;
@@ -86,14 +88,62 @@ impl LatencyHistogram {
     }
 }
 
+/// The bus the daemon's frames use: its bit rate, the configured frame set and the cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusBudget {
+    /// Bit rate (bit/s).
+    pub bitrate: u32,
+    /// The configured frames.
+    pub frames: FrameSet,
+    /// The bus cycle.
+    pub period: Duration,
+}
+
+/// Bus accounting in the status: what the configured frames need and what the cycles sent
+/// and received, in worst-case bit-stuffed bits (DESIGN.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BusStatus {
+    /// Bit rate (bit/s).
+    pub bitrate_bit_s: u32,
+    /// Bits per cycle of the configured frame set, heartbeats amortized.
+    pub expected_bits_per_cycle: f64,
+    /// The bus load that makes at the cycle rate (%).
+    pub expected_load_percent: f64,
+    /// Bits per cycle of the frames the control loop really sent and received (heartbeats
+    /// and EMCYs included), `None` before the first cycle.
+    pub measured_bits_per_cycle: Option<f64>,
+    /// The bus load that makes at the cycle rate (%).
+    pub measured_load_percent: Option<f64>,
+    /// The highest cycle rate the configured frame set allows at this bit rate (Hz).
+    pub max_cycle_rate_hz: f64,
+}
+
+impl BusBudget {
+    fn status(&self, latest: Option<&Telemetry>) -> BusStatus {
+        let percent_of = |bits: f64| 100.0 * bits / (self.period.as_secs_f64() * f64::from(self.bitrate));
+        let expected = self.frames.bits_per_cycle(self.period);
+        let measured = latest.filter(|t| t.cycle > 0).map(|t| t.bus_bits as f64 / t.cycle as f64);
+        BusStatus {
+            bitrate_bit_s: self.bitrate,
+            expected_bits_per_cycle: expected,
+            expected_load_percent: percent_of(expected),
+            measured_bits_per_cycle: measured,
+            measured_load_percent: measured.map(percent_of),
+            max_cycle_rate_hz: self.frames.max_cycle_rate_hz(self.bitrate),
+        }
+    }
+}
+
 /// Everything the daemon knows about the control thread's recent past.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Tracker {
     latest: Option<Telemetry>,
     latency: LatencyHistogram,
     compute: LatencyHistogram,
+    work: LatencyHistogram,
     overruns: u64,
     cycles_seen: u64,
+    bus: BusBudget,
 }
 
 /// The `status` document.
@@ -107,17 +157,35 @@ pub struct Status {
     pub overruns: u64,
     /// Wake-up latency (µs).
     pub latency: Option<LatencySummary>,
-    /// SYNC-to-RPDO time (µs).
+    /// Wake-up to RPDOs sent, the wait for the TPDOs included (µs).
     pub compute: Option<LatencySummary>,
+    /// The cycle's own work: `compute` less the wait for the TPDOs (µs).
+    pub work: Option<LatencySummary>,
+    /// Bus accounting.
+    pub bus: BusStatus,
     /// Whether a recording is being written, and where.
     pub recording: Option<String>,
 }
 
 impl Tracker {
+    /// A tracker with nothing observed yet, for a daemon on `bus`.
+    pub fn new(bus: BusBudget) -> Self {
+        Tracker {
+            latest: None,
+            latency: LatencyHistogram::default(),
+            compute: LatencyHistogram::default(),
+            work: LatencyHistogram::default(),
+            overruns: 0,
+            cycles_seen: 0,
+            bus,
+        }
+    }
+
     /// Takes one cycle's telemetry.
     pub fn observe(&mut self, t: &Telemetry) {
         self.latency.record(t.latency_us);
         self.compute.record(t.compute_us);
+        self.work.record(t.compute_us - t.tpdo_wait_us);
         self.overruns += u64::from(t.overrun);
         self.cycles_seen += 1;
         self.latest = Some(*t);
@@ -141,6 +209,8 @@ impl Tracker {
             overruns: self.overruns,
             latency: self.latency.summary(),
             compute: self.compute.summary(),
+            work: self.work.summary(),
+            bus: self.bus.status(self.latest.as_ref()),
             recording,
         }
     }

@@ -376,3 +376,27 @@ fn the_shipped_configurations_load() {
         Config::load(&root.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
     }
 }
+
+#[test]
+fn status_accounts_for_the_bus() {
+    let daemon = Daemon::start();
+    let mut c = daemon.client();
+    enable(&mut c);
+    // In lockstep simulated time runs ahead of the heartbeats' wall clock; give the cycles a
+    // few heartbeat periods of wall time so that both sides' heartbeats are in the count.
+    std::thread::sleep(Duration::from_millis(500));
+    let bus = status(&mut c)["bus"].clone();
+    assert_eq!(bus["bitrate_bit_s"], 1_000_000);
+    // SYNC 55 + 2 × RPDO 95 + 2 × TPDO 135 = 515 bit, plus three 65-bit heartbeats per 100 ms.
+    let expected = bus["expected_bits_per_cycle"].as_f64().unwrap();
+    assert!((expected - 516.95).abs() < 1e-6, "{bus}");
+    let load = bus["expected_load_percent"].as_f64().unwrap();
+    assert_eq!(load.round(), 52.0, "{bus}");
+    let max = bus["max_cycle_rate_hz"].as_f64().unwrap();
+    assert!((1930.0..1942.0).contains(&max), "{bus}");
+    // Measured: the cycle's 515 bit, and heartbeats counted per cycle (fewer per cycle than
+    // the budget assumes, since lockstep cycles are faster than the wall clock).
+    let measured = bus["measured_bits_per_cycle"].as_f64().unwrap();
+    assert!((515.0..=expected + 1.0).contains(&measured), "{bus}");
+    assert!(status(&mut c)["work"]["samples"].as_u64().unwrap() > 0);
+}

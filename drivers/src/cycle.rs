@@ -3,7 +3,7 @@
 //! Nothing here allocates, logs or formats (checked by `tests/no_alloc.rs`); the only
 //! blocking is the bus receive, bounded by the caller's deadline.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
@@ -60,6 +60,9 @@ pub struct Feedback<const N: usize> {
     pub drives: [DriveFeedback; N],
     /// Bus faults reported since the previous cycle.
     pub faults: BusFaults,
+    /// How long the cycle waited after its SYNC until every TPDO was in (or the deadline
+    /// passed): the drives' answer and the frames' bus time, not the master's work.
+    pub tpdo_wait: Duration,
 }
 
 impl<const N: usize> Feedback<N> {
@@ -137,25 +140,27 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         self.collecting = false;
         let now = Instant::now();
         for _ in 0..MAX_DRAIN {
-            match self.bus.recv_until(now)? {
+            match self.recv_until(now)? {
                 Some(event) => self.dispatch(event, now),
                 None => break,
             }
         }
         self.service_heartbeat(now)?;
         let sync = self.sync.next_frame();
-        self.bus.send(&sync)?;
+        self.send(&sync)?;
+        let synced = Instant::now();
         self.collecting = true;
         let collected = loop {
             if self.drives.iter().all(Drive::collected) {
                 break Ok(());
             }
-            match self.bus.recv_until(deadline) {
+            match self.recv_until(deadline) {
                 Ok(Some(event)) => self.dispatch(event, Instant::now()),
                 Ok(None) => break Ok(()),
                 Err(e) => break Err(e),
             }
         };
+        let tpdo_wait = synced.elapsed();
         self.collecting = false;
         collected?;
         // Run the consumer (it yields newly lost nodes; health() reports them from now on).
@@ -167,6 +172,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
                 d.feedback(heartbeats.health(d.config.node))
             }),
             faults: self.faults,
+            tpdo_wait,
         })
     }
 
@@ -189,10 +195,11 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     }
 
     pub(crate) fn send_rpdos(&mut self, permille: [i16; N]) -> Result<(), BusError> {
-        for (d, target_torque) in self.drives.iter_mut().zip(permille) {
+        for (axis, target_torque) in permille.into_iter().enumerate() {
+            let d = &mut self.drives[axis];
             let controlword = d.sm.next(d.status.unwrap_or_default());
             let frame = Rpdo1 { controlword, target_torque }.encode(d.config.node);
-            self.bus.send(&frame)?;
+            self.send(&frame)?;
         }
         Ok(())
     }

@@ -6,6 +6,7 @@
 //! - [`frame`]: the crate's `Copy` frame type (11-bit id, up to 8 bytes).
 //! - [`bus`]: the [`CanBus`](bus::CanBus) trait with two transports, [`SocketCanBus`]
 //!   (Linux SocketCAN, error frames decoded) and [`MemoryBus`] (in-process broadcast bus).
+//! - [`bus_load`]: worst-case frame lengths, the cycle's bus load and the frames counted.
 //! - [`canopen`]: CiA 301 codecs and services: NMT, SYNC, heartbeat, EMCY, SDO client, PDOs.
 //! - [`cia402`]: the statusword/controlword state machine, unit scaling, start-up
 //!   configuration.
@@ -68,6 +69,7 @@
 #![warn(missing_docs)]
 
 pub mod bus;
+pub mod bus_load;
 pub mod canopen;
 pub mod cia402;
 pub mod cycle;

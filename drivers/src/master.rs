@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::bus::{BusError, BusEvent, BusFaults, CanBus};
+use crate::bus_load::{FrameSet, Traffic};
 use crate::canopen::emcy::Emergency;
 use crate::canopen::heartbeat::{decode_heartbeat, HeartbeatConsumer, HeartbeatProducer, NodeHealth};
 use crate::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
@@ -56,6 +57,21 @@ impl<const N: usize> MasterConfig<N> {
             boot_timeout: Duration::from_secs(2),
             enable_timeout: Duration::from_secs(2),
         }
+    }
+
+    /// The frames this configuration puts on the bus: per cycle the SYNC, each drive's RPDO1
+    /// and TPDO1 (and TPDO2 where configured); on their timers the master's and the drives'
+    /// heartbeats. EMCYs and SDOs are events, not budgeted.
+    pub fn frame_set(&self) -> FrameSet {
+        let set = FrameSet::default().per_cycle(self.sync.data_bytes()).every(1, self.heartbeat_period);
+        self.drives.iter().fold(set, |set, d| {
+            let set = set.per_cycle(4).per_cycle(8).every(1, d.heartbeat_period);
+            if d.velocity_tpdo {
+                set.per_cycle(4)
+            } else {
+                set
+            }
+        })
     }
 }
 
@@ -150,6 +166,7 @@ pub struct Master<B: CanBus, const N: usize> {
     pub(crate) counters: FrameCounters,
     pub(crate) faults: BusFaults,
     pub(crate) collecting: bool,
+    traffic: Traffic,
     sdo: SdoClient,
     cycle_period: Duration,
     boot_timeout: Duration,
@@ -184,6 +201,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             counters: FrameCounters::default(),
             faults: BusFaults::NONE,
             collecting: false,
+            traffic: Traffic::default(),
             sdo: config.sdo,
             cycle_period: config.cycle_period,
             boot_timeout: config.boot_timeout,
@@ -194,6 +212,27 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// The ignored-frame counters.
     pub fn counters(&self) -> FrameCounters {
         self.counters
+    }
+
+    /// The frames sent and received so far, bring-up included.
+    pub fn traffic(&self) -> Traffic {
+        self.traffic
+    }
+
+    /// Sends one frame, counting it.
+    pub(crate) fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        self.bus.send(frame)?;
+        self.traffic.sent.add(frame);
+        Ok(())
+    }
+
+    /// Receives one event until `deadline`, counting frames.
+    pub(crate) fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
+        let event = self.bus.recv_until(deadline)?;
+        if let Some(BusEvent::Frame(frame)) = &event {
+            self.traffic.received.add(frame);
+        }
+        Ok(event)
     }
 
     /// The heartbeat health of axis `axis` (as of the last cycle or bring-up step).
@@ -234,7 +273,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
 
     /// Sends an NMT command.
     pub fn nmt(&mut self, command: NmtCommand, target: NmtTarget) -> Result<(), BusError> {
-        self.bus.send(&command.encode(target))
+        self.send(&command.encode(target))
     }
 
     fn axis_of(&self, node: NodeId) -> Option<usize> {
@@ -244,7 +283,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// Sends the master's heartbeat if due.
     pub(crate) fn service_heartbeat(&mut self, now: Instant) -> Result<(), BusError> {
         match self.producer.poll(now, NmtState::Operational) {
-            Some(frame) => self.bus.send(&frame),
+            Some(frame) => self.send(&frame),
             None => Ok(()),
         }
     }
@@ -317,7 +356,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {
         let now = Instant::now();
         self.service_heartbeat(now)?;
-        match self.bus.recv_until(deadline.min(now + SERVICE_INTERVAL))? {
+        match self.recv_until(deadline.min(now + SERVICE_INTERVAL))? {
             Some(BusEvent::Frame(f)) if matches!(Cob::classify(f.id()), Some(Cob::SdoResponse(_))) => Ok(Some(f)),
             Some(event) => {
                 self.dispatch(event, Instant::now());
@@ -431,7 +470,7 @@ struct Serviced<'a, B: CanBus, const N: usize>(&'a mut Master<B, N>);
 
 impl<B: CanBus, const N: usize> CanBus for Serviced<'_, B, N> {
     fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
-        self.0.bus.send(frame)
+        self.0.send(frame)
     }
 
     fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {

@@ -304,3 +304,27 @@ fn quick_stop_and_disable() {
     // Torque commands are withheld from drives that are not enabled.
     assert_eq!(fb.drives[0].sample.unwrap().raw.torque, 0);
 }
+
+#[test]
+fn the_cycle_traffic_is_the_configured_frame_set() {
+    let mut rig = enabled_rig();
+    let set = master_config().frame_set();
+    assert_eq!(set.cycle_bits, 515, "SYNC, two RPDO1 and two TPDO1 (DESIGN.md §4)");
+    let before = rig.master.traffic();
+    let start = Instant::now();
+    let cycles = 200;
+    for _ in 0..cycles {
+        rig.cycle([0.0, 0.0]);
+    }
+    let elapsed = start.elapsed();
+    let t = rig.master.traffic().since(&before);
+    // Besides the cycle's frames only heartbeats (1 byte, 65 bit) pass: the master's and the
+    // drives', each at most once per heartbeat period (and one more for the phase).
+    let heartbeats = |period: Duration| (elapsed.as_secs_f64() / period.as_secs_f64()).floor() as u64 + 1;
+    let sent_extra = t.sent.frames - 3 * cycles;
+    let received_extra = t.received.frames - 2 * cycles;
+    assert!(sent_extra <= heartbeats(master_config().heartbeat_period), "{sent_extra} extra frames sent");
+    assert!(received_extra <= 2 * heartbeats(Duration::from_millis(20)), "{received_extra} extra frames received");
+    assert_eq!(t.sent.bits, cycles * (55 + 2 * 95) + sent_extra * 65);
+    assert_eq!(t.received.bits, cycles * 2 * 135 + received_extra * 65);
+}

@@ -131,7 +131,19 @@ struct Status {
     overruns: u64,
     latency: Option<Latency>,
     compute: Option<Latency>,
+    work: Option<Latency>,
+    bus: Bus,
     recording: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct Bus {
+    bitrate_bit_s: u32,
+    expected_bits_per_cycle: f64,
+    expected_load_percent: f64,
+    measured_bits_per_cycle: Option<f64>,
+    measured_load_percent: Option<f64>,
+    max_cycle_rate_hz: f64,
 }
 
 #[derive(Deserialize)]
@@ -196,6 +208,20 @@ fn latency(l: &Option<Latency>) -> String {
     })
 }
 
+fn bus(b: &Bus) -> String {
+    let measured = match (b.measured_bits_per_cycle, b.measured_load_percent) {
+        (Some(bits), Some(load)) => format!("measured {bits:.1} bit/cycle, {load:.1} %"),
+        _ => "measured: no cycles yet".into(),
+    };
+    format!(
+        "expected {:.1} bit/cycle, {:.1} % of {} kbit/s; {measured}; frame set fits up to {:.0} Hz",
+        b.expected_bits_per_cycle,
+        b.expected_load_percent,
+        b.bitrate_bit_s / 1000,
+        b.max_cycle_rate_hz
+    )
+}
+
 /// The `status` text.
 fn describe(s: &Status) -> String {
     let Some(t) = &s.telemetry else { return "the control thread has not reported yet".into() };
@@ -212,6 +238,8 @@ fn describe(s: &Status) -> String {
         format!("overruns   {} (telemetry records dropped: {})", s.overruns, t.telemetry_drops),
         format!("latency    {}", latency(&s.latency)),
         format!("compute    {}", latency(&s.compute)),
+        format!("work       {}", latency(&s.work)),
+        format!("bus        {}", bus(&s.bus)),
         format!("recording  {}", s.recording.as_deref().unwrap_or("off")),
     ]
     .join("\n")

@@ -28,6 +28,14 @@ impl SyncProducer {
         Self { counter: Some((1, overflow)) }
     }
 
+    /// The data bytes of its frames: 1 with a counter, 0 without.
+    pub const fn data_bytes(&self) -> usize {
+        match self.counter {
+            Some(_) => 1,
+            None => 0,
+        }
+    }
+
     /// The next SYNC frame to send.
     pub fn next_frame(&mut self) -> Frame {
         match &mut self.counter {
