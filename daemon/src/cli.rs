@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -28,4 +29,81 @@ pub enum Command {
         #[arg(long, default_value = "target/demo")]
         out: PathBuf,
     },
+    /// Measures the control thread's wake-up latency the way cyclictest does: the real
+    /// control thread (SCHED_FIFO, CPU affinity, locked memory, absolute-deadline sleeps)
+    /// runs the full cycle on the in-memory bus against the embedded simulated arm, which
+    /// drives paper-line in every mode meanwhile; prints min, mean, p50, p99, p99.9 and max
+    /// (µs) and the overruns. Without the privilege for SCHED_FIFO or mlockall it says so
+    /// once and measures anyway.
+    Latency {
+        /// Cycle period, e.g. 1ms or 500us (250us to 100ms).
+        #[arg(long, default_value = "1ms", value_parser = period)]
+        period: Duration,
+        /// How long to measure, e.g. 30s or 5m.
+        #[arg(long, default_value = "30s", value_parser = duration)]
+        duration: Duration,
+        /// SCHED_FIFO priority of the control thread (1 to 99).
+        #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(i32).range(1..=99))]
+        priority: i32,
+        /// Pin the control thread to this CPU (default: not pinned).
+        #[arg(long)]
+        cpu: Option<usize>,
+        /// Print the summary as one JSON document.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Watches the process's resident memory (VmRSS, VmHWM) after bring-up and while the
+    /// embedded simulated arm drives paper-line in every mode, clock-paced at 1 kHz, for the
+    /// duration; fails if it grew by more than 1 % after the first round of moves.
+    BenchMemory {
+        /// How long to run the moves, e.g. 10m.
+        #[arg(long, default_value = "10m", value_parser = duration)]
+        duration: Duration,
+    },
+}
+
+/// A human-readable duration (`humantime`: 30s, 10m, 1m30s) of at least one second.
+fn duration(text: &str) -> Result<Duration, String> {
+    match humantime::parse_duration(text) {
+        Ok(d) if d >= Duration::from_secs(1) => Ok(d),
+        Ok(_) => Err("must be at least 1s".into()),
+        Err(e) => Err(format!("{e} (e.g. 30s, 10m)")),
+    }
+}
+
+/// A cycle period (`humantime`: 1ms, 500us) the daemon can run: 250 µs (4 kHz) to 100 ms.
+fn period(text: &str) -> Result<Duration, String> {
+    match humantime::parse_duration(text) {
+        Ok(d) if (Duration::from_micros(250)..=Duration::from_millis(100)).contains(&d) => Ok(d),
+        Ok(d) => Err(format!("{d:?} is outside 250us..=100ms (4 kHz to 10 Hz)")),
+        Err(e) => Err(format!("{e} (e.g. 1ms, 500us)")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn periods_and_durations_are_checked() {
+        assert_eq!(period("1ms"), Ok(Duration::from_millis(1)));
+        assert_eq!(period("500us"), Ok(Duration::from_micros(500)));
+        assert!(period("100us").unwrap_err().contains("outside"));
+        assert!(period("1 s").is_err());
+        assert!(period("fast").unwrap_err().contains("e.g."));
+        assert_eq!(duration("10m"), Ok(Duration::from_secs(600)));
+        assert!(duration("10ms").unwrap_err().contains("at least"));
+    }
+
+    #[test]
+    fn latency_defaults() {
+        let cli = Cli::try_parse_from(["scarad", "latency"]).unwrap();
+        let Some(Command::Latency { period, duration, priority, cpu, json }) = cli.command else { panic!() };
+        assert_eq!(
+            (period, duration, priority, cpu, json),
+            (Duration::from_millis(1), Duration::from_secs(30), 80, None, false)
+        );
+        assert!(Cli::try_parse_from(["scarad", "latency", "--period", "0"]).is_err());
+        assert!(Cli::try_parse_from(["scarad", "latency", "--priority", "100"]).is_err());
+    }
 }

@@ -68,9 +68,18 @@ impl EmbeddedSim {
             ),
             None => None,
         };
+        // Clock-paced, the simulated drives stand in for hardware, which answers on time
+        // whatever else the controller PC does: just below the control thread's priority.
+        let priority = (mode == TimeMode::RealTime).then(|| (config.realtime.priority - 1).max(1));
         let thread = std::thread::Builder::new()
             .name("embedded-sim".into())
             .spawn(move || {
+                if let Some(priority) = priority {
+                    let report = make_current_thread_realtime(priority, None, false);
+                    if !report.is_complete() {
+                        tracing::warn!("simulated drives without real-time priority: {}", report.problems().join("; "));
+                    }
+                }
                 let _socket = socket;
                 let mut boot = Vec::new();
                 let mut sim = Sim::new(&sim_config, mode, Instant::now(), &mut boot);

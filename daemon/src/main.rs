@@ -8,9 +8,10 @@ use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-fn init_logging() {
+/// Logs to the journal under systemd, else to stderr; `RUST_LOG` overrides `level`.
+fn init_logging(level: &str) {
     use tracing_subscriber::prelude::*;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| level.into());
     // Under systemd (stderr is the journal), log to journald with structured fields.
     let journal = std::env::var_os("JOURNAL_STREAM").and_then(|_| tracing_journald::layer().ok());
     let registry = tracing_subscriber::registry().with(filter);
@@ -30,8 +31,23 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Demo { out }) => scarad::demo::run(&out),
+        Some(Command::Latency { period, duration, priority, cpu, json }) => {
+            // Warnings only: the one-time word on missing real-time privileges.
+            init_logging("warn");
+            let report = scarad::latency::run(scarad::latency::Settings { period, duration, priority, cpu })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{report}");
+            }
+            Ok(())
+        }
+        Some(Command::BenchMemory { duration }) => {
+            init_logging("warn");
+            scarad::memory::run(duration)
+        }
         None => {
-            init_logging();
+            init_logging("info");
             let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
             let config = Config::load(&file)?;
             scarad::daemon::run(config, Arc::new(AtomicBool::new(false))).map(drop)

@@ -3,7 +3,7 @@
 
 use crate::messages::Telemetry;
 use scarad_drivers::bus_load::FrameSet;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
 /// Latency histogram bins: 1 µs wide up to this, then one overflow bin (µs).
@@ -32,7 +32,7 @@ impl Default for LatencyHistogram {
 }
 
 /// cyclictest-style summary (µs).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LatencySummary {
     /// Samples.
     pub samples: u64,

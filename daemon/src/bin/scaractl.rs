@@ -588,7 +588,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Path(args) => {
             let scenario = Scenario::load(&args.file).map_err(anyhow::Error::from)?;
-            connect()?.motion("path", scarad::demo::path_params(&scenario), &args.wait)
+            connect()?.motion("path", scarad::inprocess::path_params(&scenario), &args.wait)
         }
         Command::Record { action } => connect()?.record(action),
     }

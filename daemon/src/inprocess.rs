@@ -1,0 +1,203 @@
+//! The daemon in-process on the embedded simulated arm, driven through its control socket as
+//! scaractl drives it: `scarad demo`, `scarad latency` and `scarad bench-memory` run on it.
+
+use crate::client::Client;
+use crate::config::{Config, Pacing};
+use anyhow::{bail, Context};
+use scarad_control::controller::Mode;
+use serde_json::{json, Value};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use vcan_sim::scenario::Scenario;
+
+/// `examples/scarad-sim.toml`: the daemon on the embedded simulated arm.
+pub const SIM_CONFIG: &str = include_str!("../../examples/scarad-sim.toml");
+/// `examples/paper-line.toml`: the paper's experiment.
+pub const PAPER_LINE: &str = include_str!("../../examples/paper-line.toml");
+
+/// The simulated-arm configuration with its socket and recordings in this process's own
+/// temporary places (so that two runs do not meet).
+pub fn sim_config() -> anyhow::Result<Config> {
+    let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml"))?;
+    config.socket.path = std::env::temp_dir().join(format!("scarad-inprocess-{}.sock", std::process::id()));
+    config.recording.directory = std::env::temp_dir();
+    Ok(config)
+}
+
+/// The simulated-arm configuration paced by the clock at `period` (the real control thread's
+/// absolute-deadline sleeps), the TPDO deadline at 80 % of the period.
+pub fn clock_config(period: Duration, priority: i32) -> anyhow::Result<Config> {
+    let mut config = sim_config()?;
+    config.cycle.pacing = Pacing::Clock;
+    config.cycle.rate_hz = 1.0 / period.as_secs_f64();
+    config.cycle.tpdo_deadline_us = (period.as_micros() * 8 / 10) as u64;
+    config.realtime.priority = priority;
+    Ok(config)
+}
+
+/// paper-line, the scenario the demo moves follow.
+pub fn paper_line() -> anyhow::Result<Scenario> {
+    Ok(Scenario::parse(PAPER_LINE, Path::new("examples/paper-line.toml"))?)
+}
+
+/// A running in-process daemon and a client connected to it.
+pub struct InProcess {
+    /// The client.
+    pub client: Client,
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<anyhow::Result<()>>,
+}
+
+impl InProcess {
+    /// Starts the daemon with `config` (bring-up included) and connects to it.
+    pub fn start(config: &Config) -> anyhow::Result<InProcess> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (config, stop) = (config.clone(), Arc::clone(&stop));
+            std::thread::spawn(move || crate::daemon::run(config, stop).map(drop))
+        };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let client = loop {
+            match Client::connect(&config.socket.path) {
+                Ok(c) => break c,
+                Err(e) if thread.is_finished() || Instant::now() > deadline => {
+                    stop.store(true, Ordering::Relaxed);
+                    let daemon = thread.join().map_err(|_| anyhow::anyhow!("the daemon thread panicked"))?;
+                    daemon?;
+                    return Err(e).context("the daemon did not open its socket");
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(20)),
+            }
+        };
+        Ok(InProcess { client, stop, thread })
+    }
+
+    /// The status document.
+    pub fn status(&mut self) -> anyhow::Result<Value> {
+        Ok(self.client.call("status", json!({}))?)
+    }
+
+    /// Stops the daemon as SIGTERM does and waits for it.
+    pub fn stop(self) -> anyhow::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().map_err(|_| anyhow::anyhow!("the daemon thread panicked"))?
+    }
+}
+
+/// Waits until `done` holds for the status, failing on a fault.
+pub fn wait_for(client: &mut Client, what: &str, done: impl Fn(&Value) -> bool) -> anyhow::Result<Value> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let status = client.call("status", json!({}))?;
+        if let Some(fault) = status["fault_text"].as_str() {
+            bail!("the arm faulted while waiting for {what}: {fault}");
+        }
+        if done(&status) {
+            return Ok(status);
+        }
+        if Instant::now() > deadline {
+            bail!("timed out waiting for {what}; status {status}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// The arm's state in a status document.
+pub fn state(status: &Value) -> &str {
+    status["telemetry"]["state"].as_str().unwrap_or("")
+}
+
+/// Simulated time in a status document (s).
+pub fn t_s(status: &Value) -> f64 {
+    status["telemetry"]["t_s"].as_f64().unwrap_or(0.0)
+}
+
+/// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
+/// the same).
+pub fn path_params(scenario: &Scenario) -> Value {
+    json!({
+        "path": scenario.path,
+        "speed_m_s": scenario.profile.speed_m_s,
+        "accel_m_s2": scenario.profile.accel_m_s2,
+    })
+}
+
+/// Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.
+pub fn daemon_modes() -> impl Iterator<Item = Mode> + Clone {
+    Mode::ALL.into_iter().filter(|m| *m != Mode::Topp)
+}
+
+/// Enables the arm in `mode` and brings it to the scenario's start point, at rest (or stops
+/// waiting at `until`).
+pub fn to_start(client: &mut Client, scenario: &Scenario, mode: Mode, until: Option<Instant>) -> anyhow::Result<()> {
+    let geometry = scenario.path();
+    let holding = |s: &Value| state(s) == "holding" || until.is_some_and(|u| Instant::now() >= u);
+    client.call("set_mode", json!({ "mode": mode.name() }))?;
+    client.call("enable", json!({}))?;
+    wait_for(client, "holding", holding)?;
+    client.call("move", json!({ "xy": [geometry.start().x, geometry.start().y], "speed_scale": 0.3 }))?;
+    wait_for(client, "the start point", holding)?;
+    Ok(())
+}
+
+/// What a loop of demo moves did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rounds {
+    /// Scenario paths driven to the end.
+    pub moves: u64,
+    /// Faults met (each reset, and the loop went on).
+    pub faults: u64,
+}
+
+/// Drives the scenario's path in each daemon mode in turn for the scenario's run time, the
+/// arm disabled in between, until `until` (a move still running then is left to the caller's
+/// stop); `after_move` sees the status after each move. A fault (a clock-paced cycle on a
+/// loaded machine can miss its TPDOs) is reset and counted.
+pub fn demo_moves(
+    client: &mut Client,
+    scenario: &Scenario,
+    until: Instant,
+    mut after_move: impl FnMut(&Value),
+) -> anyhow::Result<Rounds> {
+    let path = path_params(scenario);
+    let mut rounds = Rounds::default();
+    let over = || Instant::now() >= until;
+    for mode in daemon_modes().cycle() {
+        if over() {
+            break;
+        }
+        let one = |client: &mut Client| -> anyhow::Result<Value> {
+            to_start(client, scenario, mode, Some(until))?;
+            if over() {
+                return Ok(Value::Null);
+            }
+            let started = t_s(&client.call("status", json!({}))?);
+            client.call("path", path.clone())?;
+            // As long as the scenario's run: `pd` and `proposed` never come to rest on the
+            // path's end point (DESIGN.md §1), so the state would stay Moving.
+            let end = started + scenario.run.duration_s;
+            let done = wait_for(client, "the path's end", |s| t_s(s) >= end || over())?;
+            client.call("disable", json!({}))?;
+            Ok(done)
+        };
+        match one(client) {
+            Ok(_) if over() => break,
+            Ok(status) => {
+                rounds.moves += 1;
+                after_move(&status);
+            }
+            Err(e) => {
+                let status = client.call("status", json!({}))?;
+                if status["fault_text"].is_null() {
+                    return Err(e);
+                }
+                rounds.faults += 1;
+                client.call("reset", json!({}))?;
+            }
+        }
+    }
+    Ok(rounds)
+}

@@ -1,0 +1,89 @@
+//! `scarad latency`: the control thread's wake-up latency in cyclictest's terms. The daemon
+//! runs in-process as it runs on a controller PC, with the real control thread (SCHED_FIFO,
+//! affinity, mlockall, absolute-deadline sleeps, DESIGN.md §5) clock-paced on the in-memory
+//! bus against the embedded simulated arm, which drives paper-line in every mode meanwhile;
+//! the figures are the status's own latency histogram.
+
+use crate::inprocess::{self, InProcess};
+use crate::status::LatencySummary;
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::time::{Duration, Instant};
+
+/// What to measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Settings {
+    /// The cycle period.
+    pub period: Duration,
+    /// How long to measure.
+    pub duration: Duration,
+    /// SCHED_FIFO priority of the control thread.
+    pub priority: i32,
+    /// The CPU the control thread is pinned to.
+    pub cpu: Option<usize>,
+}
+
+/// The result, as `--json` prints it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// The cycle period (µs).
+    pub period_us: u64,
+    /// How long the moves ran (s).
+    pub duration_s: f64,
+    /// SCHED_FIFO priority asked for.
+    pub priority: i32,
+    /// CPU asked for.
+    pub cpu: Option<usize>,
+    /// Cycles that overran their period.
+    pub overruns: u64,
+    /// paper-line moves driven meanwhile.
+    pub moves: u64,
+    /// Faults met meanwhile (each reset).
+    pub faults: u64,
+    /// Wake-up latency (µs), one sample per cycle.
+    pub latency: LatencySummary,
+}
+
+/// Runs the measurement.
+pub fn run(settings: Settings) -> anyhow::Result<Report> {
+    let mut config = inprocess::clock_config(settings.period, settings.priority)?;
+    config.realtime.cpu = settings.cpu;
+    let scenario = inprocess::paper_line()?;
+    let mut daemon = InProcess::start(&config)?;
+    let started = Instant::now();
+    let rounds = inprocess::demo_moves(&mut daemon.client, &scenario, started + settings.duration, |_| {});
+    let status = daemon.status();
+    let stopped = daemon.stop();
+    let (rounds, status) = (rounds?, status?);
+    stopped?;
+    let latency = LatencySummary::deserialize(&status["latency"]).context("the status has no latency samples")?;
+    Ok(Report {
+        period_us: settings.period.as_micros() as u64,
+        duration_s: started.elapsed().as_secs_f64(),
+        priority: settings.priority,
+        cpu: settings.cpu,
+        overruns: status["overruns"].as_u64().unwrap_or(0),
+        moves: rounds.moves,
+        faults: rounds.faults,
+        latency,
+    })
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let l = &self.latency;
+        let cpu = self.cpu.map_or("any CPU".to_string(), |c| format!("CPU {c}"));
+        writeln!(
+            f,
+            "scarad latency: period {} µs, SCHED_FIFO priority {}, {cpu}, {:.1} s, {} paper-line moves, {} faults",
+            self.period_us, self.priority, self.duration_s, self.moves, self.faults
+        )?;
+        write!(
+            f,
+            "wake-up latency (µs): samples {}  min {:.1}  mean {:.1}  p50 {:.0}  p99 {:.0}  p99.9 {:.0}  max {:.1}  \
+             overruns {}",
+            l.samples, l.min_us, l.mean_us, l.p50_us, l.p99_us, l.p999_us, l.max_us, self.overruns
+        )
+    }
+}
