@@ -55,6 +55,9 @@ struct InboxState {
     // Set when a delivery found the inbox full; reported once as `RxOverflow`, like a
     // controller whose receive FIFO overran.
     overflowed: bool,
+    // Whether the owner is blocked in `recv_until` and not yet woken: only then does a
+    // delivery notify it (a notification costs a system call even when nobody waits).
+    waiting: bool,
 }
 
 /// One node's attachment to a [`MemoryBus`]. `Send`: move it to the thread that uses it.
@@ -78,8 +81,12 @@ impl Inbox {
         } else {
             st.events.push_back(event);
         }
+        // One wake-up per wait: a waiter that was woken takes every event queued meanwhile.
+        let waiting = std::mem::take(&mut st.waiting);
         drop(st);
-        self.ready.notify_one();
+        if waiting {
+            self.ready.notify_one();
+        }
     }
 }
 
@@ -104,7 +111,11 @@ impl MemoryBus {
     /// Attaches a new endpoint. It receives frames sent after this call.
     pub fn endpoint(&self) -> MemoryEndpoint {
         let inbox = Arc::new(Inbox {
-            state: Mutex::new(InboxState { events: VecDeque::with_capacity(self.hub.capacity), overflowed: false }),
+            state: Mutex::new(InboxState {
+                events: VecDeque::with_capacity(self.hub.capacity),
+                overflowed: false,
+                waiting: false,
+            }),
             ready: Condvar::new(),
         });
         let id = self.hub.next_id.fetch_add(1, Ordering::Relaxed);
@@ -168,7 +179,9 @@ impl CanBus for MemoryEndpoint {
             if now >= deadline {
                 return Ok(None);
             }
+            st.waiting = true;
             st = self.inbox.ready.wait_timeout(st, deadline - now).unwrap_or_else(PoisonError::into_inner).0;
+            st.waiting = false;
         }
     }
 }
