@@ -1,8 +1,11 @@
 //! The daemon's control cycle (`ControlLoop::cycle_once`: SYNC, TPDOs, supervision, the
 //! controller step, RPDOs, telemetry) against the embedded simulated drives on the in-memory
-//! bus, as `scarad demo` runs it (lockstep, so without the sleep). Each mode drives paper-line
-//! over and over: enable, joint move to the start, the path for the scenario's run time,
-//! disable; the commands are applied in the cycle they arrive, as the control thread does.
+//! bus, as `scarad demo` runs it: lockstep, so without the sleep; the benchmark's thread is
+//! made real-time as the control thread is (SCHED_FIFO, mlockall), and the simulated drives'
+//! thread, started from it, inherits the priority, as the clock-paced daemon gives its
+//! simulated drives one just below. Each mode drives paper-line over and over: enable, joint
+//! move to the start, the path for the scenario's run time, disable; the commands are
+//! applied in the cycle they arrive, as the control thread does.
 //!
 //! `daemon_cycle/<mode>` is the cycle's own work: the cycle's wall time less the time it
 //! waited after its SYNC for the simulated drives' TPDOs (their plant integration and the
@@ -15,6 +18,7 @@ use scarad::control_loop::ControlLoop;
 use scarad::daemon::{control_loop, EmbeddedSim};
 use scarad::inprocess::{daemon_modes, paper_line, path_params, sim_config};
 use scarad::messages::{ArmState, Command, Telemetry};
+use scarad::realtime::make_current_thread_realtime;
 use scarad::requests::{MoveParams, PathParams, Validator};
 use scarad_control::controller::Mode;
 use scarad_control::JointVector;
@@ -133,6 +137,13 @@ impl Drop for Exercise {
 
 fn daemon_cycle(c: &mut Criterion) {
     let config = sim_config().unwrap();
+    // As the daemon's control thread runs: SCHED_FIFO at the configured priority, memory
+    // locked (without the privilege, measured as an ordinary thread, and said so).
+    let rt = &config.realtime;
+    let report = make_current_thread_realtime(rt.priority, rt.cpu, rt.lock_memory);
+    if !report.is_complete() {
+        eprintln!("daemon_cycle: measuring without real-time set-up: {}", report.problems().join("; "));
+    }
     let scenario = paper_line().unwrap();
     let mut group = c.benchmark_group("daemon_cycle");
     for mode in daemon_modes() {

@@ -8,6 +8,9 @@ use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
+/// The log level of the measurements.
+const QUIET: &str = "warn,vcan_sim::runner=error";
+
 /// Logs to the journal under systemd, else to stderr; `RUST_LOG` overrides `level`.
 fn init_logging(level: &str) {
     use tracing_subscriber::prelude::*;
@@ -32,8 +35,9 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Some(Command::Demo { out }) => scarad::demo::run(&out),
         Some(Command::Latency { period, duration, priority, cpu, json }) => {
-            // Warnings only: the one-time word on missing real-time privileges.
-            init_logging("warn");
+            // Warnings only (the one-time word on missing real-time privileges); not the
+            // simulated arm's about its bus, which a measurement does not need.
+            init_logging(QUIET);
             let report = scarad::latency::run(scarad::latency::Settings { period, duration, priority, cpu })?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
@@ -43,7 +47,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Some(Command::BenchMemory { duration }) => {
-            init_logging("warn");
+            init_logging(QUIET);
             scarad::memory::run(duration)
         }
         None => {
