@@ -7,6 +7,7 @@ use crate::messages::Telemetry;
 use crate::planner::spawn_planner;
 use crate::realtime::make_current_thread_realtime;
 use crate::server::{self, Shared};
+use crate::status::BusBudget;
 use anyhow::{bail, Context};
 use scarad_control::controller::Controller;
 use scarad_control::JointVector;
@@ -68,9 +69,18 @@ impl EmbeddedSim {
             ),
             None => None,
         };
+        // Clock-paced, the simulated drives stand in for hardware, which answers on time
+        // whatever else the controller PC does: just below the control thread's priority.
+        let priority = (mode == TimeMode::RealTime).then(|| (config.realtime.priority - 1).max(1));
         let thread = std::thread::Builder::new()
             .name("embedded-sim".into())
             .spawn(move || {
+                if let Some(priority) = priority {
+                    let report = make_current_thread_realtime(priority, None, false);
+                    if !report.is_complete() {
+                        tracing::warn!("simulated drives without real-time priority: {}", report.problems().join("; "));
+                    }
+                }
                 let _socket = socket;
                 let mut boot = Vec::new();
                 let mut sim = Sim::new(&sim_config, mode, Instant::now(), &mut boot);
@@ -164,7 +174,9 @@ fn run_on<B: CanBus + Send + 'static>(
         brakings: braking_rx,
         planner: planner.thread().clone(),
     };
-    let shared = Shared::new(&config, command_tx);
+    let budget =
+        BusBudget { bitrate: config.bus.bitrate, frames: master_config(&config)?.frame_set(), period: config.period() };
+    let shared = Shared::new(&config, budget, command_tx);
 
     let rt = config.realtime.clone();
     let (report_tx, report_rx) = std::sync::mpsc::channel();
