@@ -13,6 +13,7 @@ pub mod bounds;
 pub mod controller;
 pub mod dob;
 pub mod dynamics;
+pub mod identify;
 pub mod kinematics;
 pub mod lowpass;
 pub mod metrics;
