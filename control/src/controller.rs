@@ -203,6 +203,8 @@ pub struct StepOutput {
     pub reference_unreachable: bool,
     /// What the controller is doing after this step.
     pub motion: MotionKind,
+    /// An identification ended this step because its joint left where it may be.
+    pub guard_stop: bool,
 }
 
 /// The controller's state. Construct with [`Controller::new`], call [`Controller::step`] once
@@ -319,6 +321,7 @@ impl Controller {
             Motion::Joint(_) => MotionKind::Joint,
             Motion::Jog(_) => MotionKind::Jog,
             Motion::JointBrake(_) => MotionKind::Stopping,
+            Motion::Identify(_) => MotionKind::Identify,
         }
     }
 
@@ -379,7 +382,28 @@ impl Controller {
                     Motion::JointBrake(Brake::new(self.setpoint.position, self.setpoint.velocity, &m.decel()));
                 self.motion_time_s = 0.0;
             }
+            // Past its end: the next step holds the joint where it is.
+            Motion::Identify(_) => self.motion_time_s = f64::INFINITY,
         }
+    }
+
+    /// The sample of the current motion (an identification counts its excitation in them).
+    fn motion_sample(&self) -> u64 {
+        // A saturating cast: infinity (a stop) is past any end.
+        (self.motion_time_s * self.config.pd_rate_hz).round() as u64
+    }
+
+    /// Ends an identification that has run its course, was stopped, or whose joint left where
+    /// it may be (returned): both joints then hold where the setpoint is, the tested one where
+    /// it was (back to its start at the stiff gains would kick it).
+    fn end_identification_if_due(&mut self, q: &JointVector<2>) -> bool {
+        let Motion::Identify(id) = &self.motion else { return false };
+        let outside = !id.within_allowed(q[id.joint]);
+        if outside || self.motion_sample() >= id.samples() {
+            self.motion = Motion::Hold;
+            self.motion_time_s = 0.0;
+        }
+        outside
     }
 
     /// One PD/DOB sample with the measured joint positions `q` (rad).
@@ -388,8 +412,9 @@ impl Controller {
         self.previous_position = Some(*q);
         self.filtered_velocity = lowpass::step(&self.filtered_velocity, &raw_velocity, &self.velocity_pole);
         let velocity = self.filtered_velocity;
+        let guard_stop = self.end_identification_if_due(q);
 
-        let disturbance =
+        let mut disturbance =
             if self.config.mode.uses_dob() { self.dob.estimate(&raw_velocity) } else { JointVector::zeros() };
         let pd_bounds = TorqueBounds::after_disturbance(&self.config.torque_limit_nm, &disturbance);
 
@@ -406,7 +431,7 @@ impl Controller {
 
         let nominal_inertia = *self.dob.nominal_inertia();
         let limit = TorqueBounds::symmetric(&self.config.torque_limit_nm);
-        let (pd, torque) = match self.config.nominal_model.filter(|_| self.config.mode == Mode::Topp) {
+        let (mut pd, mut torque) = match self.config.nominal_model.filter(|_| self.config.mode == Mode::Topp) {
             Some(model) => {
                 // Computed torque of the nominal model along the setpoint, PD on the error.
                 let s = &self.setpoint;
@@ -419,6 +444,17 @@ impl Controller {
                 (pd, limit.clip(&(pd + disturbance)))
             }
         };
+
+        if let Motion::Identify(id) = &self.motion {
+            // The tested joint gets the excitation and the weak loop only: its DOB would make
+            // it the nominal inertia (the observer still runs on the torque applied, so it takes
+            // over without a jump when the identification ends).
+            let j = id.joint;
+            pd[j] = id.torque_nm(self.motion_sample(), nominal_inertia[j], q[j], velocity[j]);
+            let limit_j = self.config.torque_limit_nm[j];
+            torque[j] = pd[j].clamp(-limit_j, limit_j);
+            disturbance[j] = 0.0;
+        }
 
         let applied = if self.config.actuation_delay_cycles == 0 { torque } else { self.previous_command };
         self.previous_command = torque;
@@ -449,6 +485,7 @@ impl Controller {
             at_limit: limit.at_bound(&torque, 1e-9),
             reference_unreachable,
             motion: self.motion_kind(),
+            guard_stop,
         }
     }
 
@@ -481,6 +518,13 @@ impl Controller {
             Motion::JointBrake(brake) => {
                 let (position, velocity, acceleration) = brake.sample(t);
                 self.joint_reference(JointSetpoint { position, velocity, acceleration })
+            }
+            Motion::Identify(id) => {
+                // The tested joint's setpoint follows it, so that holding it where it is at the
+                // end is no step.
+                let mut position = id.start;
+                position[id.joint] = q[id.joint];
+                self.joint_reference(JointSetpoint::hold(position))
             }
             Motion::Jog(jog) => {
                 let jog = *jog;
@@ -629,6 +673,8 @@ impl Controller {
             Motion::Joint(m) => t >= m.duration_s(),
             Motion::JointBrake(b) => t >= b.duration_s(),
             Motion::Jog(jog) => jog.target.iter().all(|v| *v == 0.0) && self.jog_velocity.iter().all(|v| *v == 0.0),
+            // Ended at the start of a step, where the joint's position is known.
+            Motion::Identify(_) => false,
         };
         if done {
             self.motion = Motion::Hold;

@@ -1,8 +1,9 @@
 //! Motions the controller can follow besides holding still: a path (line, arc, blended
 //! polyline, timed by the controller's mode), a synchronised joint-space point-to-point move,
-//! jogs in joint or Cartesian space, and the controlled stops of each. Every type here is
+//! jogs in joint or Cartesian space, the controlled stops of each, and a joint's identification. Every type here is
 //! `Copy` and is sampled without allocation.
 
+use crate::identify::Identification;
 use crate::path_motion::PathMotion;
 use crate::pd::JointSetpoint;
 use crate::trajectory::{TrajectoryError, Trapezoid};
@@ -143,6 +144,8 @@ pub enum Motion {
     Jog(Jog),
     /// Braking in joint space.
     JointBrake(Brake),
+    /// Identifying one joint's inertia: it is excited, the other holds.
+    Identify(Identification),
 }
 
 /// What the controller is doing, without the motion's data (for status and telemetry).
@@ -158,6 +161,8 @@ pub enum MotionKind {
     Jog,
     /// A controlled stop (of a path or a joint move).
     Stopping,
+    /// Identifying a joint's inertia.
+    Identify,
 }
 
 impl MotionKind {
@@ -169,6 +174,7 @@ impl MotionKind {
             MotionKind::Joint => "joint move",
             MotionKind::Jog => "jog",
             MotionKind::Stopping => "stopping",
+            MotionKind::Identify => "identify",
         }
     }
 }

@@ -461,7 +461,7 @@ impl<B: CanBus> ControlLoop<B> {
                     MotionKind::Stopping => ArmState::Stopping,
                     MotionKind::Jog if self.state == ArmState::Stopping => ArmState::Stopping,
                     MotionKind::Jog => ArmState::Jogging,
-                    MotionKind::Path | MotionKind::Joint => ArmState::Moving,
+                    MotionKind::Path | MotionKind::Joint | MotionKind::Identify => ArmState::Moving,
                 };
             }
             step = Some(out);
@@ -474,6 +474,7 @@ impl<B: CanBus> ControlLoop<B> {
         let kin = &self.kinematics;
         let tip = kin.forward(&q);
         let rest = scarad_control::modifier::TaskSample::at_rest(tip);
+        let guard_stop = step.is_some_and(|o| o.guard_stop);
         let (setpoint, reference, modified, disturbance, velocity, alpha, saturated, at_limit) = match &step {
             Some(o) => (
                 o.setpoint.position,
@@ -508,6 +509,7 @@ impl<B: CanBus> ControlLoop<B> {
             alpha,
             saturated,
             at_limit,
+            guard_stop,
             drive_state,
             missing,
             latency_us: latency.as_secs_f64() * 1e6,

@@ -11,6 +11,7 @@ pub mod control_loop;
 pub mod ctl_cli;
 pub mod daemon;
 pub mod demo;
+pub mod identify;
 pub mod messages;
 pub mod protocol;
 pub mod realtime;

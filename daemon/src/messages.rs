@@ -225,6 +225,8 @@ pub struct Telemetry {
     pub saturated: bool,
     /// Joints at the torque limit.
     pub at_limit: [bool; 2],
+    /// An identification ended this cycle because its joint neared a limit.
+    pub guard_stop: bool,
     /// CiA 402 state of each drive (`None`: no TPDO this cycle).
     #[serde(serialize_with = "drive_state_names")]
     pub drive_state: [Option<DriveState>; 2],

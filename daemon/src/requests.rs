@@ -5,6 +5,7 @@
 use crate::config::Config;
 use crate::messages::Command;
 use scarad_control::controller::{ControllerConfig, Mode};
+use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::PathSpec;
@@ -83,6 +84,42 @@ fn default_lease() -> u64 {
     300
 }
 
+/// An identification of one joint's inertia, from where the arm holds.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyParams {
+    /// The joint to excite (1 or 2); the other holds.
+    pub joint: u8,
+    /// Peak excitation torque (N m); default half the joint's torque limit (less where the
+    /// band is given and the predicted excursion would not fit inside the joint's limits).
+    #[serde(default)]
+    pub amplitude_nm: Option<f64>,
+    /// The band (Hz), its top at most a tenth of the cycle rate; default [`DEFAULT_BAND_HZ`],
+    /// its lower edge raised where the predicted excursion would not fit.
+    #[serde(default)]
+    pub band_hz: Option<[f64; 2]>,
+    /// How long to excite (s); default [`DEFAULT_IDENTIFY_S`].
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+}
+
+/// The default band of an identification (Hz): from where a 10 s run still averages nine
+/// periods to where a 1 kHz cycle's sampling is still well resolved.
+pub const DEFAULT_BAND_HZ: [f64; 2] = [2.0, 40.0];
+/// The default duration of an identification (s).
+pub const DEFAULT_IDENTIFY_S: f64 = 10.0;
+/// The default amplitude as a fraction of the joint's torque limit: well above its Coulomb
+/// friction on the reference arm (1.7 of 15 N m on joint 2), well inside the limits.
+pub const DEFAULT_AMPLITUDE_FRACTION: f64 = 0.5;
+/// A default band or amplitude adapted to fit the limits is this much inside them.
+const DEFAULT_FIT_MARGIN: f64 = 0.9;
+/// ... after at most this many adaptations.
+const DEFAULT_FIT_TRIES: usize = 4;
+/// An identification ends before its joint comes this close to a soft limit (rad, 1°).
+const IDENTIFY_LIMIT_MARGIN_RAD: f64 = 0.017_453_292_519_943_295;
+/// ... or goes further from its start than this fraction of the following-error limit.
+const IDENTIFY_FOLLOWING_FRACTION: f64 = 0.8;
+
 /// Jog space, as written in requests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -104,6 +141,7 @@ pub struct Validator {
     tip_speed: f64,
     tip_accel: f64,
     singularity_margin_rad: f64,
+    following_error: JointVector<2>,
     /// Paths are planned for the controller's mode with its nominal model and limits.
     controller: ControllerConfig,
 }
@@ -131,6 +169,7 @@ impl Validator {
             tip_speed: l.tip_speed_m_s,
             tip_accel: l.tip_accel_m_s2,
             singularity_margin_rad: l.singularity_margin_deg.to_radians(),
+            following_error: JointVector::from(l.following_error_rad),
             controller: config.controller_config(),
         }
     }
@@ -243,6 +282,58 @@ impl Validator {
         let config = ControllerConfig { mode, ..self.controller };
         let motion = PathMotion::plan(&config, path, elbow, p.speed_m_s, p.accel_m_s2).map_err(|e| e.to_string())?;
         Ok(Command::Start(Motion::Path(motion)))
+    }
+
+    /// The controller's configuration (rates, nominal inertias, limits).
+    pub fn controller(&self) -> &ControllerConfig {
+        &self.controller
+    }
+
+    /// An identification of joint `p.joint` from `from` (the current setpoint, rad): the
+    /// band measurable at the cycle rate, enough periods in the duration, the predicted
+    /// excursion (on the configured nominal inertia) inside the soft limits and the
+    /// following-error limit.
+    pub fn identify(&self, p: &IdentifyParams, from: &JointVector<2>) -> Result<Identification, String> {
+        let j = match p.joint {
+            1 | 2 => usize::from(p.joint - 1),
+            other => return Err(format!("joint {other}: there are joints 1 and 2")),
+        };
+        let c = &self.controller;
+        let limit = c.torque_limit_nm[j];
+        let reach = IDENTIFY_FOLLOWING_FRACTION * self.following_error[j];
+        let allowed_rad = [
+            (self.joint_min[j] + IDENTIFY_LIMIT_MARGIN_RAD).max(from[j] - reach),
+            (self.joint_max[j] - IDENTIFY_LIMIT_MARGIN_RAD).min(from[j] + reach),
+        ];
+        let spec = IdentifySpec {
+            joint: j,
+            start: *from,
+            band_hz: p.band_hz.unwrap_or(DEFAULT_BAND_HZ),
+            peak_torque_nm: p.amplitude_nm.unwrap_or(DEFAULT_AMPLITUDE_FRACTION * limit),
+            duration_s: p.duration_s.unwrap_or(DEFAULT_IDENTIFY_S),
+            sample_rate_hz: c.pd_rate_hz,
+            inertia_guess_kgm2: c.dob.nominal_inertia_kgm2[j],
+            torque_limit_nm: limit,
+            allowed_rad,
+        };
+        // A default that does not fit is adapted: the excursion goes about as the amplitude over
+        // the square of the lower edge. The edge goes up rather than the amplitude down, which
+        // would leave the joint's Coulomb friction dominant.
+        let mut spec = spec;
+        let mut result = Identification::new(&spec);
+        for _ in 0..DEFAULT_FIT_TRIES {
+            let Err(IdentifyError::TooFar { excursion_rad, room_rad, .. }) = result else { break };
+            let scale = DEFAULT_FIT_MARGIN * room_rad / (EXCURSION_SAFETY * excursion_rad);
+            if p.band_hz.is_none() {
+                spec.band_hz[0] /= scale.sqrt();
+            } else if p.amplitude_nm.is_none() {
+                spec.peak_torque_nm *= scale;
+            } else {
+                break;
+            }
+            result = Identification::new(&spec);
+        }
+        result.map_err(|e| format!("identify joint {}: {e}", j + 1))
     }
 
     /// A jog: continuous or incremental.

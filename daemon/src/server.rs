@@ -3,12 +3,15 @@
 //! thread with its replies routed back to the waiting client.
 
 use crate::config::Config;
+use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
 use crate::protocol::*;
 use crate::recording::Recorder;
-use crate::requests::{JogParams, LineParams, MoveParams, PathParams, Validator};
+use crate::requests::{IdentifyParams, JogParams, LineParams, MoveParams, PathParams, Validator};
 use crate::status::Tracker;
 use scarad_control::controller::Mode;
+use scarad_control::identify::fit::MeasurementChain;
+use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use serde::Deserialize;
 use serde_json::{json, Value};
@@ -34,6 +37,8 @@ pub struct Shared {
     pending: Mutex<HashMap<u64, oneshot::Sender<Reply>>>,
     next_id: AtomicU64,
     recorder: Mutex<Option<Recorder>>,
+    /// The identification in progress, fed from telemetry like the recorder.
+    identification: Mutex<Option<Collector>>,
 }
 
 impl Shared {
@@ -47,6 +52,7 @@ impl Shared {
             pending: Mutex::new(HashMap::new()),
             next_id: AtomicU64::new(1),
             recorder: Mutex::new(None),
+            identification: Mutex::new(None),
         })
     }
 
@@ -69,8 +75,12 @@ impl Shared {
     pub fn pump(&self, telemetry: &mut rtrb::Consumer<Telemetry>, replies: &mut rtrb::Consumer<Reply>) {
         let mut tracker = self.tracker.lock().expect("tracker lock");
         let mut recorder = self.recorder.lock().expect("recorder lock");
+        let mut identification = self.identification.lock().expect("identification lock");
         while let Ok(t) = telemetry.pop() {
             tracker.observe(&t);
+            if let Some(c) = identification.as_mut() {
+                c.observe(&t);
+            }
             if let Some(r) = recorder.as_mut() {
                 if let Err(e) = r.write(&t) {
                     tracing::error!("recording to {} failed, stopped: {e}", r.path().display());
@@ -78,7 +88,7 @@ impl Shared {
                 }
             }
         }
-        drop((tracker, recorder));
+        drop((tracker, recorder, identification));
         let mut pending = self.pending.lock().expect("pending lock");
         while let Ok(reply) = replies.pop() {
             if let Some(waiter) = pending.remove(&reply.id) {
@@ -187,11 +197,66 @@ impl Shared {
                 done(self.command(command).await)
             }
             "record" => self.record(parse(params)?),
+            "identify" => self.identify(parse(params)?).await,
             _ => Err(ErrorObject::new(
                 METHOD_NOT_FOUND,
                 format!("unknown method `{method}` (see `scaractl --help` for the methods)"),
             )),
         }
+    }
+
+    /// Runs an identification from Holding and answers with its report (an [`IdentifyReport`]).
+    async fn identify(&self, p: IdentifyParams) -> Result<Value, ErrorObject> {
+        let id =
+            self.validator.identify(&p, &self.current_setpoint(true)?).map_err(|m| ErrorObject::new(REJECTED, m))?;
+        {
+            let mut slot = self.identification.lock().expect("identification lock");
+            if slot.is_some() {
+                return Err(ErrorObject::new(WRONG_STATE, "an identification is already running"));
+            }
+            // Armed before the start, so it sees the cycle before the first.
+            *slot = Some(Collector::new(id.joint, id.samples()));
+        }
+        let take = || self.identification.lock().expect("identification lock").take();
+        if let Err(e) = self.command(Command::Start(Motion::Identify(id))).await {
+            take();
+            return Err(e);
+        }
+        let ending = loop {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            let ending = self.identification.lock().expect("identification lock").as_ref().and_then(Collector::ending);
+            if let Some(ending) = ending {
+                break ending;
+            }
+        };
+        let samples = take().expect("armed above").into_samples();
+        let c = self.validator.controller();
+        let joint = id.joint + 1;
+        let ran = format!("after {:.2} s of {:.2} s", samples.t_s.len() as f64 / c.pd_rate_hz, id.duration_s());
+        let refused = |why: String| Err(ErrorObject::new(REJECTED, why));
+        match ending {
+            Ending::Completed => {}
+            Ending::Guard => {
+                return refused(format!(
+                    "identify joint {joint}: stopped {ran}: the joint neared its soft limit or its following-error \
+                     limit; it holds where it was. Lower --amplitude or raise the band's lower edge"
+                ))
+            }
+            Ending::Stopped(state) => {
+                return refused(format!("identify joint {joint}: stopped {ran}; the arm is {state:?}"))
+            }
+            Ending::Gap => {
+                return Err(ErrorObject::new(
+                    INTERNAL,
+                    format!("identify joint {joint}: telemetry was lost {ran} (the daemon was too busy); run it again"),
+                ))
+            }
+        }
+        let chain =
+            MeasurementChain { sample_period_s: 1.0 / c.pd_rate_hz, delay_samples: c.actuation_delay_cycles as u32 };
+        let report = IdentifyReport::analyse(id.joint, &samples, id.band_hz, &chain)
+            .map_err(|m| ErrorObject::new(REJECTED, m))?;
+        Ok(serde_json::to_value(report).expect("reports serialise"))
     }
 
     fn record(&self, p: RecordParams) -> Result<Value, ErrorObject> {

@@ -376,3 +376,87 @@ fn the_shipped_configurations_load() {
         Config::load(&root.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
     }
 }
+
+/// The true inertias of the simulated arm (DESIGN.md §2) at q2 = 90°: M11 = a, M22 = d.
+const M11_AT_90: f64 = 2.351572;
+const M22: f64 = 0.1019395;
+
+#[test]
+fn identify_measures_each_joints_inertia_within_five_percent() {
+    let daemon = Daemon::start();
+    let mut c = daemon.client();
+    wait_state(&mut c, "disabled");
+    enable(&mut c);
+    c.call("move", json!({ "joint_deg": [0.0, 90.0] })).unwrap();
+    wait_state(&mut c, "moving");
+    wait_state(&mut c, "holding");
+    for (joint, truth) in [(2, M22), (1, M11_AT_90)] {
+        let start = pair(&status(&mut c)["telemetry"]["q_rad"]);
+        let started = Instant::now();
+        let r = c.call("identify", json!({ "joint": joint })).unwrap();
+        let fit = &r["fit"];
+        let m = fit["inertia_kgm2"].as_f64().unwrap();
+        eprintln!(
+            "joint {joint}: M̂ {m:.5} kg m² (true {truth:.5}, {:+.2} %), B {:.3}, F_c {:.3}, error {:.4}, \
+             band {}, lines {}, coherence min {:.5} mean {:.5}, excursion {:.4} rad, peak {:.2} N m, {:.1} s",
+            (m / truth - 1.0) * 100.0,
+            fit["damping_nms_per_rad"],
+            fit["coulomb_nm"],
+            fit["relative_error"],
+            fit["band_used_hz"],
+            fit["lines"],
+            fit["coherence_min"].as_f64().unwrap(),
+            fit["coherence_mean"].as_f64().unwrap(),
+            r["excursion_rad"].as_f64().unwrap(),
+            r["peak_torque_nm"].as_f64().unwrap(),
+            started.elapsed().as_secs_f64()
+        );
+        assert!((m / truth - 1.0).abs() < 0.05, "joint {joint}: M̂ {m} vs {truth}: {fit}");
+        // The other joint held firmly meanwhile; the arm holds again, the tested joint where the
+        // run left it.
+        let s = wait_state(&mut c, "holding");
+        let q = pair(&s["telemetry"]["q_rad"]);
+        let excursion = r["excursion_rad"].as_f64().unwrap();
+        let (tested, held) = (joint - 1, 2 - joint);
+        assert!((q[held] - start[held]).abs() < 1e-3, "joint {} held at {q:?}", held + 1);
+        assert!((q[tested] - start[tested]).abs() <= excursion + 1e-3 && excursion < 0.2, "{q:?}, {excursion}");
+    }
+}
+
+#[test]
+fn identify_refuses_what_it_cannot_measure_before_anything_moves() {
+    let daemon = Daemon::start();
+    let mut c = daemon.client();
+    wait_state(&mut c, "disabled");
+    enable(&mut c);
+    let before = pair(&status(&mut c)["telemetry"]["q_rad"]);
+    for (params, says) in [
+        (json!({ "joint": 2, "band_hz": [2.0, 150.0] }), "a tenth of the 1000 Hz cycle rate"),
+        (json!({ "joint": 2, "band_hz": [0.5, 40.0], "duration_s": 5.0 }), "raise --duration"),
+        (json!({ "joint": 2, "amplitude_nm": 12.0 }), "torque limit"),
+        (json!({ "joint": 1, "amplitude_nm": 60.0, "band_hz": [0.5, 5.0], "duration_s": 20.0 }), "lower --amplitude"),
+        (json!({ "joint": 3 }), "joints 1 and 2"),
+    ] {
+        let e = refused(c.call("identify", params.clone()));
+        assert_eq!(e.code, protocol::REJECTED, "{params}: {e:?}");
+        assert!(e.message.contains(says), "{params}: {}", e.message);
+    }
+    let s = status(&mut c);
+    assert_eq!(state(&s), "holding");
+    let after = pair(&s["telemetry"]["q_rad"]);
+    assert!((after[0] - before[0]).abs() < 1e-4 && (after[1] - before[1]).abs() < 1e-4, "{before:?} {after:?}");
+}
+
+#[test]
+fn identify_scales_its_default_amplitude_to_a_tight_following_error_limit() {
+    // The shipped configuration for a real arm allows 0.1 rad of following error.
+    let daemon = Daemon::start_with(|c| c.limits.following_error_rad = [0.1, 0.1]);
+    let mut c = daemon.client();
+    wait_state(&mut c, "disabled");
+    enable(&mut c);
+    let r = c.call("identify", json!({ "joint": 2, "duration_s": 5.0 })).unwrap();
+    assert!(r["excursion_rad"].as_f64().unwrap() < 0.08, "{}", r["excursion_rad"]);
+    // The band's lower edge went up rather than the amplitude down (friction needs it).
+    assert!(r["band_hz"][0].as_f64().unwrap() > 2.0 && r["peak_torque_nm"].as_f64().unwrap() > 7.0, "{r:.80}");
+    assert!((r["fit"]["inertia_kgm2"].as_f64().unwrap() / M22 - 1.0).abs() < 0.05, "{}", r["fit"]);
+}

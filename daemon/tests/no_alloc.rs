@@ -7,6 +7,7 @@ use scarad::config::Config;
 use scarad::control_loop::ControlLoop;
 use scarad::daemon::{control_loop, EmbeddedSim};
 use scarad::messages::{ArmState, Command, Fault};
+use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryBus, MemoryEndpoint};
@@ -63,9 +64,25 @@ fn the_control_cycle_does_not_allocate() {
     )
     .unwrap();
     let jog = Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(5.0) };
-    let mut states = Vec::with_capacity(4000);
+    let identify = |start: JointVector<2>| {
+        Identification::new(&IdentifySpec {
+            joint: 1,
+            start,
+            band_hz: [5.0, 40.0],
+            peak_torque_nm: 5.0,
+            duration_s: 1.0,
+            sample_rate_hz: 1000.0,
+            inertia_guess_kgm2: 0.1,
+            torque_limit_nm: 15.0,
+            allowed_rad: [start[1] - 0.5, start[1] + 0.5],
+        })
+        .unwrap()
+    };
+    let mut states = Vec::with_capacity(6000);
+    let mut motions = Vec::with_capacity(6000);
+    let mut identification = None;
     let allocations = count_allocations(|| {
-        for k in 0..3000 {
+        for k in 0..5000 {
             // Every command the control thread takes, inside the count.
             let command = match k {
                 0 => Some(Command::Start(Motion::Joint(joint_move))),
@@ -78,15 +95,27 @@ fn the_control_cycle_does_not_allocate() {
                 2500 => Some(Command::EStop),
                 2600 => Some(Command::Reset),
                 2700 => Some(Command::Enable),
+                // An identification of joint 2 from where the arm holds (building it allocates
+                // nothing either): run to its end, then again and stopped.
+                3000 | 4500 => identification.map(|id| Command::Start(Motion::Identify(id))),
+                4800 => Some(Command::Stop),
                 _ => None,
             };
             if let Some(c) = command {
                 let _ = control.apply(c);
             }
-            states.push(cycle(&mut control, &mut telemetry));
+            let t = control.cycle_once(Instant::now(), Duration::ZERO);
+            let _ = telemetry.push(t);
+            states.push(t.state);
+            motions.push(t.motion);
+            if k == 2990 {
+                identification = Some(identify(JointVector::from(t.setpoint_rad)));
+            }
         }
     });
-    assert_eq!(allocations, 0, "{allocations} allocations in 3000 control cycles");
+    assert_eq!(allocations, 0, "{allocations} allocations in 5000 control cycles");
+    assert!(motions[3001..4000].iter().all(|m| *m == "identify"), "the identification ran its second");
+    assert!(motions[4200] == "hold" && motions[4600] == "identify" && motions[4900] == "hold");
     assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");
     for state in [ArmState::Moving, ArmState::Stopping, ArmState::Jogging, ArmState::EStop, ArmState::Holding] {
         assert!(states.contains(&state), "the run went through {state:?}");

@@ -52,6 +52,12 @@ impl MeasurementChain {
         Complex64::from_polar(1.0, -TAU * frequency_hz * self.sample_period_s * periods)
     }
 
+    /// `response` (as measured at `frequency_hz`) with the chain's delay divided out: the
+    /// joint's own phase, as a Bode plot shows it.
+    pub fn without_delay(&self, response: Complex64, frequency_hz: f64) -> Complex64 {
+        response / self.delay(frequency_hz)
+    }
+
     /// The response this chain measures for `1 / (M s + B)` at `frequency_hz`.
     pub fn measured(&self, inertia_kgm2: f64, damping_nms_per_rad: f64, frequency_hz: f64) -> Complex64 {
         self.delay(frequency_hz) / Complex64::new(damping_nms_per_rad, inertia_kgm2 * self.warped_rad_s(frequency_hz))
@@ -123,6 +129,13 @@ pub enum FitError {
     /// The response does not look like an inertia.
     #[error("the fitted inertia {0:.4} kg m² is not positive: the response is not that of a free joint")]
     NotAnInertia(f64),
+}
+
+/// Which of `points` inside `band_hz` the input excited.
+pub fn excited(points: &[FrfPoint], band_hz: [f64; 2]) -> Vec<bool> {
+    let in_band = |p: &FrfPoint| p.frequency_hz >= band_hz[0] && p.frequency_hz <= band_hz[1];
+    let strongest = points.iter().filter(|p| in_band(p)).map(|p| p.input_power).fold(0.0, f64::max);
+    points.iter().map(|p| in_band(p) && strongest > 0.0 && p.input_power >= EXCITED_FRACTION * strongest).collect()
 }
 
 /// Fits `M`, `B` and `F_c` to the excited lines among `points` inside `band_hz` whose

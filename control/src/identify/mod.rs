@@ -17,7 +17,7 @@ pub mod frf;
 
 use crate::JointVector;
 use excitation::Multisine;
-use realfft::num_complex::Complex64;
+pub use realfft::num_complex::Complex64;
 use std::f64::consts::TAU;
 
 /// The band's upper edge may be at most this fraction of the cycle rate: above it the sampled
@@ -134,9 +134,9 @@ pub enum IdentifyError {
     },
     /// The predicted excursion does not fit inside the limits.
     #[error(
-        "{peak_nm} N m from {lower_hz} Hz would move joint {} by up to {:.2}° (on an inertia of {inertia_kgm2} kg m²); \
-         with a safety factor of {EXCURSION_SAFETY} that leaves its allowed range ({:.2}° on the near side: soft limits \
-         and following-error limit): lower --amplitude or raise the band's lower edge",
+        "{peak_nm:.3} N m from {lower_hz:.3} Hz would move joint {} by up to {:.2}° (on an inertia of {inertia_kgm2} kg m²); \
+         with a safety factor of {EXCURSION_SAFETY} that would leave its allowed range ({:.2}° on the near side: soft \
+         limits and following-error limit): lower --amplitude or raise the band's lower edge",
         joint + 1, excursion_rad.to_degrees(), room_rad.to_degrees()
     )]
     TooFar {
@@ -163,6 +163,8 @@ pub struct Identification {
     pub joint: usize,
     /// Where it started; both joints' setpoint (rad).
     pub start: JointVector<2>,
+    /// The band asked for (Hz).
+    pub band_hz: [f64; 2],
     /// The torque signal.
     pub excitation: Multisine,
     /// The weak loop's position gain on SERD (1/s²).
@@ -247,6 +249,7 @@ impl Identification {
         Ok(Identification {
             joint: spec.joint,
             start: spec.start,
+            band_hz: spec.band_hz,
             excitation,
             loop_kp_per_s2: omega * omega,
             loop_kd_per_s: 2.0 * omega,
@@ -319,6 +322,8 @@ pub struct Analysis {
     /// At each bin, the response without the fitted Coulomb friction's torque (what
     /// `1/(M s + B)` fits; equal to `points` for a joint without it).
     pub linear_response: Vec<Complex64>,
+    /// At each bin, whether the excitation had a line there.
+    pub excited: Vec<bool>,
     /// The fit.
     pub fit: fit::JointFit,
 }
@@ -361,7 +366,7 @@ pub fn analyse(
     let band = [band_hz[0] - tolerance_hz, band_hz[1] + tolerance_hz];
     let fit = fit::fit_joint(&points, &spectra, chain, band, MIN_COHERENCE)?;
     let linear_response = (0..points.len()).map(|i| fit.linear_response(torque[i], velocity[i], sign[i])).collect();
-    Ok(Analysis { points, linear_response, fit })
+    Ok(Analysis { excited: fit::excited(&points, band), points, linear_response, fit })
 }
 
 /// The period (control samples) of the excitation for a band with lower edge `lower_hz` at
