@@ -353,6 +353,34 @@ impl Config {
     }
 }
 
+/// Sets joint `joint`'s (0-based) `controller.nominal_inertia_kgm2` in the configuration
+/// `file` to `value` (kg m², to five significant digits), keeping the file's comments, layout
+/// and other keys. Nothing is written unless the result is a
+/// valid configuration. Returns the old value and the new one as written.
+pub fn write_nominal_inertia(file: &Path, joint: usize, value: f64) -> anyhow::Result<(f64, f64)> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let mut doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{} is not TOML", file.display()))?;
+    let key = "controller.nominal_inertia_kgm2";
+    let array = doc
+        .get_mut("controller")
+        .and_then(|c| c.get_mut("nominal_inertia_kgm2"))
+        .and_then(|v| v.as_array_mut())
+        .filter(|a| a.len() == 2)
+        .with_context(|| format!("{}: {key} is not an array of two numbers", file.display()))?;
+    let old = array
+        .get(joint)
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .with_context(|| format!("{}: {key}[{joint}] is not a number", file.display()))?;
+    let digits = 4 - value.abs().log10().floor() as i32;
+    let rounded = (value * 10f64.powi(digits)).round() / 10f64.powi(digits);
+    array.replace(joint, rounded);
+    let new_text = doc.to_string();
+    Config::parse(&new_text, file).with_context(|| format!("{} would not be a valid configuration", file.display()))?;
+    std::fs::write(file, new_text).with_context(|| format!("writing {}", file.display()))?;
+    Ok((old, rounded))
+}
+
 impl Validated for Config {
     fn validate(&self) -> Result<(), BadKey> {
         match self.bus.kind {
@@ -454,5 +482,25 @@ impl Validated for Config {
         )?;
         check(!self.socket.path.as_os_str().is_empty(), "socket.path", || "must not be empty".into())?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SIM: &str = include_str!("../../examples/scarad-sim.toml");
+
+    #[test]
+    fn writing_a_nominal_inertia_keeps_the_comments_and_the_other_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("scarad.toml");
+        std::fs::write(&file, SIM).unwrap();
+        assert_eq!(write_nominal_inertia(&file, 1, 0.1021572).unwrap(), (0.1, 0.10216));
+        let text = std::fs::read_to_string(&file).unwrap();
+        assert_eq!(text, SIM.replace("nominal_inertia_kgm2 = [2.28, 0.1]", "nominal_inertia_kgm2 = [2.28, 0.10216]"));
+        // A value the configuration cannot take changes nothing.
+        assert!(write_nominal_inertia(&file, 0, -1.0).unwrap_err().to_string().contains("would not be a valid"));
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), text);
     }
 }

@@ -17,6 +17,7 @@ Examples:
   scaractl jog --joint 1 --velocity 0.2    turn joint 1 at 0.2 rad/s until Ctrl-C
   scaractl record start --name run.csv     ... then `scaractl record stop`
   scaractl plot /var/lib/scarad/recordings/run.csv --out plots
+  scaractl identify --joint 2 --at 0,90 --out ident --write-config
 
 Ctrl-C while move, line, path or jog waits stops the arm (controlled stop).
 Exit status: 0 done; 1 the daemon refused, or the motion did not end holding; 2 bad command
@@ -96,6 +97,25 @@ With --path, the deviation is measured against the scenario's line, for its run 
 as `scarad demo` does. Without it, against the recorded reference: the straight line from
 its first to its last point, while the line motion lasts.")]
     Plot(PlotArgs),
+    /// Commissioning: measure a joint's inertia M̂_ii by its frequency response
+    #[command(long_about = "Measure joint N's nominal inertia M̂_ii from its frequency response, as the paper does
+(its §2 and Fig. 2): the other joint holds under its normal stiff control, joint N gets a
+multisine torque (Schroeder phases, one period per lower-edge cycle) under a weak position
+loop and no DOB, and the response from the torque commanded to the encoder-difference
+velocity is fitted with 1/(M s + B) plus Coulomb friction over the lines of good coherence.
+It prints M̂, B, the Coulomb friction, the fit error, the band and the coherence.
+
+Before anything moves the daemon refuses a band whose top is above a tenth of the cycle
+rate, a duration with fewer than five periods of the lower edge, an amplitude over 60 % of
+the torque limit, and an amplitude whose predicted excursion (amplitude over the configured
+M̂ ω², summed over the lines, times 2) would leave the joint's soft limits (less 1°) or 80 %
+of its following-error limit. Where the defaults do not fit, the band's lower edge is raised
+until they do. If the joint nears those limits during the run it stops there and holds, and
+scaractl says so.
+
+--from-csv analyses a recording instead (`scaractl record` while an identification runs):
+no daemon is needed; give the run's --band (it sets the excitation's period).")]
+    Identify(IdentifyArgs),
 }
 
 #[derive(Args)]
@@ -228,6 +248,42 @@ pub struct PlotArgs {
     pub torque_limit_nm: Option<[f64; 2]>,
 }
 
+#[derive(Args)]
+pub struct IdentifyArgs {
+    /// The joint to identify (1 or 2); the other holds
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub joint: u8,
+    /// Peak excitation torque (N m) [default: half the joint's torque limit]
+    #[arg(long, value_name = "NM", value_parser = number, conflicts_with = "from_csv")]
+    pub amplitude: Option<f64>,
+    /// The band (Hz), e.g. 2..40 [default: 2..40, the lower edge raised where the arm's limits need it]
+    #[arg(long, value_name = "F1..F2", value_parser = band)]
+    pub band: Option<[f64; 2]>,
+    /// How long to excite (s) [default: 10]
+    #[arg(long, value_name = "S", value_parser = number, conflicts_with = "from_csv")]
+    pub duration: Option<f64>,
+    /// First move to these joint angles (degrees), e.g. 0,90
+    #[arg(long, value_name = "A1,A2", value_parser = pair, allow_hyphen_values = true, conflicts_with = "from_csv")]
+    pub at: Option<[f64; 2]>,
+    /// Write the Bode plot (SVG, measured response and fit) and the data (CSV) into this directory
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Set the measured M̂ as the joint's controller.nominal_inertia_kgm2 in --config, keeping
+    /// its comments and other keys (the daemon uses it once restarted)
+    #[arg(long)]
+    pub write_config: bool,
+    /// The daemon's configuration file, for --write-config
+    #[arg(long, value_name = "FILE", default_value = "/etc/scarad/scarad.toml")]
+    pub config: PathBuf,
+    /// Analyse this recording (`scaractl record`) of an identification instead of running one
+    #[arg(long, value_name = "FILE.csv")]
+    pub from_csv: Option<PathBuf>,
+    /// --from-csv: control periods between a torque command and the drive applying it (1 for
+    /// synchronous RPDOs, the default configuration; 0 for asynchronous)
+    #[arg(long, value_name = "CYCLES", default_value_t = 1, requires = "from_csv")]
+    pub delay_cycles: u32,
+}
+
 /// A number or a pair of numbers, for jogs of a joint or the tip.
 #[derive(Debug, Clone, Copy)]
 enum Amount {
@@ -250,6 +306,13 @@ fn pair(text: &str) -> Result<[f64; 2], String> {
     match numbers(text)?[..] {
         [a, b] => Ok([a, b]),
         _ => Err("expected two numbers separated by a comma, e.g. 0.45,0.3".into()),
+    }
+}
+
+fn band(text: &str) -> Result<[f64; 2], String> {
+    match text.split_once("..") {
+        Some((low, high)) => Ok([number(low)?, number(high)?]),
+        None => Err("expected a band F1..F2 in Hz, e.g. 2..40".into()),
     }
 }
 

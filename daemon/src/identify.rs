@@ -4,10 +4,17 @@
 //! recording of a run (`scaractl record`) gives the same report offline.
 
 use crate::messages::{ArmState, Telemetry};
+use anyhow::Context;
 use scarad_control::identify::fit::MeasurementChain;
 use scarad_control::identify::{analyse, period_samples, Complex64, RunRecord};
 use scarad_control::motion::MotionKind;
 use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use vcan_sim::plots::BodeCurve;
+
+/// A fit whose relative error is above this is flagged: on the simulated arm good runs stay
+/// below 2 %.
+const POOR_FIT: f64 = 0.1;
 
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -161,6 +168,8 @@ pub struct IdentifyReport {
     pub peak_torque_nm: f64,
     /// The largest excursion of the joint from where it started (rad).
     pub excursion_rad: f64,
+    /// The joint's nominal inertia in the daemon's configuration (kg m²; none offline).
+    pub configured_inertia_kgm2: Option<f64>,
     /// The fit.
     pub fit: FitReport,
     /// The excited lines.
@@ -215,6 +224,7 @@ impl IdentifyReport {
             period_s: period as f64 * chain.sample_period_s,
             peak_torque_nm: samples.torque_nm.iter().fold(0.0, |m, t| m.max(t.abs())),
             excursion_rad: samples.q_rad.iter().fold(0.0, |m, q| m.max((q - start).abs())),
+            configured_inertia_kgm2: None,
             fit: FitReport {
                 inertia_kgm2: f.inertia_kgm2,
                 damping_nms_per_rad: f.damping_nms_per_rad,
@@ -233,5 +243,94 @@ impl IdentifyReport {
                 velocity_rad_s: record.velocity_rad_s,
             },
         })
+    }
+}
+
+impl IdentifyReport {
+    /// The text `scaractl identify` prints.
+    pub fn summary(&self) -> String {
+        let f = &self.fit;
+        let j = self.joint;
+        let configured = self.configured_inertia_kgm2.map_or(String::new(), |m| {
+            format!("  (configured {m} kg m², {:+.1} %)", (f.inertia_kgm2 / m - 1.0) * 100.0)
+        });
+        [
+            format!(
+                "joint {j}: {:.1}..{:.1} Hz over {:.2} s (period {:.3} s), peak torque {:.2} N m, excursion {:.2}°",
+                self.band_hz[0],
+                self.band_hz[1],
+                self.duration_s,
+                self.period_s,
+                self.peak_torque_nm,
+                self.excursion_rad.to_degrees()
+            ),
+            format!("  M̂{j}{j} = {:.5} kg m²{configured}", f.inertia_kgm2),
+            format!("  B = {:.4} N m s/rad, Coulomb friction {:.3} N m", f.damping_nms_per_rad, f.coulomb_nm),
+            format!(
+                "  fit error {:.2} % over {} lines, {:.1}..{:.1} Hz, coherence min {:.4}, mean {:.4}",
+                f.relative_error * 100.0,
+                f.lines,
+                f.band_used_hz[0],
+                f.band_used_hz[1],
+                f.coherence_min,
+                f.coherence_mean
+            ),
+        ]
+        .into_iter()
+        .chain((f.relative_error > POOR_FIT).then(|| {
+            format!(
+                "  warning: the model leaves {:.0} % of the torque unexplained: the joint is not free (held, \
+                 touching), or (offline) the band is not the run's, whose lower edge sets the period",
+                f.relative_error * 100.0
+            )
+        }))
+        .collect::<Vec<_>>()
+        .join("\n")
+    }
+
+    /// Writes `identify-jointN-bode.svg` (the measured response and the fit, the paper's
+    /// Fig. 2), `identify-jointN-response.csv` (the excited lines) and
+    /// `identify-jointN-samples.csv` (the run) into `dir`; returns their paths.
+    pub fn write_files(&self, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let file = |what: &str| dir.join(format!("identify-joint{}-{what}", self.joint));
+        let (bode, response, samples) = (file("bode.svg"), file("response.csv"), file("samples.csv"));
+        let r = &self.response;
+        let curve = |label: String, measured, pick: fn(&ResponsePoint) -> (f64, f64, f64)| BodeCurve {
+            label,
+            points: r.iter().map(pick).collect(),
+            measured,
+        };
+        let j = self.joint;
+        let curves = [
+            curve("measured H1".into(), true, |p| (p.frequency_hz, p.magnitude_db, p.phase_deg)),
+            curve("measured, Coulomb friction's torque removed".into(), true, |p| {
+                (p.frequency_hz, p.linear_magnitude_db, p.linear_phase_deg)
+            }),
+            curve(
+                format!(
+                    "fit 1/(M̂ s + B): M̂{j}{j} = {:.4} kg m², B = {:.3} N m s/rad",
+                    self.fit.inertia_kgm2, self.fit.damping_nms_per_rad
+                ),
+                false,
+                |p| (p.frequency_hz, p.model_magnitude_db, p.model_phase_deg),
+            ),
+        ];
+        vcan_sim::plots::write_bode(&bode, &format!("Joint {j}: torque to velocity"), &curves)
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", bode.display()))?;
+        let mut w = csv::Writer::from_path(&response).with_context(|| format!("creating {}", response.display()))?;
+        for p in r {
+            w.serialize(p).with_context(|| format!("writing {}", response.display()))?;
+        }
+        w.flush().with_context(|| format!("writing {}", response.display()))?;
+        let mut w = csv::Writer::from_path(&samples).with_context(|| format!("creating {}", samples.display()))?;
+        let s = &self.samples;
+        w.write_record(["t_s", "torque_nm", "q_rad", "velocity_rad_s"])?;
+        for k in 0..s.t_s.len() {
+            w.write_record([s.t_s[k], s.torque_nm[k], s.q_rad[k], s.velocity_rad_s[k]].map(|v| v.to_string()))
+                .with_context(|| format!("writing {}", samples.display()))?;
+        }
+        w.flush().with_context(|| format!("writing {}", samples.display()))?;
+        Ok(vec![bode, response, samples])
     }
 }

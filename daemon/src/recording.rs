@@ -223,6 +223,48 @@ impl Header {
     }
 }
 
+/// The samples of joint `joint` (0-based) over the first identification in `file`, and the
+/// control period (s).
+pub fn read_identification(file: &Path, joint: usize) -> anyhow::Result<(crate::identify::Samples, f64)> {
+    let context = || format!("reading the recording {}", file.display());
+    let mut reader = csv::Reader::from_path(file).with_context(context)?;
+    let header = Header::new(reader.headers().with_context(context)?).with_context(context)?;
+    let mut samples = crate::identify::Samples::default();
+    let mut cycles = Vec::new();
+    for record in reader.records() {
+        let record = record.with_context(context)?;
+        let at = || format!("{}: line {}", file.display(), record.position().map_or(0, |p| p.line()));
+        let row = header.row(&record).with_context(at)?;
+        if header.text(&record, "motion").with_context(at)? != MotionKind::Identify.name() {
+            if !cycles.is_empty() {
+                break;
+            }
+            samples.q_before_rad = Some(row.q[joint]);
+            continue;
+        }
+        if cycles.last().is_some_and(|c| row.cycle != c + 1) {
+            bail!(
+                "{}: cycle {} follows cycle {}: the recording lost rows",
+                at(),
+                row.cycle,
+                cycles.last().unwrap_or(&0)
+            );
+        }
+        cycles.push(row.cycle);
+        samples.t_s.push(row.t_s);
+        samples.q_rad.push(row.q[joint]);
+        samples.torque_nm.push(row.tau[joint]);
+    }
+    let (Some(first), Some(last)) = (cycles.first(), cycles.last()) else {
+        bail!("{}: the recording has no identification (record while `scaractl identify` runs)", file.display())
+    };
+    if last == first {
+        bail!("{}: the identification lasts a single cycle", file.display());
+    }
+    let period_s = (samples.t_s[samples.t_s.len() - 1] - samples.t_s[0]) / (last - first) as f64;
+    Ok((samples, period_s))
+}
+
 /// A recorded reference farther than this from its chord is a curved path (m).
 const CURVED_M: f64 = 1e-5;
 

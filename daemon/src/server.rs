@@ -254,8 +254,9 @@ impl Shared {
         }
         let chain =
             MeasurementChain { sample_period_s: 1.0 / c.pd_rate_hz, delay_samples: c.actuation_delay_cycles as u32 };
-        let report = IdentifyReport::analyse(id.joint, &samples, id.band_hz, &chain)
+        let mut report = IdentifyReport::analyse(id.joint, &samples, id.band_hz, &chain)
             .map_err(|m| ErrorObject::new(REJECTED, m))?;
+        report.configured_inertia_kgm2 = Some(c.dob.nominal_inertia_kgm2[id.joint]);
         Ok(serde_json::to_value(report).expect("reports serialise"))
     }
 

@@ -326,3 +326,51 @@ fn bad_numbers_and_bad_scenarios_are_refused_before_connecting() {
     assert_eq!(ran.code, Some(1), "{ran:?}");
     assert!(ran.stderr.contains("typo.toml") && ran.stderr.contains("sped_m_s"), "{}", ran.stderr);
 }
+
+/// The number after `label` in `text`.
+fn number_after(text: &str, label: &str) -> f64 {
+    let rest = &text[text.find(label).unwrap_or_else(|| panic!("no {label} in {text}")) + label.len()..];
+    rest.split_whitespace().next().and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("no number after {label}"))
+}
+
+#[test]
+fn identify_plots_writes_the_config_and_reads_its_recording_back() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["record", "start", "--name", "ident.csv"]);
+    let out_dir = daemon.dir.path().join("ident");
+    let config = daemon.dir.path().join("scarad.toml");
+    let (out, config_arg) = (out_dir.to_str().unwrap(), config.to_str().unwrap());
+    let printed = daemon.ok(&[
+        "identify",
+        "--joint",
+        "2",
+        "--at",
+        "0,90",
+        "--duration",
+        "5",
+        "--out",
+        out,
+        "--write-config",
+        "--config",
+        config_arg,
+    ]);
+    daemon.ok(&["record", "stop"]);
+    let measured = number_after(&printed, "M̂22 =");
+    assert!((measured / 0.1019395 - 1.0).abs() < 0.05, "{printed}");
+    assert!(printed.contains("coherence min") && printed.contains("0.1 ->"), "{printed}");
+    let svg = std::fs::read_to_string(out_dir.join("identify-joint2-bode.svg")).expect("the Bode plot");
+    assert!(svg.contains("<svg") && svg.contains("frequency (Hz)") && svg.contains("phase (°)"));
+    let response = std::fs::read_to_string(out_dir.join("identify-joint2-response.csv")).expect("the response");
+    assert!(response.starts_with("frequency_hz,magnitude_db,phase_deg,coherence") && response.lines().count() > 10);
+    let written: toml::Table = std::fs::read_to_string(&config).unwrap().parse().unwrap();
+    let inertia = written["controller"]["nominal_inertia_kgm2"][1].as_float().unwrap();
+    assert!(
+        (inertia - measured).abs() < 1e-4 && written["controller"]["nominal_inertia_kgm2"][0].as_float() == Some(2.28)
+    );
+
+    // The recording of the run gives the same fit offline, without the daemon.
+    let csv = daemon.dir.path().join("ident.csv");
+    let offline = scaractl(&["identify", "--from-csv", csv.to_str().unwrap(), "--joint", "2"]);
+    assert_eq!(number_after(offline.ok(), "M̂22 ="), measured, "{offline:?}");
+}

@@ -1,6 +1,7 @@
 //! SVG plots of offline runs: the tip path against the desired path, deviation along the path for
 //! all controllers (the paper's Fig. 10), and per controller the speed along the path and the
-//! joint torques with their limits (Fig. 7–9); and for sweeps, a metric against a swept quantity.
+//! joint torques with their limits (Fig. 7–9); for sweeps, a metric against a swept quantity;
+//! and for identification, the Bode plot of a measured response with its fit (Fig. 2).
 
 use crate::offline::Run;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
@@ -16,6 +17,16 @@ struct Series {
     points: Vec<(f64, f64)>,
     color: RGBColor,
     width: u32,
+    mark: Mark,
+}
+
+/// How a curve is drawn.
+#[derive(Clone, Copy, PartialEq)]
+enum Mark {
+    /// A line (through dots in [`Style::Points`]).
+    Line,
+    /// Dots only: measured data.
+    Dots,
 }
 
 /// One chart: titles, axis labels and its curves.
@@ -53,25 +64,35 @@ enum Style {
     /// Few points (a sweep): lines through dots, the y axis logarithmic where the curves span
     /// more than a decade.
     Points,
+    /// A frequency response: the x axis (Hz) logarithmic.
+    Bode,
 }
 
 fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style) -> PlotResult {
     let all = chart.series.iter().flat_map(|s| s.points.iter());
-    let x = range(all.clone().map(|p| p.0));
+    let all_x = all.clone().map(|p| p.0);
+    let x = range(all_x.clone());
     let y = range(all.clone().map(|p| p.1));
     let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
     // With points, the top third is left to the legend so that it hides none of them.
+    let legend_room = y.start..y.end + (y.end - y.start) / 2.0;
     match style {
         Style::Curves => draw_on(area, chart, style, x, y),
         Style::Points if lo > 0.0 && hi > 10.0 * lo => {
             draw_on(area, chart, style, x, (lo / 1.2..hi * (hi / lo).sqrt()).log_scale())
         }
-        Style::Points => draw_on(area, chart, style, x, y.start..y.end + (y.end - y.start) / 2.0),
+        Style::Points => draw_on(area, chart, style, x, legend_room),
+        Style::Bode => {
+            let (x_lo, x_hi) = all_x.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+            draw_on(area, chart, style, (x_lo / 1.2..x_hi * 1.2).log_scale(), legend_room)
+        }
     }
 }
 
-fn draw_on<Y>(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style, x: Range<f64>, y: Y) -> PlotResult
+fn draw_on<X, Y>(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style, x: X, y: Y) -> PlotResult
 where
+    X: AsRangedCoord<Value = f64>,
+    X::CoordDescType: ValueFormatter<f64>,
     Y: AsRangedCoord<Value = f64>,
     Y::CoordDescType: ValueFormatter<f64>,
 {
@@ -84,6 +105,12 @@ where
     ctx.configure_mesh().x_desc(chart.x_label).y_desc(chart.y_label).draw()?;
     for s in &chart.series {
         let line = ShapeStyle::from(&s.color).stroke_width(s.width);
+        if s.mark == Mark::Dots {
+            let dot = s.color.filled();
+            let drawn = ctx.draw_series(s.points.iter().map(|&p| Circle::new(p, 4, dot)))?;
+            drawn.label(s.label.as_str()).legend(move |(x, y)| Circle::new((x + 10, y), 4, dot));
+            continue;
+        }
         let drawn = ctx.draw_series(LineSeries::new(s.points.iter().copied(), line))?;
         if !s.label.is_empty() {
             drawn.label(s.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], line));
@@ -116,7 +143,7 @@ fn save_in_style(file: &Path, size: (u32, u32), charts: &[Chart], style: Style) 
 }
 
 fn series(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Series {
-    Series { label: label.into(), points, color, width: 2 }
+    Series { label: label.into(), points, color, width: 2, mark: Mark::Line }
 }
 
 fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
@@ -125,6 +152,7 @@ fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
         points: vec![(0.0, sign * limit), (t_end, sign * limit)],
         color: LIMIT,
         width: 1,
+        mark: Mark::Line,
     })
 }
 
@@ -150,6 +178,7 @@ pub fn write_all(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[
         points: (0..=400).map(|k| path.at(path.length_m() * k as f64 / 400.0).position).map(|p| (p.x, p.y)).collect(),
         color: REFERENCE,
         width: 1,
+        mark: Mark::Line,
     });
     save(
         &dir.join("path.svg"),
@@ -214,4 +243,49 @@ pub fn write_sweep(
 ) -> PlotResult {
     let series = curves.into_iter().zip(PALETTE.iter().cycle()).map(|((label, points), c)| series(label, *c, points));
     save_in_style(file, (900, 500), &[Chart { title, x_label, y_label, series: series.collect() }], Style::Points)
+}
+
+/// One curve of a Bode plot: `(frequency Hz, magnitude dB, phase °)` per point; measured data
+/// are drawn as dots, a model as a line.
+pub struct BodeCurve {
+    /// The legend's text.
+    pub label: String,
+    /// The points.
+    pub points: Vec<(f64, f64, f64)>,
+    /// Measured (dots) rather than a model (a line).
+    pub measured: bool,
+}
+
+/// Writes `file`: the magnitude (dB) and phase (°) of `curves` against frequency (Hz, log),
+/// in the order and colours of the other plots.
+pub fn write_bode(file: &Path, title: &str, curves: &[BodeCurve]) -> PlotResult {
+    let part = |pick: fn(&(f64, f64, f64)) -> f64| -> Vec<Series> {
+        curves
+            .iter()
+            .zip(PALETTE.iter().cycle())
+            .map(|(c, color)| Series {
+                label: c.label.clone(),
+                points: c.points.iter().map(|p| (p.0, pick(p))).collect(),
+                color: *color,
+                width: 2,
+                mark: if c.measured { Mark::Dots } else { Mark::Line },
+            })
+            .collect()
+    };
+    let magnitude_title = format!("{title}: magnitude");
+    let phase_title = format!("{title}: phase");
+    save_in_style(
+        file,
+        (900, 800),
+        &[
+            Chart {
+                title: &magnitude_title,
+                x_label: "frequency (Hz)",
+                y_label: "|G| (dB re 1 rad/s per N m)",
+                series: part(|p| p.1),
+            },
+            Chart { title: &phase_title, x_label: "frequency (Hz)", y_label: "phase (°)", series: part(|p| p.2) },
+        ],
+        Style::Bode,
+    )
 }

@@ -4,9 +4,11 @@
 use anyhow::Context;
 use clap::Parser;
 use scarad::client::{Client, ClientError};
-use scarad::ctl_cli::{usage_error, Cli, Command, Jog, PlotArgs, RecordAction, Wait};
+use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, Wait};
+use scarad::identify::IdentifyReport;
 use scarad::protocol::ErrorObject;
 use scarad::recording::{LineMotion, Span};
+use scarad_control::identify::fit::MeasurementChain;
 use serde::Deserialize;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -503,6 +505,72 @@ fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
     say(format!("wrote the {} run's SVG plots to {}", run.mode, args.out.display()))
 }
 
+/// `identify`: run one through the daemon (or analyse a recording of one), print the fit, and
+/// with `--out` and `--write-config` write the plot, the data and the configuration.
+fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Failure> {
+    let joint = usize::from(args.joint - 1);
+    let report = match &args.from_csv {
+        Some(file) => {
+            let (samples, period_s) = scarad::recording::read_identification(file, joint)?;
+            let chain = MeasurementChain { sample_period_s: period_s, delay_samples: args.delay_cycles };
+            let band = args.band.unwrap_or(scarad::requests::DEFAULT_BAND_HZ);
+            IdentifyReport::analyse(joint, &samples, band, &chain)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?
+        }
+        None => {
+            let mut session = Session::connect(socket.clone(), json)?;
+            if let Some(at) = args.at {
+                session.motion("move", json!({ "joint_deg": at }), &Wait { no_wait: false })?;
+            }
+            let mut params = json!({ "joint": args.joint });
+            for (key, value) in [("amplitude_nm", args.amplitude), ("duration_s", args.duration)] {
+                if let Some(v) = value {
+                    params[key] = json!(v);
+                }
+            }
+            if let Some(band) = args.band {
+                params["band_hz"] = json!(band);
+            }
+            // The run blocks its connection; Ctrl-C meanwhile stops it through another.
+            interrupt::catch();
+            let mut runner = Session::connect(socket, json)?;
+            let run = std::thread::spawn(move || runner.call("identify", params));
+            let mut stopped = false;
+            while !run.is_finished() {
+                if !stopped && interrupt::requested() {
+                    session.call("stop", json!({}))?;
+                    stopped = true;
+                }
+                std::thread::sleep(POLL);
+            }
+            let result = run.join().map_err(|_| anyhow::anyhow!("the identify request's thread panicked"))?;
+            if stopped {
+                return Err(Failure::Interrupted);
+            }
+            serde_json::from_value(result?).context("the daemon sent an identification report scaractl cannot read")?
+        }
+    };
+    if json {
+        say(serde_json::to_string_pretty(&report).context("the report as JSON")?)?;
+    } else {
+        say(report.summary())?;
+    }
+    if let Some(dir) = &args.out {
+        for file in report.write_files(dir)? {
+            say(format!("wrote {}", file.display()))?;
+        }
+    }
+    if args.write_config {
+        let (old, new) = scarad::config::write_nominal_inertia(&args.config, joint, report.fit.inertia_kgm2)?;
+        say(format!(
+            "{}: controller.nominal_inertia_kgm2 of joint {}: {old} -> {new} kg m² (restart scarad to use it)",
+            args.config.display(),
+            args.joint
+        ))?;
+    }
+    Ok(())
+}
+
 fn socket(cli: &Cli) -> PathBuf {
     cli.socket
         .clone()
@@ -515,6 +583,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let connect = || Session::connect(socket.clone(), cli.json);
     match cli.command {
         Command::Plot(args) => plot(&args, cli.json),
+        Command::Identify(args) => identify(&args, socket, cli.json),
         Command::Status => {
             let mut session = connect()?;
             let s = session.status()?;
