@@ -222,11 +222,20 @@ impl Shared {
             take();
             return Err(e);
         }
+        // Generous: a lockstep simulation on a loaded machine may run slower than the clock.
+        let deadline = Instant::now() + Duration::from_secs_f64(3.0 * id.duration_s()) + 5 * REPLY_TIMEOUT;
         let ending = loop {
             tokio::time::sleep(Duration::from_millis(20)).await;
             let ending = self.identification.lock().expect("identification lock").as_ref().and_then(Collector::ending);
             if let Some(ending) = ending {
                 break ending;
+            }
+            if Instant::now() > deadline {
+                take();
+                return Err(ErrorObject::new(
+                    TIMEOUT,
+                    "identify: the control thread stopped reporting; see `scaractl status`",
+                ));
             }
         };
         let samples = take().expect("armed above").into_samples();

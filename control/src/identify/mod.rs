@@ -66,6 +66,9 @@ pub struct IdentifySpec {
 /// Why an identification was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IdentifyError {
+    /// No such joint.
+    #[error("there is no joint {}: joints 1 and 2", .0 + 1)]
+    Joint(usize),
     /// A value that must be positive and finite.
     #[error("{what} must be positive and finite, got {value}")]
     NotPositive {
@@ -188,6 +191,9 @@ fn positive(what: &'static str, value: f64) -> Result<f64, IdentifyError> {
 impl Identification {
     /// Checks `spec` and builds the motion.
     pub fn new(spec: &IdentifySpec) -> Result<Identification, IdentifyError> {
+        if spec.joint > 1 {
+            return Err(IdentifyError::Joint(spec.joint));
+        }
         let rate = positive("the cycle rate (Hz)", spec.sample_rate_hz)?;
         let [lower, upper] = spec.band_hz;
         positive("the band's lower edge (Hz)", lower)?;
@@ -205,9 +211,10 @@ impl Identification {
         // The lower edge is the first harmonic: the period is its inverse, in whole samples.
         let samples_per_period = period_samples(lower, rate) as u32;
         let period_s = f64::from(samples_per_period) / rate;
+        // The lines are harmonics 1 ..= highest.
         let highest = (upper * period_s).floor() as u32;
-        let available = highest.saturating_sub(1) as usize + 1;
-        if highest < 2 || available < fit::MIN_LINES {
+        let available = highest as usize;
+        if available < fit::MIN_LINES {
             return Err(IdentifyError::TooFewLines { band_hz: spec.band_hz, lines: available, period_s });
         }
         let periods = (spec.duration_s / period_s + 1e-9).floor() as u32;

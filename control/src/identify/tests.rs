@@ -118,4 +118,49 @@ fn requests_the_cycle_cannot_measure_or_the_joint_cannot_take_are_refused() {
     assert!(matches!(err(spec([40.0, 2.0], 3.0, 10.0)), IdentifyError::EmptyBand(_)));
     assert!(matches!(err(spec([2.0, 40.0], -1.0, 10.0)), IdentifyError::NotPositive { .. }));
     assert!(matches!(err(spec([30.0, 40.0], 3.0, 10.0)), IdentifyError::TooFewLines { .. }));
+    assert!(matches!(err(IdentifySpec { joint: 2, ..spec([2.0, 40.0], 3.0, 10.0) }), IdentifyError::Joint(2)));
+}
+
+#[test]
+fn the_controller_excites_only_the_tested_joint_and_ends_at_the_guard() {
+    use crate::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
+    use crate::dob::DobConfig;
+    use crate::kinematics::TwoLink;
+    use crate::modifier::RecoveryGains;
+    use crate::motion::{Motion, MotionKind};
+    use crate::pd::PdGains;
+    let config = ControllerConfig {
+        mode: Mode::PdDob,
+        kinematics: TwoLink { l1: 0.45, l2: 0.45 },
+        torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
+        dob: DobConfig {
+            nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
+            bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
+            order: 2,
+        },
+        gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
+        velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
+        recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 0.0 },
+        lookahead: LookaheadConfig::default(),
+        nominal_model: None,
+        pd_rate_hz: RATE_HZ,
+        modifier_rate_hz: RATE_HZ,
+        actuation_delay_cycles: 1,
+    };
+    let id = Identification::new(&spec([2.0, 40.0], 3.0, 6.0)).unwrap();
+    let mut controller = Controller::new(config, id.start).unwrap();
+    controller.start(Motion::Identify(id));
+    // The arm does not move: the weak loop adds nothing, the tested joint's torque is the
+    // excitation's, its DOB's estimate is not applied.
+    let mut q = id.start;
+    for k in 0..100 {
+        let out = controller.step(&q);
+        assert_eq!((out.motion, out.guard_stop, out.disturbance_nm[1]), (MotionKind::Identify, false, 0.0));
+        assert!((out.torque_nm[1] - id.excitation_nm(k)).abs() < 1e-12, "{k}: {}", out.torque_nm[1]);
+    }
+    // Out of where it may be (0.5..1.5 rad): the identification ends there, and the joint holds.
+    q[1] = 1.6;
+    let out = controller.step(&q);
+    assert!(out.guard_stop && out.motion == MotionKind::Hold, "{out:?}");
+    assert!(!controller.step(&q).guard_stop);
 }
