@@ -102,7 +102,13 @@ where
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(x, y)?;
-    ctx.configure_mesh().x_desc(chart.x_label).y_desc(chart.y_label).draw()?;
+    let mut mesh = ctx.configure_mesh();
+    mesh.x_desc(chart.x_label).y_desc(chart.y_label);
+    if style == Style::Bode {
+        // Frequencies as they are (10, 20 Hz), not as 10.0, 20.0.
+        mesh.x_label_formatter(&|f| format!("{f}"));
+    }
+    mesh.draw()?;
     for s in &chart.series {
         let line = ShapeStyle::from(&s.color).stroke_width(s.width);
         if s.mark == Mark::Dots {
