@@ -497,7 +497,7 @@ impl<B: CanBus> ControlLoop<B> {
                     MotionKind::Stopping => ArmState::Stopping,
                     MotionKind::Jog if self.state == ArmState::Stopping => ArmState::Stopping,
                     MotionKind::Jog => ArmState::Jogging,
-                    MotionKind::Path | MotionKind::Joint => ArmState::Moving,
+                    MotionKind::Path | MotionKind::Joint | MotionKind::Identify => ArmState::Moving,
                 };
             }
             step = Some(out);
@@ -511,6 +511,7 @@ impl<B: CanBus> ControlLoop<B> {
         let tip = kin.forward(&q);
         let rest = scarad_control::modifier::TaskSample::at_rest(tip);
         let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
+        let guard_stop = step.is_some_and(|o| o.guard_stop);
         let (setpoint, reference, modified, disturbance, velocity, alpha, saturated, at_limit) = match &step {
             Some(o) => (
                 o.setpoint.position,
@@ -545,6 +546,7 @@ impl<B: CanBus> ControlLoop<B> {
             alpha,
             saturated,
             at_limit,
+            guard_stop,
             drive_state,
             missing,
             latency_us: latency.as_secs_f64() * 1e6,
