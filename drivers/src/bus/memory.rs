@@ -9,13 +9,16 @@
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use super::{BusError, BusEvent, BusFault, BusFaults, CanBus};
 use crate::frame::Frame;
 
 /// Inbox capacity per endpoint when none is given: about 60 cycles of a 2-axis bus.
 const DEFAULT_CAPACITY: usize = 256;
+
+/// How long a receiver spins for a frame before it blocks.
+const SPIN: Duration = Duration::from_micros(30);
 
 /// A handle on one shared in-memory bus; clone it freely, attach endpoints with
 /// [`MemoryBus::endpoint`].
@@ -48,6 +51,9 @@ struct Hub {
 struct Inbox {
     state: Mutex<InboxState>,
     ready: Condvar,
+    /// Deliveries so far, readable without the lock: a receiver spins on it for a moment
+    /// before it blocks.
+    delivered: AtomicU64,
 }
 
 struct InboxState {
@@ -81,6 +87,7 @@ impl Inbox {
         } else {
             st.events.push_back(event);
         }
+        self.delivered.fetch_add(1, Ordering::Release);
         // One wake-up per wait: a waiter that was woken takes every event queued meanwhile.
         let waiting = std::mem::take(&mut st.waiting);
         drop(st);
@@ -117,6 +124,7 @@ impl MemoryBus {
                 waiting: false,
             }),
             ready: Condvar::new(),
+            delivered: AtomicU64::new(0),
         });
         let id = self.hub.next_id.fetch_add(1, Ordering::Relaxed);
         lock(&self.hub.endpoints).push((id, Arc::clone(&inbox)));
@@ -174,6 +182,23 @@ impl CanBus for MemoryEndpoint {
             }
             if let Some(event) = st.events.pop_front() {
                 return Ok(Some(event));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            // The other side of a bus cycle usually answers within microseconds: spin for that
+            // long before blocking, so that neither side pays a wake-up (a futex call, and an
+            // inter-processor interrupt on another CPU) for it.
+            let seen = self.inbox.delivered.load(Ordering::Acquire);
+            drop(st);
+            let spin_until = deadline.min(now + SPIN);
+            while self.inbox.delivered.load(Ordering::Acquire) == seen && Instant::now() < spin_until {
+                std::hint::spin_loop();
+            }
+            st = lock(&self.inbox.state);
+            if !st.events.is_empty() || st.overflowed {
+                continue;
             }
             let now = Instant::now();
             if now >= deadline {
