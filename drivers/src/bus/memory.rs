@@ -2,7 +2,8 @@
 //!
 //! Every endpoint receives every frame the *other* endpoints send, in send order, as on a
 //! real bus. Each endpoint has a fixed-capacity inbox allocated when it attaches, so sending
-//! and receiving never allocate. Synchronisation is a `Mutex` + `Condvar` per inbox: that is
+//! and receiving never allocate. Synchronisation is a `Mutex` + `Condvar` per inbox, and a
+//! receiver spins on an atomic delivery count for up to [`SPIN`] before it blocks: that is
 //! fine for tests and the no-hardware default, but it is a lock on the cycle path, so the
 //! real-time guarantees of DESIGN.md §5 hold only on SocketCAN.
 
