@@ -2,41 +2,20 @@
 //! loop: an answer reaches only the motion it was made for, and what one path identified is
 //! planned for from the start of the next.
 
-use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
-use scarad_control::dob::DobConfig;
-use scarad_control::kinematics::{Elbow, TwoLink};
-use scarad_control::modifier::RecoveryGains;
+mod common;
+
+use common::reference_config;
+use scarad_control::controller::{Controller, Mode};
+use scarad_control::kinematics::Elbow;
 use scarad_control::motion::Motion;
 use scarad_control::path::Path;
 use scarad_control::path_motion::{Braking, BrakingReplan, PathMotion, Timing};
-use scarad_control::pd::PdGains;
 use scarad_control::time_scaling::SerdCorrection;
-use scarad_control::{Cartesian, JointVector};
-
-fn config() -> ControllerConfig {
-    ControllerConfig {
-        mode: Mode::Lookahead,
-        kinematics: TwoLink { l1: 0.45, l2: 0.45 },
-        torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
-        dob: DobConfig {
-            nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
-            bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
-            order: 2,
-        },
-        gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
-        velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
-        recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 0.0 },
-        lookahead: LookaheadConfig::default(),
-        nominal_model: None,
-        pd_rate_hz: 1_000.0,
-        modifier_rate_hz: 1_000.0,
-        actuation_delay_cycles: 1,
-    }
-}
+use scarad_control::Cartesian;
 
 #[test]
 fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
-    let config = config();
+    let config = reference_config(Mode::Lookahead);
     let start = Cartesian::new(0.4, 0.4);
     let line = Path::line(start, Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let motion = PathMotion::plan(&config, line, Elbow::Up, 2.0, 82.0).unwrap();

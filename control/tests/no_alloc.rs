@@ -2,15 +2,14 @@
 //! thousands of steps in every mode, through saturation, recovery, the end of the move and
 //! the exchange of a braking re-plan.
 
-use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
-use scarad_control::dob::DobConfig;
-use scarad_control::dynamics::ArmModel;
+mod common;
+
+use common::reference_config;
+use scarad_control::controller::{Controller, Mode};
 use scarad_control::kinematics::{Elbow, TwoLink};
-use scarad_control::modifier::RecoveryGains;
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::Path;
 use scarad_control::path_motion::{Braking, BrakingReplan, PathMotion};
-use scarad_control::pd::PdGains;
 use scarad_control::time_scaling::SerdCorrection;
 use scarad_control::{Cartesian, JointVector};
 
@@ -32,24 +31,7 @@ fn controller_step_does_not_allocate() {
     let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let arc = Path::arc(Cartesian::new(0.4, 0.4), Cartesian::new(0.4, 0.2), -1.5).unwrap();
     for mode in Mode::ALL {
-        let config = ControllerConfig {
-            mode,
-            kinematics: kin,
-            torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
-            dob: DobConfig {
-                nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
-                bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
-                order: 2,
-            },
-            gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
-            velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
-            recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 400.0 },
-            lookahead: LookaheadConfig::default(),
-            nominal_model: Some(ArmModel::cicese()),
-            pd_rate_hz: 10_000.0,
-            modifier_rate_hz: 1_000.0,
-            actuation_delay_cycles: 1,
-        };
+        let config = reference_config(mode);
         let q0 = kin.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap();
         let mut controller = Controller::new(config, q0).unwrap();
         // Planning allocates; it happens before the motion reaches the real-time loop.

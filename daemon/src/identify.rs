@@ -5,7 +5,7 @@
 
 use crate::messages::{ArmState, Telemetry};
 use anyhow::Context;
-use scarad_control::identify::fit::MeasurementChain;
+use scarad_control::identify::fit::{JointFit, MeasurementChain};
 use scarad_control::identify::{analyse, period_samples, Complex64, RunRecord};
 use scarad_control::motion::MotionKind;
 use serde::{Deserialize, Serialize};
@@ -96,27 +96,6 @@ impl Collector {
     }
 }
 
-/// The fit, as reported.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FitReport {
-    /// M̂ (kg m²).
-    pub inertia_kgm2: f64,
-    /// Viscous friction (N m s/rad).
-    pub damping_nms_per_rad: f64,
-    /// Coulomb friction (N m).
-    pub coulomb_nm: f64,
-    /// RMS relative torque residual over the lines used.
-    pub relative_error: f64,
-    /// The lowest and highest line used (Hz).
-    pub band_used_hz: [f64; 2],
-    /// Lines used.
-    pub lines: usize,
-    /// Lowest coherence of the lines used.
-    pub coherence_min: f64,
-    /// Mean coherence of the lines used.
-    pub coherence_mean: f64,
-}
-
 /// The response at one excited line, the chain's delay divided out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ResponsePoint {
@@ -171,7 +150,7 @@ pub struct IdentifyReport {
     /// The joint's nominal inertia in the daemon's configuration (kg m²; none offline).
     pub configured_inertia_kgm2: Option<f64>,
     /// The fit.
-    pub fit: FitReport,
+    pub fit: JointFit,
     /// The excited lines.
     pub response: Vec<ResponsePoint>,
     /// The samples.
@@ -225,16 +204,7 @@ impl IdentifyReport {
             peak_torque_nm: samples.torque_nm.iter().fold(0.0, |m, t| m.max(t.abs())),
             excursion_rad: samples.q_rad.iter().fold(0.0, |m, q| m.max((q - start).abs())),
             configured_inertia_kgm2: None,
-            fit: FitReport {
-                inertia_kgm2: f.inertia_kgm2,
-                damping_nms_per_rad: f.damping_nms_per_rad,
-                coulomb_nm: f.coulomb_nm,
-                relative_error: f.relative_error,
-                band_used_hz: f.band_used_hz,
-                lines: f.lines,
-                coherence_min: f.coherence_min,
-                coherence_mean: f.coherence_mean,
-            },
+            fit: a.fit.clone(),
             response,
             samples: RawSamples {
                 t_s: samples.t_s.clone(),

@@ -75,8 +75,8 @@ pub struct LineSpectra<'a> {
     pub velocity_sign: &'a [Complex64],
 }
 
-/// The fitted joint.
-#[derive(Debug, Clone, PartialEq)]
+/// The fitted joint, as the daemon reports it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct JointFit {
     /// `M̂` (kg m²).
     pub inertia_kgm2: f64,
@@ -95,7 +95,8 @@ pub struct JointFit {
     pub coherence_min: f64,
     /// Mean coherence of the lines used.
     pub coherence_mean: f64,
-    /// For each point given, whether the fit used it.
+    /// For each point given, whether the fit used it (reported per point instead).
+    #[serde(skip)]
     pub used: Vec<bool>,
 }
 
