@@ -84,7 +84,19 @@ fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style) -> P
         Style::Points => draw_on(area, chart, style, x, legend_room),
         Style::Bode => {
             let (x_lo, x_hi) = all_x.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
-            draw_on(area, chart, style, (x_lo / 1.2..x_hi * 1.2).log_scale(), legend_room)
+            let x = x_lo / 1.2..x_hi * 1.2;
+            // Labels at 1, 2, 5 of every decade in range: a log axis of plotters labels only
+            // decades and their multiples, which leaves a 2–40 Hz band half unlabelled.
+            let in_range = |multiples: &[f64]| -> Vec<f64> {
+                (-3..6)
+                    .flat_map(|e| multiples.iter().map(move |m| m * 10f64.powi(e)))
+                    .filter(|f| x.contains(f))
+                    .collect()
+            };
+            let ticks = in_range(&[1.0, 2.0, 5.0]);
+            let grid = in_range(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+            let axis = x.clone().log_scale().with_key_points(ticks).with_light_points(grid);
+            draw_on(area, chart, style, axis, legend_room)
         }
     }
 }
