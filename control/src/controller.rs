@@ -4,7 +4,7 @@
 //! `pd_rate / modifier_rate` samples.
 
 use crate::bounds::TorqueBounds;
-use crate::dob::{DisturbanceObserver, DobConfig, DobError, FilteredMotion};
+use crate::dob::{DisturbanceObserver, DobConfig, DobError};
 use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
 use crate::lowpass;
@@ -206,10 +206,12 @@ const TIP_MASS_SAFETY_SIGMAS: f64 = 2.0;
 /// differs from the one the plan was made with by more than this fraction on a joint.
 const REPLAN_FRACTION: f64 = 0.05;
 
-/// What the DOB made of this sample: its estimate and the motion behind it.
+/// What the DOB had to go on this sample, and what it made of it.
 struct DobView {
+    /// The encoder-difference velocity it was given (rad/s).
+    raw_velocity: JointVector<2>,
+    /// Its estimate `δ̂` (N m).
     disturbance: JointVector<2>,
-    motion: FilteredMotion<2>,
 }
 
 /// Where a re-plan of the braking limit stands.
@@ -538,7 +540,7 @@ impl Controller {
         let pd_bounds = TorqueBounds::after_disturbance(&self.config.torque_limit_nm, &disturbance);
 
         let modifier_period = self.samples % self.modifier_every == 0;
-        let seen = DobView { disturbance, motion: self.dob.filtered_motion(&raw_velocity) };
+        let seen = DobView { raw_velocity, disturbance };
         let (reference, modified, setpoint) = self.follow(q, &velocity, &seen, &pd_bounds, modifier_period);
         let reference_unreachable = setpoint.is_none();
         let previous_setpoint = self.setpoint.position;
@@ -774,14 +776,15 @@ impl Controller {
     /// Identifies what SERD misses from what the DOB compensates, and asks for a braking plan
     /// with it once it is determined and differs from what the plan was made with.
     fn identify(&mut self, q: &JointVector<2>, seen: &DobView, modifier_period: bool) {
-        self.correction.filter(&self.config.kinematics, q, &seen.motion, &seen.disturbance);
+        let jacobian = self.config.kinematics.jacobian(q);
+        let motion = self.dob.filtered_motion(&seen.raw_velocity);
+        self.correction.filter(&self.config.kinematics, q, &jacobian, &motion, &seen.disturbance);
         if !modifier_period {
             return;
         }
         self.correction.observe();
         self.correction_estimate = self.correction.estimate();
         let (Some(estimate), Replan::Idle) = (self.correction_estimate, self.replan) else { return };
-        let jacobian = self.config.kinematics.jacobian(q);
         let nominal = *self.dob.nominal_inertia();
         let inertia = |correction| Serd { inertia_kgm2: nominal, correction }.mass_matrix(&jacobian);
         // A row sum of |ΔM|: the torque on a joint per unit joint acceleration.

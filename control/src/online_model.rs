@@ -27,7 +27,7 @@
 use crate::dob::FilteredMotion;
 use crate::kinematics::TwoLink;
 use crate::time_scaling::SerdCorrection;
-use crate::JointVector;
+use crate::{JointMatrix, JointVector};
 use nalgebra::{SMatrix, SVector};
 
 /// Unknowns: tip mass (kg), coupling (kg m²), Coulomb friction per joint (N m), viscous
@@ -92,16 +92,16 @@ impl CorrectionEstimator {
         }
     }
 
-    /// Every PD sample: the arm's kinematics, the joint positions (rad), the motion through
-    /// the DOB's `Q`, and the DOB's estimate `δ̂` (N m).
+    /// Every PD sample: the arm's kinematics, the joint positions (rad) and the Jacobian there,
+    /// the motion through the DOB's `Q`, and the DOB's estimate `δ̂` (N m).
     pub fn filter(
         &mut self,
         kinematics: &TwoLink,
         q: &JointVector<2>,
+        jacobian: &JointMatrix<2>,
         motion: &FilteredMotion<2>,
         disturbance: &JointVector<2>,
     ) {
-        let jacobian = kinematics.jacobian(q);
         let tip_accel = jacobian * motion.acceleration + kinematics.jdot_qdot(q, &motion.velocity);
         let tip_force = jacobian.transpose() * tip_accel;
         let mut rows = SMatrix::<f64, 2, UNKNOWNS>::zeros();
@@ -197,7 +197,7 @@ mod tests {
         motion: &FilteredMotion<2>,
         d: &JointVector<2>,
     ) {
-        e.filter(kinematics, q, motion, d);
+        e.filter(kinematics, q, &kinematics.jacobian(q), motion, d);
         e.observe();
     }
 
@@ -242,7 +242,8 @@ mod tests {
             let n = JointVector::<2>::new(noise(), noise());
             let measured = FilteredMotion { acceleration: truth.acceleration + n, ..truth };
             let d = disturbance(2.0, 0.07, &q, &truth) - m_hat.component_mul(&n);
-            estimator.filter(&arm.kinematics(), &q, &measured, &d);
+            let kinematics = arm.kinematics();
+            estimator.filter(&kinematics, &q, &kinematics.jacobian(&q), &measured, &d);
             if k % 10 == 0 {
                 estimator.observe();
             }
