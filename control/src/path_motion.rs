@@ -139,17 +139,13 @@ pub struct Braking {
 }
 
 impl BrakingReplan {
-    /// The model the plan is made on.
-    pub fn serd(&self, config: &ControllerConfig) -> Serd {
-        Serd { inertia_kgm2: config.dob.nominal_inertia_kgm2, correction: self.correction }
-    }
-
-    /// Plans it (allocates; milliseconds).
+    /// Plans it on SERD with the correction (allocates; milliseconds).
     pub fn plan(&self, config: &ControllerConfig) -> Braking {
+        let serd = Serd { inertia_kgm2: config.dob.nominal_inertia_kgm2, correction: self.correction };
         Braking {
             motion_serial: self.motion_serial,
             correction: self.correction,
-            limit: braking_limit(config, &self.path, self.elbow, self.speed_cap_m_s, &self.serd(config)),
+            limit: braking_limit(config, &self.path, self.elbow, self.speed_cap_m_s, &serd),
         }
     }
 }
