@@ -320,13 +320,19 @@ fn refusal_error(refusal: &Refusal) -> ErrorObject {
     ErrorObject::new(WRONG_STATE, refusal.to_string())
 }
 
-/// Binds the control socket with mode 0660 (a stale socket file is replaced).
+/// Binds the control socket with mode 0660 (a stale socket file is replaced). The socket is
+/// bound and made listening under a temporary name and renamed into place, so that it appears
+/// ready: a client that sees the file between `bind` and `listen` would be refused.
 pub fn bind(path: &Path) -> std::io::Result<UnixListener> {
-    if path.exists() {
-        std::fs::remove_file(path)?;
+    let mut binding = path.as_os_str().to_owned();
+    binding.push(".binding");
+    let binding = std::path::PathBuf::from(binding);
+    if binding.exists() {
+        std::fs::remove_file(&binding)?;
     }
-    let listener = UnixListener::bind(path)?;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))?;
+    let listener = UnixListener::bind(&binding)?;
+    std::fs::set_permissions(&binding, std::fs::Permissions::from_mode(0o660))?;
+    std::fs::rename(&binding, path)?;
     Ok(listener)
 }
 
