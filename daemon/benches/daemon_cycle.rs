@@ -13,19 +13,21 @@
 //! time). `daemon_cycle_with_drives/lookahead` is the whole cycle, that wait included.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use scarad::client::path_params;
 use scarad::config::Config;
 use scarad::control_loop::ControlLoop;
-use scarad::daemon::{control_loop, EmbeddedSim};
-use scarad::inprocess::{daemon_modes, paper_line, path_params, sim_config};
+use scarad::daemon::control_loop;
+use scarad::embedded_sim::EmbeddedSim;
+use scarad::inprocess::{daemon_modes, paper_line, sim_config};
 use scarad::messages::{ArmState, Command, Telemetry};
 use scarad::realtime::make_current_thread_realtime;
 use scarad::requests::{MoveParams, PathParams, Validator};
+use scarad_config::Scenario;
 use scarad_control::controller::Mode;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{MemoryBus, MemoryEndpoint};
 use serde_json::json;
 use std::time::{Duration, Instant};
-use vcan_sim::scenario::Scenario;
 
 /// Where the exercise is.
 #[derive(Debug, Clone, Copy, PartialEq)]

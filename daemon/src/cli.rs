@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+#[cfg(feature = "sim")]
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -22,6 +23,7 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
+    #[cfg(feature = "sim")]
     /// The paper's experiment through the full stack on the embedded simulated arm: each
     /// controller drives paper-line; prints the metrics, writes CSV and SVG plots.
     Demo {
@@ -29,6 +31,7 @@ pub enum Command {
         #[arg(long, default_value = "target/demo")]
         out: PathBuf,
     },
+    #[cfg(feature = "sim")]
     /// Measures the control thread's wake-up latency the way cyclictest does: the real
     /// control thread (SCHED_FIFO, CPU affinity, locked memory, absolute-deadline sleeps)
     /// runs the full cycle on the in-memory bus against the embedded simulated arm, which
@@ -52,6 +55,7 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    #[cfg(feature = "sim")]
     /// Watches the process's resident memory (VmRSS, VmHWM) after bring-up and while the
     /// embedded simulated arm drives paper-line in every mode, clock-paced at 1 kHz, for the
     /// duration; fails if it grew by more than 1 % after the first round of moves.
@@ -62,6 +66,7 @@ pub enum Command {
     },
 }
 
+#[cfg(feature = "sim")]
 /// A human-readable duration (`humantime`: 30s, 10m, 1m30s) of at least one second.
 fn duration(text: &str) -> Result<Duration, String> {
     match humantime::parse_duration(text) {
@@ -71,6 +76,7 @@ fn duration(text: &str) -> Result<Duration, String> {
     }
 }
 
+#[cfg(feature = "sim")]
 /// A cycle period (`humantime`: 1ms, 500us) the daemon can run: 250 µs (4 kHz) to 100 ms.
 fn period(text: &str) -> Result<Duration, String> {
     match humantime::parse_duration(text) {
@@ -80,7 +86,7 @@ fn period(text: &str) -> Result<Duration, String> {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "sim"))]
 mod tests {
     use super::*;
 

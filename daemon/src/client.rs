@@ -1,7 +1,8 @@
 //! A blocking client of the control socket (scaractl and the demo use it).
 
 use crate::protocol::{ErrorObject, Request, Response};
-use serde_json::Value;
+use scarad_config::Scenario;
+use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
@@ -69,4 +70,14 @@ impl Client {
     pub fn send_raw(&mut self, line: &str) -> std::io::Result<()> {
         writeln!(self.writer, "{line}")
     }
+}
+
+/// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
+/// the same).
+pub fn path_params(scenario: &Scenario) -> Value {
+    json!({
+        "path": scenario.path,
+        "speed_m_s": scenario.profile.speed_m_s,
+        "accel_m_s2": scenario.profile.accel_m_s2,
+    })
 }

@@ -1,11 +1,10 @@
 //! `scarad --config FILE`: the daemon's configuration (TOML). Every key is checked; a wrong,
 //! unknown or missing key is an error naming the key and the file, and nothing starts.
 
-use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
-use scarad_control::dob::DobConfig;
+pub use scarad_config::FileError as ConfigError;
+use scarad_config::{check, positive, BadKey, ControllerSection, Rates, Validated};
+use scarad_control::controller::ControllerConfig;
 use scarad_control::kinematics::TwoLink;
-use scarad_control::modifier::RecoveryGains;
-use scarad_control::pd::PdGains;
 use scarad_control::JointVector;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::config::{DriveConfig, MasterHeartbeat, RpdoTransmission};
@@ -13,7 +12,11 @@ use scarad_drivers::cia402::scaling::{Direction, PositionScale, TorqueScale};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+#[cfg(feature = "sim")]
 use vcan_sim::sim_config::SimConfig;
+/// Without the simulator, `bus.sim` is only read to be refused.
+#[cfg(not(feature = "sim"))]
+type SimConfig = toml::Table;
 
 /// The whole file.
 #[derive(Debug, Clone, Deserialize)]
@@ -162,49 +165,6 @@ pub struct RealtimeSection {
     pub required: bool,
 }
 
-/// `[controller]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ControllerSection {
-    /// `lookahead` (default), `proposed`, `pd-dob` or `pd` (`topp` needs a full arm model,
-    /// which the daemon does not have).
-    #[serde(default = "default_mode")]
-    pub mode: Mode,
-    /// Link lengths (m).
-    pub link_lengths_m: [f64; 2],
-    /// Nominal inertias M̂_ii (kg m²).
-    pub nominal_inertia_kgm2: [f64; 2],
-    /// Torque limit the controller works to (N m); at most the drives' max torque.
-    pub torque_limit_nm: [f64; 2],
-    /// PD position gains (1/s²).
-    pub kp_per_s2: [f64; 2],
-    /// PD velocity gains (1/s).
-    pub kd_per_s: [f64; 2],
-    /// Velocity filter cut-off (rad/s).
-    pub velocity_filter_rad_s: [f64; 2],
-    /// DOB Q cut-off (rad/s).
-    pub dob_bandwidth_rad_s: [f64; 2],
-    /// DOB Q order.
-    pub dob_order: usize,
-    /// Recovery gain on the velocity deficit (1/s).
-    pub recovery_kv_per_s: f64,
-    /// Recovery gain on the position deficit (1/s²).
-    pub recovery_kp_per_s2: f64,
-    /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
-    #[serde(default = "LookaheadConfig::default_brake_margin")]
-    pub brake_margin: f64,
-    /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
-    #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
-    pub progress_bandwidth_rad_s: f64,
-    /// `lookahead`: fraction of the torque limit the time scaling leaves to the PD.
-    #[serde(default = "LookaheadConfig::default_feedback_headroom")]
-    pub feedback_headroom: f64,
-}
-
-fn default_mode() -> Mode {
-    Mode::Lookahead
-}
-
 /// `[limits]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -266,61 +226,36 @@ pub struct RecordingSection {
     pub directory: PathBuf,
 }
 
-pub use vcan_sim::toml_file::FileError as ConfigError;
-use vcan_sim::toml_file::{BadKey, Validated};
-
-fn check(ok: bool, key: &'static str, message: impl FnOnce() -> String) -> Result<(), BadKey> {
-    if ok {
-        Ok(())
-    } else {
-        Err((key, message()))
-    }
-}
-
-fn all_positive(values: &[f64]) -> bool {
-    values.iter().all(|v| v.is_finite() && *v > 0.0)
-}
-
 impl Config {
     /// Reads and checks a configuration file.
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
-        vcan_sim::toml_file::load(file)
+        scarad_config::load(file)
     }
 
     /// Parses and checks configuration text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        vcan_sim::toml_file::parse(text, file)
+        scarad_config::parse(text, file)
+    }
+
+    /// The arm's link lengths.
+    pub fn kinematics(&self) -> TwoLink {
+        let [l1, l2] = self.controller.link_lengths_m.expect("validated");
+        TwoLink { l1, l2 }
     }
 
     /// The controller's configuration, at the bus cycle rate.
     pub fn controller_config(&self) -> ControllerConfig {
         let k = &self.controller;
-        ControllerConfig {
-            mode: k.mode,
-            kinematics: TwoLink { l1: k.link_lengths_m[0], l2: k.link_lengths_m[1] },
-            torque_limit_nm: JointVector::from(k.torque_limit_nm),
-            dob: DobConfig {
-                nominal_inertia_kgm2: JointVector::from(k.nominal_inertia_kgm2),
-                bandwidth_rad_s: JointVector::from(k.dob_bandwidth_rad_s),
-                order: k.dob_order,
-            },
-            gains: PdGains { kp_per_s2: JointVector::from(k.kp_per_s2), kd_per_s: JointVector::from(k.kd_per_s) },
-            velocity_filter_rad_s: JointVector::from(k.velocity_filter_rad_s),
-            recovery: RecoveryGains { kv_per_s: k.recovery_kv_per_s, kp_per_s2: k.recovery_kp_per_s2 },
-            lookahead: LookaheadConfig {
-                brake_margin: k.brake_margin,
-                progress_bandwidth_rad_s: k.progress_bandwidth_rad_s,
-                feedback_headroom: k.feedback_headroom,
-            },
-            // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
-            nominal_model: None,
-            pd_rate_hz: self.cycle.rate_hz,
-            modifier_rate_hz: self.cycle.rate_hz,
+        let rates = Rates {
+            pd_hz: self.cycle.rate_hz,
+            modifier_hz: self.cycle.rate_hz,
             actuation_delay_cycles: match self.drives.rpdo {
                 RpdoName::Synchronous => 1,
                 RpdoName::Asynchronous => 0,
             },
-        }
+        };
+        // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
+        k.controller_config(k.mode(), self.kinematics(), rates, None)
     }
 
     /// The CiA 402 configuration of joint `j`'s drive.
@@ -385,6 +320,26 @@ pub fn write_nominal_inertia(file: &Path, joint: usize, value: f64) -> anyhow::R
     Ok((old, rounded))
 }
 
+impl Config {
+    /// The embedded arm's own section.
+    #[cfg(feature = "sim")]
+    fn validate_sim(&self) -> Result<(), BadKey> {
+        if let Some(sim) = &self.bus.sim {
+            sim.validate().map_err(|(key, message)| ("bus.sim", format!("{key}: {message}")))?;
+            check(sim.drives.nodes == self.drives.nodes, "bus.sim.drives.nodes", || {
+                format!("{:?} must equal drives.nodes {:?}", sim.drives.nodes, self.drives.nodes)
+            })?;
+        }
+        Ok(())
+    }
+
+    /// A daemon built without the simulator has no embedded arm to run.
+    #[cfg(not(feature = "sim"))]
+    fn validate_sim(&self) -> Result<(), BadKey> {
+        Err(("bus.kind", "this scarad was built without the embedded simulated arm (cargo feature `sim`)".into()))
+    }
+}
+
 impl Validated for Config {
     fn validate(&self) -> Result<(), BadKey> {
         match self.bus.kind {
@@ -399,12 +354,7 @@ impl Validated for Config {
             }
             BusKind::Sim => {
                 check(self.bus.interface.is_none(), "bus.interface", || "only applies to kind = \"socketcan\"".into())?;
-                if let Some(sim) = &self.bus.sim {
-                    sim.validate().map_err(|(key, message)| ("bus.sim", format!("{key}: {message}")))?;
-                    check(sim.drives.nodes == self.drives.nodes, "bus.sim.drives.nodes", || {
-                        format!("{:?} must equal drives.nodes {:?}", sim.drives.nodes, self.drives.nodes)
-                    })?;
-                }
+                self.validate_sim()?;
             }
         }
         check(self.bus.bitrate > 0, "bus.bitrate", || "must be positive".into())?;
@@ -419,7 +369,7 @@ impl Validated for Config {
             "must exceed drives.heartbeat_ms, which must be positive".into()
         })?;
         check(d.master_heartbeat_timeout_ms > 0, "drives.master_heartbeat_timeout_ms", || "must be positive".into())?;
-        check(all_positive(&d.rated_torque_nm), "drives.rated_torque_nm", || "must be positive".into())?;
+        positive("drives.rated_torque_nm", &d.rated_torque_nm)?;
         check(
             (0..2).all(|j| d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= 65.535 * d.rated_torque_nm[j]),
             "drives.max_torque_nm",
@@ -452,6 +402,7 @@ impl Validated for Config {
         }
         check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
         let k = &self.controller;
+        k.validate_for_daemon()?;
         check(
             (0..2).all(|j| k.torque_limit_nm[j] > 0.0 && k.torque_limit_nm[j] <= d.max_torque_nm[j]),
             "controller.torque_limit_nm",
@@ -462,23 +413,21 @@ impl Validated for Config {
                 )
             },
         )?;
-        check(all_positive(&k.link_lengths_m), "controller.link_lengths_m", || "must be positive".into())?;
         scarad_control::controller::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
             .map_err(|e| ("controller", e.to_string()))?;
         let l = &self.limits;
         check((0..2).all(|j| l.joint_min_deg[j] < l.joint_max_deg[j]), "limits.joint_min_deg", || {
             "each lower soft limit must be below its upper one".into()
         })?;
-        check(all_positive(&l.joint_speed_rad_s), "limits.joint_speed_rad_s", || "must be positive".into())?;
-        check(all_positive(&l.joint_accel_rad_s2), "limits.joint_accel_rad_s2", || "must be positive".into())?;
-        check(all_positive(&[l.tip_speed_m_s]), "limits.tip_speed_m_s", || "must be positive".into())?;
-        check(all_positive(&[l.tip_accel_m_s2]), "limits.tip_accel_m_s2", || "must be positive".into())?;
-        check(all_positive(&l.following_error_rad), "limits.following_error_rad", || "must be positive".into())?;
-        check(
-            all_positive(&l.in_position_rad) && (0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]),
-            "limits.in_position_rad",
-            || "must be positive and below the following error limit".into(),
-        )?;
+        positive("limits.joint_speed_rad_s", &l.joint_speed_rad_s)?;
+        positive("limits.joint_accel_rad_s2", &l.joint_accel_rad_s2)?;
+        positive("limits.tip_speed_m_s", &[l.tip_speed_m_s])?;
+        positive("limits.tip_accel_m_s2", &[l.tip_accel_m_s2])?;
+        positive("limits.following_error_rad", &l.following_error_rad)?;
+        positive("limits.in_position_rad", &l.in_position_rad)?;
+        check((0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]), "limits.in_position_rad", || {
+            "must be below the following error limit".into()
+        })?;
         check(
             l.singularity_margin_deg > 0.0 && l.singularity_margin_deg < 90.0,
             "limits.singularity_margin_deg",

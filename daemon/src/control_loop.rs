@@ -512,18 +512,17 @@ impl<B: CanBus> ControlLoop<B> {
         let rest = scarad_control::modifier::TaskSample::at_rest(tip);
         let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
         let guard_stop = step.is_some_and(|o| o.guard_stop);
-        let (setpoint, reference, modified, disturbance, velocity, alpha, saturated, at_limit) = match &step {
+        let (setpoint, reference, modified, disturbance, velocity, modification, at_limit) = match &step {
             Some(o) => (
                 o.setpoint.position,
                 o.reference,
                 o.modified,
                 o.disturbance_nm,
                 o.velocity_rad_s,
-                o.modification.alpha(),
-                matches!(o.modification, Modification::Scaled { .. } | Modification::Inadmissible(_)),
+                o.modification,
                 o.at_limit,
             ),
-            None => (q, rest, rest, JointVector::zeros(), JointVector::zeros(), 1.0, false, [false; 2]),
+            None => (q, rest, rest, JointVector::zeros(), JointVector::zeros(), Modification::Nominal, [false; 2]),
         };
         Telemetry {
             cycle: self.cycle,
@@ -543,8 +542,8 @@ impl<B: CanBus> ControlLoop<B> {
             reference_speed_m_s: reference.velocity.norm(),
             modified_accel_m_s2: pair(&modified.acceleration),
             tip_m: pair(&tip),
-            alpha,
-            saturated,
+            alpha: modification.alpha(),
+            saturated: modification.is_saturated(),
             at_limit,
             guard_stop,
             drive_state,

@@ -3,14 +3,15 @@
 //! control socket exactly as `scaractl path` does, once per controller mode; the telemetry
 //! recordings give the metrics table, and the CSV files and SVG plots land in `--out`.
 
+use crate::client::path_params;
 use crate::client::Client;
-use crate::inprocess::{self, paper_line, path_params, t_s, wait_for, InProcess};
+use crate::inprocess::{self, paper_line, t_s, wait_for, InProcess};
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
+use scarad_config::Scenario;
+use scarad_record::Run;
 use serde_json::{json, Value};
 use std::path::Path;
-use vcan_sim::offline::Run;
-use vcan_sim::scenario::Scenario;
 
 /// Runs the demo, writing into `out`.
 pub fn run(out: &Path) -> anyhow::Result<()> {
@@ -29,8 +30,8 @@ pub fn run(out: &Path) -> anyhow::Result<()> {
         "{}: through scarad on the simulated arm, {} Hz bus cycle, synchronous RPDOs (measured on the encoders)",
         scenario.name, config.cycle.rate_hz
     );
-    print!("{}", vcan_sim::report::table(&runs));
-    vcan_sim::plots::write_all(&out, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
+    print!("{}", scarad_record::metrics_table(&runs));
+    scarad_record::write_run_plots(&out, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
         .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", out.display()))?;
     println!("wrote telemetry CSV and SVG plots to {}", out.display());
     Ok(())

@@ -8,9 +8,9 @@ use anyhow::Context;
 use scarad_control::identify::fit::{JointFit, MeasurementChain};
 use scarad_control::identify::{analyse, period_samples, Complex64, RunRecord};
 use scarad_control::motion::MotionKind;
+use scarad_record::BodeCurve;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use vcan_sim::plots::BodeCurve;
 
 /// A fit whose relative error is above this is flagged: on the simulated arm good runs stay
 /// below 2 %.
@@ -286,7 +286,7 @@ impl IdentifyReport {
                 |p| (p.frequency_hz, p.model_magnitude_db, p.model_phase_deg),
             ),
         ];
-        vcan_sim::plots::write_bode(&bode, &format!("Joint {j}: torque to velocity"), &curves)
+        scarad_record::write_bode_plot(&bode, &format!("Joint {j}: torque to velocity"), &curves)
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", bode.display()))?;
         let mut w = csv::Writer::from_path(&response).with_context(|| format!("creating {}", response.display()))?;
         for p in r {

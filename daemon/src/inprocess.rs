@@ -4,6 +4,7 @@
 use crate::client::Client;
 use crate::config::{Config, Pacing};
 use anyhow::{bail, Context};
+use scarad_config::Scenario;
 use scarad_control::controller::Mode;
 use serde_json::{json, Value};
 use std::path::Path;
@@ -11,7 +12,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
-use vcan_sim::scenario::Scenario;
 
 /// `examples/scarad-sim.toml`: the daemon on the embedded simulated arm.
 pub const SIM_CONFIG: &str = include_str!("../../examples/scarad-sim.toml");
@@ -115,16 +115,6 @@ pub fn t_s(status: &Value) -> f64 {
     status["telemetry"]["t_s"].as_f64().unwrap_or(0.0)
 }
 
-/// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
-/// the same).
-pub fn path_params(scenario: &Scenario) -> Value {
-    json!({
-        "path": scenario.path,
-        "speed_m_s": scenario.profile.speed_m_s,
-        "accel_m_s2": scenario.profile.accel_m_s2,
-    })
-}
-
 /// Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.
 pub fn daemon_modes() -> impl Iterator<Item = Mode> + Clone {
     Mode::ALL.into_iter().filter(|m| *m != Mode::Topp)
@@ -162,7 +152,7 @@ pub fn demo_moves(
     until: Instant,
     mut after_move: impl FnMut(&Value),
 ) -> anyhow::Result<Rounds> {
-    let path = path_params(scenario);
+    let path = crate::client::path_params(scenario);
     let mut rounds = Rounds::default();
     let over = || Instant::now() >= until;
     for mode in daemon_modes().cycle() {

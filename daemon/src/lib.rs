@@ -3,6 +3,10 @@
 //! The control thread ([`control_loop`]) runs the bus cycle and the controller; everything
 //! else ([`server`], [`status`], [`recording`], [`planner`]) runs on the non-real-time side and talks to
 //! it through the wait-free queues of [`messages`].
+//!
+//! With the cargo feature `sim` (the default) the daemon also carries the embedded simulated
+//! arm (`embedded_sim`) and what runs on it: `scarad demo`, `scarad latency` and
+//! `scarad bench-memory`. Without it, nothing of the simulator is linked.
 
 pub mod cli;
 pub mod client;
@@ -10,10 +14,16 @@ pub mod config;
 pub mod control_loop;
 pub mod ctl_cli;
 pub mod daemon;
+#[cfg(feature = "sim")]
 pub mod demo;
+#[cfg(feature = "sim")]
+pub mod embedded_sim;
 pub mod identify;
+#[cfg(feature = "sim")]
 pub mod inprocess;
+#[cfg(feature = "sim")]
 pub mod latency;
+#[cfg(feature = "sim")]
 pub mod memory;
 pub mod messages;
 pub mod planner;

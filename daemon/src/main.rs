@@ -2,13 +2,14 @@
 
 use anyhow::Context;
 use clap::Parser;
-use scarad::cli::{Cli, Command};
+use scarad::cli::Cli;
 use scarad::config::Config;
 use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 /// The log level of the measurements.
+#[cfg(feature = "sim")]
 const QUIET: &str = "warn,vcan_sim::runner=error";
 
 /// Logs to the journal under systemd, else to stderr; `RUST_LOG` overrides `level`.
@@ -33,8 +34,24 @@ fn init_logging(level: &str) {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Some(Command::Demo { out }) => scarad::demo::run(&out),
-        Some(Command::Latency { period, duration, priority, cpu, json }) => {
+        #[cfg(feature = "sim")]
+        Some(command) => on_the_simulated_arm(command),
+        None => {
+            init_logging("info");
+            let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
+            let config = Config::load(&file)?;
+            scarad::daemon::run(config, Arc::new(AtomicBool::new(false))).map(drop)
+        }
+    }
+}
+
+/// The subcommands, which all run on the embedded simulated arm.
+#[cfg(feature = "sim")]
+fn on_the_simulated_arm(command: scarad::cli::Command) -> anyhow::Result<()> {
+    use scarad::cli::Command;
+    match command {
+        Command::Demo { out } => scarad::demo::run(&out),
+        Command::Latency { period, duration, priority, cpu, json } => {
             // Warnings only (the one-time word on missing real-time privileges); not the
             // simulated arm's about its bus, which a measurement does not need.
             init_logging(QUIET);
@@ -46,15 +63,9 @@ fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Some(Command::BenchMemory { duration }) => {
+        Command::BenchMemory { duration } => {
             init_logging(QUIET);
             scarad::memory::run(duration)
-        }
-        None => {
-            init_logging("info");
-            let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
-            let config = Config::load(&file)?;
-            scarad::daemon::run(config, Arc::new(AtomicBool::new(false))).map(drop)
         }
     }
 }

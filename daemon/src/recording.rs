@@ -1,20 +1,19 @@
 //! Telemetry recordings: one CSV row per control cycle, written by the non-real-time side, and
-//! read back as an offline run (vcan-sim's [`Run`]) for the metrics and plots of `scarad demo`
+//! read back as a [`Run`] for the metrics and plots of `scarad demo`
 //! and `scaractl plot`.
 
 use crate::messages::Telemetry;
 use anyhow::{bail, Context};
 use scarad_control::controller::Mode;
 use scarad_control::kinematics::TwoLink;
-use scarad_control::metrics::{evaluate, MetricSample};
 use scarad_control::motion::MotionKind;
 use scarad_control::path::Path as GeometricPath;
 use scarad_control::{Cartesian, JointVector};
+use scarad_record::{Record, Run};
 use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use vcan_sim::offline::{Record, Run};
 
 /// The CSV columns, in order.
 pub const COLUMNS: [&str; 30] = [
@@ -318,13 +317,8 @@ impl LineMotion {
     /// The run measured against `path`, with the tip velocity through `kinematics` and
     /// saturation times counted in periods of `period_s`.
     pub fn run(&self, path: &GeometricPath, kinematics: &TwoLink, period_s: f64) -> Run {
-        let records: Vec<Record> = self.rows.iter().map(|r| r.record(path, kinematics)).collect();
-        let samples: Vec<MetricSample> = records
-            .iter()
-            .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
-            .collect();
-        let metrics = evaluate(path, &samples, period_s);
-        Run { mode: self.mode, records, metrics, start_accel_max: None, t_opt_s: None, identified: None }
+        let records = self.rows.iter().map(|r| r.record(path, kinematics)).collect();
+        Run::measured(self.mode, records, path, period_s)
     }
 
     fn ends(&self) -> anyhow::Result<(&Row, &Row)> {

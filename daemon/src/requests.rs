@@ -159,9 +159,8 @@ impl Validator {
     /// From the daemon's configuration.
     pub fn new(config: &Config) -> Self {
         let l = &config.limits;
-        let k = &config.controller;
         Validator {
-            kinematics: TwoLink { l1: k.link_lengths_m[0], l2: k.link_lengths_m[1] },
+            kinematics: config.kinematics(),
             joint_min: degrees(l.joint_min_deg),
             joint_max: degrees(l.joint_max_deg),
             joint_speed: JointVector::from(l.joint_speed_rad_s),

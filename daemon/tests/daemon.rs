@@ -1,5 +1,6 @@
 //! The daemon in-process on the embedded simulated arm (in-memory bus, lockstep), driven
 //! through its control socket like scaractl drives it.
+#![cfg(feature = "sim")]
 
 use scarad::client::{Client, ClientError};
 use scarad::config::Config;

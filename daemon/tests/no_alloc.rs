@@ -3,10 +3,12 @@
 //! re-plans with the planner thread, on the in-memory bus with the
 //! simulated drives answering. Only the control thread's allocations are counted; the
 //! simulated arm's thread allocates freely. Also: a bus-off reported by the bus is a fault.
+#![cfg(feature = "sim")]
 
 use scarad::config::Config;
 use scarad::control_loop::{ControlLoop, Queues};
-use scarad::daemon::{control_loop, EmbeddedSim};
+use scarad::daemon::control_loop;
+use scarad::embedded_sim::EmbeddedSim;
 use scarad::messages::{ArmState, Command, Fault};
 use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::kinematics::Elbow;

@@ -1,6 +1,7 @@
 //! The `scaractl` binary against the real `scarad` binary on its embedded simulated arm
 //! (examples/scarad-sim.toml: lockstep, with the socket and recordings in a temporary
 //! directory).
+#![cfg(feature = "sim")]
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader};

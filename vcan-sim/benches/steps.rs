@@ -5,14 +5,14 @@
 //! and over one 1 kHz bus cycle, fed with that run's torques from its states.
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use scarad_config::Scenario;
 use scarad_control::controller::{Controller, Mode};
 use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use std::hint::black_box;
 use std::path::Path;
 use vcan_sim::offline::NOISE_SEED;
-use vcan_sim::plant::Plant;
-use vcan_sim::scenario::Scenario;
+use vcan_sim::plant::{Encoder, Plant};
 
 /// A closed-loop paper-line run: the controller ready to start it, the plant at its start,
 /// and per PD step the measurement the controller got and the torque it commanded.
@@ -27,7 +27,7 @@ fn closed_loop(scenario: &Scenario, mode: Mode) -> ClosedLoop {
     let mut plant = Plant::new(
         scenario.arm_model(),
         JointVector::<2>::from(scenario.arm.amplifier_limit_nm),
-        scenario.encoder.encoder(NOISE_SEED),
+        Encoder::of(&scenario.encoder, NOISE_SEED),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     );

@@ -2,6 +2,8 @@
 
 use anyhow::{bail, Context};
 use clap::Parser;
+use scarad_config::Scenario;
+use scarad_config::Validated;
 use scarad_drivers::bus::SocketCanBus;
 use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
@@ -9,12 +11,10 @@ use std::sync::Arc;
 use std::time::Instant;
 use vcan_sim::cli::{modes, Cli, Command, DriveArgs, OfflineArgs, SweepArgs};
 use vcan_sim::runner::{self, Recorder};
-use vcan_sim::scenario::Scenario;
 use vcan_sim::sim::{Injection, Sim, TimeMode};
 use vcan_sim::sim_config::SimConfig;
 use vcan_sim::sweep::{self, Axis, Grid, Sweep};
-use vcan_sim::toml_file::Validated;
-use vcan_sim::{control_socket, offline, plots, report};
+use vcan_sim::{control_socket, offline};
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
@@ -81,7 +81,7 @@ fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
         .with_context(|| format!("{}: the rates given on the command line", args.scenario.display()))?;
     let runs: Vec<_> = modes(&[args.controller]).into_iter().map(|m| offline::run(&scenario, m)).collect();
     if args.json {
-        println!("{}", report::json(&runs)?);
+        println!("{}", scarad_record::metrics_json(&runs)?);
     } else {
         println!(
             "{}: PD/DOB {} Hz, modifier {} Hz; time-optimal traversal t_opt = {:.4} s",
@@ -90,15 +90,15 @@ fn run_offline(args: OfflineArgs) -> anyhow::Result<()> {
             scenario.rates.modifier_hz,
             scenario.t_opt_s()
         );
-        print!("{}", report::table(&runs));
+        print!("{}", scarad_record::metrics_table(&runs));
     }
     if let Some(dir) = args.out {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         for run in &runs {
             let file = dir.join(format!("{}.csv", run.mode.name()));
-            report::write_csv(run, &file).with_context(|| format!("writing {}", file.display()))?;
+            scarad_record::write_csv(run, &file).with_context(|| format!("writing {}", file.display()))?;
         }
-        plots::write_all(&dir, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
+        scarad_record::write_run_plots(&dir, &scenario.path(), scenario.arm.amplifier_limit_nm, &runs)
             .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", dir.display()))?;
         if !args.json {
             println!("wrote CSV and SVG plots to {}", dir.display());

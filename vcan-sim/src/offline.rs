@@ -1,14 +1,13 @@
 //! Offline experiments: a controller on the simulated arm with no bus in between, one PD
 //! period at a time, measured on the true plant state.
 
-use crate::plant::Plant;
-use crate::scenario::Scenario;
+use crate::plant::{Encoder, Plant};
+use scarad_config::Scenario;
 use scarad_control::controller::{Controller, Mode};
-use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
 use scarad_control::modifier::Modification;
 use scarad_control::motion::Motion;
-use scarad_control::time_scaling::SerdCorrection;
-use scarad_control::{Cartesian, JointVector};
+use scarad_control::JointVector;
+use scarad_record::{Record, Run};
 
 /// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and
 /// sweep points compare on equal terms.
@@ -19,63 +18,6 @@ pub const NOISE_SEED: u64 = 0;
 /// offline the plan is made at once and installed this much later, so the experiments see
 /// the delay the arm would.
 pub const REPLAN_LATENCY_S: f64 = 0.02;
-
-/// One PD period of a run: the true state at the sample instant and what the controller did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Record {
-    /// Time since motion start (s).
-    pub t_s: f64,
-    /// True joint positions (rad).
-    pub q_rad: [f64; 2],
-    /// True joint velocities (rad/s).
-    pub qd_rad_s: [f64; 2],
-    /// Torque commanded by the controller (N m).
-    pub tau_cmd_nm: [f64; 2],
-    /// Torque the amplifiers applied (N m).
-    pub tau_applied_nm: [f64; 2],
-    /// DOB estimate δ̂ (N m).
-    pub disturbance_nm: [f64; 2],
-    /// True tip position (m).
-    pub tip_m: [f64; 2],
-    /// True tip velocity (m/s).
-    pub tip_velocity_m_s: [f64; 2],
-    /// Nominal reference p_r (m).
-    pub reference_m: [f64; 2],
-    /// Nominal reference speed |ṗ_r| (m/s).
-    pub reference_speed_m_s: f64,
-    /// Modified reference p_m (m).
-    pub modified_m: [f64; 2],
-    /// Modified reference speed |ṗ_m| (m/s).
-    pub modified_speed_m_s: f64,
-    /// Distance of the true tip from the path (mm).
-    pub deviation_mm: f64,
-    /// Arc length of the path point nearest the true tip (m).
-    pub along_m: f64,
-    /// The modifier's α.
-    pub alpha: f64,
-    /// Whether the modifier was limiting.
-    pub saturated: bool,
-    /// Joints whose command sat at the torque limit.
-    pub at_limit: [bool; 2],
-}
-
-/// A finished run.
-#[derive(Debug, Clone)]
-pub struct Run {
-    /// The controller mode.
-    pub mode: Mode,
-    /// Every PD period.
-    pub records: Vec<Record>,
-    /// DESIGN.md §3's metrics.
-    pub metrics: PathMetrics,
-    /// The first admissible acceleration the modifier computed (`proposed` only; m/s²).
-    pub start_accel_max: Option<Cartesian>,
-    /// The physical limit: the time-optimal traversal of the path by the true arm (s), where
-    /// the arm is known.
-    pub t_opt_s: Option<f64>,
-    /// What `lookahead` identified of the arm beyond SERD by the end of the path.
-    pub identified: Option<SerdCorrection>,
-}
 
 fn pair(v: &JointVector<2>) -> [f64; 2] {
     [v[0], v[1]]
@@ -91,7 +33,7 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let mut plant = Plant::new(
         model,
         limit,
-        scenario.encoder.encoder(NOISE_SEED),
+        Encoder::of(&scenario.encoder, NOISE_SEED),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     );
@@ -146,17 +88,10 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
             at_limit: out.at_limit,
         });
     }
-    let samples: Vec<MetricSample> = records
-        .iter()
-        .map(|r| MetricSample { t_s: r.t_s, tip: Cartesian::from(r.tip_m), at_limit: r.at_limit })
-        .collect();
-    let metrics = evaluate(&path, &samples, period);
     Run {
-        mode,
-        records,
-        metrics,
         start_accel_max: if mode == Mode::Proposed { start_accel_max } else { None },
         t_opt_s: Some(scenario.t_opt_s()),
         identified,
+        ..Run::measured(mode, records, &path, period)
     }
 }

@@ -4,6 +4,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use scarad_config::EncoderSection;
 use scarad_control::dynamics::ArmModel;
 use scarad_control::JointVector;
 use std::f64::consts::TAU;
@@ -59,6 +60,12 @@ impl Encoder {
         let mut noise = ReadNoise { normal, rng, current_counts: [0.0; 2] };
         noise.draw();
         Encoder { noise: Some(noise), ..self }
+    }
+
+    /// The encoders a scenario's or the simulator's `[encoder]` section describes; `seed` makes
+    /// their noise repeatable.
+    pub fn of(section: &EncoderSection, seed: u64) -> Self {
+        Encoder::new(section.counts_per_rev).with_noise(section.noise_counts, seed)
     }
 
     /// The count for an angle (rad), without noise.

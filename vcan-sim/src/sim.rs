@@ -164,7 +164,7 @@ impl Sim {
             .kinematics()
             .inverse(&Cartesian::from(config.start.position_m), config.start.elbow)
             .expect("validated start position");
-        let encoder = config.encoder.encoder(config.seed);
+        let encoder = Encoder::of(&config.encoder, config.seed);
         let limit = config.arm.amplifier_limit_nm;
         let mut scratch = Vec::new();
         let drives = std::array::from_fn(|j| {

@@ -2,8 +2,7 @@
 //! (DESIGN.md §2's arm at paper-line's start, drives 1 and 2); unknown keys and unusable values
 //! are errors naming the file and the key.
 
-use crate::scenario::{ArmSection, EncoderSection};
-use crate::toml_file::{BadKey, FileError, Validated};
+use scarad_config::{ArmSection, BadKey, EncoderSection, FileError, Validated};
 use scarad_control::kinematics::Elbow;
 use serde::Deserialize;
 use std::path::Path;
@@ -99,7 +98,7 @@ impl Default for TimeSection {
 impl SimConfig {
     /// Reads and checks a configuration file.
     pub fn load(file: &Path) -> Result<SimConfig, FileError> {
-        crate::toml_file::load(file)
+        scarad_config::load(file)
     }
 }
 

@@ -3,11 +3,9 @@
 //! bandwidth and encoder noise, each run reported with DESIGN.md §3's metrics.
 
 use crate::offline;
-use crate::plots;
-use crate::report::{self, ReportRow};
-use crate::scenario::Scenario;
-use crate::toml_file::Validated;
+use scarad_config::{Scenario, Validated};
 use scarad_control::controller::Mode;
+use scarad_record::{arrival_cell, ratio_cell, write_sweep_plot, ReportRow};
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;
@@ -55,8 +53,8 @@ impl Axis {
     fn value(self, s: &Scenario) -> f64 {
         match self {
             Axis::PayloadKg => s.arm.payload_kg,
-            Axis::InertiaError => s.controller.model_inertia_error,
-            Axis::FrictionError => s.controller.model_friction_error,
+            Axis::InertiaError => s.controller.inertia_error(),
+            Axis::FrictionError => s.controller.friction_error(),
             Axis::DobBandwidth => s.controller.dob_bandwidth_rad_s[0],
             Axis::EncoderNoise => s.encoder.noise_counts,
         }
@@ -65,8 +63,8 @@ impl Axis {
     fn set(self, s: &mut Scenario, value: f64) {
         match self {
             Axis::PayloadKg => s.arm.payload_kg = value,
-            Axis::InertiaError => s.controller.model_inertia_error = value,
-            Axis::FrictionError => s.controller.model_friction_error = value,
+            Axis::InertiaError => s.controller.model_inertia_error = Some(value),
+            Axis::FrictionError => s.controller.model_friction_error = Some(value),
             Axis::DobBandwidth => s.controller.dob_bandwidth_rad_s = [value; 2],
             Axis::EncoderNoise => s.encoder.noise_counts = value,
         }
@@ -178,8 +176,8 @@ impl From<&Scenario> for Settings {
     fn from(s: &Scenario) -> Self {
         Settings {
             payload_kg: s.arm.payload_kg,
-            model_inertia_error: s.controller.model_inertia_error,
-            model_friction_error: s.controller.model_friction_error,
+            model_inertia_error: s.controller.inertia_error(),
+            model_friction_error: s.controller.friction_error(),
             dob_bandwidth_rad_s: s.controller.dob_bandwidth_rad_s,
             encoder_noise_counts: s.encoder.noise_counts,
         }
@@ -281,7 +279,7 @@ impl Sweep {
             let file = format!("sweep-{}.svg", &axis.flag()[2..]);
             let others: Point = self.centre.iter().filter(|(a, _)| a != axis).copied().collect();
             let title = format!("{}: largest deviation from the path; {}", self.name, describe(&others));
-            plots::write_sweep(&dir.join(&file), &title, axis.label(), "max_dev (mm)", curves)?;
+            write_sweep_plot(&dir.join(&file), &title, axis.label(), "max_dev (mm)", curves)?;
             files.push(file);
         }
         Ok(files)
@@ -352,8 +350,8 @@ pub fn table(rows: &[SweepRow]) -> String {
             m.max_dev_mm,
             m.end_err_mm,
             m.overshoot_mm,
-            report::arrival_cell(m.arrival_s),
-            report::ratio_cell(r.report.arrival_over_t_opt),
+            arrival_cell(m.arrival_s),
+            ratio_cell(r.report.arrival_over_t_opt),
         ));
     }
     out

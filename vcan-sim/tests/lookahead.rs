@@ -1,10 +1,10 @@
 //! The project's look-ahead time scaling against the physical limit (the time-optimal
 //! traversal) on the shipped scenarios, and the paper's time-optimal feed-forward beside it.
 
+use scarad_config::Scenario;
 use scarad_control::controller::Mode;
 use std::path::Path;
 use vcan_sim::offline::run;
-use vcan_sim::scenario::Scenario;
 
 fn scenario(name: &str) -> Scenario {
     Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples").join(name)).unwrap()

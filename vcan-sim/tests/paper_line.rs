@@ -1,10 +1,11 @@
 //! The paper's simulation study on paper-line (DESIGN.md §2), checked against the
 //! acceptance criteria of the control-core issue and the known weak points of DESIGN.md §1.
 
+use scarad_config::Scenario;
 use scarad_control::controller::Mode;
+use scarad_record::Run;
 use std::path::Path;
-use vcan_sim::offline::{run, Run};
-use vcan_sim::scenario::Scenario;
+use vcan_sim::offline::run;
 
 fn scenario() -> Scenario {
     Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-line.toml")).unwrap()

@@ -8,13 +8,13 @@ use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, Re
 use scarad::identify::IdentifyReport;
 use scarad::protocol::ErrorObject;
 use scarad::recording::{LineMotion, Span};
+use scarad_config::{ArmSection, Scenario};
 use scarad_control::identify::fit::MeasurementChain;
 use serde::Deserialize;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use vcan_sim::scenario::{ArmSection, Scenario};
 
 /// Where the daemon listens unless `--socket` or `SCARAD_SOCKET` says otherwise.
 const DEFAULT_SOCKET: &str = "/run/scarad/scarad.sock";
@@ -524,12 +524,17 @@ fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
         }
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    vcan_sim::plots::write_all(&args.out, &line, args.torque_limit_nm.unwrap_or(limits), std::slice::from_ref(&run))
-        .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", args.out.display()))?;
+    scarad_record::write_run_plots(
+        &args.out,
+        &line,
+        args.torque_limit_nm.unwrap_or(limits),
+        std::slice::from_ref(&run),
+    )
+    .map_err(|e| anyhow::anyhow!("writing plots into {}: {e}", args.out.display()))?;
     if json {
-        return say(vcan_sim::report::json(std::slice::from_ref(&run)).context("the metrics as JSON")?);
+        return say(scarad_record::metrics_json(std::slice::from_ref(&run)).context("the metrics as JSON")?);
     }
-    say(vcan_sim::report::table(std::slice::from_ref(&run)).trim_end())?;
+    say(scarad_record::metrics_table(std::slice::from_ref(&run)).trim_end())?;
     say(format!("wrote the {} run's SVG plots to {}", run.mode, args.out.display()))
 }
 
@@ -657,7 +662,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Path(args) => {
             let scenario = Scenario::load(&args.file).map_err(anyhow::Error::from)?;
-            connect()?.motion("path", scarad::inprocess::path_params(&scenario), &args.wait)
+            connect()?.motion("path", scarad::client::path_params(&scenario), &args.wait)
         }
         Command::Record { action } => connect()?.record(action),
     }

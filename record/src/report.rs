@@ -1,7 +1,7 @@
 //! What an offline run prints and writes: the metrics table, the JSON report, and the
 //! per-controller CSV time series.
 
-use crate::offline::{Record, Run};
+use crate::{Record, Run};
 use scarad_control::metrics::PathMetrics;
 use serde::Serialize;
 use std::io::Write;
@@ -59,7 +59,7 @@ pub fn ratio_cell(ratio: Option<f64>) -> String {
 }
 
 /// The metrics of every run as a text table.
-pub fn table(runs: &[Run]) -> String {
+pub fn metrics_table(runs: &[Run]) -> String {
     let mut out = format!(
         "{:<10} {:>10} {:>10} {:>10} {:>12} {:>10} {:>9} {:>9} {:>9}  {}\n",
         "controller",
@@ -96,7 +96,7 @@ pub fn table(runs: &[Run]) -> String {
 }
 
 /// The JSON array of DESIGN.md §3's metrics, one object per controller.
-pub fn json(runs: &[Run]) -> serde_json::Result<String> {
+pub fn metrics_json(runs: &[Run]) -> serde_json::Result<String> {
     let rows: Vec<ReportRow> = runs.iter().map(ReportRow::from).collect();
     serde_json::to_string_pretty(&rows)
 }
@@ -176,4 +176,36 @@ pub fn write_csv(run: &Run, file: &Path) -> anyhow::Result<()> {
     }
     w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?.flush()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::tests::run_along;
+
+    #[test]
+    fn the_table_and_the_json_carry_each_runs_metrics() {
+        let (run, _) = run_along();
+        let table = metrics_table(std::slice::from_ref(&run));
+        let row = table.lines().nth(1).unwrap();
+        assert!(row.starts_with("lookahead") && row.contains(" 1.000 "), "{table}");
+        let json: serde_json::Value = serde_json::from_str(&metrics_json(std::slice::from_ref(&run)).unwrap()).unwrap();
+        assert_eq!(json[0]["controller"], "lookahead");
+        assert_eq!(json[0]["max_dev_mm"].as_f64(), Some(run.metrics.max_dev_mm));
+        assert_eq!(json[0]["t_opt_s"], serde_json::Value::Null);
+        assert!(json[0].get("identified_tip_mass_kg").is_none());
+    }
+
+    #[test]
+    fn the_csv_has_a_row_per_record_under_its_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("run.csv");
+        let (run, _) = run_along();
+        write_csv(&run, &file).unwrap();
+        let text = std::fs::read_to_string(&file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 1 + run.records.len());
+        assert_eq!(lines[0].split(',').count(), CSV_HEADER.len());
+        assert!(lines[2].starts_with("0.5,") && lines[2].split(',').nth(12) == Some("0.001"), "{}", lines[2]);
+    }
 }

@@ -2,21 +2,16 @@
 //! controller's gains and nominal model, and the rates. Unknown keys, wrong types and invalid
 //! values are errors that name the file and the key.
 
-use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
-use scarad_control::dob::DobConfig;
+use crate::controller::{ControllerSection, Rates};
+use crate::{non_negative, positive, BadKey, FileError, Validated};
+use scarad_control::controller::{Controller, ControllerConfig, Mode};
 use scarad_control::dynamics::{ArmModel, LinkParams};
-use scarad_control::modifier::RecoveryGains;
 use scarad_control::path::PathSpec;
 use scarad_control::path_motion::PathMotion;
-use scarad_control::pd::PdGains;
 use scarad_control::topp::time_optimal;
 use scarad_control::JointVector;
 use serde::Deserialize;
 use std::path::Path;
-
-use crate::plant::Encoder;
-use crate::toml_file::Validated;
-pub use crate::toml_file::{BadKey, FileError as ScenarioError};
 
 /// A scenario as written in its file.
 #[derive(Debug, Clone, Deserialize)]
@@ -89,11 +84,6 @@ impl Default for EncoderSection {
 }
 
 impl EncoderSection {
-    /// The encoders this section describes; `seed` makes their noise repeatable.
-    pub fn encoder(&self, seed: u64) -> Encoder {
-        Encoder::new(self.counts_per_rev).with_noise(self.noise_counts, seed)
-    }
-
     /// Checks the values; on failure, the dotted key and what is wrong.
     pub fn validate(&self) -> Result<(), BadKey> {
         if self.counts_per_rev == 0 {
@@ -111,51 +101,6 @@ pub struct ProfileSection {
     pub speed_m_s: f64,
     /// Acceleration and deceleration (m/s²).
     pub accel_m_s2: f64,
-}
-
-/// `[controller]`: what the controller believes and how it is tuned.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ControllerSection {
-    /// Nominal inertias `M̂_ii` (kg m²).
-    pub nominal_inertia_kgm2: [f64; 2],
-    /// The torque limit the controller works to, `τ_lim` (N m).
-    pub torque_limit_nm: [f64; 2],
-    /// PD position gains (1/s²).
-    pub kp_per_s2: [f64; 2],
-    /// PD velocity gains (1/s).
-    pub kd_per_s: [f64; 2],
-    /// DOB Q-filter cut-offs (rad/s).
-    pub dob_bandwidth_rad_s: [f64; 2],
-    /// Binomial order of Q.
-    #[serde(default = "default_dob_order")]
-    pub dob_order: usize,
-    /// Cut-off of the velocity filter the PD and modifier use (rad/s).
-    pub velocity_filter_rad_s: [f64; 2],
-    /// Recovery gain on the velocity deficit (1/s).
-    pub recovery_kv_per_s: f64,
-    /// Recovery gain on the position deficit (1/s²); 0 is the paper's eq. 24.
-    pub recovery_kp_per_s2: f64,
-    /// `lookahead`: fraction of the torque limit its backward pass keeps in reserve.
-    #[serde(default = "LookaheadConfig::default_brake_margin")]
-    pub brake_margin: f64,
-    /// `lookahead`: bandwidth of the recovery of lost progress (rad/s).
-    #[serde(default = "LookaheadConfig::default_progress_bandwidth")]
-    pub progress_bandwidth_rad_s: f64,
-    /// `lookahead`: fraction of the torque limit the time scaling leaves to the PD.
-    #[serde(default = "LookaheadConfig::default_feedback_headroom")]
-    pub feedback_headroom: f64,
-    /// Relative error of the controller's inertias: `M̂` and the inertias and masses of the
-    /// `topp` model (the `[arm]` links without the payload) are `(1 + e)` times their values.
-    #[serde(default)]
-    pub model_inertia_error: f64,
-    /// Relative error of the `topp` model's friction.
-    #[serde(default)]
-    pub model_friction_error: f64,
-}
-
-fn default_dob_order() -> usize {
-    1
 }
 
 /// `[rates]`.
@@ -194,22 +139,6 @@ fn default_singularity_margin_deg() -> f64 {
     5.0
 }
 
-fn positive(key: &'static str, values: &[f64]) -> Result<(), BadKey> {
-    if values.iter().all(|v| v.is_finite() && *v > 0.0) {
-        Ok(())
-    } else {
-        Err((key, format!("must be positive and finite, got {values:?}")))
-    }
-}
-
-fn non_negative(key: &'static str, v: f64) -> Result<(), BadKey> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err((key, format!("must be zero or positive, got {v}")))
-    }
-}
-
 impl ArmSection {
     /// The arm model this section describes.
     pub fn model(&self) -> ArmModel {
@@ -238,13 +167,13 @@ impl ArmSection {
 
 impl Scenario {
     /// Reads, parses and validates a scenario file.
-    pub fn load(file: &Path) -> Result<Scenario, ScenarioError> {
-        crate::toml_file::load(file)
+    pub fn load(file: &Path) -> Result<Scenario, FileError> {
+        crate::load(file)
     }
 
     /// Parses and validates scenario text; `file` names it in errors.
-    pub fn parse(text: &str, file: &Path) -> Result<Scenario, ScenarioError> {
-        crate::toml_file::parse(text, file)
+    pub fn parse(text: &str, file: &Path) -> Result<Scenario, FileError> {
+        crate::parse(text, file)
     }
 
     /// The same scenario at other rates (`None` keeps the file's), validated again. Errors
@@ -254,12 +183,12 @@ impl Scenario {
         pd_hz: Option<f64>,
         modifier_hz: Option<f64>,
         actuation_delay_cycles: Option<usize>,
-    ) -> Result<Scenario, ScenarioError> {
+    ) -> Result<Scenario, FileError> {
         self.rates.actuation_delay_cycles = actuation_delay_cycles.unwrap_or(self.rates.actuation_delay_cycles);
         self.rates.pd_hz = pd_hz.unwrap_or(self.rates.pd_hz);
         self.rates.modifier_hz = modifier_hz.unwrap_or(self.rates.modifier_hz);
         self.rates.plant_substep_s = self.rates.plant_substep_s.min(0.1 / self.rates.pd_hz);
-        self.validate().map_err(|bad| ScenarioError::invalid(Path::new("(command line)"), bad))?;
+        self.validate().map_err(|bad| FileError::invalid(Path::new("(command line)"), bad))?;
         Ok(self)
     }
 
@@ -309,42 +238,25 @@ impl Scenario {
     /// The full model the controller believes: the `[arm]` links without the payload, with
     /// the configured model errors.
     pub fn nominal_model(&self) -> ArmModel {
-        let c = &self.controller;
+        let (inertia_error, friction_error) = (self.controller.inertia_error(), self.controller.friction_error());
         let mut model = ArmModel { payload_kg: 0.0, ..self.arm_model() };
         for link in &mut model.links {
-            link.mass_kg *= 1.0 + c.model_inertia_error;
-            link.inertia_kgm2 *= 1.0 + c.model_inertia_error;
-            link.viscous_nms_per_rad *= 1.0 + c.model_friction_error;
-            link.coulomb_nm *= 1.0 + c.model_friction_error;
+            link.mass_kg *= 1.0 + inertia_error;
+            link.inertia_kgm2 *= 1.0 + inertia_error;
+            link.viscous_nms_per_rad *= 1.0 + friction_error;
+            link.coulomb_nm *= 1.0 + friction_error;
         }
         model
     }
 
     /// The controller configuration for `mode`.
     pub fn controller_config(&self, mode: Mode) -> ControllerConfig {
-        let c = &self.controller;
-        ControllerConfig {
-            mode,
-            kinematics: self.arm_model().kinematics(),
-            torque_limit_nm: JointVector::from(c.torque_limit_nm),
-            dob: DobConfig {
-                nominal_inertia_kgm2: JointVector::from(c.nominal_inertia_kgm2) * (1.0 + c.model_inertia_error),
-                bandwidth_rad_s: JointVector::from(c.dob_bandwidth_rad_s),
-                order: c.dob_order,
-            },
-            gains: PdGains { kp_per_s2: JointVector::from(c.kp_per_s2), kd_per_s: JointVector::from(c.kd_per_s) },
-            velocity_filter_rad_s: JointVector::from(c.velocity_filter_rad_s),
-            recovery: RecoveryGains { kv_per_s: c.recovery_kv_per_s, kp_per_s2: c.recovery_kp_per_s2 },
-            lookahead: LookaheadConfig {
-                brake_margin: c.brake_margin,
-                progress_bandwidth_rad_s: c.progress_bandwidth_rad_s,
-                feedback_headroom: c.feedback_headroom,
-            },
-            nominal_model: Some(self.nominal_model()),
-            pd_rate_hz: self.rates.pd_hz,
-            modifier_rate_hz: self.rates.modifier_hz,
+        let rates = Rates {
+            pd_hz: self.rates.pd_hz,
+            modifier_hz: self.rates.modifier_hz,
             actuation_delay_cycles: self.rates.actuation_delay_cycles,
-        }
+        };
+        self.controller.controller_config(mode, self.arm_model().kinematics(), rates, Some(self.nominal_model()))
     }
 
     /// The joint configuration at the path's start (rad).
@@ -373,8 +285,7 @@ impl Validated for Scenario {
         self.arm.validate()?;
         self.encoder.validate()?;
         let c = &self.controller;
-        positive("controller.nominal_inertia_kgm2", &c.nominal_inertia_kgm2)?;
-        positive("controller.torque_limit_nm", &c.torque_limit_nm)?;
+        c.validate_for_scenario()?;
         if (0..2).any(|j| c.torque_limit_nm[j] > self.arm.amplifier_limit_nm[j]) {
             return Err((
                 "controller.torque_limit_nm",
@@ -384,24 +295,12 @@ impl Validated for Scenario {
                 ),
             ));
         }
-        positive("controller.kp_per_s2", &c.kp_per_s2)?;
-        positive("controller.kd_per_s", &c.kd_per_s)?;
-        non_negative("controller.recovery_kv_per_s", c.recovery_kv_per_s)?;
-        non_negative("controller.recovery_kp_per_s2", c.recovery_kp_per_s2)?;
         positive("rates.plant_substep_s", &[self.rates.plant_substep_s])?;
         if self.rates.plant_substep_s > 0.1 / self.rates.pd_hz {
             return Err(("rates.plant_substep_s", "must be at most a tenth of the PD period".into()));
         }
         positive("run.duration_s", &[self.run.duration_s])?;
         // Rates, gains, DOB: the controller's own checks, reported against [controller]/[rates].
-        for (key, e) in [
-            ("controller.model_inertia_error", c.model_inertia_error),
-            ("controller.model_friction_error", c.model_friction_error),
-        ] {
-            if !(e.is_finite() && e > -1.0) {
-                return Err((key, format!("must be a relative error above -1, got {e}")));
-            }
-        }
         Controller::new(self.controller_config(Mode::Proposed), JointVector::<2>::new(0.0, 1.0)).map_err(|e| {
             let key = match e {
                 scarad_control::controller::ConfigError::Rates { .. } => "rates",

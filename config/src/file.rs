@@ -1,6 +1,5 @@
 //! TOML files whose every error names the file and the key: the scenario files, vcan-sim's
-//! configuration, and scarad's. Unknown keys, missing keys and wrong types come from serde
-//! (`deny_unknown_fields`), unusable values from the type's own [`Validated::validate`].
+//! configuration, and scarad's.
 
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
@@ -16,6 +15,7 @@ pub trait Validated: DeserializeOwned {
 
 /// Why a file could not be used.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum FileError {
     /// The file could not be read.
     #[error("{file}: {source}")]
@@ -63,4 +63,43 @@ pub fn parse<T: Validated>(text: &str, file: &Path) -> Result<T, FileError> {
 pub fn load<T: Validated>(file: &Path) -> Result<T, FileError> {
     let text = std::fs::read_to_string(file).map_err(|source| FileError::Read { file: file.into(), source })?;
     parse(&text, file)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::positive;
+    use serde::Deserialize;
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Rate {
+        rate_hz: f64,
+    }
+
+    impl Validated for Rate {
+        fn validate(&self) -> Result<(), BadKey> {
+            positive("rate_hz", &[self.rate_hz])
+        }
+    }
+
+    fn error(text: &str) -> String {
+        parse::<Rate>(text, Path::new("f.toml")).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn every_error_names_the_file_and_the_key() {
+        assert_eq!(parse::<Rate>("rate_hz = 2.0", Path::new("f.toml")).unwrap().rate_hz, 2.0);
+        let unknown = error("rate_hz = 2.0\nrat_hz = 1.0");
+        assert!(unknown.starts_with("f.toml: ") && unknown.contains("rat_hz"), "{unknown}");
+        let wrong_type = error("rate_hz = \"fast\"");
+        assert!(wrong_type.starts_with("f.toml: ") && wrong_type.contains("rate_hz"), "{wrong_type}");
+        assert_eq!(error("rate_hz = -1.0"), "f.toml: `rate_hz`: must be positive and finite, got [-1.0]");
+    }
+
+    #[test]
+    fn a_missing_file_is_named() {
+        let e = load::<Rate>(Path::new("/nonexistent/f.toml")).unwrap_err();
+        assert!(matches!(e, FileError::Read { .. }) && e.to_string().starts_with("/nonexistent/f.toml: "), "{e}");
+    }
 }

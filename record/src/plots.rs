@@ -3,7 +3,7 @@
 //! joint torques with their limits (Fig. 7–9); for sweeps, a metric against a swept quantity;
 //! and for identification, the Bode plot of a measured response with its fit (Fig. 2).
 
-use crate::offline::Run;
+use crate::{Record, Run};
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -47,7 +47,8 @@ const PALETTE: [RGBColor; 5] = [
 const REFERENCE: RGBColor = RGBColor(0x40, 0x40, 0x40);
 const LIMIT: RGBColor = RGBColor(0x99, 0x99, 0x99);
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+/// A plot written, or why not (plotters' error, or the file's).
+pub type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
 fn range(values: impl Iterator<Item = f64> + Clone) -> Range<f64> {
     let lo = values.clone().fold(f64::INFINITY, f64::min);
@@ -175,7 +176,7 @@ fn limit_lines(limit: f64, t_end: f64) -> [Series; 2] {
 }
 
 /// Writes `path.svg`, `deviation.svg` and `<mode>-speed.svg`, `<mode>-torque.svg` for each run.
-pub fn write_all(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
+pub fn write_run_plots(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[Run]) -> PlotResult {
     let mut path_series = Vec::new();
     let mut deviation_series = Vec::new();
     for (run, color) in runs.iter().zip(PALETTE.iter().cycle()) {
@@ -217,8 +218,7 @@ pub fn write_all(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[
     for run in runs {
         let name = run.mode.name();
         let t_end = run.records.last().map_or(1.0, |r| r.t_s);
-        let time_series =
-            |f: &dyn Fn(&crate::offline::Record) -> f64| run.records.iter().map(|r| (r.t_s, f(r))).collect::<Vec<_>>();
+        let time_series = |f: &dyn Fn(&Record) -> f64| run.records.iter().map(|r| (r.t_s, f(r))).collect::<Vec<_>>();
         let speed = Chart {
             title: &format!("{name}: speed along the path"),
             x_label: "time (s)",
@@ -252,7 +252,7 @@ pub fn write_all(dir: &Path, path: &GeometricPath, limits_nm: [f64; 2], runs: &[
 
 /// Writes `file`: one chart of `y_label` against `x_label` at the points of a sweep, one curve
 /// per `(label, points)`, in the order and colours of the other plots.
-pub fn write_sweep(
+pub fn write_sweep_plot(
     file: &Path,
     title: &str,
     x_label: &str,
@@ -276,7 +276,7 @@ pub struct BodeCurve {
 
 /// Writes `file`: the magnitude (dB) and phase (°) of `curves` against frequency (Hz, log),
 /// in the order and colours of the other plots.
-pub fn write_bode(file: &Path, title: &str, curves: &[BodeCurve]) -> PlotResult {
+pub fn write_bode_plot(file: &Path, title: &str, curves: &[BodeCurve]) -> PlotResult {
     let part = |pick: fn(&(f64, f64, f64)) -> f64| -> Vec<Series> {
         curves
             .iter()
@@ -306,4 +306,38 @@ pub fn write_bode(file: &Path, title: &str, curves: &[BodeCurve]) -> PlotResult 
         ],
         Style::Bode,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::tests::run_along;
+
+    #[test]
+    fn a_runs_plots_are_written_and_carry_their_titles_and_legends() {
+        let dir = tempfile::tempdir().unwrap();
+        let (run, line) = run_along();
+        write_run_plots(dir.path(), &line, [115.0, 15.0], std::slice::from_ref(&run)).unwrap();
+        for file in ["path.svg", "deviation.svg", "lookahead-speed.svg", "lookahead-torque.svg"] {
+            let svg = std::fs::read_to_string(dir.path().join(file)).unwrap();
+            assert!(svg.starts_with("<svg"), "{file}");
+            assert!(svg.contains("lookahead"), "{file} has no legend for the run");
+        }
+        let torque = std::fs::read_to_string(dir.path().join("lookahead-torque.svg")).unwrap();
+        assert!(torque.contains("joint 1 torque") && torque.contains("joint 2 torque"));
+    }
+
+    #[test]
+    fn a_bode_plot_draws_magnitude_and_phase() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("bode.svg");
+        let curve = BodeCurve {
+            label: "measured".into(),
+            points: vec![(2.0, -10.0, -90.0), (20.0, -30.0, -95.0)],
+            measured: true,
+        };
+        write_bode_plot(&file, "Joint 2", &[curve]).unwrap();
+        let svg = std::fs::read_to_string(&file).unwrap();
+        assert!(svg.contains("Joint 2: magnitude") && svg.contains("Joint 2: phase") && svg.contains("measured"));
+    }
 }

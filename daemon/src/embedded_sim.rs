@@ -1,0 +1,76 @@
+//! The embedded simulated arm (cargo feature `sim`): vcan-sim's arm and drives on the
+//! daemon's in-memory bus, in a thread of their own, for `[bus] kind = "sim"`, `scarad demo`
+//! and the measurements.
+
+use crate::config::{Config, Pacing};
+use crate::realtime::make_current_thread_realtime;
+use anyhow::Context;
+use scarad_drivers::bus::MemoryBus;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+use vcan_sim::sim::{Sim, TimeMode};
+
+/// The simulated arm and its drives on the in-memory bus, in their own thread.
+pub struct EmbeddedSim {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl EmbeddedSim {
+    /// Starts the simulated arm on its own endpoint of `bus`.
+    pub fn start(config: &Config, bus: &MemoryBus) -> anyhow::Result<EmbeddedSim> {
+        let mut endpoint = bus.endpoint();
+        let mut sim_config = config.bus.sim.clone().unwrap_or_default();
+        sim_config.time.cycle_hz = config.cycle.rate_hz;
+        sim_config.drives.nodes = config.drives.nodes;
+        let mode = match config.cycle.pacing {
+            Pacing::Lockstep => TimeMode::Lockstep,
+            Pacing::Clock => TimeMode::RealTime,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_thread = Arc::clone(&stop);
+        let (requests, injections) = std::sync::mpsc::channel();
+        let socket = match &config.bus.sim_control_socket {
+            Some(path) => Some(
+                vcan_sim::control_socket::serve(path, requests)
+                    .with_context(|| format!("binding the simulated arm's control socket {}", path.display()))?,
+            ),
+            None => None,
+        };
+        // Clock-paced, the simulated drives stand in for hardware, which answers on time
+        // whatever else the controller PC does: just below the control thread's priority.
+        let priority = (mode == TimeMode::RealTime).then(|| (config.realtime.priority - 1).max(1));
+        let thread = std::thread::Builder::new()
+            .name("embedded-sim".into())
+            .spawn(move || {
+                if let Some(priority) = priority {
+                    let report = make_current_thread_realtime(priority, None, false);
+                    if !report.is_complete() {
+                        tracing::warn!("simulated drives without real-time priority: {}", report.problems().join("; "));
+                    }
+                }
+                let _socket = socket;
+                let mut boot = Vec::new();
+                let mut sim = Sim::new(&sim_config, mode, Instant::now(), &mut boot);
+                if let Err(e) = vcan_sim::runner::run::<_, std::io::Sink>(
+                    &mut sim,
+                    &mut endpoint,
+                    boot,
+                    &stop_thread,
+                    &injections,
+                    None,
+                ) {
+                    tracing::error!("embedded simulated arm stopped: {e}");
+                }
+            })
+            .context("spawning the simulated arm's thread")?;
+        Ok(EmbeddedSim { stop, thread })
+    }
+
+    /// Stops it and waits for its thread.
+    pub fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
+    }
+}
