@@ -55,6 +55,19 @@ impl Direction {
 }
 
 /// Encoder counts (0x6064, 0x606C) ↔ joint radians.
+///
+/// A 2^20-count encoder that reads 1000 at the joint's zero and counts down as the angle grows:
+///
+/// ```
+/// use scarad_drivers::cia402::{Direction, PositionScale};
+/// let scale = PositionScale::new(1 << 20, 1000, Direction::Reversed).unwrap();
+/// assert_eq!(scale.to_rad(1000), 0.0);
+/// // A quarter turn forward is 2^18 counts down from the offset.
+/// assert_eq!(scale.to_counts(std::f64::consts::FRAC_PI_2).unwrap(), 1000 - (1 << 18));
+/// assert!((scale.to_rad(1000 - (1 << 18)) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+/// // One count per second backwards is a positive joint speed.
+/// assert!(scale.velocity_to_rad_s(-1) > 0.0);
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PositionScale {
     counts_per_rev: u32,
@@ -110,6 +123,18 @@ impl PositionScale {
 }
 
 /// Torque in ‰ of rated torque (0x6071, 0x6077) ↔ N m, limited by max torque 0x6072.
+///
+/// Joint 1 of the reference arm: 50 N m rated (0x6076 = 50 000 mN m), 2300 ‰ max torque:
+///
+/// ```
+/// use scarad_drivers::cia402::TorqueScale;
+/// let scale = TorqueScale::new(50_000, 2300).unwrap();
+/// assert!((scale.limit_nm() - 115.0).abs() < 1e-9);
+/// assert_eq!(scale.to_permille(-12.5).unwrap(), -250);
+/// assert!((scale.to_nm(-250) + 12.5).abs() < 1e-12);
+/// // Beyond the drive's own clip is an error, not a silent saturation.
+/// assert!(scale.to_permille(116.0).is_err());
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TorqueScale {
     rated_mnm: u32,

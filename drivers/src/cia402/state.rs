@@ -1,6 +1,18 @@
 //! Statusword 0x6041 and the device state it encodes (CiA 402 §6.2).
 
 /// The statusword 0x6041.
+///
+/// ```
+/// use scarad_drivers::cia402::{DriveState, Statusword};
+/// // 0x0637: operation enabled, voltage enabled, remote, target reached.
+/// let word = Statusword(0x0637);
+/// assert_eq!(word.state(), Some(DriveState::OperationEnabled));
+/// assert!(word.voltage_enabled() && word.remote() && !word.fault());
+/// // 0x0008: a fault, torque off.
+/// assert_eq!(Statusword(0x0008).state(), Some(DriveState::Fault));
+/// // Bits 0–3 set with quick stop (bit 5) clear and switch-on-disabled (bit 6) set is no state.
+/// assert_eq!(Statusword(0x004F).state(), None);
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub struct Statusword(pub u16);
 
