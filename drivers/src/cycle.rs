@@ -79,6 +79,7 @@ impl<const N: usize> Feedback<N> {
 
 /// Why [`Master::finish_cycle`] sent nothing.
 #[derive(Debug, Error)]
+#[non_exhaustive]
 pub enum CycleError {
     /// A commanded torque is not finite or beyond the drive's max torque; clip first.
     #[error("{node}: {source}")]

@@ -30,6 +30,7 @@ impl CanId {
 
 /// Why a frame could not be built.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+#[non_exhaustive]
 pub enum FrameError {
     /// The identifier does not fit in 11 bits (extended ids are not used on this bus).
     #[error("CAN id {0:#x} is not an 11-bit identifier")]

@@ -105,6 +105,7 @@ impl FrameCounters {
 
 /// Why bring-up failed.
 #[derive(Debug, Error)]
+#[non_exhaustive]
 pub enum BringUpError {
     /// The configuration cannot be written.
     #[error(transparent)]

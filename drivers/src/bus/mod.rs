@@ -30,6 +30,7 @@ pub enum BusEvent {
 
 /// Transport failures. Protocol-level problems are reported elsewhere.
 #[derive(Debug, Error)]
+#[non_exhaustive]
 pub enum BusError {
     /// The transmit queue is full (`ENOBUFS`/`EAGAIN` on SocketCAN, a full ring in memory):
     /// the frame was not sent.

@@ -18,6 +18,7 @@ pub use cob::{Cob, NodeId};
 
 /// Why a received frame could not be decoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+#[non_exhaustive]
 pub enum DecodeError {
     /// The COB-ID is not the one this decoder handles.
     #[error("unexpected COB-ID {0:#05x}")]

@@ -100,6 +100,7 @@ impl core::fmt::Display for AbortCode {
 
 /// A failed SDO transfer.
 #[derive(Debug, Error)]
+#[non_exhaustive]
 pub enum SdoError {
     /// The server aborted the transfer.
     #[error("SDO {node} {addr}: aborted by the drive: {code}")]

@@ -66,6 +66,7 @@ pub struct DriveConfig {
 
 /// A configuration that cannot be written to a drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+#[non_exhaustive]
 pub enum ConfigError {
     /// A time does not fit the object's 16-bit milliseconds.
     #[error("{node}: {what} of {ms} ms is outside 1..=65535 ms")]

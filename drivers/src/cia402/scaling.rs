@@ -9,6 +9,7 @@ use thiserror::Error;
 
 /// A scaling failure.
 #[derive(Clone, Copy, Debug, PartialEq, Error)]
+#[non_exhaustive]
 pub enum ScaleError {
     /// The input is NaN or infinite.
     #[error("{quantity} is not finite")]
