@@ -77,7 +77,7 @@ fn lookahead_identifies_the_unknown_payload() {
         let r = run(&s, Mode::Lookahead);
         let identified = r.identified.expect("identified on paper-line");
         assert!((identified.tip_mass_kg - payload_kg).abs() < 0.2, "{payload_kg} kg: {identified:?}");
-        // The coupling stands for M₁₂ = d + b cos q₂ of DESIGN.md §2's arm (0.060 to 0.084 kg m²
+        // The coupling stands for M₁₂ = d + b cos q₂ of DESIGN.md §2's arm (0.065 to 0.117 kg m²
         // along the line) and for what else of M − M̂ looks like it; a payload's share of M₁₂
         // belongs to the tip mass.
         assert!((0.05..0.12).contains(&identified.coupling_kgm2), "{payload_kg} kg: {identified:?}");

@@ -1,5 +1,5 @@
-//! The controller configuration the integration tests share: DESIGN.md §2's arm with the
-//! paper's gains, PD/DOB at 10 kHz, the modifier at 1 kHz, a synchronous RPDO's delay.
+//! The controller configuration the integration tests share: DESIGN.md §2's arm with the project's
+//! gains (§2.6), PD/DOB at 10 kHz, the modifier at 1 kHz, a synchronous RPDO's delay.
 
 use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
