@@ -2,7 +2,9 @@
 //! message the DBC defines is produced by an encoder here, and every signal decodes, by the
 //! DBC's bit positions, to the value that was encoded.
 
-use can_dbc::{ByteOrder, Dbc, MessageId, ValueType};
+mod common;
+
+use common::dbc::{dbc, signal};
 use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::encode_heartbeat;
 use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
@@ -11,31 +13,6 @@ use scarad_drivers::canopen::sdo::{encode_abort, AbortCode, ObjectAddr};
 use scarad_drivers::canopen::sync::SyncProducer;
 use scarad_drivers::canopen::{Cob, NodeId};
 use scarad_drivers::frame::Frame;
-
-fn dbc() -> Dbc {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scarad.dbc")).unwrap();
-    Dbc::try_from(text.as_str()).expect("scarad.dbc parses")
-}
-
-// Decodes one signal from the frame using only the DBC's definition.
-fn signal(dbc: &Dbc, frame: &Frame, name: &str) -> i128 {
-    let id = MessageId::Standard(frame.id().raw());
-    let msg = dbc.messages().iter().find(|m| *m.id() == id).unwrap_or_else(|| panic!("no message {id:?}"));
-    assert_eq!(*msg.size() as usize, frame.len(), "{}: DLC", msg.name());
-    let sig = msg.signals().iter().find(|s| s.name() == name).unwrap_or_else(|| panic!("no signal {name}"));
-    assert_eq!(*sig.byte_order(), ByteOrder::LittleEndian, "{name}: CANopen is little-endian");
-    assert_eq!((sig.factor, sig.offset), (1.0, 0.0), "{name}: raw units");
-    let mut bytes = [0u8; 8];
-    bytes[..frame.len()].copy_from_slice(frame.data());
-    let raw = u64::from_le_bytes(bytes);
-    let size = sig.size as u32;
-    let value = (raw >> sig.start_bit) & (u64::MAX >> (64 - size));
-    match sig.value_type() {
-        ValueType::Unsigned => i128::from(value),
-        // Sign-extend from `size` bits.
-        ValueType::Signed => i128::from(((value << (64 - size)) as i64) >> (64 - size)),
-    }
-}
 
 #[test]
 fn every_dbc_message_matches_the_encoders() {

@@ -73,22 +73,42 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
-    let mut b = Bench::start("paper_line", |c| c);
-    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
-    let log = b.dir.join("../paper-line.candump");
+    // Logged from before the drives boot, so that the log holds the whole bring-up too
+    // (drivers/tests/data/paper-line.candump, the master's replay fixture, is cut from it).
+    // Inside User-Mode Linux candump falls behind the bus: with its default receive buffer it
+    // dropped frames (SYNCs the drives answered were missing from the log), with 8 MiB it
+    // lags instead and catches up once the bus is quiet.
+    require_vcan();
+    let log = workspace().join("target/vcan-tests/paper-line.candump");
+    std::fs::create_dir_all(log.parent().unwrap()).unwrap();
     let mut candump = Command::new("candump")
-        .args(["-L", IFACE])
+        .args(["-L", "-r", "8388608", IFACE])
         .stdout(std::fs::File::create(&log).unwrap())
         .stderr(Stdio::null())
         .spawn()
         .expect("candump (can-utils)");
+    let mut b = Bench::start("paper_line", |c| c);
+    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
     enable(&b);
     let rows_before = b.plant().len();
     b.ctl_ok(&["path", path(&scenario)]);
     b.wait_state("holding", T);
     std::thread::sleep(Duration::from_millis(300));
     b.stop();
-    let _ = candump.kill();
+    // The bus is quiet now: once the log stops growing candump has caught up, and SIGTERM
+    // (not SIGKILL) lets it write out what it still buffers.
+    let mut logged = 0;
+    let caught_up = Instant::now() + T;
+    while Instant::now() < caught_up {
+        std::thread::sleep(Duration::from_millis(500));
+        let size = std::fs::metadata(&log).map_or(0, |m| m.len());
+        if size == logged {
+            break;
+        }
+        logged = size;
+    }
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(candump.id() as i32, libc::SIGTERM) };
     let _ = candump.wait();
 
     // The true tip from the simulator's recording, from motion start on.

@@ -1,7 +1,11 @@
-//! A scripted CiA 402 drive for the tests: answers NMT, SDO (expedited and segmented) and
-//! SYNC like a real amplifier, written from the CiA 301/402 byte layouts rather than with the
-//! crate's own codecs wherever the crate is the thing under test.
+//! Test support. Here, a scripted CiA 402 drive: answers NMT, SDO (expedited and segmented)
+//! and SYNC like a real amplifier, written from the CiA 301/402 byte layouts rather than with
+//! the crate's own codecs wherever the crate is the thing under test. In [`candump`], the
+//! can-utils log format; in [`dbc`], frames decoded by `scarad.dbc`.
 #![allow(dead_code)] // each test binary uses a different part of it
+
+pub mod candump;
+pub mod dbc;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering::SeqCst};
