@@ -8,6 +8,7 @@ use crate::path_motion::PathMotion;
 use crate::pd::JointSetpoint;
 use crate::trajectory::{TrajectoryError, Trapezoid};
 use crate::JointVector;
+use serde::{Deserialize, Serialize};
 
 /// A point-to-point move in joint space: both joints follow one normalised trapezoid, so
 /// they start and arrive together, each within its own speed and acceleration limit.
@@ -148,14 +149,17 @@ pub enum Motion {
     Identify(Identification),
 }
 
-/// What the controller is doing, without the motion's data (for status and telemetry).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What the controller is doing, without the motion's data (for status and telemetry). Its
+/// serde form is its [`name`](MotionKind::name), as the daemon's telemetry carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum MotionKind {
     /// Standing still.
     Hold,
     /// Following a path.
     Path,
     /// A joint-space move.
+    #[serde(rename = "joint move")]
     Joint,
     /// A jog.
     Jog,

@@ -1,11 +1,15 @@
 //! Statusword 0x6041 and the device state it encodes (CiA 402 §6.2).
 
+use serde::{Deserialize, Serialize};
+
 /// The statusword 0x6041.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub struct Statusword(pub u16);
 
-/// A CiA 402 power drive system state.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+/// A CiA 402 power drive system state. Its serde form is its [`name`](DriveState::name), as
+/// the daemon's telemetry carries it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum DriveState {
     /// Not ready to switch on: the drive is initialising (brake applied, no power).
     NotReadyToSwitchOn,
