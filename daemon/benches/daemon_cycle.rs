@@ -18,12 +18,12 @@ use scarad::control_loop::ControlLoop;
 use scarad::daemon::{control_loop, EmbeddedSim};
 use scarad::inprocess::{daemon_modes, paper_line, path_params, sim_config};
 use scarad::messages::{ArmState, Command, Telemetry};
+use scarad::protocol::{MoveParams, PathParams};
 use scarad::realtime::make_current_thread_realtime;
-use scarad::requests::{MoveParams, PathParams, Validator};
+use scarad::requests::Validator;
 use scarad_control::controller::Mode;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{MemoryBus, MemoryEndpoint};
-use serde_json::json;
 use std::time::{Duration, Instant};
 use vcan_sim::scenario::Scenario;
 
@@ -73,8 +73,8 @@ impl Exercise {
             sim: Some(sim),
             _bus: bus,
             validator: Validator::new(config),
-            to_start: serde_json::from_value(json!({ "xy": [start.x, start.y], "speed_scale": 0.3 })).unwrap(),
-            path: serde_json::from_value(path_params(scenario)).unwrap(),
+            to_start: MoveParams { xy: Some([start.x, start.y]), speed_scale: Some(0.3), ..MoveParams::default() },
+            path: path_params(scenario),
             run_cycles: (scenario.run.duration_s * config.cycle.rate_hz).round() as u64,
             mode,
             phase: Phase::Enabling,

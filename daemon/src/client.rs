@@ -1,6 +1,9 @@
-//! A blocking client of the control socket (scaractl and the demo use it).
+//! A blocking client of the control socket (scaractl and the demo use it): typed requests of
+//! the [`protocol`](crate::protocol)'s methods, and untyped ones for what has no type (the
+//! tests of malformed requests).
 
-use crate::protocol::{ErrorObject, Request, Response};
+use crate::protocol::{ErrorObject, Method, Request, Response};
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -34,22 +37,36 @@ impl Client {
         Ok(Client { writer: stream.try_clone()?, reader: BufReader::new(stream), next_id: 1 })
     }
 
-    /// Sends a request and waits for its response.
-    pub fn call(&mut self, method: &str, params: Value) -> Result<Value, ClientError> {
+    /// Sends a request of method `M` and waits for its reply.
+    pub fn request<M: Method>(&mut self, params: &M) -> Result<M::Reply, ClientError> {
+        self.request_document(params).map(|(_, reply)| reply)
+    }
+
+    /// Sends a request of method `M` and waits for its reply: the result as the daemon wrote
+    /// it, and read.
+    pub fn request_document<M: Method>(&mut self, params: &M) -> Result<(Value, M::Reply), ClientError> {
+        let result = self.call(M::NAME, params)?;
+        read_reply::<M>(result)
+    }
+
+    /// The next reply of a stream of method `M` (`subscribe`), as written and read.
+    pub fn next_document<M: Method>(&mut self) -> Result<(Value, M::Reply), ClientError> {
+        let result = outcome(self.read()?)?;
+        read_reply::<M>(result)
+    }
+
+    /// Sends a request of any method with any params and waits for its result.
+    pub fn call(&mut self, method: &str, params: impl Serialize) -> Result<Value, ClientError> {
         let id = self.next_id;
         self.next_id += 1;
+        let params = serde_json::to_value(params).expect("params serialise");
         let request = Request { id: id.into(), method: method.into(), params };
         writeln!(self.writer, "{}", serde_json::to_string(&request).expect("requests serialise"))?;
         loop {
             let response = self.read()?;
-            if response.id != id {
-                continue;
+            if response.id == id {
+                return outcome(response);
             }
-            return match (response.result, response.error) {
-                (Some(result), None) => Ok(result),
-                (None, Some(error)) => Err(ClientError::Refused(error)),
-                _ => Err(ClientError::Malformed("neither result nor error".into())),
-            };
         }
     }
 
@@ -68,5 +85,22 @@ impl Client {
     /// Sends a raw line (tests of malformed input).
     pub fn send_raw(&mut self, line: &str) -> std::io::Result<()> {
         writeln!(self.writer, "{line}")
+    }
+}
+
+/// A response's result, or its error.
+fn outcome(response: Response) -> Result<Value, ClientError> {
+    match (response.result, response.error) {
+        (Some(result), None) => Ok(result),
+        (None, Some(error)) => Err(ClientError::Refused(error)),
+        _ => Err(ClientError::Malformed("neither result nor error".into())),
+    }
+}
+
+/// A result read as method `M`'s reply, kept as written too.
+fn read_reply<M: Method>(result: Value) -> Result<(Value, M::Reply), ClientError> {
+    match M::Reply::deserialize(&result) {
+        Ok(reply) => Ok((result, reply)),
+        Err(e) => Err(ClientError::Malformed(format!("a `{}` reply scarad cannot read: {e}: {result}", M::NAME))),
     }
 }

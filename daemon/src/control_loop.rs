@@ -531,7 +531,7 @@ impl<B: CanBus> ControlLoop<B> {
             state: self.state,
             fault: self.fault,
             mode: self.controller.config().mode,
-            motion: self.controller.motion_kind().name(),
+            motion: self.controller.motion_kind(),
             q_rad: pair(&q),
             qd_rad_s: pair(&velocity),
             torque_nm: pair(&torque),

@@ -1,6 +1,7 @@
 //! `scaractl`'s command line and the checks clap cannot express, in the library so that the
 //! man page and shell completions are generated from the same definition (`scarad-packaging`).
 
+use crate::protocol::JogSpaceName;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::error::ErrorKind;
 use clap::{Args, CommandFactory, Parser, Subcommand};
@@ -341,8 +342,8 @@ fn mode() -> impl TypedValueParser<Value = Mode> {
 
 /// A jog, checked against its space.
 pub enum Jog {
-    Continuous { space: &'static str, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration> },
-    Step { space: &'static str, increment: [f64; 2], wait: Wait },
+    Continuous { space: JogSpaceName, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration> },
+    Step { space: JogSpaceName, increment: [f64; 2], wait: Wait },
 }
 
 impl JogArgs {
@@ -353,8 +354,8 @@ impl JogArgs {
             (None, None) => return Err(usage_error("jog", "give --velocity or --step".into())),
         };
         let (space, vector) = match (self.space.joint, amount) {
-            (Some(j), Amount::One(v)) => ("joint", if j == 1 { [v, 0.0] } else { [0.0, v] }),
-            (None, Amount::Two(v)) => ("cartesian", v),
+            (Some(j), Amount::One(v)) => (JogSpaceName::Joint, if j == 1 { [v, 0.0] } else { [0.0, v] }),
+            (None, Amount::Two(v)) => (JogSpaceName::Cartesian, v),
             (Some(_), Amount::Two(_)) => {
                 return Err(usage_error("jog", format!("{flag} takes one number with --joint (rad/s or rad)")))
             }

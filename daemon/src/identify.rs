@@ -63,7 +63,7 @@ impl Collector {
         if self.ended.is_some() {
             return;
         }
-        if t.motion == MotionKind::Identify.name() {
+        if t.motion == MotionKind::Identify {
             if self.last_cycle.is_some_and(|c| t.cycle != c + 1) {
                 self.ended = Some(Ending::Gap);
                 return;

@@ -3,6 +3,7 @@
 
 use crate::client::Client;
 use crate::config::{Config, Pacing};
+use crate::protocol::PathParams;
 use anyhow::{bail, Context};
 use scarad_control::controller::Mode;
 use serde_json::{json, Value};
@@ -117,12 +118,12 @@ pub fn t_s(status: &Value) -> f64 {
 
 /// The `path` method's params for a scenario's `[path]` and `[profile]` (`scaractl path` sends
 /// the same).
-pub fn path_params(scenario: &Scenario) -> Value {
-    json!({
-        "path": scenario.path,
-        "speed_m_s": scenario.profile.speed_m_s,
-        "accel_m_s2": scenario.profile.accel_m_s2,
-    })
+pub fn path_params(scenario: &Scenario) -> PathParams {
+    PathParams {
+        path: scenario.path.clone(),
+        speed_m_s: scenario.profile.speed_m_s,
+        accel_m_s2: scenario.profile.accel_m_s2,
+    }
 }
 
 /// Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.

@@ -5,7 +5,7 @@
 //! the figures are the status's own latency histogram.
 
 use crate::inprocess::{self, InProcess};
-use crate::status::LatencySummary;
+use crate::protocol::LatencySummary;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::fmt;

@@ -77,15 +77,14 @@ impl Recorder {
 
     /// One cycle.
     pub fn write(&mut self, t: &Telemetry) -> std::io::Result<()> {
-        let name = |v: serde_json::Value| v.as_str().unwrap_or_default().to_string();
         let n = |v: f64| v.to_string();
         let b = |v: bool| u8::from(v).to_string();
         let row = [
             t.cycle.to_string(),
             n(t.t_s),
-            name(serde_json::to_value(t.state).unwrap_or_default()),
+            t.state.name().to_string(),
             t.mode.name().to_string(),
-            t.motion.to_string(),
+            t.motion.name().to_string(),
             n(t.q_rad[0]),
             n(t.q_rad[1]),
             n(t.qd_rad_s[0]),

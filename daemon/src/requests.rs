@@ -4,6 +4,7 @@
 
 use crate::config::Config;
 use crate::messages::Command;
+use crate::protocol::{IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams, PathParams};
 use scarad_control::controller::{ControllerConfig, Mode};
 use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
 use scarad_control::kinematics::{Elbow, TwoLink};
@@ -11,97 +12,12 @@ use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::PathSpec;
 use scarad_control::path_motion::PathMotion;
 use scarad_control::{Cartesian, JointVector};
-use serde::Deserialize;
 use std::time::{Duration, Instant};
 
-/// Where a point-to-point move goes.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MoveParams {
-    /// Joint target (rad).
-    #[serde(default)]
-    pub joint: Option<[f64; 2]>,
-    /// Joint target (degrees).
-    #[serde(default)]
-    pub joint_deg: Option<[f64; 2]>,
-    /// Cartesian target of the tip (m), reached by a joint-space move on the current elbow.
-    #[serde(default)]
-    pub xy: Option<[f64; 2]>,
-    /// Fraction of the joint speed and acceleration limits to use (0, 1].
-    #[serde(default = "one")]
-    pub speed_scale: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// A straight line from the current tip position.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LineParams {
-    /// End point (m).
-    pub to: [f64; 2],
-    /// Cruise speed (m/s); default half the tip speed limit.
-    #[serde(default)]
-    pub speed_m_s: Option<f64>,
-    /// Acceleration (m/s²); default half the tip acceleration limit.
-    #[serde(default)]
-    pub accel_m_s2: Option<f64>,
-}
-
-/// A path in the scenario format (`[path]` and `[profile]`): it must start where the tip is.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PathParams {
-    /// The geometry and elbow, as a scenario's `[path]`.
-    pub path: PathSpec,
-    /// Cruise speed (m/s).
-    pub speed_m_s: f64,
-    /// Acceleration (m/s²).
-    pub accel_m_s2: f64,
-}
-
-/// A jog: continuous (`velocity` with a `lease_ms` the client renews) or incremental
-/// (`increment`).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JogParams {
-    /// `joint` or `cartesian`.
-    pub space: JogSpaceName,
-    /// Continuous: velocity (rad/s per joint, or m/s in x and y).
-    #[serde(default)]
-    pub velocity: Option<[f64; 2]>,
-    /// Continuous: how long the jog lasts without a renewal (ms).
-    #[serde(default = "default_lease")]
-    pub lease_ms: u64,
-    /// Incremental: a relative move (rad per joint, or m in x and y).
-    #[serde(default)]
-    pub increment: Option<[f64; 2]>,
-}
-
-fn default_lease() -> u64 {
-    300
-}
-
-/// An identification of one joint's inertia, from where the arm holds.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct IdentifyParams {
-    /// The joint to excite (1 or 2); the other holds.
-    pub joint: u8,
-    /// Peak excitation torque (N m); default half the joint's torque limit (less where the
-    /// band is given and the predicted excursion would not fit inside the joint's limits).
-    #[serde(default)]
-    pub amplitude_nm: Option<f64>,
-    /// The band (Hz), its top at most a tenth of the cycle rate; default [`DEFAULT_BAND_HZ`],
-    /// its lower edge raised where the predicted excursion would not fit.
-    #[serde(default)]
-    pub band_hz: Option<[f64; 2]>,
-    /// How long to excite (s); default [`DEFAULT_IDENTIFY_S`].
-    #[serde(default)]
-    pub duration_s: Option<f64>,
-}
+/// The speed scale of a move that gives none: the full limits.
+const DEFAULT_SPEED_SCALE: f64 = 1.0;
+/// The lease of a continuous jog that gives none (ms).
+pub const DEFAULT_LEASE_MS: u64 = 300;
 
 /// The default band of an identification (Hz): from where a 10 s run still averages nine
 /// periods to where a 1 kHz cycle's sampling is still well resolved.
@@ -119,16 +35,6 @@ const DEFAULT_FIT_TRIES: usize = 4;
 const IDENTIFY_LIMIT_MARGIN_RAD: f64 = 0.017_453_292_519_943_295;
 /// ... or goes further from its start than this fraction of the following-error limit.
 const IDENTIFY_FOLLOWING_FRACTION: f64 = 0.8;
-
-/// Jog space, as written in requests.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum JogSpaceName {
-    /// Joint rates.
-    Joint,
-    /// Tip velocity.
-    Cartesian,
-}
 
 /// The limits and the arm geometry requests are checked against.
 #[derive(Debug, Clone, Copy)]
@@ -196,8 +102,9 @@ impl Validator {
 
     /// A joint-space move from `from` (the current setpoint, rad).
     pub fn move_to(&self, p: &MoveParams, from: &JointVector<2>) -> Result<Command, String> {
-        if !(p.speed_scale > 0.0 && p.speed_scale <= 1.0) {
-            return Err(format!("speed_scale {} must be in (0, 1]", p.speed_scale));
+        let scale = p.speed_scale.unwrap_or(DEFAULT_SPEED_SCALE);
+        if !(scale > 0.0 && scale <= 1.0) {
+            return Err(format!("speed_scale {scale} must be in (0, 1]"));
         }
         let target = match (p.joint, p.joint_deg, p.xy) {
             (Some(q), None, None) => JointVector::from(q),
@@ -215,7 +122,7 @@ impl Validator {
         if Elbow::of(&target) != Elbow::of(from) {
             return Err("the move would pass the elbow through a singularity (other elbow); not allowed".into());
         }
-        let m = JointMove::new(*from, target, &(self.joint_speed * p.speed_scale), &(self.joint_accel * p.speed_scale))
+        let m = JointMove::new(*from, target, &(self.joint_speed * scale), &(self.joint_accel * scale))
             .map_err(|e| e.to_string())?;
         Ok(Command::Start(Motion::Joint(m)))
     }
@@ -352,12 +259,13 @@ impl Validator {
                 if !within || v.iter().any(|x| !x.is_finite()) {
                     return Err(format!("jog velocity {:?} exceeds the {:?} speed limits", [v[0], v[1]], p.space));
                 }
-                if p.lease_ms == 0 || p.lease_ms > 5000 {
-                    return Err(format!("lease_ms {} must be in 1..=5000", p.lease_ms));
+                let lease_ms = p.lease_ms.unwrap_or(DEFAULT_LEASE_MS);
+                if lease_ms == 0 || lease_ms > 5000 {
+                    return Err(format!("lease_ms {lease_ms} must be in 1..=5000"));
                 }
                 Ok(Command::Jog {
                     motion: Motion::Jog(Jog { space, target: v, accel }),
-                    lease_until: now + Duration::from_millis(p.lease_ms),
+                    lease_until: now + Duration::from_millis(lease_ms),
                 })
             }
             // An increment is a short point-to-point move, joint-interpolated, in either space.
@@ -368,7 +276,7 @@ impl Validator {
                         (None, Some((self.kinematics.forward(from) + Cartesian::from(d)).into()))
                     }
                 };
-                self.move_to(&MoveParams { joint, joint_deg: None, xy, speed_scale: 0.25 }, from)
+                self.move_to(&MoveParams { joint, joint_deg: None, xy, speed_scale: Some(0.25) }, from)
             }
             _ => Err("give exactly one of `velocity` (continuous) or `increment`".into()),
         }

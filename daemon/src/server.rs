@@ -5,17 +5,21 @@
 use crate::config::Config;
 use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
-use crate::protocol::*;
+use crate::protocol::{
+    Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, IdentifyParams, JogParams, LineParams, Method,
+    MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SetModeParams, Status,
+    Stop, SubscribeParams,
+};
 use crate::recording::Recorder;
-use crate::requests::{IdentifyParams, JogParams, LineParams, MoveParams, PathParams, Validator};
+use crate::requests::Validator;
 use crate::status::{BusBudget, Tracker};
 use scarad_control::controller::Mode;
 use scarad_control::identify::fit::MeasurementChain;
 use scarad_control::motion::Motion;
 use scarad_control::JointVector;
-use serde::Deserialize;
 use serde_json::{json, Value};
 use std::collections::HashMap;
+use std::future::Future;
 use std::os::unix::fs::PermissionsExt;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -66,9 +70,9 @@ impl Shared {
         self.tracker.lock().expect("tracker lock").latest().copied()
     }
 
-    fn status(&self) -> Value {
+    fn status(&self) -> Status {
         let recording = self.recorder.lock().expect("recorder lock").as_ref().map(|r| r.path().display().to_string());
-        serde_json::to_value(self.tracker.lock().expect("tracker lock").status(recording)).expect("status serialises")
+        self.tracker.lock().expect("tracker lock").status(recording)
     }
 
     /// Drains the control thread's telemetry and replies.
@@ -104,7 +108,7 @@ impl Shared {
         self.pending.lock().expect("pending lock").insert(id, tx);
         if self.commands.lock().expect("command lock").push(RtRequest { id, command }).is_err() {
             self.pending.lock().expect("pending lock").remove(&id);
-            return Err(ErrorObject::new(TIMEOUT, "the control thread's command queue is full; try again"));
+            return Err(ErrorObject::new(ErrorCode::Timeout, "the control thread's command queue is full; try again"));
         }
         match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
             Ok(Ok(Reply { result: Ok(()), cycle, .. })) => {
@@ -119,17 +123,27 @@ impl Shared {
             Ok(Ok(Reply { result: Err(refusal), .. })) => Err(refusal_error(&refusal)),
             _ => {
                 self.pending.lock().expect("pending lock").remove(&id);
-                Err(ErrorObject::new(TIMEOUT, "the control thread did not answer"))
+                Err(ErrorObject::new(ErrorCode::Timeout, "the control thread did not answer"))
             }
         }
     }
 
+    /// A command that answers `{}` once the control thread took it.
+    async fn order(&self, command: Command) -> Result<Done, ErrorObject> {
+        self.command(command).await.map(|()| Done {})
+    }
+
+    /// Sends a validated motion, or says why validation rejected it.
+    async fn start(&self, validated: Result<Command, String>) -> Result<Done, ErrorObject> {
+        self.order(validated.map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?).await
+    }
+
     /// The current joint setpoint, for validating a motion from where the arm is.
     fn current_setpoint(&self, needs_holding: bool) -> Result<JointVector<2>, ErrorObject> {
-        let t = self.latest().ok_or_else(|| ErrorObject::new(WRONG_STATE, "the control thread has not run yet"))?;
+        let t = self.latest().ok_or_else(not_run_yet)?;
         if needs_holding && t.state != ArmState::Holding {
             return Err(ErrorObject::new(
-                WRONG_STATE,
+                ErrorCode::WrongState,
                 format!(
                     "the arm is {:?}; motions start from Holding (`enable`, and wait for the motion to end)",
                     t.state
@@ -141,78 +155,68 @@ impl Shared {
 
     /// The controller's mode now: paths are planned for it.
     fn current_mode(&self) -> Result<Mode, ErrorObject> {
-        let t = self.latest().ok_or_else(|| ErrorObject::new(WRONG_STATE, "the control thread has not run yet"))?;
+        let t = self.latest().ok_or_else(not_run_yet)?;
         Ok(t.mode)
     }
 
     /// Answers one request.
     pub async fn dispatch(&self, method: &str, params: Value) -> Result<Value, ErrorObject> {
-        fn parse<T: for<'de> Deserialize<'de>>(params: Value) -> Result<T, ErrorObject> {
-            let params = if params.is_null() { json!({}) } else { params };
-            serde_json::from_value(params).map_err(|e| ErrorObject::new(INVALID_PARAMS, e.to_string()))
-        }
-        let rejected = |m: String| ErrorObject::new(REJECTED, m);
-        let done = |r: Result<(), ErrorObject>| r.map(|()| json!({}));
         match method {
-            "status" => {
-                parse::<serde::de::IgnoredAny>(params)?;
-                Ok(self.status())
+            GetStatus::NAME => answer(params, |GetStatus {}| async { Ok(self.status()) }).await,
+            Enable::NAME => answer(params, |Enable {}| self.order(Command::Enable)).await,
+            Disable::NAME => answer(params, |Disable {}| self.order(Command::Disable)).await,
+            Stop::NAME => answer(params, |Stop {}| self.order(Command::Stop)).await,
+            EStop::NAME => answer(params, |EStop {}| self.order(Command::EStop)).await,
+            Reset::NAME => answer(params, |Reset {}| self.order(Command::Reset)).await,
+            SetModeParams::NAME => answer(params, |p: SetModeParams| self.order(Command::SetMode(p.mode))).await,
+            MoveParams::NAME => {
+                answer(params, |p: MoveParams| async move {
+                    let from = self.current_setpoint(true)?;
+                    self.start(self.validator.move_to(&p, &from)).await
+                })
+                .await
             }
-            "enable" => done(self.command(Command::Enable).await),
-            "disable" => done(self.command(Command::Disable).await),
-            "stop" => done(self.command(Command::Stop).await),
-            "estop" => done(self.command(Command::EStop).await),
-            "reset" => done(self.command(Command::Reset).await),
-            "set_mode" => {
-                #[derive(Deserialize)]
-                #[serde(deny_unknown_fields)]
-                struct P {
-                    mode: Mode,
-                }
-                let p: P = parse(params)?;
-                done(self.command(Command::SetMode(p.mode)).await)
+            LineParams::NAME => {
+                answer(params, |p: LineParams| async move {
+                    let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+                    self.start(self.validator.line(&p, &from, mode)).await
+                })
+                .await
             }
-            "move" => {
-                let p: MoveParams = parse(params)?;
-                let command = self.validator.move_to(&p, &self.current_setpoint(true)?).map_err(rejected)?;
-                done(self.command(command).await)
+            PathParams::NAME => {
+                answer(params, |p: PathParams| async move {
+                    let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+                    self.start(self.validator.path(&p, &from, mode)).await
+                })
+                .await
             }
-            "line" => {
-                let p: LineParams = parse(params)?;
-                let command =
-                    self.validator.line(&p, &self.current_setpoint(true)?, self.current_mode()?).map_err(rejected)?;
-                done(self.command(command).await)
+            JogParams::NAME => {
+                answer(params, |p: JogParams| async move {
+                    // A continuous jog is renewed while it jogs: only a step needs Holding.
+                    let from = self.current_setpoint(p.velocity.is_none())?;
+                    self.start(self.validator.jog(&p, &from, Instant::now())).await
+                })
+                .await
             }
-            "path" => {
-                let p: PathParams = parse(params)?;
-                let command =
-                    self.validator.path(&p, &self.current_setpoint(true)?, self.current_mode()?).map_err(rejected)?;
-                done(self.command(command).await)
-            }
-            "jog" => {
-                let p: JogParams = parse(params)?;
-                let continuous = p.velocity.is_some();
-                let command =
-                    self.validator.jog(&p, &self.current_setpoint(!continuous)?, Instant::now()).map_err(rejected)?;
-                done(self.command(command).await)
-            }
-            "record" => self.record(parse(params)?),
-            "identify" => self.identify(parse(params)?).await,
+            RecordParams::NAME => answer(params, |p: RecordParams| async { self.record(p) }).await,
+            IdentifyParams::NAME => answer(params, |p: IdentifyParams| self.identify(p)).await,
             _ => Err(ErrorObject::new(
-                METHOD_NOT_FOUND,
+                ErrorCode::MethodNotFound,
                 format!("unknown method `{method}` (see `scaractl --help` for the methods)"),
             )),
         }
     }
 
-    /// Runs an identification from Holding and answers with its report (an [`IdentifyReport`]).
-    async fn identify(&self, p: IdentifyParams) -> Result<Value, ErrorObject> {
-        let id =
-            self.validator.identify(&p, &self.current_setpoint(true)?).map_err(|m| ErrorObject::new(REJECTED, m))?;
+    /// Runs an identification from Holding and answers with its report.
+    async fn identify(&self, p: IdentifyParams) -> Result<IdentifyReport, ErrorObject> {
+        let id = self
+            .validator
+            .identify(&p, &self.current_setpoint(true)?)
+            .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
         {
             let mut slot = self.identification.lock().expect("identification lock");
             if slot.is_some() {
-                return Err(ErrorObject::new(WRONG_STATE, "an identification is already running"));
+                return Err(ErrorObject::new(ErrorCode::WrongState, "an identification is already running"));
             }
             // Armed before the start, so it sees the cycle before the first.
             *slot = Some(Collector::new(id.joint, id.samples()));
@@ -233,7 +237,7 @@ impl Shared {
             if Instant::now() > deadline {
                 take();
                 return Err(ErrorObject::new(
-                    TIMEOUT,
+                    ErrorCode::Timeout,
                     "identify: the control thread stopped reporting; see `scaractl status`",
                 ));
             }
@@ -242,7 +246,7 @@ impl Shared {
         let c = self.validator.controller();
         let joint = id.joint + 1;
         let ran = format!("after {:.2} s of {:.2} s", samples.t_s.len() as f64 / c.pd_rate_hz, id.duration_s());
-        let refused = |why: String| Err(ErrorObject::new(REJECTED, why));
+        let refused = |why: String| Err(ErrorObject::new(ErrorCode::Rejected, why));
         match ending {
             Ending::Completed => {}
             Ending::Guard => {
@@ -256,7 +260,7 @@ impl Shared {
             }
             Ending::Gap => {
                 return Err(ErrorObject::new(
-                    INTERNAL,
+                    ErrorCode::Internal,
                     format!("identify joint {joint}: telemetry was lost {ran} (the daemon was too busy); run it again"),
                 ))
             }
@@ -264,21 +268,27 @@ impl Shared {
         let chain =
             MeasurementChain { sample_period_s: 1.0 / c.pd_rate_hz, delay_samples: c.actuation_delay_cycles as u32 };
         let mut report = IdentifyReport::analyse(id.joint, &samples, id.band_hz, &chain)
-            .map_err(|m| ErrorObject::new(REJECTED, m))?;
+            .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
         report.configured_inertia_kgm2 = Some(c.dob.nominal_inertia_kgm2[id.joint]);
-        Ok(serde_json::to_value(report).expect("reports serialise"))
+        Ok(report)
     }
 
-    fn record(&self, p: RecordParams) -> Result<Value, ErrorObject> {
+    fn record(&self, p: RecordParams) -> Result<Recording, ErrorObject> {
         let mut recorder = self.recorder.lock().expect("recorder lock");
         match p.action {
             RecordAction::Start => {
                 if let Some(r) = recorder.as_ref() {
-                    return Err(ErrorObject::new(WRONG_STATE, format!("already recording to {}", r.path().display())));
+                    return Err(ErrorObject::new(
+                        ErrorCode::WrongState,
+                        format!("already recording to {}", r.path().display()),
+                    ));
                 }
                 let name = match p.name {
                     Some(n) if n.is_empty() || n.contains('/') || n.starts_with('.') => {
-                        return Err(ErrorObject::new(INVALID_PARAMS, format!("`{n}` is not a plain file name")))
+                        return Err(ErrorObject::new(
+                            ErrorCode::InvalidParams,
+                            format!("`{n}` is not a plain file name"),
+                        ))
                     }
                     Some(n) => n,
                     None => format!(
@@ -288,36 +298,45 @@ impl Shared {
                 };
                 let path = self.recording_dir.join(name);
                 let r = Recorder::create(&path)
-                    .map_err(|e| ErrorObject::new(INTERNAL, format!("{}: {e}", path.display())))?;
+                    .map_err(|e| ErrorObject::new(ErrorCode::Internal, format!("{}: {e}", path.display())))?;
                 *recorder = Some(r);
-                Ok(json!({ "file": path }))
+                Ok(Recording { file: path, rows: None })
             }
             RecordAction::Stop => {
-                let mut r = recorder.take().ok_or_else(|| ErrorObject::new(WRONG_STATE, "not recording"))?;
-                r.flush().map_err(|e| ErrorObject::new(INTERNAL, e.to_string()))?;
-                Ok(json!({ "file": r.path(), "rows": r.rows() }))
+                let mut r = recorder.take().ok_or_else(|| ErrorObject::new(ErrorCode::WrongState, "not recording"))?;
+                r.flush().map_err(|e| ErrorObject::new(ErrorCode::Internal, e.to_string()))?;
+                Ok(Recording { file: r.path().into(), rows: Some(r.rows()) })
             }
         }
     }
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RecordParams {
-    action: RecordAction,
-    #[serde(default)]
-    name: Option<String>,
+/// Reads a request's params as method `M`'s, answers them with `handle`, and writes its reply
+/// as the result.
+async fn answer<M: Method, F: Future<Output = Result<M::Reply, ErrorObject>>>(
+    params: Value,
+    handle: impl FnOnce(M) -> F,
+) -> Result<Value, ErrorObject> {
+    Ok(result::<M>(handle(parse(params)?).await?))
 }
 
-#[derive(Deserialize)]
-#[serde(rename_all = "lowercase")]
-enum RecordAction {
-    Start,
-    Stop,
+/// A request's params as method `M`'s; none given (`null`) are none, `{}`.
+fn parse<M: Method>(params: Value) -> Result<M, ErrorObject> {
+    let params = if params.is_null() { json!({}) } else { params };
+    serde_json::from_value(params).map_err(|e| ErrorObject::new(ErrorCode::InvalidParams, e.to_string()))
+}
+
+/// A reply of method `M` as a response's result.
+fn result<M: Method>(reply: M::Reply) -> Value {
+    serde_json::to_value(reply).expect("replies serialise")
+}
+
+fn not_run_yet() -> ErrorObject {
+    ErrorObject::new(ErrorCode::WrongState, "the control thread has not run yet")
 }
 
 fn refusal_error(refusal: &Refusal) -> ErrorObject {
-    ErrorObject::new(WRONG_STATE, refusal.to_string())
+    ErrorObject::new(ErrorCode::WrongState, refusal.to_string())
 }
 
 /// Binds the control socket with mode 0660 (a stale socket file is replaced). The socket is
@@ -367,13 +386,18 @@ async fn connection(stream: UnixStream, shared: Arc<Shared>) {
             continue;
         }
         let response = match serde_json::from_str::<Value>(&line) {
-            Err(e) => Response::err(Value::Null, ErrorObject::new(PARSE_ERROR, format!("not JSON: {e}"))),
-            Ok(value) => match serde_json::from_value::<crate::protocol::Request>(value) {
-                Err(e) => Response::err(Value::Null, ErrorObject::new(INVALID_REQUEST, format!("not a request: {e}"))),
-                Ok(request) if request.method == "subscribe" => match subscribe(&shared, &request, tx.clone()) {
-                    Ok(()) => continue,
-                    Err(e) => Response::err(request.id, e),
-                },
+            Err(e) => Response::err(Value::Null, ErrorObject::new(ErrorCode::ParseError, format!("not JSON: {e}"))),
+            Ok(value) => match serde_json::from_value::<Request>(value) {
+                Err(e) => Response::err(
+                    Value::Null,
+                    ErrorObject::new(ErrorCode::InvalidRequest, format!("not a request: {e}")),
+                ),
+                Ok(request) if request.method == SubscribeParams::NAME => {
+                    match subscribe(&shared, &request, tx.clone()) {
+                        Ok(()) => continue,
+                        Err(e) => Response::err(request.id, e),
+                    }
+                }
                 Ok(request) => {
                     let id = request.id.clone();
                     match shared.dispatch(&request.method, request.params).await {
@@ -392,24 +416,10 @@ async fn connection(stream: UnixStream, shared: Arc<Shared>) {
 }
 
 /// `subscribe {"rate_hz": N}`: status lines at N Hz (1..=100) until the client goes.
-fn subscribe(
-    shared: &Arc<Shared>,
-    request: &crate::protocol::Request,
-    tx: mpsc::Sender<String>,
-) -> Result<(), ErrorObject> {
-    #[derive(Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct P {
-        #[serde(default = "ten")]
-        rate_hz: f64,
-    }
-    fn ten() -> f64 {
-        10.0
-    }
-    let params = if request.params.is_null() { json!({}) } else { request.params.clone() };
-    let p: P = serde_json::from_value(params).map_err(|e| ErrorObject::new(INVALID_PARAMS, e.to_string()))?;
+fn subscribe(shared: &Arc<Shared>, request: &Request, tx: mpsc::Sender<String>) -> Result<(), ErrorObject> {
+    let p: SubscribeParams = parse(request.params.clone())?;
     if !(1.0..=100.0).contains(&p.rate_hz) {
-        return Err(ErrorObject::new(INVALID_PARAMS, format!("rate_hz {} must be in 1..=100", p.rate_hz)));
+        return Err(ErrorObject::new(ErrorCode::InvalidParams, format!("rate_hz {} must be in 1..=100", p.rate_hz)));
     }
     let shared = Arc::clone(shared);
     let id = request.id.clone();
@@ -417,7 +427,8 @@ fn subscribe(
         let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / p.rate_hz));
         loop {
             tick.tick().await;
-            let line = serde_json::to_string(&Response::ok(id.clone(), shared.status())).expect("serialises");
+            let status = result::<SubscribeParams>(shared.status());
+            let line = serde_json::to_string(&Response::ok(id.clone(), status)).expect("serialises");
             if tx.send(line).await.is_err() {
                 break;
             }

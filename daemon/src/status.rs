@@ -2,8 +2,8 @@
 //! histogram and overrun count, the bus accounting, and the status document `status` returns.
 
 use crate::messages::Telemetry;
+use crate::protocol::{BusStatus, LatencySummary, Status};
 use scarad_drivers::bus_load::FrameSet;
-use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
 /// Latency histogram bins: 1 µs wide up to this, then one overflow bin (µs).
@@ -29,25 +29,6 @@ impl Default for LatencyHistogram {
             min_us: f64::INFINITY,
         }
     }
-}
-
-/// cyclictest-style summary (µs).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LatencySummary {
-    /// Samples.
-    pub samples: u64,
-    /// Minimum (µs).
-    pub min_us: f64,
-    /// Mean (µs).
-    pub mean_us: f64,
-    /// Median (µs).
-    pub p50_us: f64,
-    /// 99th percentile (µs).
-    pub p99_us: f64,
-    /// 99.9th percentile (µs).
-    pub p999_us: f64,
-    /// Maximum (µs).
-    pub max_us: f64,
 }
 
 impl LatencyHistogram {
@@ -99,25 +80,6 @@ pub struct BusBudget {
     pub period: Duration,
 }
 
-/// Bus accounting in the status: what the configured frames need and what the cycles sent
-/// and received, in worst-case bit-stuffed bits (DESIGN.md §4).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct BusStatus {
-    /// Bit rate (bit/s).
-    pub bitrate_bit_s: u32,
-    /// Bits per cycle of the configured frame set, heartbeats amortized.
-    pub expected_bits_per_cycle: f64,
-    /// The bus load that makes at the cycle rate (%).
-    pub expected_load_percent: f64,
-    /// Bits per cycle of the frames the control loop really sent and received (heartbeats
-    /// and EMCYs included), `None` before the first cycle.
-    pub measured_bits_per_cycle: Option<f64>,
-    /// The bus load that makes at the cycle rate (%).
-    pub measured_load_percent: Option<f64>,
-    /// The highest cycle rate the configured frame set allows at this bit rate (Hz).
-    pub max_cycle_rate_hz: f64,
-}
-
 impl BusBudget {
     fn status(&self, latest: Option<&Telemetry>) -> BusStatus {
         let percent_of = |bits: f64| 100.0 * bits / (self.period.as_secs_f64() * f64::from(self.bitrate));
@@ -144,27 +106,6 @@ pub struct Tracker {
     overruns: u64,
     cycles_seen: u64,
     bus: BusBudget,
-}
-
-/// The `status` document.
-#[derive(Debug, Clone, Serialize)]
-pub struct Status {
-    /// The latest cycle's telemetry.
-    pub telemetry: Option<Telemetry>,
-    /// The latched fault, as text.
-    pub fault_text: Option<String>,
-    /// Cycles that overran their period.
-    pub overruns: u64,
-    /// Wake-up latency (µs).
-    pub latency: Option<LatencySummary>,
-    /// Wake-up to RPDOs sent, the wait for the TPDOs included (µs).
-    pub compute: Option<LatencySummary>,
-    /// The cycle's own work: `compute` less the wait for the TPDOs (µs).
-    pub work: Option<LatencySummary>,
-    /// Bus accounting.
-    pub bus: BusStatus,
-    /// Whether a recording is being written, and where.
-    pub recording: Option<String>,
 }
 
 impl Tracker {

@@ -188,7 +188,7 @@ fn a_path_from_a_scenario_file_and_a_controlled_stop() {
     assert!((at[0] - arc_end[0]).hypot(at[1] - arc_end[1]) < 0.5e-3, "arc ended at {at:?}, not {arc_end:?}");
     // A path that does not start at the tip is refused with the reason.
     let e = refused(c.call("path", path));
-    assert_eq!(e.code, protocol::REJECTED);
+    assert_eq!(e.code, protocol::ErrorCode::Rejected);
     assert!(e.message.contains("move there first"), "{}", e.message);
     // Stop during a slow line: the arm brakes to Holding before the end.
     let here = pair(&s["telemetry"]["tip_m"]);
@@ -267,7 +267,10 @@ fn jogs_continuous_with_lease_and_incremental() {
     let tip2 = pair(&s["telemetry"]["tip_m"]);
     assert!((tip2[0] - tip[0] - 0.01).abs() < 1e-4 && (tip2[1] - tip[1]).abs() < 1e-4, "{tip:?} → {tip2:?}");
     // Too fast is refused.
-    assert_eq!(refused(c.call("jog", json!({ "space": "joint", "velocity": [50.0, 0.0] }))).code, protocol::REJECTED);
+    assert_eq!(
+        refused(c.call("jog", json!({ "space": "joint", "velocity": [50.0, 0.0] }))).code,
+        protocol::ErrorCode::Rejected
+    );
 }
 
 #[test]
@@ -279,7 +282,7 @@ fn estop_is_latched_until_reset() {
     let s = wait_state(&mut c, "e-stop");
     assert_eq!(pair(&s["telemetry"]["torque_nm"]), [0.0, 0.0]);
     let e = refused(c.call("enable", json!({})));
-    assert_eq!(e.code, protocol::WRONG_STATE);
+    assert_eq!(e.code, protocol::ErrorCode::WrongState);
     assert!(e.message.contains("reset"), "{}", e.message);
     assert_eq!(state(&status(&mut c)), "e-stop");
     c.call("reset", json!({})).unwrap();
@@ -295,9 +298,9 @@ fn bad_requests_are_answered_and_change_nothing() {
     let before = pair(&status(&mut c)["telemetry"]["q_rad"]);
     // Outside the workspace, outside the soft limits, through the other elbow.
     let e = refused(c.call("move", json!({ "xy": [5.0, 5.0] })));
-    assert!(e.code == protocol::REJECTED && e.message.contains("outside the workspace"), "{e:?}");
+    assert!(e.code == protocol::ErrorCode::Rejected && e.message.contains("outside the workspace"), "{e:?}");
     let e = refused(c.call("move", json!({ "joint_deg": [175.0, 90.0] })));
-    assert!(e.code == protocol::REJECTED && e.message.contains("soft limits"), "{e:?}");
+    assert!(e.code == protocol::ErrorCode::Rejected && e.message.contains("soft limits"), "{e:?}");
     let e = refused(c.call("move", json!({ "joint_deg": [0.0, -90.0] })));
     assert!(e.message.contains("singularity"), "{e:?}");
     let e = refused(c.call(
@@ -317,9 +320,9 @@ fn bad_requests_are_answered_and_change_nothing() {
     let e = refused(c.call("set_mode", json!({ "mode": "topp" })));
     assert!(e.message.contains("rigid-body model"), "{e:?}");
     let e = refused(c.call("move", json!({ "xy": [0.4] })));
-    assert_eq!(e.code, protocol::INVALID_PARAMS);
+    assert_eq!(e.code, protocol::ErrorCode::InvalidParams);
     let e = refused(c.call("teleport", json!({})));
-    assert_eq!(e.code, protocol::METHOD_NOT_FOUND);
+    assert_eq!(e.code, protocol::ErrorCode::MethodNotFound);
     let s = status(&mut c);
     assert_eq!(state(&s), "holding");
     let after = pair(&s["telemetry"]["q_rad"]);
@@ -333,12 +336,14 @@ fn malformed_lines_get_errors_while_a_move_continues() {
     enable(&mut c);
     c.call("line", json!({ "to": [0.5, 0.0], "speed_m_s": 0.3, "accel_m_s2": 3.0 })).unwrap();
     wait_state(&mut c, "moving");
-    for (line, code) in [("{not json", protocol::PARSE_ERROR), (r#"{"id": 7}"#, protocol::INVALID_REQUEST)] {
+    for (line, code) in
+        [("{not json", protocol::ErrorCode::ParseError), (r#"{"id": 7}"#, protocol::ErrorCode::InvalidRequest)]
+    {
         c.send_raw(line).unwrap();
         let response = c.read().unwrap();
         assert_eq!(response.error.unwrap().code, code, "{line}");
     }
-    assert_eq!(refused(c.call("nonsense", json!({}))).code, protocol::METHOD_NOT_FOUND);
+    assert_eq!(refused(c.call("nonsense", json!({}))).code, protocol::ErrorCode::MethodNotFound);
     assert_eq!(state(&status(&mut c)), "moving");
     let s = wait_state(&mut c, "holding");
     let tip = pair(&s["telemetry"]["tip_m"]);
@@ -506,7 +511,7 @@ fn identify_refuses_what_it_cannot_measure_before_anything_moves() {
         (json!({ "joint": 3 }), "joints 1 and 2"),
     ] {
         let e = refused(c.call("identify", params.clone()));
-        assert_eq!(e.code, protocol::REJECTED, "{params}: {e:?}");
+        assert_eq!(e.code, protocol::ErrorCode::Rejected, "{params}: {e:?}");
         assert!(e.message.contains(says), "{params}: {}", e.message);
     }
     let s = status(&mut c);

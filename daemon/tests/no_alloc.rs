@@ -10,7 +10,7 @@ use scarad::daemon::{control_loop, EmbeddedSim};
 use scarad::messages::{ArmState, Command, Fault};
 use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::kinematics::Elbow;
-use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::motion::{Jog, JogSpace, JointMove, Motion, MotionKind};
 use scarad_control::path::Path as GeometricPath;
 use scarad_control::path_motion::PathMotion;
 use scarad_control::Cartesian;
@@ -131,8 +131,11 @@ fn the_control_cycle_does_not_allocate() {
         }
     });
     assert_eq!(allocations, 0, "{allocations} allocations in 6000 control cycles");
-    assert!(motions[3001..4000].iter().all(|m| *m == "identify"), "the identification ran its second");
-    assert!(motions[4200] == "hold" && motions[4600] == "identify" && motions[4900] == "hold");
+    assert!(motions[3001..4000].iter().all(|m| *m == MotionKind::Identify), "the identification ran its second");
+    assert_eq!(
+        [motions[4200], motions[4600], motions[4900]],
+        [MotionKind::Hold, MotionKind::Identify, MotionKind::Hold]
+    );
     // lookahead on the simulated arm identifies the joints' coupling and asks for a re-plan.
     assert!(requests.pop().is_ok(), "a braking re-plan went to the planner");
     assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");

@@ -6,10 +6,15 @@ use clap::Parser;
 use scarad::client::{Client, ClientError};
 use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, Wait};
 use scarad::identify::IdentifyReport;
-use scarad::protocol::ErrorObject;
+use scarad::protocol::{
+    self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, IdentifyParams, JogParams,
+    JogSpaceName, LatencySummary, LineParams, Method, MoveParams, RecordParams, Reset, SetModeParams, Status, Stop,
+    SubscribeParams, Telemetry,
+};
 use scarad::recording::{LineMotion, Span};
 use scarad_control::identify::fit::MeasurementChain;
-use serde::Deserialize;
+use scarad_drivers::cia402::DriveState;
+use serde::Serialize;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -125,53 +130,6 @@ mod interrupt {
     }
 }
 
-/// The parts of the status document (`scarad::status::Status`) scaractl shows.
-#[derive(Deserialize)]
-struct Status {
-    telemetry: Option<Telemetry>,
-    fault_text: Option<String>,
-    overruns: u64,
-    latency: Option<Latency>,
-    compute: Option<Latency>,
-    work: Option<Latency>,
-    bus: Bus,
-    recording: Option<String>,
-}
-
-#[derive(Deserialize)]
-struct Bus {
-    bitrate_bit_s: u32,
-    expected_bits_per_cycle: f64,
-    expected_load_percent: f64,
-    measured_bits_per_cycle: Option<f64>,
-    measured_load_percent: Option<f64>,
-    max_cycle_rate_hz: f64,
-}
-
-#[derive(Deserialize)]
-struct Telemetry {
-    cycle: u64,
-    t_s: f64,
-    state: String,
-    mode: String,
-    motion: String,
-    q_rad: [f64; 2],
-    tip_m: [f64; 2],
-    drive_state: [Option<String>; 2],
-    telemetry_drops: u64,
-}
-
-#[derive(Deserialize)]
-struct Latency {
-    samples: u64,
-    min_us: f64,
-    mean_us: f64,
-    p50_us: f64,
-    p99_us: f64,
-    p999_us: f64,
-    max_us: f64,
-}
-
 /// A status document, as sent and as read.
 struct Snapshot {
     document: Value,
@@ -179,13 +137,12 @@ struct Snapshot {
 }
 
 impl Snapshot {
-    fn parse(document: Value) -> Result<Snapshot, Failure> {
-        let status = Status::deserialize(&document).context("the daemon sent a status scaractl cannot read")?;
-        Ok(Snapshot { document, status })
+    fn state(&self) -> Option<ArmState> {
+        self.status.telemetry.as_ref().map(|t| t.state)
     }
 
-    fn state(&self) -> &str {
-        self.status.telemetry.as_ref().map_or("unknown", |t| t.state.as_str())
+    fn state_name(&self) -> &'static str {
+        self.state().map_or("unknown", ArmState::name)
     }
 
     fn cycle(&self) -> u64 {
@@ -201,7 +158,7 @@ fn position(t: &Telemetry) -> String {
     format!("x {:.4} m, y {:.4} m ({})", t.tip_m[0], t.tip_m[1], degrees(t.q_rad))
 }
 
-fn latency(l: &Option<Latency>) -> String {
+fn latency(l: &Option<LatencySummary>) -> String {
     l.as_ref().map_or("no samples yet".into(), |l| {
         format!(
             "min {:.1}  mean {:.1}  p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1} µs ({} cycles)",
@@ -210,7 +167,7 @@ fn latency(l: &Option<Latency>) -> String {
     })
 }
 
-fn bus(b: &Bus) -> String {
+fn bus(b: &BusStatus) -> String {
     let measured = match (b.measured_bits_per_cycle, b.measured_load_percent) {
         (Some(bits), Some(load)) => format!("measured {bits:.1} bit/cycle, {load:.1} %"),
         _ => "measured: no cycles yet".into(),
@@ -227,12 +184,12 @@ fn bus(b: &Bus) -> String {
 /// The `status` text.
 fn describe(s: &Status) -> String {
     let Some(t) = &s.telemetry else { return "the control thread has not reported yet".into() };
-    let drive = |j: usize| t.drive_state[j].as_deref().unwrap_or("silent").to_string();
+    let drive = |j: usize| t.drive_state[j].map_or("silent", DriveState::name);
     [
         format!("state      {}", t.state),
         format!("fault      {}", s.fault_text.as_deref().unwrap_or("none")),
         format!("mode       {}", t.mode),
-        format!("motion     {}", t.motion),
+        format!("motion     {}", t.motion.name()),
         format!("joints     {}", degrees(t.q_rad)),
         format!("tip        x {:.4} m, y {:.4} m", t.tip_m[0], t.tip_m[1]),
         format!("drives     joint 1 {}, joint 2 {}", drive(0), drive(1)),
@@ -256,9 +213,9 @@ fn summary(s: &Status) -> String {
     format!(
         "{:10.3} s  {:<9} {:<8} {:<10} q {:8.2}° {:8.2}°  tip {:7.4} {:7.4} m{p99}  overruns {}{fault}{recording}",
         t.t_s,
-        t.state,
-        t.mode,
-        t.motion,
+        t.state.name(),
+        t.mode.name(),
+        t.motion.name(),
         t.q_rad[0].to_degrees(),
         t.q_rad[1].to_degrees(),
         t.tip_m[0],
@@ -270,49 +227,50 @@ fn summary(s: &Status) -> String {
 /// What a command waits for once the daemon accepted it.
 struct Settle {
     /// States that mean it is done.
-    done: &'static [&'static str],
+    done: &'static [ArmState],
     /// States on the way there.
-    pending: &'static [&'static str],
+    pending: &'static [ArmState],
     /// How long it may take (none: as long as a motion lasts).
     limit: Option<Duration>,
 }
 
-const MOTION: Settle = Settle { done: &["holding"], pending: &["moving", "stopping"], limit: None };
+const MOTION: Settle =
+    Settle { done: &[ArmState::Holding], pending: &[ArmState::Moving, ArmState::Stopping], limit: None };
 
 /// A command answered by a state change.
-struct Simple {
-    method: &'static str,
+struct Simple<M> {
+    request: M,
     settle: Settle,
     done: &'static str,
 }
 
-const ENABLE: Simple = Simple {
-    method: "enable",
-    settle: Settle { done: &["holding"], pending: &["enabling"], limit: Some(Duration::from_secs(10)) },
+const ENABLE: Simple<Enable> = Simple {
+    request: Enable {},
+    settle: Settle { done: &[ArmState::Holding], pending: &[ArmState::Enabling], limit: Some(Duration::from_secs(10)) },
     done: "enabled: the arm is holding",
 };
-const DISABLE: Simple = Simple {
-    method: "disable",
-    settle: Settle { done: &["disabled"], pending: &[], limit: Some(Duration::from_secs(5)) },
+const DISABLE: Simple<Disable> = Simple {
+    request: Disable {},
+    settle: Settle { done: &[ArmState::Disabled], pending: &[], limit: Some(Duration::from_secs(5)) },
     done: "disabled: torque off",
 };
-const STOP: Simple = Simple {
-    method: "stop",
+const STOP: Simple<Stop> = Simple {
+    request: Stop {},
     settle: Settle {
-        done: &["holding", "disabled"],
-        pending: &["moving", "jogging", "stopping"],
+        done: &[ArmState::Holding, ArmState::Disabled],
+        pending: &[ArmState::Moving, ArmState::Jogging, ArmState::Stopping],
         limit: Some(Duration::from_secs(10)),
     },
     done: "stopped: the arm is at rest",
 };
-const ESTOP: Simple = Simple {
-    method: "estop",
-    settle: Settle { done: &["e-stop"], pending: &[], limit: Some(Duration::from_secs(5)) },
+const ESTOP: Simple<EStop> = Simple {
+    request: EStop {},
+    settle: Settle { done: &[ArmState::EStop], pending: &[], limit: Some(Duration::from_secs(5)) },
     done: "emergency stop: torque off, latched until `scaractl reset`",
 };
-const RESET: Simple = Simple {
-    method: "reset",
-    settle: Settle { done: &["disabled"], pending: &[], limit: Some(Duration::from_secs(5)) },
+const RESET: Simple<Reset> = Simple {
+    request: Reset {},
+    settle: Settle { done: &[ArmState::Disabled], pending: &[], limit: Some(Duration::from_secs(5)) },
     done: "reset: the arm is disabled; `scaractl enable` to hold again",
 };
 
@@ -339,17 +297,24 @@ impl Session {
         }
     }
 
-    fn call(&mut self, method: &str, params: Value) -> Result<Value, Failure> {
-        self.client.call(method, params).map_err(|e| self.failure(method, e))
+    fn request<M: Method>(&mut self, params: &M) -> Result<M::Reply, Failure> {
+        self.client.request(params).map_err(|e| self.failure(M::NAME, e))
+    }
+
+    /// A request's reply as the daemon wrote it, and read.
+    fn request_document<M: Method>(&mut self, params: &M) -> Result<(Value, M::Reply), Failure> {
+        self.client.request_document(params).map_err(|e| self.failure(M::NAME, e))
     }
 
     fn status(&mut self) -> Result<Snapshot, Failure> {
-        Snapshot::parse(self.call("status", json!({}))?)
+        let (document, status) = self.request_document(&GetStatus {})?;
+        Ok(Snapshot { document, status })
     }
 
-    /// Prints `text`, or with `--json` the JSON `value`.
-    fn show(&self, value: &Value, text: impl std::fmt::Display) -> Result<(), Failure> {
+    /// Prints `text`, or with `--json` the JSON of `document`.
+    fn show(&self, document: &impl Serialize, text: impl std::fmt::Display) -> Result<(), Failure> {
         if self.json {
+            let value = serde_json::to_value(document).context("the reply as JSON")?;
             say(format!("{value:#}"))
         } else {
             say(text)
@@ -364,21 +329,21 @@ impl Session {
         loop {
             let s = self.status()?;
             if s.cycle() > answered {
-                if settle.done.contains(&s.state()) {
+                if s.state().is_some_and(|state| settle.done.contains(&state)) {
                     return Ok(s);
                 }
-                if !settle.pending.contains(&s.state()) {
+                if !s.state().is_some_and(|state| settle.pending.contains(&state)) {
                     return Err(unexpected(&s));
                 }
             }
             if interrupt::requested() {
-                self.call("stop", json!({}))?;
+                self.request(&Stop {})?;
                 return Err(Failure::Interrupted);
             }
             if deadline.is_some_and(|d| Instant::now() > d) {
                 return Err(anyhow::anyhow!(
                     "the arm is still {} after {:?}; `scaractl status` shows what it does",
-                    s.state(),
+                    s.state_name(),
                     settle.limit.unwrap_or_default()
                 )
                 .into());
@@ -387,22 +352,22 @@ impl Session {
         }
     }
 
-    fn simple(&mut self, command: &Simple) -> Result<(), Failure> {
-        self.call(command.method, json!({}))?;
+    fn simple<M: Method<Reply = Done>>(&mut self, command: &Simple<M>) -> Result<(), Failure> {
+        self.request(&command.request)?;
         let s = self.settle(&command.settle)?;
         self.show(&s.document, command.done)
     }
 
     /// Sends a motion and, unless `--no-wait`, waits until the arm holds again.
-    fn motion(&mut self, method: &str, params: Value, wait: &Wait) -> Result<(), Failure> {
+    fn motion<M: Method<Reply = Done>>(&mut self, params: &M, wait: &Wait) -> Result<(), Failure> {
         if wait.no_wait {
-            let result = self.call(method, params)?;
-            return self.show(&result, format!("{method}: started; `scaractl watch` to follow it"));
+            let done = self.request(params)?;
+            return self.show(&done, format!("{}: started; `scaractl watch` to follow it", M::NAME));
         }
         interrupt::catch();
-        self.call(method, params)?;
+        self.request(params)?;
         let s = self.settle(&MOTION)?;
-        self.arrived(method, &s)
+        self.arrived(M::NAME, &s)
     }
 
     fn arrived(&self, what: &str, s: &Snapshot) -> Result<(), Failure> {
@@ -411,16 +376,11 @@ impl Session {
     }
 
     fn watch(&mut self, rate: f64) -> Result<(), Failure> {
-        let mut result = self.call("subscribe", json!({ "rate_hz": rate }))?;
+        let (mut document, mut status) = self.request_document(&SubscribeParams { rate_hz: rate })?;
         loop {
-            let text = if self.json { result.to_string() } else { summary(&Snapshot::parse(result)?.status) };
-            say(text)?;
-            let response = self.client.read().map_err(|e| self.failure("subscribe", e))?;
-            result = match (response.result, response.error) {
-                (Some(result), _) => result,
-                (None, Some(error)) => return Err(Failure::Refused { method: "subscribe".into(), error }),
-                (None, None) => return Err(anyhow::anyhow!("the daemon sent an empty response").into()),
-            };
+            say(if self.json { document.to_string() } else { summary(&status) })?;
+            let next = self.client.next_document::<SubscribeParams>();
+            (document, status) = next.map_err(|e| self.failure(SubscribeParams::NAME, e))?;
         }
     }
 
@@ -430,7 +390,7 @@ impl Session {
                 self.jog_continuously(space, velocity, lease_ms, duration)
             }
             Jog::Step { space, increment, wait } => {
-                self.motion("jog", json!({ "space": space, "increment": increment }), &wait)
+                self.motion(&JogParams { space, velocity: None, lease_ms: None, increment: Some(increment) }, &wait)
             }
         }
     }
@@ -438,25 +398,25 @@ impl Session {
     /// Renews the jog's lease every third of it until `duration` or Ctrl-C, then stops.
     fn jog_continuously(
         &mut self,
-        space: &str,
+        space: JogSpaceName,
         velocity: [f64; 2],
         lease_ms: u64,
         duration: Option<Duration>,
     ) -> Result<(), Failure> {
         interrupt::catch();
-        let params = json!({ "space": space, "velocity": velocity, "lease_ms": lease_ms });
+        let params = JogParams { space, velocity: Some(velocity), lease_ms: Some(lease_ms), increment: None };
         let end = duration.and_then(|d| Instant::now().checked_add(d));
         let renew = Duration::from_millis(lease_ms) / 3;
         let mut renew_at = Instant::now();
         // Ctrl-C is the normal end of an open-ended jog: taken here, not by `settle`.
         while !interrupt::take() && end.is_none_or(|end| Instant::now() < end) {
             if Instant::now() >= renew_at {
-                self.call("jog", params.clone())?;
+                self.request(&params)?;
                 renew_at = Instant::now() + renew;
             }
             std::thread::sleep(POLL);
         }
-        self.call("stop", json!({}))?;
+        self.request(&Stop {})?;
         let s = self.settle(&STOP.settle)?;
         self.arrived("jog", &s)
     }
@@ -464,18 +424,14 @@ impl Session {
     fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
         match action {
             RecordAction::Start { name } => {
-                let params = match name {
-                    Some(name) => json!({ "action": "start", "name": name }),
-                    None => json!({ "action": "start" }),
-                };
-                let result = self.call("record", params)?;
-                let file = result["file"].as_str().unwrap_or("?");
-                self.show(&result, format!("recording to {file}; `scaractl record stop` ends it"))
+                let recording = self.request(&RecordParams { action: protocol::RecordAction::Start, name })?;
+                let file = recording.file.display();
+                self.show(&recording, format!("recording to {file}; `scaractl record stop` ends it"))
             }
             RecordAction::Stop => {
-                let result = self.call("record", json!({ "action": "stop" }))?;
-                let (file, rows) = (result["file"].as_str().unwrap_or("?"), &result["rows"]);
-                self.show(&result, format!("wrote {file} ({rows} rows)"))
+                let recording = self.request(&RecordParams { action: protocol::RecordAction::Stop, name: None })?;
+                let (file, rows) = (recording.file.display(), recording.rows.map_or("?".into(), |r| r.to_string()));
+                self.show(&recording, format!("wrote {file} ({rows} rows)"))
             }
         }
     }
@@ -483,12 +439,12 @@ impl Session {
 
 fn unexpected(s: &Snapshot) -> Failure {
     let hint = match s.state() {
-        "fault" | "e-stop" => "; `scaractl reset`, then `scaractl enable`",
-        "disabled" => " (disabled by another client?)",
+        Some(ArmState::Fault | ArmState::EStop) => "; `scaractl reset`, then `scaractl enable`",
+        Some(ArmState::Disabled) => " (disabled by another client?)",
         _ => "",
     };
     let fault = s.status.fault_text.as_ref().map_or(String::new(), |f| format!(": {f}"));
-    anyhow::anyhow!("the arm is {}{fault}{hint}", s.state()).into()
+    anyhow::anyhow!("the arm is {}{fault}{hint}", s.state_name()).into()
 }
 
 /// `plot`: the recording's run, its metrics on standard output and its SVG plots in `--out`.
@@ -548,34 +504,32 @@ fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Fail
         None => {
             let mut session = Session::connect(socket.clone(), json)?;
             if let Some(at) = args.at {
-                session.motion("move", json!({ "joint_deg": at }), &Wait { no_wait: false })?;
+                session
+                    .motion(&MoveParams { joint_deg: Some(at), ..MoveParams::default() }, &Wait { no_wait: false })?;
             }
-            let mut params = json!({ "joint": args.joint });
-            for (key, value) in [("amplitude_nm", args.amplitude), ("duration_s", args.duration)] {
-                if let Some(v) = value {
-                    params[key] = json!(v);
-                }
-            }
-            if let Some(band) = args.band {
-                params["band_hz"] = json!(band);
-            }
+            let params = IdentifyParams {
+                joint: args.joint,
+                amplitude_nm: args.amplitude,
+                band_hz: args.band,
+                duration_s: args.duration,
+            };
             // The run blocks its connection; Ctrl-C meanwhile stops it through another.
             interrupt::catch();
             let mut runner = Session::connect(socket, json)?;
-            let run = std::thread::spawn(move || runner.call("identify", params));
+            let run = std::thread::spawn(move || runner.request(&params));
             let mut stopped = false;
             while !run.is_finished() {
                 if !stopped && interrupt::requested() {
-                    session.call("stop", json!({}))?;
+                    session.request(&Stop {})?;
                     stopped = true;
                 }
                 std::thread::sleep(POLL);
             }
-            let result = run.join().map_err(|_| anyhow::anyhow!("the identify request's thread panicked"))?;
+            let report = run.join().map_err(|_| anyhow::anyhow!("the identify request's thread panicked"))?;
             if stopped {
                 return Err(Failure::Interrupted);
             }
-            serde_json::from_value(result?).context("the daemon sent an identification report scaractl cannot read")?
+            report?
         }
     };
     if json {
@@ -625,8 +579,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Reset => connect()?.simple(&RESET),
         Command::Mode { mode } => {
             let mut session = connect()?;
-            let result = session.call("set_mode", json!({ "mode": mode.name() }))?;
-            session.show(&result, format!("controller mode: {mode}"))
+            let done = session.request(&SetModeParams { mode })?;
+            session.show(&done, format!("controller mode: {mode}"))
         }
         Command::Jog(args) => {
             let jog = args.resolve().unwrap_or_else(|e| e.exit());
@@ -634,30 +588,21 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Move(args) => {
             let t = &args.target;
-            let mut params = match (t.joint, t.joint_deg, t.xy) {
-                (Some(q), _, _) => json!({ "joint": q }),
-                (_, Some(q), _) => json!({ "joint_deg": q }),
-                (_, _, Some(xy)) => json!({ "xy": xy }),
+            let target = match (t.joint, t.joint_deg, t.xy) {
+                (Some(q), _, _) => MoveParams { joint: Some(q), ..MoveParams::default() },
+                (_, Some(q), _) => MoveParams { joint_deg: Some(q), ..MoveParams::default() },
+                (_, _, Some(xy)) => MoveParams { xy: Some(xy), ..MoveParams::default() },
                 _ => usage_error("move", "give --joint, --joint-deg or --xy".into()).exit(),
             };
-            if let Some(f) = args.speed_scale {
-                params["speed_scale"] = json!(f);
-            }
-            connect()?.motion("move", params, &args.wait)
+            connect()?.motion(&MoveParams { speed_scale: args.speed_scale, ..target }, &args.wait)
         }
         Command::Line(args) => {
-            let mut params = json!({ "to": args.to });
-            if let Some(v) = args.speed {
-                params["speed_m_s"] = json!(v);
-            }
-            if let Some(a) = args.accel {
-                params["accel_m_s2"] = json!(a);
-            }
-            connect()?.motion("line", params, &args.wait)
+            let params = LineParams { to: args.to, speed_m_s: args.speed, accel_m_s2: args.accel };
+            connect()?.motion(&params, &args.wait)
         }
         Command::Path(args) => {
             let scenario = Scenario::load(&args.file).map_err(anyhow::Error::from)?;
-            connect()?.motion("path", scarad::inprocess::path_params(&scenario), &args.wait)
+            connect()?.motion(&scarad::inprocess::path_params(&scenario), &args.wait)
         }
         Command::Record { action } => connect()?.record(action),
     }

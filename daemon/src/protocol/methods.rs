@@ -1,0 +1,227 @@
+//! Every method's params, each tied to its name and reply by [`Method`], and the replies that
+//! are not documents of their own.
+
+use super::{Method, Status};
+use crate::identify::IdentifyReport;
+use scarad_control::controller::Mode;
+use scarad_control::path::PathSpec;
+use serde::de::IgnoredAny;
+use serde::{Deserialize, Deserializer, Serialize};
+use std::path::PathBuf;
+
+/// The reply of a method that answers only that it was done: `{}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+pub struct Done {}
+
+/// Every method: its params' type, its name, and its reply's type.
+macro_rules! methods {
+    ($($params:ty = $name:literal => $reply:ty;)*) => {$(
+        impl Method for $params {
+            const NAME: &'static str = $name;
+            type Reply = $reply;
+        }
+    )*};
+}
+
+methods! {
+    GetStatus = "status" => Status;
+    Enable = "enable" => Done;
+    Disable = "disable" => Done;
+    Stop = "stop" => Done;
+    EStop = "estop" => Done;
+    Reset = "reset" => Done;
+    SetModeParams = "set_mode" => Done;
+    MoveParams = "move" => Done;
+    LineParams = "line" => Done;
+    PathParams = "path" => Done;
+    JogParams = "jog" => Done;
+    IdentifyParams = "identify" => IdentifyReport;
+    RecordParams = "record" => Recording;
+    SubscribeParams = "subscribe" => Status;
+}
+
+/// Declares the params of the methods that take none. Their requests carry `{}`; the daemon
+/// reads nothing from what a client sends there, as it never has, so any params are accepted.
+macro_rules! without_params {
+    ($($(#[doc = $doc:literal])* $name:ident;)*) => {$(
+        $(#[doc = $doc])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+        #[serde(from = "IgnoredAny")]
+        pub struct $name {}
+
+        impl From<IgnoredAny> for $name {
+            fn from(_: IgnoredAny) -> Self {
+                $name {}
+            }
+        }
+    )*};
+}
+
+without_params! {
+    /// `status`: the status document.
+    GetStatus;
+    /// `enable`: enable the drives and hold.
+    Enable;
+    /// `disable`: disable the drives (torque off).
+    Disable;
+    /// `stop`: a controlled stop of the motion or jog.
+    Stop;
+    /// `estop`: emergency stop, torque off, latched until `reset`.
+    EStop;
+    /// `reset`: clear a latched fault or e-stop (to disabled).
+    Reset;
+}
+
+/// A key a client may leave out but not set to `null` (the daemon has refused `null` there
+/// since the key had a default): present, it must hold a `T`.
+fn given<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    T::deserialize(d).map(Some)
+}
+
+/// `set_mode`: switch the controller (only while disabled or holding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetModeParams {
+    /// The controller mode.
+    pub mode: Mode,
+}
+
+/// `move`: a point-to-point move in joint space, from Holding; exactly one target.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MoveParams {
+    /// Joint target (rad).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint: Option<[f64; 2]>,
+    /// Joint target (degrees).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_deg: Option<[f64; 2]>,
+    /// Cartesian target of the tip (m), reached by a joint-space move on the current elbow.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xy: Option<[f64; 2]>,
+    /// Fraction of the joint speed and acceleration limits to use (0, 1]; default 1.
+    #[serde(default, deserialize_with = "given", skip_serializing_if = "Option::is_none")]
+    pub speed_scale: Option<f64>,
+}
+
+/// `line`: a straight line from the current tip position, from Holding.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LineParams {
+    /// End point (m).
+    pub to: [f64; 2],
+    /// Cruise speed (m/s); default half the tip speed limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_m_s: Option<f64>,
+    /// Acceleration (m/s²); default half the tip acceleration limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel_m_s2: Option<f64>,
+}
+
+/// `path`: a path in the scenario format (`[path]` and `[profile]`), from Holding; it must
+/// start where the tip is.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathParams {
+    /// The geometry and elbow, as a scenario's `[path]`.
+    pub path: PathSpec,
+    /// Cruise speed (m/s).
+    pub speed_m_s: f64,
+    /// Acceleration (m/s²).
+    pub accel_m_s2: f64,
+}
+
+/// Jog space, as written in requests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JogSpaceName {
+    /// Joint rates.
+    Joint,
+    /// Tip velocity.
+    Cartesian,
+}
+
+/// `jog`: continuous (`velocity` with a `lease_ms` the client renews) or incremental
+/// (`increment`, from Holding).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct JogParams {
+    /// `joint` or `cartesian`.
+    pub space: JogSpaceName,
+    /// Continuous: velocity (rad/s per joint, or m/s in x and y).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f64; 2]>,
+    /// Continuous: how long the jog lasts without a renewal (ms, 1 to 5000); default
+    /// [`DEFAULT_LEASE_MS`](crate::requests::DEFAULT_LEASE_MS).
+    #[serde(default, deserialize_with = "given", skip_serializing_if = "Option::is_none")]
+    pub lease_ms: Option<u64>,
+    /// Incremental: a relative move (rad per joint, or m in x and y).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub increment: Option<[f64; 2]>,
+}
+
+/// `identify`: an identification of one joint's inertia, from where the arm holds; the reply
+/// comes when it has run.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyParams {
+    /// The joint to excite (1 or 2); the other holds.
+    pub joint: u8,
+    /// Peak excitation torque (N m); default half the joint's torque limit (less where the
+    /// band is given and the predicted excursion would not fit inside the joint's limits).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub amplitude_nm: Option<f64>,
+    /// The band (Hz), its top at most a tenth of the cycle rate; default
+    /// [`DEFAULT_BAND_HZ`](crate::requests::DEFAULT_BAND_HZ), its lower edge raised where the
+    /// predicted excursion would not fit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub band_hz: Option<[f64; 2]>,
+    /// How long to excite (s); default [`DEFAULT_IDENTIFY_S`](crate::requests::DEFAULT_IDENTIFY_S).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
+}
+
+/// Start or stop a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordAction {
+    /// Start writing one.
+    Start,
+    /// Stop and close it.
+    Stop,
+}
+
+/// `record`: telemetry to a CSV file in the daemon's recording directory.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordParams {
+    /// Start or stop.
+    pub action: RecordAction,
+    /// Start: a plain file name; default `scarad-UNIXTIME.csv`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+}
+
+/// The `record` reply: the file, and once stopped the rows it holds.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+pub struct Recording {
+    /// The recording's path.
+    pub file: PathBuf,
+    /// Stop: rows written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rows: Option<u64>,
+}
+
+/// `subscribe`: a status document at `rate_hz` (1 to 100) until the client goes, each a
+/// result line with the request's id.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubscribeParams {
+    /// Updates per second.
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+}
+
+fn default_rate_hz() -> f64 {
+    10.0
+}

@@ -1,0 +1,194 @@
+//! What the control thread reports of each cycle: the arm's state, its latched fault and the
+//! cycle's telemetry record, as the status document carries them.
+
+use scarad_control::controller::Mode;
+use scarad_control::motion::MotionKind;
+use scarad_drivers::cia402::DriveState;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// The arm's state, as a person reasons about it. On the wire (and in recordings), its
+/// [`name`](ArmState::name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmState {
+    /// Drives disabled, no torque.
+    Disabled,
+    /// Bringing the drives to Operation Enabled.
+    Enabling,
+    /// Holding position under the DOB/PD.
+    Holding,
+    /// Following a move, line or path.
+    Moving,
+    /// Jogging.
+    Jogging,
+    /// A controlled stop.
+    Stopping,
+    /// A fault: torque off, latched until `reset`.
+    Fault,
+    /// Emergency stop: torque off, latched until `reset`.
+    EStop,
+}
+
+impl ArmState {
+    /// The state's name on the wire: `disabled`, `holding`, `e-stop`, …
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmState::Disabled => "disabled",
+            ArmState::Enabling => "enabling",
+            ArmState::Holding => "holding",
+            ArmState::Moving => "moving",
+            ArmState::Jogging => "jogging",
+            ArmState::Stopping => "stopping",
+            ArmState::Fault => "fault",
+            ArmState::EStop => "e-stop",
+        }
+    }
+
+    /// Whether the controller is applying torque in this state.
+    pub fn is_powered(self) -> bool {
+        matches!(self, ArmState::Holding | ArmState::Moving | ArmState::Jogging | ArmState::Stopping)
+    }
+}
+
+impl fmt::Display for ArmState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.name())
+    }
+}
+
+/// Why the arm faulted.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Fault {
+    /// A drive reported a fault (EMCY or its statusword).
+    DriveFault {
+        /// Node id.
+        node: u8,
+        /// EMCY error code (0 when only the statusword said so).
+        code: u16,
+    },
+    /// A drive's heartbeat stopped.
+    DriveLost {
+        /// Node id.
+        node: u8,
+    },
+    /// A drive's TPDOs were missing for several cycles in a row.
+    MissingTpdo {
+        /// Node id.
+        node: u8,
+        /// Consecutive cycles.
+        cycles: u32,
+    },
+    /// The CAN controller went bus-off.
+    BusOff,
+    /// The CAN controller went error-passive (when configured as a fault).
+    ErrorPassive,
+    /// The bus refused to send.
+    BusSend,
+    /// A joint lagged its setpoint by more than the limit.
+    FollowingError {
+        /// Joint 1 or 2.
+        joint: u8,
+        /// The error (rad).
+        error_rad: f64,
+    },
+    /// A joint reached its soft limit.
+    SoftLimit {
+        /// Joint 1 or 2.
+        joint: u8,
+        /// Its position (rad).
+        position_rad: f64,
+    },
+    /// The drives did not reach Operation Enabled in time.
+    EnableTimeout,
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Fault::DriveFault { node, code } => write!(f, "drive {node} fault (EMCY {code:#06x})"),
+            Fault::DriveLost { node } => write!(f, "drive {node} lost: no heartbeat"),
+            Fault::MissingTpdo { node, cycles } => write!(f, "drive {node}: TPDO missing for {cycles} cycles"),
+            Fault::BusOff => write!(f, "CAN bus-off"),
+            Fault::ErrorPassive => write!(f, "CAN error-passive"),
+            Fault::BusSend => write!(f, "CAN send failed"),
+            Fault::FollowingError { joint, error_rad } => {
+                write!(f, "joint {joint} following error {:.2}° over the limit", error_rad.to_degrees())
+            }
+            Fault::SoftLimit { joint, position_rad } => {
+                write!(f, "joint {joint} at its soft limit ({:.2}°)", position_rad.to_degrees())
+            }
+            Fault::EnableTimeout => write!(f, "the drives did not enable in time"),
+        }
+    }
+}
+
+/// One cycle, as the control thread saw it: the record it queues, and the `telemetry` of the
+/// status document.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+pub struct Telemetry {
+    /// Cycle number since start.
+    pub cycle: u64,
+    /// Cycle number × period (s).
+    pub t_s: f64,
+    /// State after this cycle.
+    pub state: ArmState,
+    /// The latched fault.
+    pub fault: Option<Fault>,
+    /// Controller mode.
+    pub mode: Mode,
+    /// What the controller follows.
+    pub motion: MotionKind,
+    /// Measured joint positions (rad).
+    pub q_rad: [f64; 2],
+    /// Estimated joint velocities (rad/s).
+    pub qd_rad_s: [f64; 2],
+    /// Commanded torque (N m).
+    pub torque_nm: [f64; 2],
+    /// DOB estimate (N m).
+    pub disturbance_nm: [f64; 2],
+    /// Joint setpoint (rad).
+    pub setpoint_rad: [f64; 2],
+    /// Nominal reference p_r (m).
+    pub reference_m: [f64; 2],
+    /// Modified reference p_m (m).
+    pub modified_m: [f64; 2],
+    /// Modified reference speed |ṗ_m| (m/s).
+    pub modified_speed_m_s: f64,
+    /// Nominal reference speed |ṗ_r| (m/s).
+    pub reference_speed_m_s: f64,
+    /// Modified reference acceleration p̈_m (m/s²).
+    pub modified_accel_m_s2: [f64; 2],
+    /// Tip position from the encoders (m).
+    pub tip_m: [f64; 2],
+    /// Modifier α.
+    pub alpha: f64,
+    /// Modifier limiting.
+    pub saturated: bool,
+    /// Joints at the torque limit.
+    pub at_limit: [bool; 2],
+    /// An identification ended this cycle because its joint neared a limit.
+    pub guard_stop: bool,
+    /// CiA 402 state of each drive (`None`: no TPDO this cycle).
+    pub drive_state: [Option<DriveState>; 2],
+    /// TPDO missing this cycle.
+    pub missing: [bool; 2],
+    /// Wake-up latency: how late the cycle started after its deadline (µs).
+    pub latency_us: f64,
+    /// Time from the wake-up to the RPDOs sent (µs), the wait for the TPDOs included.
+    pub compute_us: f64,
+    /// Of `compute_us`, the wait after the SYNC for the drives' TPDOs (µs).
+    pub tpdo_wait_us: f64,
+    /// Worst-case bits of the frames the master sent and received since the loop started.
+    pub bus_bits: u64,
+    /// The cycle overran its period.
+    pub overrun: bool,
+    /// Telemetry records lost so far because the queue was full.
+    pub telemetry_drops: u64,
+    /// `lookahead`: the tip mass identified so far on the current path (kg).
+    pub identified_tip_mass_kg: Option<f64>,
+    /// `lookahead`: the joints' inertial coupling `M₁₂` identified so far on the current path
+    /// (kg m²).
+    pub identified_coupling_kgm2: Option<f64>,
+}
