@@ -3,12 +3,19 @@
 
 use scarad::client::{Client, ClientError};
 use scarad::config::Config;
-use scarad::messages::Telemetry;
-use scarad::protocol;
+use scarad::identify::IdentifyReport;
+use scarad::protocol::{
+    ArmState, Disable, EStop, Enable, ErrorCode, ErrorObject, Fault, GetStatus, IdentifyParams, JogParams,
+    JogSpaceName, LineParams, MoveParams, PathParams, RecordAction, RecordParams, Reset, SetModeParams, Status, Stop,
+    Telemetry,
+};
 use scarad::recording::{LineMotion, Span};
-use scarad_control::kinematics::TwoLink;
-use scarad_control::path::Path as GeometricPath;
+use scarad_control::controller::Mode;
+use scarad_control::kinematics::{Elbow, TwoLink};
+use scarad_control::motion::MotionKind;
+use scarad_control::path::{Path as GeometricPath, PathKind, PathSpec};
 use scarad_control::Cartesian;
+use scarad_drivers::cia402::DriveState;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -82,40 +89,65 @@ impl Drop for Daemon {
     }
 }
 
-fn status(c: &mut Client) -> Value {
-    c.call("status", json!({})).unwrap()
+/// The latest telemetry (the control thread has run by the time a test asks).
+fn telemetry(c: &mut Client) -> Telemetry {
+    c.request(&GetStatus {}).unwrap().telemetry.expect("telemetry")
 }
 
-fn state(s: &Value) -> String {
-    s["telemetry"]["state"].as_str().unwrap_or_default().to_string()
+fn state(c: &mut Client) -> ArmState {
+    telemetry(c).state
 }
 
-fn wait_for(c: &mut Client, what: &str, done: impl Fn(&Value) -> bool) -> Value {
+fn wait_for(c: &mut Client, what: &str, done: impl Fn(&Status) -> bool) -> Status {
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
-        let s = status(c);
+        let s = c.request(&GetStatus {}).unwrap();
         if done(&s) {
             return s;
         }
-        assert!(Instant::now() < deadline, "timed out waiting for {what}: {s}");
+        assert!(Instant::now() < deadline, "timed out waiting for {what}: {s:?}");
         std::thread::sleep(Duration::from_millis(5));
     }
 }
 
-fn wait_state(c: &mut Client, want: &str) -> Value {
-    wait_for(c, want, |s| state(s) == want)
+/// Waits for the arm to be in `want`; its telemetry then.
+fn wait_state(c: &mut Client, want: ArmState) -> Telemetry {
+    let s = wait_for(c, want.name(), |s| s.telemetry.is_some_and(|t| t.state == want));
+    s.telemetry.expect("telemetry")
 }
 
 fn enable(c: &mut Client) {
-    c.call("enable", json!({})).unwrap();
-    wait_state(c, "holding");
+    c.request(&Enable {}).unwrap();
+    wait_state(c, ArmState::Holding);
 }
 
-fn pair(v: &Value) -> [f64; 2] {
-    [v[0].as_f64().unwrap(), v[1].as_f64().unwrap()]
+fn move_to(c: &mut Client, target: MoveParams) {
+    c.request(&target).unwrap();
 }
 
-fn refused(r: Result<Value, ClientError>) -> protocol::ErrorObject {
+fn xy(xy: [f64; 2]) -> MoveParams {
+    MoveParams { xy: Some(xy), ..MoveParams::default() }
+}
+
+fn joint_deg(q: [f64; 2]) -> MoveParams {
+    MoveParams { joint_deg: Some(q), ..MoveParams::default() }
+}
+
+fn line(to: [f64; 2], speed_m_s: f64, accel_m_s2: f64) -> LineParams {
+    LineParams { to, speed_m_s: Some(speed_m_s), accel_m_s2: Some(accel_m_s2) }
+}
+
+/// A line path from `start_m` on the upper elbow.
+fn line_path(start_m: [f64; 2], direction: [f64; 2], length_m: f64, speed_m_s: f64, accel_m_s2: f64) -> PathParams {
+    let path = PathSpec::line(Cartesian::from(start_m), Cartesian::from(direction), length_m, Elbow::Up);
+    PathParams { path, speed_m_s, accel_m_s2 }
+}
+
+fn identify(joint: u8) -> IdentifyParams {
+    IdentifyParams { joint, amplitude_nm: None, band_hz: None, duration_s: None }
+}
+
+fn refused<T: std::fmt::Debug>(r: Result<T, ClientError>) -> ErrorObject {
     match r {
         Err(ClientError::Refused(e)) => e,
         other => panic!("expected a refusal, got {other:?}"),
@@ -126,36 +158,34 @@ fn refused(r: Result<Value, ClientError>) -> protocol::ErrorObject {
 fn bring_up_enable_move_line_and_disable() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
-    wait_state(&mut c, "disabled");
+    wait_state(&mut c, ArmState::Disabled);
     use std::os::unix::fs::PermissionsExt;
     let mode = std::fs::metadata(&daemon.socket).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode, 0o660, "only the socket's group may command the arm");
     enable(&mut c);
     // Point-to-point in Cartesian space.
-    c.call("move", json!({ "xy": [0.45, 0.3] })).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
-    let tip = pair(&s["telemetry"]["tip_m"]);
+    move_to(&mut c, xy([0.45, 0.3]));
+    wait_state(&mut c, ArmState::Moving);
+    let tip = wait_state(&mut c, ArmState::Holding).tip_m;
     assert!((tip[0] - 0.45).hypot(tip[1] - 0.3) < 1e-4, "{tip:?}");
     // In joint space.
-    c.call("move", json!({ "joint_deg": [-20.0, 100.0] })).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
-    let q = pair(&s["telemetry"]["q_rad"]);
+    move_to(&mut c, joint_deg([-20.0, 100.0]));
+    wait_state(&mut c, ArmState::Moving);
+    let q = wait_state(&mut c, ArmState::Holding).q_rad;
     assert!((q[0] - (-20f64).to_radians()).abs() < 1e-3 && (q[1] - 100f64.to_radians()).abs() < 1e-3, "{q:?}");
     // A line.
-    c.call("line", json!({ "to": [0.5, 0.1], "speed_m_s": 0.5, "accel_m_s2": 5.0 })).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
-    let tip = pair(&s["telemetry"]["tip_m"]);
+    c.request(&line([0.5, 0.1], 0.5, 5.0)).unwrap();
+    wait_state(&mut c, ArmState::Moving);
+    let t = wait_state(&mut c, ArmState::Holding);
+    let tip = t.tip_m;
     // 0.15 mm, not 0.1: holding, the DOB and the simulated Coulomb friction of joint 2 hunt
     // slowly by up to ±0.2 mrad (0.10–0.11 mm at the tip in 2 of 6 runs here); a known defect.
-    assert!((tip[0] - 0.5).hypot(tip[1] - 0.1) < 0.15e-3, "{tip:?} {s}");
-    c.call("disable", json!({})).unwrap();
-    wait_state(&mut c, "disabled");
+    assert!((tip[0] - 0.5).hypot(tip[1] - 0.1) < 0.15e-3, "{tip:?} {t:?}");
+    c.request(&Disable {}).unwrap();
+    wait_state(&mut c, ArmState::Disabled);
     // Status carries the latency figures.
-    let s = status(&mut c);
-    assert!(s["latency"]["p99_us"].as_f64().is_some() && s["overruns"].as_u64().is_some(), "{s}");
+    let s = c.request(&GetStatus {}).unwrap();
+    assert!(s.latency.is_some_and(|l| l.p99_us.is_finite()), "{s:?}");
 }
 
 #[test]
@@ -163,41 +193,44 @@ fn a_path_from_a_scenario_file_and_a_controlled_stop() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    let path = json!({ "path": { "kind": "line", "start_m": [0.4, 0.4], "direction": [18.0, -80.0], "length_m": 0.8,
-                                 "elbow": "up" },
-                       "speed_m_s": 2.0, "accel_m_s2": 82.0 });
-    c.call("path", path.clone()).unwrap();
-    let s = wait_for(&mut c, "the path motion", |s| s["telemetry"]["motion"] == "path");
-    assert_eq!(state(&s), "moving");
-    let s = wait_state(&mut c, "holding");
-    let tip = pair(&s["telemetry"]["tip_m"]);
+    let path = line_path([0.4, 0.4], [18.0, -80.0], 0.8, 2.0, 82.0);
+    c.request(&path).unwrap();
+    let s = wait_for(&mut c, "the path motion", |s| s.telemetry.is_some_and(|t| t.motion == MotionKind::Path));
+    assert_eq!(s.telemetry.unwrap().state, ArmState::Moving);
+    let tip = wait_state(&mut c, ArmState::Holding).tip_m;
     // lookahead (the default) ends on the end point, on the line.
     let end = [0.4 + 0.8 * 18.0 / 18f64.hypot(80.0), 0.4 - 0.8 * 80.0 / 18f64.hypot(80.0)];
     let line_distance = ((tip[0] - 0.4) * -80.0 - (tip[1] - 0.4) * 18.0).abs() / 18f64.hypot(80.0);
     assert!(line_distance < 1e-3, "off the line by {line_distance} m");
     assert!((tip[0] - end[0]).hypot(tip[1] - end[1]) < 0.5e-3, "ended at {tip:?}, not {end:?}");
     // An arc from there, counter-clockwise about a centre 0.1 m to its left, ends on its end.
-    let arc = json!({ "path": { "kind": "arc", "start_m": tip, "center_m": [tip[0] - 0.1, tip[1]], "sweep_deg": 60.0,
-                                "elbow": "up" },
-                      "speed_m_s": 0.5, "accel_m_s2": 10.0 });
-    c.call("path", arc).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
+    let arc = PathSpec {
+        kind: PathKind::Arc,
+        elbow: Elbow::Up,
+        start_m: Some(tip),
+        direction: None,
+        length_m: None,
+        center_m: Some([tip[0] - 0.1, tip[1]]),
+        sweep_deg: Some(60.0),
+        points_m: None,
+        blend_tolerance_m: None,
+    };
+    c.request(&PathParams { path: arc, speed_m_s: 0.5, accel_m_s2: 10.0 }).unwrap();
+    wait_state(&mut c, ArmState::Moving);
+    let at = wait_state(&mut c, ArmState::Holding).tip_m;
     let arc_end = [tip[0] - 0.1 + 0.1 * 60f64.to_radians().cos(), tip[1] + 0.1 * 60f64.to_radians().sin()];
-    let at = pair(&s["telemetry"]["tip_m"]);
     assert!((at[0] - arc_end[0]).hypot(at[1] - arc_end[1]) < 0.5e-3, "arc ended at {at:?}, not {arc_end:?}");
     // A path that does not start at the tip is refused with the reason.
-    let e = refused(c.call("path", path));
-    assert_eq!(e.code, protocol::ErrorCode::Rejected);
+    let e = refused(c.request(&path));
+    assert_eq!(e.code, ErrorCode::Rejected);
     assert!(e.message.contains("move there first"), "{}", e.message);
     // Stop during a slow line: the arm brakes to Holding before the end.
-    let here = pair(&s["telemetry"]["tip_m"]);
-    c.call("line", json!({ "to": [here[0], here[1] + 0.3], "speed_m_s": 0.2, "accel_m_s2": 1.0 })).unwrap();
-    wait_for(&mut c, "speed", |s| s["telemetry"]["reference_speed_m_s"].as_f64().unwrap_or(0.0) > 0.15);
-    c.call("stop", json!({})).unwrap();
-    assert_eq!(state(&status(&mut c)), "stopping");
-    let s = wait_state(&mut c, "holding");
-    let end = pair(&s["telemetry"]["tip_m"]);
+    let here = at;
+    c.request(&line([here[0], here[1] + 0.3], 0.2, 1.0)).unwrap();
+    wait_for(&mut c, "speed", |s| s.telemetry.is_some_and(|t| t.reference_speed_m_s > 0.15));
+    c.request(&Stop {}).unwrap();
+    assert_eq!(state(&mut c), ArmState::Stopping);
+    let end = wait_state(&mut c, ArmState::Holding).tip_m;
     assert!(end[1] - here[1] > 0.01 && end[1] - here[1] < 0.29, "stopped at {end:?} from {here:?}");
 }
 
@@ -209,26 +242,24 @@ fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
     enable(&mut c);
     // The simulated arm starts at paper-line's start.
     let (start, direction) = (Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0));
-    let tip = pair(&status(&mut c)["telemetry"]["tip_m"]);
+    let tip = telemetry(&mut c).tip_m;
     assert!((tip[0] - start.x).hypot(tip[1] - start.y) < 1e-4, "{tip:?}");
-    c.call("record", json!({ "action": "start", "name": "payload.csv" })).unwrap();
-    let path = json!({ "path": { "kind": "line", "start_m": [start.x, start.y], "direction": [direction.x, direction.y],
-                                 "length_m": 0.8, "elbow": "up" },
-                       "speed_m_s": 2.0, "accel_m_s2": 82.0 });
-    c.call("path", path).unwrap();
-    wait_for(&mut c, "the path motion", |s| s["telemetry"]["motion"] == "path");
+    c.request(&RecordParams { action: RecordAction::Start, name: Some("payload.csv".into()) }).unwrap();
+    c.request(&line_path([start.x, start.y], [direction.x, direction.y], 0.8, 2.0, 82.0)).unwrap();
+    let in_path = |t: &Telemetry| t.motion == MotionKind::Path;
+    wait_for(&mut c, "the path motion", |s| s.telemetry.as_ref().is_some_and(in_path));
     // The tip mass as identified by the end of the motion.
     let mut mass = None;
     loop {
-        let s = status(&mut c);
-        if s["telemetry"]["motion"] != "path" {
+        let t = telemetry(&mut c);
+        if !in_path(&t) {
             break;
         }
-        mass = s["telemetry"]["identified_tip_mass_kg"].as_f64().or(mass);
+        mass = t.identified_tip_mass_kg.or(mass);
     }
-    let settled = wait_state(&mut c, "holding")["telemetry"]["t_s"].as_f64().unwrap() + 0.5;
-    wait_for(&mut c, "the arm to settle", |s| s["telemetry"]["t_s"].as_f64().unwrap() >= settled);
-    c.call("record", json!({ "action": "stop" })).unwrap();
+    let settled = wait_state(&mut c, ArmState::Holding).t_s + 0.5;
+    wait_for(&mut c, "the arm to settle", |s| s.telemetry.is_some_and(|t| t.t_s >= settled));
+    c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
     let mass = mass.expect("a tip mass identified during the motion");
     assert!((mass - 2.0).abs() < 0.3, "identified {mass} kg");
     // Measured on the encoders through the whole motion: within 1.5 mm of the line at the
@@ -246,31 +277,28 @@ fn jogs_continuous_with_lease_and_incremental() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    let q0 = pair(&status(&mut c)["telemetry"]["q_rad"]);
+    let q0 = telemetry(&mut c).q_rad;
+    let jog = |space, velocity, lease_ms, increment| JogParams { space, velocity, lease_ms, increment };
     // Continuous: the lease lapses and the jog ramps down to Holding by itself.
-    c.call("jog", json!({ "space": "joint", "velocity": [0.05, 0.0], "lease_ms": 50 })).unwrap();
-    wait_state(&mut c, "jogging");
-    let s = wait_state(&mut c, "holding");
-    let q1 = pair(&s["telemetry"]["q_rad"]);
+    c.request(&jog(JogSpaceName::Joint, Some([0.05, 0.0]), Some(50), None)).unwrap();
+    wait_state(&mut c, ArmState::Jogging);
+    let q1 = wait_state(&mut c, ArmState::Holding).q_rad;
     assert!(q1[0] - q0[0] > 1e-4, "joint 1 moved: {q0:?} → {q1:?}");
     assert!((q1[1] - q0[1]).abs() < 1e-3, "joint 2 stayed");
     // Incremental joint and Cartesian jogs end where asked.
-    c.call("jog", json!({ "space": "joint", "increment": [0.0, 0.02] })).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
-    let q2 = pair(&s["telemetry"]["q_rad"]);
+    c.request(&jog(JogSpaceName::Joint, None, None, Some([0.0, 0.02]))).unwrap();
+    wait_state(&mut c, ArmState::Moving);
+    let t = wait_state(&mut c, ArmState::Holding);
+    let q2 = t.q_rad;
     assert!((q2[1] - q1[1] - 0.02).abs() < 1e-3, "{q1:?} → {q2:?}");
-    let tip = pair(&s["telemetry"]["tip_m"]);
-    c.call("jog", json!({ "space": "cartesian", "increment": [0.01, 0.0] })).unwrap();
-    wait_state(&mut c, "moving");
-    let s = wait_state(&mut c, "holding");
-    let tip2 = pair(&s["telemetry"]["tip_m"]);
+    let tip = t.tip_m;
+    c.request(&jog(JogSpaceName::Cartesian, None, None, Some([0.01, 0.0]))).unwrap();
+    wait_state(&mut c, ArmState::Moving);
+    let tip2 = wait_state(&mut c, ArmState::Holding).tip_m;
     assert!((tip2[0] - tip[0] - 0.01).abs() < 1e-4 && (tip2[1] - tip[1]).abs() < 1e-4, "{tip:?} → {tip2:?}");
     // Too fast is refused.
-    assert_eq!(
-        refused(c.call("jog", json!({ "space": "joint", "velocity": [50.0, 0.0] }))).code,
-        protocol::ErrorCode::Rejected
-    );
+    let e = refused(c.request(&jog(JogSpaceName::Joint, Some([50.0, 0.0]), None, None)));
+    assert_eq!(e.code, ErrorCode::Rejected);
 }
 
 #[test]
@@ -278,15 +306,15 @@ fn estop_is_latched_until_reset() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.call("estop", json!({})).unwrap();
-    let s = wait_state(&mut c, "e-stop");
-    assert_eq!(pair(&s["telemetry"]["torque_nm"]), [0.0, 0.0]);
-    let e = refused(c.call("enable", json!({})));
-    assert_eq!(e.code, protocol::ErrorCode::WrongState);
+    c.request(&EStop {}).unwrap();
+    let t = wait_state(&mut c, ArmState::EStop);
+    assert_eq!(t.torque_nm, [0.0, 0.0]);
+    let e = refused(c.request(&Enable {}));
+    assert_eq!(e.code, ErrorCode::WrongState);
     assert!(e.message.contains("reset"), "{}", e.message);
-    assert_eq!(state(&status(&mut c)), "e-stop");
-    c.call("reset", json!({})).unwrap();
-    wait_state(&mut c, "disabled");
+    assert_eq!(state(&mut c), ArmState::EStop);
+    c.request(&Reset {}).unwrap();
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
 }
 
@@ -295,37 +323,34 @@ fn bad_requests_are_answered_and_change_nothing() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    let before = pair(&status(&mut c)["telemetry"]["q_rad"]);
+    let before = telemetry(&mut c).q_rad;
     // Outside the workspace, outside the soft limits, through the other elbow.
-    let e = refused(c.call("move", json!({ "xy": [5.0, 5.0] })));
-    assert!(e.code == protocol::ErrorCode::Rejected && e.message.contains("outside the workspace"), "{e:?}");
-    let e = refused(c.call("move", json!({ "joint_deg": [175.0, 90.0] })));
-    assert!(e.code == protocol::ErrorCode::Rejected && e.message.contains("soft limits"), "{e:?}");
-    let e = refused(c.call("move", json!({ "joint_deg": [0.0, -90.0] })));
+    let e = refused(c.request(&xy([5.0, 5.0])));
+    assert!(e.code == ErrorCode::Rejected && e.message.contains("outside the workspace"), "{e:?}");
+    let e = refused(c.request(&joint_deg([175.0, 90.0])));
+    assert!(e.code == ErrorCode::Rejected && e.message.contains("soft limits"), "{e:?}");
+    let e = refused(c.request(&joint_deg([0.0, -90.0])));
     assert!(e.message.contains("singularity"), "{e:?}");
-    let e = refused(c.call(
-        "path",
-        json!({ "path": { "kind": "line", "start_m": [0.4, 0.4], "direction": [1.0, 0.0], "length_m": 1.0,
-        "elbow": "up" }, "speed_m_s": 0.05, "accel_m_s2": 1.0 }),
-    ));
+    let e = refused(c.request(&line_path([0.4, 0.4], [1.0, 0.0], 1.0, 0.05, 1.0)));
     assert!(e.message.contains("outside the workspace") || e.message.contains("singularity"), "{e:?}");
     // A key of another path kind is named.
-    let e = refused(c.call(
-        "path",
-        json!({ "path": { "kind": "line", "start_m": [0.4, 0.4], "direction": [1.0, 0.0], "length_m": 0.1,
-        "sweep_deg": 90.0, "elbow": "up" }, "speed_m_s": 0.05, "accel_m_s2": 1.0 }),
-    ));
+    let mut arc_keyed = line_path([0.4, 0.4], [1.0, 0.0], 0.1, 0.05, 1.0);
+    arc_keyed.path.sweep_deg = Some(90.0);
+    let e = refused(c.request(&arc_keyed));
     assert!(e.message.contains("does not take `sweep_deg`"), "{e:?}");
     // topp needs a full arm model, which scarad does not have.
-    let e = refused(c.call("set_mode", json!({ "mode": "topp" })));
+    let e = refused(c.request(&SetModeParams { mode: Mode::Topp }));
     assert!(e.message.contains("rigid-body model"), "{e:?}");
+    // What the types cannot write: malformed params, an unknown key, an unknown method.
     let e = refused(c.call("move", json!({ "xy": [0.4] })));
-    assert_eq!(e.code, protocol::ErrorCode::InvalidParams);
+    assert_eq!(e.code, ErrorCode::InvalidParams);
+    let e = refused(c.call("move", json!({ "xy": [0.45, 0.3], "speed": 0.5 })));
+    assert!(e.code == ErrorCode::InvalidParams && e.message.contains("unknown field `speed`"), "{e:?}");
     let e = refused(c.call("teleport", json!({})));
-    assert_eq!(e.code, protocol::ErrorCode::MethodNotFound);
-    let s = status(&mut c);
-    assert_eq!(state(&s), "holding");
-    let after = pair(&s["telemetry"]["q_rad"]);
+    assert_eq!(e.code, ErrorCode::MethodNotFound);
+    let t = telemetry(&mut c);
+    assert_eq!(t.state, ArmState::Holding);
+    let after = t.q_rad;
     assert!((after[0] - before[0]).abs() < 1e-5 && (after[1] - before[1]).abs() < 1e-5, "nothing moved");
 }
 
@@ -334,19 +359,16 @@ fn malformed_lines_get_errors_while_a_move_continues() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.call("line", json!({ "to": [0.5, 0.0], "speed_m_s": 0.3, "accel_m_s2": 3.0 })).unwrap();
-    wait_state(&mut c, "moving");
-    for (line, code) in
-        [("{not json", protocol::ErrorCode::ParseError), (r#"{"id": 7}"#, protocol::ErrorCode::InvalidRequest)]
-    {
+    c.request(&line([0.5, 0.0], 0.3, 3.0)).unwrap();
+    wait_state(&mut c, ArmState::Moving);
+    for (line, code) in [("{not json", ErrorCode::ParseError), (r#"{"id": 7}"#, ErrorCode::InvalidRequest)] {
         c.send_raw(line).unwrap();
         let response = c.read().unwrap();
         assert_eq!(response.error.unwrap().code, code, "{line}");
     }
-    assert_eq!(refused(c.call("nonsense", json!({}))).code, protocol::ErrorCode::MethodNotFound);
-    assert_eq!(state(&status(&mut c)), "moving");
-    let s = wait_state(&mut c, "holding");
-    let tip = pair(&s["telemetry"]["tip_m"]);
+    assert_eq!(refused(c.call("nonsense", json!({}))).code, ErrorCode::MethodNotFound);
+    assert_eq!(state(&mut c), ArmState::Moving);
+    let tip = wait_state(&mut c, ArmState::Holding).tip_m;
     assert!((tip[0] - 0.5).hypot(tip[1]) < 1e-4, "the move completed: {tip:?}");
 }
 
@@ -356,19 +378,17 @@ fn a_silenced_drive_faults_within_three_cycles_with_zero_torque() {
     let mut c = daemon.client();
     enable(&mut c);
     daemon.inject(json!({ "fault": "silence", "node": 2, "silenced": true }));
-    let s = wait_state(&mut c, "fault");
-    let fault = &s["telemetry"]["fault"];
-    assert_eq!(fault["kind"], "missing-tpdo", "{s}");
-    assert_eq!(fault["node"], 2);
-    assert!(fault["cycles"].as_u64().unwrap() <= 3, "{fault}");
-    assert_eq!(pair(&s["telemetry"]["torque_nm"]), [0.0, 0.0]);
-    assert!(s["fault_text"].as_str().unwrap().contains("drive 2"), "{s}");
+    let s = wait_for(&mut c, "fault", |s| s.telemetry.is_some_and(|t| t.state == ArmState::Fault));
+    let t = s.telemetry.unwrap();
+    assert!(matches!(t.fault, Some(Fault::MissingTpdo { node: 2, cycles }) if cycles <= 3), "{s:?}");
+    assert_eq!(t.torque_nm, [0.0, 0.0]);
+    assert!(s.fault_text.as_deref().is_some_and(|f| f.contains("drive 2")), "{s:?}");
     // Latched: stays faulted with the drive back, until reset.
     daemon.inject(json!({ "fault": "silence", "node": 2, "silenced": false }));
     std::thread::sleep(Duration::from_millis(50));
-    assert_eq!(state(&status(&mut c)), "fault");
-    c.call("reset", json!({})).unwrap();
-    wait_state(&mut c, "disabled");
+    assert_eq!(state(&mut c), ArmState::Fault);
+    c.request(&Reset {}).unwrap();
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
 }
 
@@ -378,17 +398,16 @@ fn a_drive_fault_and_a_following_error_trip_and_latch() {
     let mut c = daemon.client();
     enable(&mut c);
     daemon.inject(json!({ "fault": "drive_fault", "node": 1, "code": 0x2310 }));
-    let s = wait_state(&mut c, "fault");
-    assert_eq!(s["telemetry"]["fault"]["code"], 0x2310, "{s}");
-    c.call("reset", json!({})).unwrap();
-    wait_state(&mut c, "disabled");
+    let t = wait_state(&mut c, ArmState::Fault);
+    assert!(matches!(t.fault, Some(Fault::DriveFault { code: 0x2310, .. })), "{t:?}");
+    c.request(&Reset {}).unwrap();
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
     // A jump of 0.1 rad in joint 1's encoder is a following error over 0.05 rad.
     daemon.inject(json!({ "fault": "encoder_jump", "node": 1, "counts": 16688 }));
-    let s = wait_state(&mut c, "fault");
-    assert_eq!(s["telemetry"]["fault"]["kind"], "following-error", "{s}");
-    assert_eq!(s["telemetry"]["fault"]["joint"], 1);
-    assert_eq!(pair(&s["telemetry"]["torque_nm"]), [0.0, 0.0]);
+    let t = wait_state(&mut c, ArmState::Fault);
+    assert!(matches!(t.fault, Some(Fault::FollowingError { joint: 1, .. })), "{t:?}");
+    assert_eq!(t.torque_nm, [0.0, 0.0]);
 }
 
 #[test]
@@ -396,13 +415,11 @@ fn stopping_the_daemon_disables_the_drives() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.call("line", json!({ "to": [0.5, 0.0], "speed_m_s": 0.3, "accel_m_s2": 3.0 })).unwrap();
-    wait_state(&mut c, "moving");
+    c.request(&line([0.5, 0.0], 0.3, 3.0)).unwrap();
+    wait_state(&mut c, ArmState::Moving);
     let last = daemon.shut_down();
     assert_eq!(last.torque_nm, [0.0, 0.0]);
-    for s in last.drive_state {
-        assert!(matches!(s, Some(scarad_drivers::cia402::DriveState::SwitchOnDisabled)), "{:?}", last.drive_state);
-    }
+    assert_eq!(last.drive_state, [Some(DriveState::SwitchOnDisabled); 2]);
 }
 
 #[test]
@@ -434,20 +451,18 @@ fn status_accounts_for_the_bus() {
     // In lockstep simulated time runs ahead of the heartbeats' wall clock; give the cycles a
     // few heartbeat periods of wall time so that both sides' heartbeats are in the count.
     std::thread::sleep(Duration::from_millis(500));
-    let bus = status(&mut c)["bus"].clone();
-    assert_eq!(bus["bitrate_bit_s"], 1_000_000);
+    let bus = c.request(&GetStatus {}).unwrap().bus;
+    assert_eq!(bus.bitrate_bit_s, 1_000_000);
     // SYNC 55 + 2 × RPDO 95 + 2 × TPDO 135 = 515 bit, plus three 65-bit heartbeats per 100 ms.
-    let expected = bus["expected_bits_per_cycle"].as_f64().unwrap();
-    assert!((expected - 516.95).abs() < 1e-6, "{bus}");
-    let load = bus["expected_load_percent"].as_f64().unwrap();
-    assert_eq!(load.round(), 52.0, "{bus}");
-    let max = bus["max_cycle_rate_hz"].as_f64().unwrap();
-    assert!((1930.0..1942.0).contains(&max), "{bus}");
+    let expected = bus.expected_bits_per_cycle;
+    assert!((expected - 516.95).abs() < 1e-6, "{bus:?}");
+    assert_eq!(bus.expected_load_percent.round(), 52.0, "{bus:?}");
+    assert!((1930.0..1942.0).contains(&bus.max_cycle_rate_hz), "{bus:?}");
     // Measured: the cycle's 515 bit, and heartbeats counted per cycle (fewer per cycle than
     // the budget assumes, since lockstep cycles are faster than the wall clock).
-    let measured = bus["measured_bits_per_cycle"].as_f64().unwrap();
-    assert!((515.0..=expected + 1.0).contains(&measured), "{bus}");
-    assert!(status(&mut c)["work"]["samples"].as_u64().unwrap() > 0);
+    let measured = bus.measured_bits_per_cycle.unwrap();
+    assert!((515.0..=expected + 1.0).contains(&measured), "{bus:?}");
+    assert!(c.request(&GetStatus {}).unwrap().work.unwrap().samples > 0);
 }
 
 /// The true inertias of the simulated arm (DESIGN.md §2) at q2 = 90°: M11 = a, M22 = d.
@@ -458,39 +473,38 @@ const M22: f64 = 0.1019395;
 fn identify_measures_each_joints_inertia_within_five_percent() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
-    wait_state(&mut c, "disabled");
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
-    c.call("move", json!({ "joint_deg": [0.0, 90.0] })).unwrap();
-    wait_state(&mut c, "moving");
-    wait_state(&mut c, "holding");
+    move_to(&mut c, joint_deg([0.0, 90.0]));
+    wait_state(&mut c, ArmState::Moving);
+    wait_state(&mut c, ArmState::Holding);
     for (joint, truth) in [(2, M22), (1, M11_AT_90)] {
-        let start = pair(&status(&mut c)["telemetry"]["q_rad"]);
+        let start = telemetry(&mut c).q_rad;
         let started = Instant::now();
-        let r = c.call("identify", json!({ "joint": joint })).unwrap();
-        let fit = &r["fit"];
-        let m = fit["inertia_kgm2"].as_f64().unwrap();
+        let r: IdentifyReport = c.request(&identify(joint)).unwrap();
+        let fit = &r.fit;
+        let m = fit.inertia_kgm2;
         eprintln!(
-            "joint {joint}: M̂ {m:.5} kg m² (true {truth:.5}, {:+.2} %), B {:.3}, F_c {:.3}, error {:.4}, \
-             band {}, lines {}, coherence min {:.5} mean {:.5}, excursion {:.4} rad, peak {:.2} N m, {:.1} s",
+            "joint {joint}: M̂ {m:.5} kg m² (true {truth:.5}, {:+.2} %), B {}, F_c {}, error {}, \
+             band {:?}, lines {}, coherence min {:.5} mean {:.5}, excursion {:.4} rad, peak {:.2} N m, {:.1} s",
             (m / truth - 1.0) * 100.0,
-            fit["damping_nms_per_rad"],
-            fit["coulomb_nm"],
-            fit["relative_error"],
-            fit["band_used_hz"],
-            fit["lines"],
-            fit["coherence_min"].as_f64().unwrap(),
-            fit["coherence_mean"].as_f64().unwrap(),
-            r["excursion_rad"].as_f64().unwrap(),
-            r["peak_torque_nm"].as_f64().unwrap(),
+            fit.damping_nms_per_rad,
+            fit.coulomb_nm,
+            fit.relative_error,
+            fit.band_used_hz,
+            fit.lines,
+            fit.coherence_min,
+            fit.coherence_mean,
+            r.excursion_rad,
+            r.peak_torque_nm,
             started.elapsed().as_secs_f64()
         );
-        assert!((m / truth - 1.0).abs() < 0.05, "joint {joint}: M̂ {m} vs {truth}: {fit}");
+        assert!((m / truth - 1.0).abs() < 0.05, "joint {joint}: M̂ {m} vs {truth}: {fit:?}");
         // The other joint held firmly meanwhile; the arm holds again, the tested joint where the
         // run left it.
-        let s = wait_state(&mut c, "holding");
-        let q = pair(&s["telemetry"]["q_rad"]);
-        let excursion = r["excursion_rad"].as_f64().unwrap();
-        let (tested, held) = (joint - 1, 2 - joint);
+        let q = wait_state(&mut c, ArmState::Holding).q_rad;
+        let excursion = r.excursion_rad;
+        let (tested, held) = (usize::from(joint - 1), usize::from(2 - joint));
         assert!((q[held] - start[held]).abs() < 1e-3, "joint {} held at {q:?}", held + 1);
         assert!((q[tested] - start[tested]).abs() <= excursion + 1e-3 && excursion < 0.2, "{q:?}, {excursion}");
     }
@@ -500,23 +514,24 @@ fn identify_measures_each_joints_inertia_within_five_percent() {
 fn identify_refuses_what_it_cannot_measure_before_anything_moves() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
-    wait_state(&mut c, "disabled");
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
-    let before = pair(&status(&mut c)["telemetry"]["q_rad"]);
+    let before = telemetry(&mut c).q_rad;
+    let of = |joint, amplitude_nm, band_hz, duration_s| IdentifyParams { joint, amplitude_nm, band_hz, duration_s };
     for (params, says) in [
-        (json!({ "joint": 2, "band_hz": [2.0, 150.0] }), "a tenth of the 1000 Hz cycle rate"),
-        (json!({ "joint": 2, "band_hz": [0.5, 40.0], "duration_s": 5.0 }), "raise --duration"),
-        (json!({ "joint": 2, "amplitude_nm": 12.0 }), "torque limit"),
-        (json!({ "joint": 1, "amplitude_nm": 60.0, "band_hz": [0.5, 5.0], "duration_s": 20.0 }), "lower --amplitude"),
-        (json!({ "joint": 3 }), "joints 1 and 2"),
+        (of(2, None, Some([2.0, 150.0]), None), "a tenth of the 1000 Hz cycle rate"),
+        (of(2, None, Some([0.5, 40.0]), Some(5.0)), "raise --duration"),
+        (of(2, Some(12.0), None, None), "torque limit"),
+        (of(1, Some(60.0), Some([0.5, 5.0]), Some(20.0)), "lower --amplitude"),
+        (identify(3), "joints 1 and 2"),
     ] {
-        let e = refused(c.call("identify", params.clone()));
-        assert_eq!(e.code, protocol::ErrorCode::Rejected, "{params}: {e:?}");
-        assert!(e.message.contains(says), "{params}: {}", e.message);
+        let e = refused(c.request(&params));
+        assert_eq!(e.code, ErrorCode::Rejected, "{params:?}: {e:?}");
+        assert!(e.message.contains(says), "{params:?}: {}", e.message);
     }
-    let s = status(&mut c);
-    assert_eq!(state(&s), "holding");
-    let after = pair(&s["telemetry"]["q_rad"]);
+    let t = telemetry(&mut c);
+    assert_eq!(t.state, ArmState::Holding);
+    let after = t.q_rad;
     assert!((after[0] - before[0]).abs() < 1e-4 && (after[1] - before[1]).abs() < 1e-4, "{before:?} {after:?}");
 }
 
@@ -525,11 +540,11 @@ fn identify_scales_its_default_amplitude_to_a_tight_following_error_limit() {
     // The shipped configuration for a real arm allows 0.1 rad of following error.
     let daemon = Daemon::start_with(|c| c.limits.following_error_rad = [0.1, 0.1]);
     let mut c = daemon.client();
-    wait_state(&mut c, "disabled");
+    wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
-    let r = c.call("identify", json!({ "joint": 2, "duration_s": 5.0 })).unwrap();
-    assert!(r["excursion_rad"].as_f64().unwrap() < 0.08, "{}", r["excursion_rad"]);
+    let r = c.request(&IdentifyParams { duration_s: Some(5.0), ..identify(2) }).unwrap();
+    assert!(r.excursion_rad < 0.08, "{}", r.excursion_rad);
     // The band's lower edge went up rather than the amplitude down (friction needs it).
-    assert!(r["band_hz"][0].as_f64().unwrap() > 2.0 && r["peak_torque_nm"].as_f64().unwrap() > 7.0, "{r:.80}");
-    assert!((r["fit"]["inertia_kgm2"].as_f64().unwrap() / M22 - 1.0).abs() < 0.05, "{}", r["fit"]);
+    assert!(r.band_hz[0] > 2.0 && r.peak_torque_nm > 7.0, "{:?} {}", r.band_hz, r.peak_torque_nm);
+    assert!((r.fit.inertia_kgm2 / M22 - 1.0).abs() < 0.05, "{:?}", r.fit);
 }
