@@ -2,7 +2,9 @@
 //! (examples/scarad-sim.toml: lockstep, with the socket and recordings in a temporary
 //! directory).
 
-use serde_json::Value;
+use scarad::protocol::{ArmState, ErrorCode, ErrorObject, Status, Telemetry};
+use scarad_control::controller::Mode;
+use scarad_control::motion::MotionKind;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -131,8 +133,17 @@ impl Daemon {
     }
 
     /// The status document, through `scaractl --json status`.
-    fn status(&self) -> Value {
-        serde_json::from_str(&self.ok(&["--json", "status"])).expect("status --json prints JSON")
+    fn status(&self) -> Status {
+        serde_json::from_str(&self.ok(&["--json", "status"])).expect("status --json prints the status document")
+    }
+
+    /// The latest telemetry, through `scaractl --json status`.
+    fn telemetry(&self) -> Telemetry {
+        self.status().telemetry.expect("telemetry")
+    }
+
+    fn state(&self) -> ArmState {
+        self.telemetry().state
     }
 }
 
@@ -143,18 +154,6 @@ impl Drop for Daemon {
     }
 }
 
-fn state(status: &Value) -> &str {
-    status["telemetry"]["state"].as_str().unwrap_or_default()
-}
-
-fn pair(v: &Value) -> [f64; 2] {
-    [v[0].as_f64().expect("a number"), v[1].as_f64().expect("a number")]
-}
-
-fn tip(status: &Value) -> [f64; 2] {
-    pair(&status["telemetry"]["tip_m"])
-}
-
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
@@ -162,36 +161,37 @@ fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
 #[test]
 fn status_enable_move_and_a_refused_move() {
     let daemon = Daemon::start();
-    assert_eq!(state(&daemon.status()), "disabled");
+    assert_eq!(daemon.state(), ArmState::Disabled);
     assert!(daemon.ok(&["enable"]).contains("enabled: the arm is holding"));
     let text = daemon.ok(&["status"]);
     assert!(text.contains("state      holding") && text.contains("latency") && text.contains("p99.9"), "{text}");
 
     let out = daemon.ok(&["move", "--xy", "0.45,0.3"]);
     assert!(out.starts_with("move: done, holding at x 0.45"), "{out}");
-    let before = daemon.status();
-    assert_eq!(state(&before), "holding");
-    assert!(distance(tip(&before), [0.45, 0.3]) < 1e-4, "{:?}", tip(&before));
+    let before = daemon.telemetry();
+    assert_eq!(before.state, ArmState::Holding);
+    assert!(distance(before.tip_m, [0.45, 0.3]) < 1e-4, "{:?}", before.tip_m);
 
     let refused = daemon.ctl(&["move", "--xy", "5,5"]);
     assert_eq!(refused.code, Some(1), "{refused:?}");
     assert!(refused.stderr.starts_with("scaractl: move: ") && refused.stderr.contains("outside the workspace"));
-    let error: Value = serde_json::from_str(&daemon.ctl(&["--json", "move", "--xy", "5,5"]).stdout).expect("JSON");
-    assert_eq!(error["code"], 1, "{error}");
-    let after = daemon.status();
-    assert_eq!(state(&after), "holding");
-    assert_eq!(after["telemetry"]["setpoint_rad"], before["telemetry"]["setpoint_rad"], "the setpoint moved");
-    assert!(distance(tip(&after), [0.45, 0.3]) < 1e-4, "the arm moved: {:?}", tip(&after));
+    let error: ErrorObject =
+        serde_json::from_str(&daemon.ctl(&["--json", "move", "--xy", "5,5"]).stdout).expect("an error object");
+    assert_eq!(error.code, ErrorCode::Rejected, "{error:?}");
+    let after = daemon.telemetry();
+    assert_eq!(after.state, ArmState::Holding);
+    assert_eq!(after.setpoint_rad, before.setpoint_rad, "the setpoint moved");
+    assert!(distance(after.tip_m, [0.45, 0.3]) < 1e-4, "the arm moved: {:?}", after.tip_m);
 
     assert!(daemon.ok(&["mode", "pd"]).contains("pd"));
-    assert_eq!(daemon.status()["telemetry"]["mode"], "pd");
+    assert_eq!(daemon.telemetry().mode, Mode::Pd);
     assert!(daemon.ok(&["estop"]).contains("latched"));
-    assert_eq!(state(&daemon.status()), "e-stop");
+    assert_eq!(daemon.state(), ArmState::EStop);
     let refused = daemon.ctl(&["enable"]);
     assert_eq!(refused.code, Some(1), "{refused:?}");
     assert!(refused.stderr.contains("reset"), "{refused:?}");
     daemon.ok(&["reset"]);
-    assert_eq!(state(&daemon.status()), "disabled");
+    assert_eq!(daemon.state(), ArmState::Disabled);
 }
 
 #[test]
@@ -203,13 +203,12 @@ fn path_record_and_plot() {
     let out = daemon.ok(&["record", "start", "--name", "run.csv"]);
     let csv = daemon.dir.path().join("run.csv");
     assert!(out.contains(csv.to_str().unwrap()), "{out}");
-    assert!(daemon.status()["recording"].is_string());
+    assert!(daemon.status().recording.is_some());
 
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
     assert!(out.starts_with("path: done, holding at"), "{out}");
-    let status = daemon.status();
-    assert_eq!(state(&status), "holding");
-    assert_eq!(status["telemetry"]["motion"], "hold");
+    let t = daemon.telemetry();
+    assert_eq!((t.state, t.motion), (ArmState::Holding, MotionKind::Hold));
 
     let out = daemon.ok(&["record", "stop"]);
     let rows = std::fs::read_to_string(&csv).expect("the recording").lines().count() - 1;
@@ -232,16 +231,15 @@ fn path_record_and_plot() {
 fn jog_by_steps_and_continuously_until_interrupted() {
     let daemon = Daemon::start();
     daemon.ok(&["enable"]);
-    let q = |s: &Value| pair(&s["telemetry"]["q_rad"]);
-    let start = q(&daemon.status());
+    let start = daemon.telemetry().q_rad;
     daemon.ok(&["jog", "--joint", "2", "--step", "-0.1"]);
-    let stepped = q(&daemon.status());
+    let stepped = daemon.telemetry().q_rad;
     assert!((stepped[1] - (start[1] - 0.1)).abs() < 1e-3 && (stepped[0] - start[0]).abs() < 1e-3, "{stepped:?}");
 
-    let before = tip(&daemon.status());
+    let before = daemon.telemetry().tip_m;
     let out = daemon.ok(&["jog", "--cartesian", "--velocity", "0.02,0", "--duration", "0.3"]);
     assert!(out.starts_with("jog: done, holding at"), "{out}");
-    let after = tip(&daemon.status());
+    let after = daemon.telemetry().tip_m;
     assert!(after[0] - before[0] > 1e-3 && (after[1] - before[1]).abs() < 1e-3, "{before:?} -> {after:?}");
 
     // An open-ended jog ends with Ctrl-C: the arm is stopped and scaractl succeeds.
@@ -253,7 +251,7 @@ fn jog_by_steps_and_continuously_until_interrupted() {
         .spawn()
         .expect("scaractl starts");
     let deadline = Instant::now() + Duration::from_secs(10);
-    while state(&daemon.status()) != "jogging" {
+    while daemon.state() != ArmState::Jogging {
         assert!(Instant::now() < deadline, "the jog did not start");
     }
     let interrupted = Command::new("kill").args(["-INT", &jog.id().to_string()]).status().expect("kill");
@@ -269,7 +267,7 @@ fn jog_by_steps_and_continuously_until_interrupted() {
     let output = jog.wait_with_output().expect("scaractl's output");
     assert!(output.status.success(), "{output:?}");
     assert!(String::from_utf8_lossy(&output.stdout).starts_with("jog: done, holding at"), "{output:?}");
-    assert_eq!(state(&daemon.status()), "holding");
+    assert_eq!(daemon.state(), ArmState::Holding);
 }
 
 #[test]
@@ -287,8 +285,8 @@ fn watch_prints_a_status_per_line() {
     let _ = watch.wait();
     let cycles: Vec<u64> = lines
         .iter()
-        .map(|line| serde_json::from_str::<Value>(line).expect("one JSON status per line"))
-        .map(|s| s["telemetry"]["cycle"].as_u64().expect("a cycle"))
+        .map(|line| serde_json::from_str::<Status>(line).expect("one status document per line"))
+        .map(|s| s.telemetry.expect("telemetry").cycle)
         .collect();
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "{cycles:?}");
 }
