@@ -5,6 +5,7 @@
 //! The binaries are taken from `SCARAD_BIN_DIR` (set by `scripts/test`), else from the
 //! workspace's `target/release`. Every test's files live in `target/vcan-tests/<test>/`.
 
+use scarad::protocol::{ArmState, Status, Telemetry};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -184,7 +185,7 @@ impl Bench {
         let daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
         let bench = Bench { dir, daemon, sim };
         wait_for_file(&bench.socket(), Duration::from_secs(60));
-        bench.wait_state("disabled", Duration::from_secs(30));
+        bench.wait_state(ArmState::Disabled, Duration::from_secs(30));
         bench
     }
 
@@ -217,22 +218,23 @@ impl Bench {
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
 
-    /// `scaractl status --json`.
-    pub fn status(&self) -> Value {
-        serde_json::from_str(&self.ctl_ok(&["--json", "status"])).expect("status JSON")
+    /// The latest telemetry, from `scaractl status --json`.
+    pub fn telemetry(&self) -> Telemetry {
+        let status: Status = serde_json::from_str(&self.ctl_ok(&["--json", "status"])).expect("a status document");
+        status.telemetry.expect("telemetry")
     }
 
-    /// Waits until the daemon reports `state`.
-    pub fn wait_state(&self, state: &str, timeout: Duration) -> Value {
+    /// Waits until the daemon reports `state`; the telemetry then.
+    pub fn wait_state(&self, state: ArmState, timeout: Duration) -> Telemetry {
         let deadline = Instant::now() + timeout;
         loop {
             let out = self.ctl(&["--json", "status"]);
             if out.status.success() {
-                let status: Value = serde_json::from_slice(&out.stdout).expect("status JSON");
-                if status["telemetry"]["state"] == state {
-                    return status;
+                let status: Status = serde_json::from_slice(&out.stdout).expect("a status document");
+                if let Some(t) = status.telemetry.filter(|t| t.state == state) {
+                    return t;
                 }
-                assert!(Instant::now() < deadline, "timed out waiting for {state}: {status}");
+                assert!(Instant::now() < deadline, "timed out waiting for {state}: {status:?}");
             } else {
                 assert!(Instant::now() < deadline, "scaractl status failed: {}", String::from_utf8_lossy(&out.stderr));
             }
@@ -273,9 +275,4 @@ impl Bench {
 /// A path as a `&str` argument.
 pub fn path(p: &Path) -> &str {
     p.to_str().expect("UTF-8 path")
-}
-
-/// The x, y of a JSON pair.
-pub fn pair(v: &Value) -> [f64; 2] {
-    [v[0].as_f64().expect("number"), v[1].as_f64().expect("number")]
 }

@@ -2,10 +2,12 @@
 //! plant), scarad on it, driven by scaractl. `#[ignore]`d in a plain `cargo test`: the
 //! harness (`scripts/test`) runs them where vcan0 exists, inside User-Mode Linux here.
 
+use scarad::protocol::{ArmState, ErrorCode, Fault, Response};
 use scarad_control::kinematics::TwoLink;
 use scarad_control::metrics::{evaluate, MetricSample};
 use scarad_control::path::Path as GeometricPath;
 use scarad_control::{Cartesian, JointVector};
+use scarad_drivers::cia402::DriveState;
 use scarad_integration::*;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
@@ -15,30 +17,22 @@ use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(60);
 
-fn tip(status: &Value) -> [f64; 2] {
-    pair(&status["telemetry"]["tip_m"])
-}
-
-fn q(status: &Value) -> [f64; 2] {
-    pair(&status["telemetry"]["q_rad"])
-}
-
 fn enable(b: &Bench) {
     b.ctl_ok(&["enable"]);
-    b.wait_state("holding", T);
+    b.wait_state(ArmState::Holding, T);
 }
 
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn bring_up_enable_disable() {
     let b = Bench::start("bring_up_enable_disable", |c| c);
-    let s = b.status();
-    assert_eq!(s["telemetry"]["drive_state"], json!(["switch-on-disabled", "switch-on-disabled"]), "{s}");
+    let t = b.telemetry();
+    assert_eq!(t.drive_state, [Some(DriveState::SwitchOnDisabled); 2], "{t:?}");
     enable(&b);
-    let s = b.status();
-    assert_eq!(s["telemetry"]["drive_state"], json!(["operation-enabled", "operation-enabled"]), "{s}");
+    let t = b.telemetry();
+    assert_eq!(t.drive_state, [Some(DriveState::OperationEnabled); 2], "{t:?}");
     b.ctl_ok(&["disable"]);
-    b.wait_state("disabled", T);
+    b.wait_state(ArmState::Disabled, T);
     let drives = b.sim_request(json!({ "query": "drives" }));
     for d in drives["drives"].as_array().unwrap() {
         assert_eq!(d["torque_nm"], 0.0, "{drives}");
@@ -85,7 +79,7 @@ fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
     enable(&b);
     let rows_before = b.plant().len();
     b.ctl_ok(&["path", path(&scenario)]);
-    b.wait_state("holding", T);
+    b.wait_state(ArmState::Holding, T);
     std::thread::sleep(Duration::from_millis(300));
     b.stop();
     let _ = candump.kill();
@@ -149,23 +143,19 @@ fn jogs_and_moves_end_where_asked() {
     let b = Bench::start("jogs_and_moves", |c| c);
     enable(&b);
     b.ctl_ok(&["move", "--xy", "0.45,0.3"]);
-    let s = b.wait_state("holding", T);
-    let p = tip(&s);
+    let p = b.wait_state(ArmState::Holding, T).tip_m;
     assert!((p[0] - 0.45).hypot(p[1] - 0.3) < 1e-4, "{p:?}");
     b.ctl_ok(&["move", "--joint-deg", "-20,100"]);
-    let s = b.wait_state("holding", T);
-    let j = q(&s);
+    let j = b.wait_state(ArmState::Holding, T).q_rad;
     assert!((j[0] - (-20f64).to_radians()).abs() < 1e-3 && (j[1] - 100f64.to_radians()).abs() < 1e-3, "{j:?}");
     b.ctl_ok(&["jog", "--joint", "2", "--step", "0.02"]);
-    let s = b.wait_state("holding", T);
-    let j2 = q(&s);
+    let t = b.wait_state(ArmState::Holding, T);
+    let j2 = t.q_rad;
     assert!((j2[1] - j[1] - 0.02).abs() < 1e-3, "{j:?} → {j2:?}");
     // An increment is taken from where the arm is commanded to be (its setpoint).
-    let set = pair(&s["telemetry"]["setpoint_rad"]);
-    let p: [f64; 2] = TwoLink { l1: 0.45, l2: 0.45 }.forward(&JointVector::<2>::from(set)).into();
+    let p: [f64; 2] = TwoLink { l1: 0.45, l2: 0.45 }.forward(&JointVector::<2>::from(t.setpoint_rad)).into();
     b.ctl_ok(&["jog", "--cartesian", "--step", "0.01,-0.01"]);
-    let s = b.wait_state("holding", T);
-    let p2 = tip(&s);
+    let p2 = b.wait_state(ArmState::Holding, T).tip_m;
     assert!((p2[0] - p[0] - 0.01).hypot(p2[1] - p[1] + 0.01) < 1e-4, "{p:?} → {p2:?}");
 }
 
@@ -175,8 +165,8 @@ fn a_silenced_drive_faults_the_daemon_with_zero_torque() {
     let b = Bench::start("silenced_drive", |c| c);
     enable(&b);
     assert_eq!(b.sim_request(json!({ "fault": "silence", "node": 2, "silenced": true }))["ok"], true);
-    let s = b.wait_state("fault", T);
-    assert_eq!(s["telemetry"]["torque_nm"], json!([0.0, 0.0]), "{s}");
+    let t = b.wait_state(ArmState::Fault, T);
+    assert_eq!(t.torque_nm, [0.0, 0.0], "{t:?}");
     let drives = b.sim_request(json!({ "query": "drives" }));
     assert_eq!(drives["drives"][0]["torque_nm"], 0.0, "the other drive gets zero torque: {drives}");
 }
@@ -187,7 +177,7 @@ fn killing_the_daemon_mid_move_takes_the_torque_off() {
     let mut b = Bench::start("kill_9", |c| c);
     enable(&b);
     b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.1", "--accel", "1", "--no-wait"]);
-    b.wait_state("moving", T);
+    b.wait_state(ArmState::Moving, T);
     b.daemon.signal(9); // SIGKILL: no orderly shutdown
     let killed = Instant::now();
     assert_eq!(b.daemon.wait(Duration::from_secs(10)), Some(-1), "killed by a signal");
@@ -213,15 +203,15 @@ fn a_drive_fault_is_latched_then_reset_and_a_new_move_works() {
     let b = Bench::start("drive_fault", |c| c);
     enable(&b);
     assert_eq!(b.sim_request(json!({ "fault": "drive_fault", "node": 1, "code": 0x2310 }))["ok"], true);
-    let s = b.wait_state("fault", T);
-    assert_eq!(s["telemetry"]["fault"]["code"], 0x2310, "{s}");
+    let t = b.wait_state(ArmState::Fault, T);
+    assert!(matches!(t.fault, Some(Fault::DriveFault { code: 0x2310, .. })), "{t:?}");
     let refused = b.ctl(&["move", "--xy", "0.45,0.3"]);
     assert_eq!(refused.status.code(), Some(1), "a move is refused while latched");
     b.ctl_ok(&["reset"]);
-    b.wait_state("disabled", T);
+    b.wait_state(ArmState::Disabled, T);
     enable(&b);
     b.ctl_ok(&["move", "--xy", "0.45,0.3"]);
-    let p = tip(&b.wait_state("holding", T));
+    let p = b.wait_state(ArmState::Holding, T).tip_m;
     assert!((p[0] - 0.45).hypot(p[1] - 0.3) < 1e-4, "{p:?}");
 }
 
@@ -234,10 +224,10 @@ fn one_percent_of_tpdos_dropped_the_move_still_completes() {
         assert_eq!(b.sim_request(json!({ "fault": "drop_tpdo", "node": node, "probability": 0.01 }))["ok"], true);
     }
     b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.5", "--accel", "5"]);
-    let s = b.wait_state("holding", T);
-    let p = tip(&s);
-    assert!((p[0] - 0.5).hypot(p[1]) < 1e-4, "{p:?}: {s}");
-    assert!(s["telemetry"]["fault"].is_null());
+    let t = b.wait_state(ArmState::Holding, T);
+    let p = t.tip_m;
+    assert!((p[0] - 0.5).hypot(p[1]) < 1e-4, "{p:?}: {t:?}");
+    assert!(t.fault.is_none());
 }
 
 #[test]
@@ -245,7 +235,7 @@ fn one_percent_of_tpdos_dropped_the_move_still_completes() {
 fn bad_input_gets_clear_errors_and_moves_nothing() {
     let b = Bench::start("bad_input", |c| c);
     enable(&b);
-    let before = q(&b.status());
+    let before = b.telemetry().q_rad;
     // A path outside the workspace: refused with the reason.
     let out = b.ctl(&["line", "5,5"]);
     assert_eq!(out.status.code(), Some(1));
@@ -256,11 +246,11 @@ fn bad_input_gets_clear_errors_and_moves_nothing() {
     writeln!(writer, "{{this is not json").unwrap();
     let mut line = String::new();
     BufReader::new(stream).read_line(&mut line).unwrap();
-    let reply: Value = serde_json::from_str(&line).unwrap();
-    assert_eq!(reply["error"]["code"], -32700, "{reply}");
-    let s = b.status();
-    assert_eq!(s["telemetry"]["state"], "holding");
-    let after = q(&s);
+    let reply: Response = serde_json::from_str(&line).unwrap();
+    assert_eq!(reply.error.map(|e| e.code), Some(ErrorCode::ParseError), "{line}");
+    let t = b.telemetry();
+    assert_eq!(t.state, ArmState::Holding);
+    let after = t.q_rad;
     assert!((after[0] - before[0]).abs() < 1e-5 && (after[1] - before[1]).abs() < 1e-5);
 }
 
@@ -288,7 +278,7 @@ fn sigterm_stops_the_motion_and_disables_the_drives() {
     let mut b = Bench::start("sigterm", |c| c);
     enable(&b);
     b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.1", "--accel", "1", "--no-wait"]);
-    b.wait_state("moving", T);
+    b.wait_state(ArmState::Moving, T);
     b.daemon.signal(15);
     assert_eq!(b.daemon.wait(Duration::from_secs(20)), Some(0), "scarad exits 0 on SIGTERM");
     let drives = b.sim_request(json!({ "query": "drives" }));
@@ -304,7 +294,7 @@ fn an_error_frame_reporting_bus_off_faults_the_daemon() {
     let b = Bench::start("bus_off", |c| c);
     enable(&b);
     assert_eq!(b.sim_request(json!({ "fault": "error_frame", "error": "bus_off" }))["ok"], true);
-    let s = b.wait_state("fault", T);
-    assert_eq!(s["telemetry"]["fault"]["kind"], "bus-off", "{s}");
-    assert_eq!(s["telemetry"]["torque_nm"], json!([0.0, 0.0]));
+    let t = b.wait_state(ArmState::Fault, T);
+    assert_eq!(t.fault, Some(Fault::BusOff), "{t:?}");
+    assert_eq!(t.torque_nm, [0.0, 0.0]);
 }
