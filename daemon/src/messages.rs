@@ -2,6 +2,8 @@
 //! the daemon: commands in, replies and per-cycle telemetry out. Everything is `Copy` and
 //! fixed-size, so pushing and popping never allocates.
 
+// What the control thread reports is what the status document carries, so its records are
+// the protocol's types; they cross the queues as they are.
 pub use crate::protocol::{ArmState, Fault, Telemetry};
 use scarad_control::controller::Mode;
 use scarad_control::motion::Motion;
