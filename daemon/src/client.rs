@@ -101,6 +101,6 @@ fn outcome(response: Response) -> Result<Value, ClientError> {
 fn read_reply<M: Method>(result: Value) -> Result<(Value, M::Reply), ClientError> {
     match M::Reply::deserialize(&result) {
         Ok(reply) => Ok((result, reply)),
-        Err(e) => Err(ClientError::Malformed(format!("a `{}` reply scarad cannot read: {e}: {result}", M::NAME))),
+        Err(e) => Err(ClientError::Malformed(format!("not a `{}` reply: {e}: {result}", M::NAME))),
     }
 }
