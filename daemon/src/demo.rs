@@ -3,9 +3,9 @@
 //! control socket exactly as `scaractl path` does, once per controller mode; the telemetry
 //! recordings give the metrics table, and the CSV files and SVG plots land in `--out`.
 
-use crate::client::path_params;
 use crate::client::Client;
 use crate::inprocess::{self, paper_line, t_s, wait_for, InProcess};
+use crate::protocol::PathParams;
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
 use scarad_config::Scenario;
@@ -39,7 +39,7 @@ pub fn run(out: &Path) -> anyhow::Result<()> {
 
 fn drive_modes(client: &mut Client, scenario: &Scenario, out: &Path, period_s: f64) -> anyhow::Result<Vec<Run>> {
     let geometry = scenario.path();
-    let path = path_params(scenario);
+    let path = PathParams::from(scenario);
     let kinematics = scenario.arm_model().kinematics();
     let t_opt_s = scenario.t_opt_s();
     let mut runs = Vec::new();

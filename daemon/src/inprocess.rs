@@ -3,6 +3,7 @@
 
 use crate::client::Client;
 use crate::config::{Config, Pacing};
+use crate::protocol::PathParams;
 use anyhow::{bail, Context};
 use scarad_config::Scenario;
 use scarad_control::controller::Mode;
@@ -152,7 +153,7 @@ pub fn demo_moves(
     until: Instant,
     mut after_move: impl FnMut(&Value),
 ) -> anyhow::Result<Rounds> {
-    let path = crate::client::path_params(scenario);
+    let path = PathParams::from(scenario);
     let mut rounds = Rounds::default();
     let over = || Instant::now() >= until;
     for mode in daemon_modes().cycle() {
