@@ -5,12 +5,11 @@
 
 use crate::client::Client;
 use crate::inprocess::{self, paper_line, t_s, wait_for, InProcess};
-use crate::protocol::PathParams;
+use crate::protocol::{Disable, GetStatus, LatencySummary, PathParams, RecordAction, RecordParams, Status};
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
 use scarad_config::Scenario;
 use scarad_record::Run;
-use serde_json::{json, Value};
 use std::path::Path;
 
 /// Runs the demo, writing into `out`.
@@ -46,43 +45,39 @@ fn drive_modes(client: &mut Client, scenario: &Scenario, out: &Path, period_s: f
     for mode in inprocess::daemon_modes() {
         inprocess::to_start(client, scenario, mode, None)?;
         // Let the arm settle at the start, as the offline runs start from rest.
-        let settle = t_s(&client.call("status", json!({}))?) + 0.5;
+        let settle = t_s(&client.request(&GetStatus {})?) + 0.5;
         wait_for(client, "the arm to settle", |s| t_s(s) >= settle)?;
         let file = format!("{}.csv", mode.name());
-        client.call("record", json!({ "action": "start", "name": file }))?;
-        let started = t_s(&client.call("status", json!({}))?);
-        client.call("path", path.clone())?;
+        client.request(&RecordParams { action: RecordAction::Start, name: Some(file.clone()) })?;
+        let started = t_s(&client.request(&GetStatus {})?);
+        client.request(&path)?;
         wait_for(client, "the run to end", |s| t_s(s) >= started + scenario.run.duration_s + 0.01)?;
-        client.call("record", json!({ "action": "stop" }))?;
-        client.call("disable", json!({}))?;
+        client.request(&RecordParams { action: RecordAction::Stop, name: None })?;
+        client.request(&Disable {})?;
         let motion = LineMotion::read(&out.join(&file), Span::Seconds(scenario.run.duration_s))?;
         runs.push(Run { t_opt_s: Some(t_opt_s), ..motion.run(&geometry, &kinematics, period_s) });
     }
-    print_timing(&client.call("status", json!({}))?);
+    print_timing(&client.request(&GetStatus {})?);
     Ok(runs)
 }
 
 /// The control thread's timing from the status: in lockstep there is no sleep, so the
 /// wake-up latency is zero and the compute time (SYNC to RPDOs, the simulated drives'
 /// answers included) is the figure.
-fn print_timing(status: &Value) {
-    let summary = |key: &str| {
-        let s = &status[key];
-        format!(
-            "p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs",
-            s["p50_us"].as_f64().unwrap_or(f64::NAN),
-            s["p99_us"].as_f64().unwrap_or(f64::NAN),
-            s["p999_us"].as_f64().unwrap_or(f64::NAN),
-            s["max_us"].as_f64().unwrap_or(f64::NAN)
-        )
+fn print_timing(status: &Status) {
+    let summary = |s: &Option<LatencySummary>| match s {
+        Some(s) => {
+            format!("p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs", s.p50_us, s.p99_us, s.p999_us, s.max_us)
+        }
+        None => "not measured".to_string(),
     };
     println!(
         "control thread: {} cycles, {} overruns; wake-up latency {}; cycle compute {}; of which the cycle's own \
          work (without the wait for the TPDOs) {}",
-        status["telemetry"]["cycle"],
-        status["overruns"],
-        summary("latency"),
-        summary("compute"),
-        summary("work")
+        status.telemetry.as_ref().map_or(0, |t| t.cycle),
+        status.overruns,
+        summary(&status.latency),
+        summary(&status.compute),
+        summary(&status.work)
     );
 }

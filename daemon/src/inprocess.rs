@@ -3,11 +3,10 @@
 
 use crate::client::Client;
 use crate::config::{Config, Pacing};
-use crate::protocol::PathParams;
+use crate::protocol::{ArmState, Disable, Enable, GetStatus, MoveParams, PathParams, Reset, SetModeParams, Status};
 use anyhow::{bail, Context};
 use scarad_config::Scenario;
 use scarad_control::controller::Mode;
-use serde_json::{json, Value};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -76,9 +75,9 @@ impl InProcess {
         Ok(InProcess { client, stop, thread })
     }
 
-    /// The status document.
-    pub fn status(&mut self) -> anyhow::Result<Value> {
-        Ok(self.client.call("status", json!({}))?)
+    /// The daemon's status.
+    pub fn status(&mut self) -> anyhow::Result<Status> {
+        Ok(self.client.request(&GetStatus {})?)
     }
 
     /// Stops the daemon as SIGTERM does and waits for it.
@@ -89,31 +88,31 @@ impl InProcess {
 }
 
 /// Waits until `done` holds for the status, failing on a fault.
-pub fn wait_for(client: &mut Client, what: &str, done: impl Fn(&Value) -> bool) -> anyhow::Result<Value> {
+pub fn wait_for(client: &mut Client, what: &str, done: impl Fn(&Status) -> bool) -> anyhow::Result<Status> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let status = client.call("status", json!({}))?;
-        if let Some(fault) = status["fault_text"].as_str() {
+        let status = client.request(&GetStatus {})?;
+        if let Some(fault) = &status.fault_text {
             bail!("the arm faulted while waiting for {what}: {fault}");
         }
         if done(&status) {
             return Ok(status);
         }
         if Instant::now() > deadline {
-            bail!("timed out waiting for {what}; status {status}");
+            bail!("timed out waiting for {what}; status {status:?}");
         }
         std::thread::sleep(Duration::from_millis(5));
     }
 }
 
-/// The arm's state in a status document.
-pub fn state(status: &Value) -> &str {
-    status["telemetry"]["state"].as_str().unwrap_or("")
+/// The arm's state in a status (none before the first cycle).
+pub fn state(status: &Status) -> Option<ArmState> {
+    status.telemetry.as_ref().map(|t| t.state)
 }
 
-/// Simulated time in a status document (s).
-pub fn t_s(status: &Value) -> f64 {
-    status["telemetry"]["t_s"].as_f64().unwrap_or(0.0)
+/// Simulated time in a status (s).
+pub fn t_s(status: &Status) -> f64 {
+    status.telemetry.as_ref().map_or(0.0, |t| t.t_s)
 }
 
 /// Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.
@@ -125,11 +124,12 @@ pub fn daemon_modes() -> impl Iterator<Item = Mode> + Clone {
 /// waiting at `until`).
 pub fn to_start(client: &mut Client, scenario: &Scenario, mode: Mode, until: Option<Instant>) -> anyhow::Result<()> {
     let geometry = scenario.path();
-    let holding = |s: &Value| state(s) == "holding" || until.is_some_and(|u| Instant::now() >= u);
-    client.call("set_mode", json!({ "mode": mode.name() }))?;
-    client.call("enable", json!({}))?;
+    let holding = |s: &Status| state(s) == Some(ArmState::Holding) || until.is_some_and(|u| Instant::now() >= u);
+    client.request(&SetModeParams { mode })?;
+    client.request(&Enable {})?;
     wait_for(client, "holding", holding)?;
-    client.call("move", json!({ "xy": [geometry.start().x, geometry.start().y], "speed_scale": 0.3 }))?;
+    let start = geometry.start();
+    client.request(&MoveParams { xy: Some([start.x, start.y]), speed_scale: Some(0.3), ..MoveParams::default() })?;
     wait_for(client, "the start point", holding)?;
     Ok(())
 }
@@ -151,7 +151,7 @@ pub fn demo_moves(
     client: &mut Client,
     scenario: &Scenario,
     until: Instant,
-    mut after_move: impl FnMut(&Value),
+    mut after_move: impl FnMut(&Status),
 ) -> anyhow::Result<Rounds> {
     let path = PathParams::from(scenario);
     let mut rounds = Rounds::default();
@@ -160,33 +160,34 @@ pub fn demo_moves(
         if over() {
             break;
         }
-        let one = |client: &mut Client| -> anyhow::Result<Value> {
+        let one = |client: &mut Client| -> anyhow::Result<Option<Status>> {
             to_start(client, scenario, mode, Some(until))?;
             if over() {
-                return Ok(Value::Null);
+                return Ok(None);
             }
-            let started = t_s(&client.call("status", json!({}))?);
-            client.call("path", path.clone())?;
+            let started = t_s(&client.request(&GetStatus {})?);
+            client.request(&path)?;
             // As long as the scenario's run: `pd` and `proposed` never come to rest on the
-            // path's end point (DESIGN.md §1), so the state would stay Moving.
+            // path's end point (DESIGN.md §1): `pd` would stay Moving, `proposed` settle short.
             let end = started + scenario.run.duration_s;
             let done = wait_for(client, "the path's end", |s| t_s(s) >= end || over())?;
-            client.call("disable", json!({}))?;
-            Ok(done)
+            client.request(&Disable {})?;
+            Ok(Some(done))
         };
         match one(client) {
             Ok(_) if over() => break,
             Ok(status) => {
                 rounds.moves += 1;
-                after_move(&status);
+                if let Some(status) = status {
+                    after_move(&status);
+                }
             }
             Err(e) => {
-                let status = client.call("status", json!({}))?;
-                if status["fault_text"].is_null() {
+                if client.request(&GetStatus {})?.fault_text.is_none() {
                     return Err(e);
                 }
                 rounds.faults += 1;
-                client.call("reset", json!({}))?;
+                client.request(&Reset {})?;
             }
         }
     }

@@ -57,13 +57,13 @@ pub fn run(settings: Settings) -> anyhow::Result<Report> {
     let stopped = daemon.stop();
     let (rounds, status) = (rounds?, status?);
     stopped?;
-    let latency = LatencySummary::deserialize(&status["latency"]).context("the status has no latency samples")?;
+    let latency = status.latency.context("the status has no latency samples")?;
     Ok(Report {
         period_us: settings.period.as_micros() as u64,
         duration_s: started.elapsed().as_secs_f64(),
         priority: settings.priority,
         cpu: settings.cpu,
-        overruns: status["overruns"].as_u64().unwrap_or(0),
+        overruns: status.overruns,
         moves: rounds.moves,
         faults: rounds.faults,
         latency,
