@@ -1,5 +1,9 @@
 //! `scaractl`'s command line and the checks clap cannot express, in the library so that the
 //! man page and shell completions are generated from the same definition (`scarad-packaging`).
+// clap makes every doc comment here help text (and the man pages): the types and fields
+// that carry none are plumbing the help must not show, and a `[path]` there is a TOML table
+// for the operator, not a link.
+#![allow(missing_docs, rustdoc::broken_intra_doc_links)]
 
 use crate::protocol::JogSpaceName;
 use clap::builder::{PossibleValuesParser, TypedValueParser};

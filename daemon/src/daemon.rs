@@ -55,7 +55,7 @@ fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
     Ok(m)
 }
 
-fn notify(states: &[NotifyState]) {
+fn notify(states: &[NotifyState<'_>]) {
     // Outside systemd there is no socket and this does nothing.
     let _ = sd_notify::notify(states);
 }

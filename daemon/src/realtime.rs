@@ -49,7 +49,7 @@ pub fn make_current_thread_realtime(priority: i32, cpu: Option<usize>, lock_memo
         let result = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set)
         };
         if result != 0 {
             report.affinity = Some(format!("CPU {cpu}: {}", last_os_error()));

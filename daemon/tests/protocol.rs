@@ -357,7 +357,7 @@ fn motions_drive_states_and_modes_are_named_on_the_wire_as_by_name() {
         (OperationEnabled, "operation-enabled"),
         (QuickStopActive, "quick-stop-active"),
         (FaultReactionActive, "fault-reaction-active"),
-        (DriveState::Fault, "fault"),
+        (Fault, "fault"),
     ] {
         assert_eq!((round_trip(&state), state.name()), (json!(name), name));
     }

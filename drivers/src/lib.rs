@@ -66,7 +66,6 @@
 //! A [`Master`] is driven by one thread. A [`MemoryBus`] is shared by cloning the handle;
 //! each participant takes its own [`MemoryEndpoint`](bus::MemoryEndpoint) (`Send`) and
 //! receives every frame the other endpoints send.
-#![warn(missing_docs)]
 
 pub mod bus;
 pub mod bus_load;

@@ -69,7 +69,7 @@ enum Style {
     Bode,
 }
 
-fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style) -> PlotResult {
+fn draw(area: &DrawingArea<SVGBackend<'_>, Shift>, chart: &Chart<'_>, style: Style) -> PlotResult {
     let all = chart.series.iter().flat_map(|s| s.points.iter());
     let all_x = all.clone().map(|p| p.0);
     let x = range(all_x.clone());
@@ -102,7 +102,7 @@ fn draw(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style) -> P
     }
 }
 
-fn draw_on<X, Y>(area: &DrawingArea<SVGBackend, Shift>, chart: &Chart, style: Style, x: X, y: Y) -> PlotResult
+fn draw_on<X, Y>(area: &DrawingArea<SVGBackend<'_>, Shift>, chart: &Chart<'_>, style: Style, x: X, y: Y) -> PlotResult
 where
     X: AsRangedCoord<Value = f64>,
     X::CoordDescType: ValueFormatter<f64>,
@@ -146,11 +146,11 @@ where
     Ok(())
 }
 
-fn save(file: &Path, size: (u32, u32), charts: &[Chart]) -> PlotResult {
+fn save(file: &Path, size: (u32, u32), charts: &[Chart<'_>]) -> PlotResult {
     save_in_style(file, size, charts, Style::Curves)
 }
 
-fn save_in_style(file: &Path, size: (u32, u32), charts: &[Chart], style: Style) -> PlotResult {
+fn save_in_style(file: &Path, size: (u32, u32), charts: &[Chart<'_>], style: Style) -> PlotResult {
     let root = SVGBackend::new(file, size).into_drawing_area();
     root.fill(&WHITE)?;
     let areas = root.split_evenly((charts.len(), 1));

@@ -1,5 +1,8 @@
 //! `vcan-sim`'s command line, in the library so that the man page and shell completions are
 //! generated from the same definition (`scarad-packaging`).
+// clap makes every doc comment here help text (and the man pages): the types and fields
+// that carry none are plumbing the help must not show.
+#![allow(missing_docs)]
 
 use crate::sim::Injection;
 use clap::{Parser, Subcommand, ValueEnum};

@@ -437,7 +437,7 @@ fn through_the_in_memory_bus_with_the_runner() {
     // An injected error frame reaches the other nodes as a bus fault report.
     let (tx, rx) = std::sync::mpsc::channel();
     let error_frame = Injection::ErrorFrame { error: vcan_sim::sim::ErrorFrameKind::BusOff };
-    requests.send((vcan_sim::runner::ControlRequest::Inject(error_frame), tx)).unwrap();
+    requests.send((runner::ControlRequest::Inject(error_frame), tx)).unwrap();
     assert!(rx.recv_timeout(Duration::from_secs(2)).unwrap().is_ok());
     let deadline = Instant::now() + Duration::from_secs(2);
     loop {
