@@ -13,10 +13,10 @@ use scarad_control::motion::{JogSpace, Motion, MotionKind};
 use scarad_control::path_motion::{Braking, BrakingReplan};
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusFault, CanBus};
-use scarad_drivers::bus_load::Traffic;
 use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::cycle::Feedback;
-use scarad_drivers::master::Master;
+use scarad_drivers::Feedback;
+use scarad_drivers::Master;
+use scarad_drivers::Traffic;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 

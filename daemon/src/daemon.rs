@@ -13,7 +13,7 @@ use scarad_control::controller::Controller;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{CanBus, SocketCanBus};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::master::{Master, MasterConfig};
+use scarad_drivers::{Master, MasterConfig};
 use sd_notify::NotifyState;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -3,7 +3,7 @@
 
 use crate::messages::Telemetry;
 use crate::protocol::{BusStatus, LatencySummary, Status};
-use scarad_drivers::bus_load::FrameSet;
+use scarad_drivers::FrameSet;
 use std::time::Duration;
 
 /// Latency histogram bins: 1 µs wide up to this, then one overflow bin (µs).

@@ -3,15 +3,16 @@
 //! Two CiA 402 servo drives in cyclic synchronous torque mode (CST, 0x6060 = 10) on a classic
 //! CAN bus, with the frame layout of DESIGN.md §4. The layers, bottom up:
 //!
-//! - [`frame`]: the crate's `Copy` frame type (11-bit id, up to 8 bytes).
+//! - [`Frame`]: the crate's `Copy` frame type (11-bit [`CanId`], up to 8 bytes).
 //! - [`bus`]: the [`CanBus`](bus::CanBus) trait with two transports, [`SocketCanBus`]
 //!   (Linux SocketCAN, error frames decoded) and [`MemoryBus`] (in-process broadcast bus).
-//! - [`bus_load`]: worst-case frame lengths, the cycle's bus load and the frames counted.
+//! - [`frame_bits`], [`FrameSet`], [`Traffic`]: worst-case frame lengths, the cycle's bus load
+//!   and the frames counted.
 //! - [`canopen`]: CiA 301 codecs and services: NMT, SYNC, heartbeat, EMCY, SDO client, PDOs.
 //! - [`cia402`]: the statusword/controlword state machine, unit scaling, start-up
 //!   configuration.
 //! - [`Master`]: bring-up ([`Master::bring_up`]) and the allocation-free per-cycle API
-//!   ([`Master::begin_cycle`], [`Master::finish_cycle`], in [`cycle`]).
+//!   ([`Master::begin_cycle`] with its [`Feedback`], [`Master::finish_cycle`]).
 //!
 //! # Bring-up and the cycle
 //!
@@ -68,12 +69,15 @@
 //! receives every frame the other endpoints send.
 
 pub mod bus;
-pub mod bus_load;
+mod bus_load;
 pub mod canopen;
 pub mod cia402;
-pub mod cycle;
-pub mod frame;
-pub mod master;
+mod cycle;
+mod frame;
+mod master;
 
 pub use bus::{MemoryBus, SocketCanBus};
-pub use master::{Master, MasterConfig};
+pub use bus_load::{frame_bits, FrameCount, FrameSet, Traffic};
+pub use cycle::{CycleError, DriveFeedback, Feedback, Sample};
+pub use frame::{CanId, Frame, FrameError};
+pub use master::{BringUpError, FrameCounters, Master, MasterConfig};

@@ -16,7 +16,7 @@ use crate::canopen::pdo::{Tpdo1, Tpdo2};
 use crate::canopen::sdo::{SdoClient, SdoError};
 use crate::canopen::sync::SyncProducer;
 use crate::canopen::{Cob, DecodeError, NodeId};
-use crate::cia402::config::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, MODE_CST};
+use crate::cia402::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, MODE_CST};
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::frame::Frame;
 

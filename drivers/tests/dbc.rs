@@ -12,7 +12,7 @@ use scarad_drivers::canopen::pdo::{Rpdo1, Tpdo1, Tpdo2};
 use scarad_drivers::canopen::sdo::{encode_abort, AbortCode, ObjectAddr};
 use scarad_drivers::canopen::sync::SyncProducer;
 use scarad_drivers::canopen::{Cob, NodeId};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 
 #[test]
 fn every_dbc_message_matches_the_encoders() {

@@ -10,9 +10,9 @@ use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint}
 use scarad_drivers::canopen::heartbeat::NodeHealth;
 use scarad_drivers::canopen::nmt::NmtState;
 use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::cycle::Feedback;
-use scarad_drivers::frame::Frame;
-use scarad_drivers::master::{FrameCounters, Master};
+use scarad_drivers::Feedback;
+use scarad_drivers::Frame;
+use scarad_drivers::{FrameCounters, Master};
 
 struct Rig {
     bus: MemoryBus,

@@ -23,12 +23,12 @@ use common::node;
 use scarad_drivers::bus::{BusError, BusEvent, BusFaults, CanBus};
 use scarad_drivers::canopen::pdo::Tpdo1;
 use scarad_drivers::canopen::Cob;
-use scarad_drivers::cia402::config::MasterHeartbeat;
-use scarad_drivers::cia402::controlword::Command;
+use scarad_drivers::cia402::Command;
+use scarad_drivers::cia402::MasterHeartbeat;
 use scarad_drivers::cia402::{Direction, DriveConfig, DriveTarget, PositionScale, TorqueScale};
-use scarad_drivers::cycle::Feedback;
-use scarad_drivers::frame::{CanId, Frame};
-use scarad_drivers::master::{FrameCounters, Master, MasterConfig};
+use scarad_drivers::Feedback;
+use scarad_drivers::{CanId, Frame};
+use scarad_drivers::{FrameCounters, Master, MasterConfig};
 
 const FIXTURE: &str = include_str!("data/paper-line.candump");
 

@@ -3,7 +3,7 @@
 
 use crate::sim::{Injection, PlantSample, Sim};
 use scarad_drivers::bus::{BusError, BusEvent, CanBus};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender};

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use scarad_control::{Cartesian, JointVector};
 use scarad_drivers::canopen::sync::decode_sync;
 use scarad_drivers::canopen::{Cob, NodeId};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 use serde::Deserialize;
 use std::f64::consts::TAU;
 use std::time::{Duration, Instant};

@@ -3,8 +3,8 @@
 //! own master, and time is passed explicitly so each test is deterministic.
 
 use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
-use scarad_drivers::cia402::state::DriveState;
-use scarad_drivers::frame::Frame;
+use scarad_drivers::cia402::DriveState;
+use scarad_drivers::Frame;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};

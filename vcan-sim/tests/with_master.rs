@@ -3,10 +3,10 @@
 
 use scarad_drivers::bus::MemoryBus;
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::config::{DriveConfig, MasterHeartbeat, RpdoTransmission};
-use scarad_drivers::cia402::scaling::{Direction, PositionScale, TorqueScale};
+use scarad_drivers::cia402::{Direction, PositionScale, TorqueScale};
+use scarad_drivers::cia402::{DriveConfig, MasterHeartbeat, RpdoTransmission};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::master::{Master, MasterConfig};
+use scarad_drivers::{Master, MasterConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;

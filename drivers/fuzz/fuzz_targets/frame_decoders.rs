@@ -11,7 +11,7 @@ use scarad_drivers::canopen::pdo::{Rpdo1, Tpdo1, Tpdo2};
 use scarad_drivers::canopen::sync::decode_sync;
 use scarad_drivers::canopen::Cob;
 use scarad_drivers::cia402::Statusword;
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 
 fuzz_target!(|input: &[u8]| {
     let [a, b, rest @ ..] = input else { return };

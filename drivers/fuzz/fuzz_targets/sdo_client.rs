@@ -5,10 +5,10 @@
 use std::time::{Duration, Instant};
 
 use libfuzzer_sys::fuzz_target;
-use scarad_drivers::bus::{BusError, BusEvent, CanBus};
+use scarad_drivers::bus::{BusError, BusEvent, BusFaults, CanBus};
 use scarad_drivers::canopen::sdo::{ObjectAddr, SdoClient};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 
 /// Answers every request with the next fuzzed response (on 0x581), then falls silent.
 struct Scripted<'a> {
@@ -25,6 +25,9 @@ impl CanBus for Scripted<'_> {
             let id = if chunk[0] & 0x80 != 0 { 0x582 } else { 0x581 };
             BusEvent::Frame(Frame::from_raw(id, &chunk[1..]).unwrap())
         }))
+    }
+    fn send_error_report(&mut self, _faults: BusFaults) -> Result<(), BusError> {
+        Ok(())
     }
 }
 

@@ -26,7 +26,7 @@ const SPIN: Duration = Duration::from_micros(30);
 ///
 /// ```
 /// use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
-/// use scarad_drivers::frame::Frame;
+/// use scarad_drivers::Frame;
 /// use std::time::{Duration, Instant};
 ///
 /// let bus = MemoryBus::new();

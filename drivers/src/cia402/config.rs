@@ -192,7 +192,7 @@ impl DriveConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cia402::scaling::Direction;
+    use crate::cia402::Direction;
 
     fn config() -> DriveConfig {
         let n = NodeId::new(2).unwrap();

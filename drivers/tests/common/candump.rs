@@ -5,7 +5,7 @@
 //! extended id, an error frame (its flag sets bit 29 of the id) or a CAN FD frame (`ID##…`)
 //! is refused rather than misread.
 
-use scarad_drivers::frame::{CanId, Frame};
+use scarad_drivers::{CanId, Frame};
 
 /// One logged frame.
 #[derive(Clone, Debug, PartialEq)]

@@ -2,7 +2,7 @@
 //! bit positions rather than with the crate's own codecs.
 
 use can_dbc::{ByteOrder, Dbc, MessageId, ValueType};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 
 /// The project's DBC, parsed.
 pub fn dbc() -> Dbc {

@@ -15,9 +15,9 @@ use std::time::{Duration, Instant};
 
 use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::config::MasterHeartbeat;
+use scarad_drivers::cia402::MasterHeartbeat;
 use scarad_drivers::cia402::{Direction, DriveConfig, DriveState, PositionScale, Statusword, TorqueScale};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 use scarad_drivers::MasterConfig;
 
 pub fn node(raw: u8) -> NodeId {

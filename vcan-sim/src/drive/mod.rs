@@ -12,8 +12,8 @@ use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
 use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
 use scarad_drivers::canopen::{Cob, NodeId};
-use scarad_drivers::cia402::state::{DriveState, Statusword};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::cia402::{DriveState, Statusword};
+use scarad_drivers::Frame;
 use sdo_server::SdoServer;
 use std::time::{Duration, Instant};
 

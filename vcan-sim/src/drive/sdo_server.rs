@@ -5,7 +5,7 @@ use super::od::ObjectDictionary;
 use scarad_drivers::canopen::sdo::command::*;
 use scarad_drivers::canopen::sdo::{encode_abort, AbortCode, ObjectAddr};
 use scarad_drivers::canopen::{Cob, NodeId};
-use scarad_drivers::frame::Frame;
+use scarad_drivers::Frame;
 
 /// A transfer in progress.
 #[derive(Debug, Clone)]
