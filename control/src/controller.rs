@@ -4,194 +4,19 @@
 //! `pd_rate / modifier_rate` samples.
 
 use crate::bounds::TorqueBounds;
-use crate::dob::{DisturbanceObserver, DobConfig, DobError};
-use crate::dynamics::ArmModel;
-use crate::kinematics::{Elbow, TwoLink};
+use crate::config::{ConfigError, ControllerConfig, Mode};
+use crate::dob::DisturbanceObserver;
+use crate::kinematics::Elbow;
 use crate::lowpass;
-use crate::modifier::{AccelerationModifier, Modification, RecoveryGains, TaskSample};
+use crate::modifier::AccelerationModifier;
 use crate::motion::{Brake, JogSpace, Motion, MotionKind};
 use crate::online_model::{CorrectionEstimate, CorrectionEstimator};
 use crate::path_motion::{task_sample, Braking, BrakingReplan, PathMotion, Timing};
-use crate::pd::{pd_torque, JointSetpoint, PdGains};
+use crate::pd::{pd_torque, JointSetpoint};
 use crate::progress::Progress;
+use crate::task::{Inadmissible, Modification, TaskSample};
 use crate::time_scaling::{accel_interval, JointPathPoint, Serd, SerdCorrection};
 use crate::{Cartesian, JointMatrix, JointVector};
-use serde::{Deserialize, Serialize};
-
-/// Which parts of the scheme run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Mode {
-    /// PD on SERD with acceleration feed-forward, no DOB (the paper's Fig. 7).
-    Pd,
-    /// PD plus DOB (Fig. 8): the DOB cannot keep SERD while a joint saturates.
-    PdDob,
-    /// PD plus DOB plus the Cartesian acceleration modifier (Fig. 9).
-    Proposed,
-    /// PD plus DOB with online time scaling along the path: the admissible path acceleration
-    /// from `τ_max = τ_lim − δ̂`, braking on a backward pass of SERD (the project's default).
-    Lookahead,
-    /// Time-optimal trajectory of the nominal full model with computed-torque feed-forward
-    /// and PD, no DOB: the method the paper argues against (its Fig. 11).
-    Topp,
-}
-
-impl Mode {
-    /// Every mode, in the paper's order.
-    pub const ALL: [Mode; 5] = [Mode::Pd, Mode::PdDob, Mode::Proposed, Mode::Lookahead, Mode::Topp];
-
-    /// The name used in files and on the command line.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Mode::Pd => "pd",
-            Mode::PdDob => "pd-dob",
-            Mode::Proposed => "proposed",
-            Mode::Lookahead => "lookahead",
-            Mode::Topp => "topp",
-        }
-    }
-
-    fn uses_dob(&self) -> bool {
-        !matches!(self, Mode::Pd | Mode::Topp)
-    }
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Mode::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown controller mode `{s}` (expected pd, pd-dob, proposed, lookahead or topp)"))
-    }
-}
-
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// The look-ahead mode's settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LookaheadConfig {
-    /// Fraction of `τ_lim` the backward pass leaves unused (0 ≤ m < 1): the braking it plans
-    /// must still be possible after the DOB has taken its share `δ̂`, which is not known in
-    /// advance.
-    pub brake_margin: f64,
-    /// Bandwidth of the recovery of lost progress (rad/s): the progress deficit against the
-    /// nominal profile is driven to zero with both poles at `−ω` (`K_v = 2ω`, `K_p = ω²`).
-    pub progress_bandwidth_rad_s: f64,
-    /// Fraction of `τ_lim` (0 ≤ h < 1) the admissible `s̈` leaves to the PD: under saturation
-    /// the PD must still have torque to correct the error that the DOB's lag lets through,
-    /// or the tip drifts off the path while a joint sits at its limit.
-    pub feedback_headroom: f64,
-}
-
-impl LookaheadConfig {
-    /// The default `brake_margin` (also of configuration files).
-    pub fn default_brake_margin() -> f64 {
-        0.1
-    }
-
-    /// The default `progress_bandwidth_rad_s` (also of configuration files).
-    pub fn default_progress_bandwidth() -> f64 {
-        100.0
-    }
-
-    /// The default `feedback_headroom` (also of configuration files).
-    pub fn default_feedback_headroom() -> f64 {
-        0.02
-    }
-}
-
-impl Default for LookaheadConfig {
-    fn default() -> Self {
-        LookaheadConfig {
-            brake_margin: Self::default_brake_margin(),
-            progress_bandwidth_rad_s: Self::default_progress_bandwidth(),
-            feedback_headroom: Self::default_feedback_headroom(),
-        }
-    }
-}
-
-/// Everything the controller needs to know: its nominal models, gains and rates.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControllerConfig {
-    /// Which parts run.
-    pub mode: Mode,
-    /// Link lengths (the controller's kinematic model).
-    pub kinematics: TwoLink,
-    /// Amplifier torque limit `τ_lim` per joint (N m); the final command is clipped to it, so
-    /// it must not exceed the amplifier's own clip for the DOB to see the applied torque.
-    pub torque_limit_nm: JointVector<2>,
-    /// Nominal inertias, DOB bandwidths and Q order.
-    pub dob: DobConfig<2>,
-    /// PD gains on SERD.
-    pub gains: PdGains<2>,
-    /// Cut-off of the first-order low-pass on the encoder-difference velocity that the PD and
-    /// the modifier use (rad/s); the PD's velocity error compares it with the setpoint's own
-    /// difference through the same filter, so the filter's lag (`a/ω_f` under an acceleration
-    /// `a`) is on both sides and leaves no bias. A 2^20-count encoder differenced at 10 kHz has a 0.06 rad/s
-    /// velocity quantum; unfiltered, `M̂ K_d` turns it into torque spikes of tens of N m. The
-    /// DOB takes the raw difference: its own Q filters it.
-    pub velocity_filter_rad_s: JointVector<2>,
-    /// Recovery of lost progress after saturation (`proposed`).
-    pub recovery: RecoveryGains,
-    /// The look-ahead time scaling (`lookahead`).
-    pub lookahead: LookaheadConfig,
-    /// The full rigid-body model the controller believes, for `topp`'s plan and
-    /// feed-forward; `None` where only `M̂` is known (then `topp` is refused).
-    pub nominal_model: Option<ArmModel>,
-    /// Rate of the PD/DOB loop, i.e. of [`Controller::step`] (Hz).
-    pub pd_rate_hz: f64,
-    /// Rate of the acceleration modifier (Hz); must divide `pd_rate_hz`.
-    pub modifier_rate_hz: f64,
-    /// PD periods between a command and the amplifier applying it: 0 when it acts at once
-    /// (asynchronous RPDO, or the offline loop), 1 for a synchronous RPDO, which the drive
-    /// applies at the next SYNC. The DOB is fed the torque in force over each period.
-    pub actuation_delay_cycles: usize,
-}
-
-/// Why a controller configuration was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ConfigError {
-    /// The rates are not positive, or the modifier rate does not divide the PD rate.
-    #[error("the modifier rate ({modifier_hz} Hz) must be positive and divide the PD rate ({pd_hz} Hz)")]
-    Rates {
-        /// PD/DOB rate (Hz).
-        pd_hz: f64,
-        /// Modifier rate (Hz).
-        modifier_hz: f64,
-    },
-    /// A gain or limit that must be positive is not.
-    #[error("{what} of joint {joint} must be positive, got {value}")]
-    NotPositive {
-        /// Which quantity.
-        what: &'static str,
-        /// 1-based joint number.
-        joint: usize,
-        /// The value given.
-        value: f64,
-    },
-    /// The DOB's settings.
-    #[error(transparent)]
-    Dob(#[from] DobError),
-    /// More actuation delay than modelled.
-    #[error("an actuation delay of {0} cycles is not supported (0 or 1)")]
-    Delay(usize),
-    /// A look-ahead fraction of the torque limit is not in [0, 1).
-    #[error("the look-ahead {what} must be in [0, 1), got {value}")]
-    Fraction {
-        /// Which setting.
-        what: &'static str,
-        /// The value given.
-        value: f64,
-    },
-    /// `topp` without a model.
-    #[error("the topp mode needs a nominal arm model")]
-    NoModel,
-}
 
 /// The identified correction is used once one standard error of its effect on the inertia
 /// (at the arm's configuration) is below this fraction of the identified inertia on each
@@ -305,39 +130,8 @@ pub struct Controller {
 impl Controller {
     /// A controller holding the arm at `q_hold` (rad).
     pub fn new(config: ControllerConfig, q_hold: JointVector<2>) -> Result<Self, ConfigError> {
-        if config.actuation_delay_cycles > 1 {
-            return Err(ConfigError::Delay(config.actuation_delay_cycles));
-        }
-        let ratio = config.pd_rate_hz / config.modifier_rate_hz;
-        if !(config.pd_rate_hz > 0.0 && config.modifier_rate_hz > 0.0 && ratio >= 1.0)
-            || (ratio - ratio.round()).abs() > 1e-9
-        {
-            return Err(ConfigError::Rates { pd_hz: config.pd_rate_hz, modifier_hz: config.modifier_rate_hz });
-        }
-        for j in 0..2 {
-            for (what, value) in [
-                ("torque limit (N m)", config.torque_limit_nm[j]),
-                ("position gain kp (1/s²)", config.gains.kp_per_s2[j]),
-                ("velocity gain kd (1/s)", config.gains.kd_per_s[j]),
-                ("velocity filter cut-off (rad/s)", config.velocity_filter_rad_s[j]),
-                ("progress recovery bandwidth (rad/s)", config.lookahead.progress_bandwidth_rad_s),
-            ] {
-                if !(value.is_finite() && value > 0.0) {
-                    return Err(ConfigError::NotPositive { what, joint: j + 1, value });
-                }
-            }
-        }
-        for (what, value) in
-            [("brake margin", config.lookahead.brake_margin), ("feedback headroom", config.lookahead.feedback_headroom)]
-        {
-            if !(0.0..1.0).contains(&value) {
-                return Err(ConfigError::Fraction { what, value });
-            }
-        }
-        if config.mode == Mode::Topp && config.nominal_model.is_none() {
-            return Err(ConfigError::NoModel);
-        }
-        let period_s = 1.0 / config.pd_rate_hz;
+        config.validate()?;
+        let period_s = config.pd_period_s();
         let start = config.kinematics.forward(&q_hold);
         Ok(Controller {
             dob: DisturbanceObserver::new(&config.dob, period_s)?,
@@ -345,7 +139,7 @@ impl Controller {
             modification: Modification::Nominal,
             config,
             period_s,
-            modifier_every: ratio.round() as u64,
+            modifier_every: config.pd_periods_per_modifier_period(),
             samples: 0,
             motion: Motion::Hold,
             motion_time_s: 0.0,
@@ -735,7 +529,7 @@ impl Controller {
             let serd = Serd::nominal(*self.dob.nominal_inertia());
             let interval = here
                 .map(|point| accel_interval(&serd, &point, self.progress.sdot, &bounds))
-                .unwrap_or(Err(crate::modifier::Inadmissible::SingularMap));
+                .unwrap_or(Err(Inadmissible::SingularMap));
             let decel = motion.profile.accel();
             self.modification = match (self.stopping, &motion.timing) {
                 (true, _) => {

@@ -35,6 +35,28 @@ pub struct DobConfig<const N: usize> {
     pub order: usize,
 }
 
+impl<const N: usize> DobConfig<N> {
+    /// Refuses an order outside 1..=[`MAX_ORDER`], and inertias and bandwidths that are not
+    /// positive, or bandwidths that sampling every `period_s` cannot resolve.
+    pub fn validate(&self, period_s: f64) -> Result<(), DobError> {
+        if !(1..=MAX_ORDER).contains(&self.order) {
+            return Err(DobError::Order(self.order));
+        }
+        let nyquist = std::f64::consts::PI / period_s;
+        for j in 0..N {
+            let m = self.nominal_inertia_kgm2[j];
+            if !(m.is_finite() && m > 0.0) {
+                return Err(DobError::Inertia { joint: j + 1, value: m });
+            }
+            let g = self.bandwidth_rad_s[j];
+            if !(g.is_finite() && g > 0.0 && g <= nyquist) {
+                return Err(DobError::Bandwidth { joint: j + 1, value: g, max: nyquist });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Why a DOB configuration was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DobError {
@@ -90,20 +112,7 @@ pub struct FilteredMotion<const N: usize> {
 impl<const N: usize> DisturbanceObserver<N> {
     /// An observer sampled every `period_s`, starting from a zero estimate at rest.
     pub fn new(config: &DobConfig<N>, period_s: f64) -> Result<Self, DobError> {
-        if !(1..=MAX_ORDER).contains(&config.order) {
-            return Err(DobError::Order(config.order));
-        }
-        let nyquist = std::f64::consts::PI / period_s;
-        for j in 0..N {
-            let m = config.nominal_inertia_kgm2[j];
-            if !(m.is_finite() && m > 0.0) {
-                return Err(DobError::Inertia { joint: j + 1, value: m });
-            }
-            let g = config.bandwidth_rad_s[j];
-            if !(g.is_finite() && g > 0.0 && g <= nyquist) {
-                return Err(DobError::Bandwidth { joint: j + 1, value: g, max: nyquist });
-            }
-        }
+        config.validate(period_s)?;
         let pole = lowpass::pole(&config.bandwidth_rad_s, period_s);
         let discrete_bandwidth = pole.map(|a| (1.0 - a) / period_s);
         Ok(DisturbanceObserver {

@@ -10,6 +10,7 @@
 //! base frame of the arm. Field and argument names carry the unit where it is not obvious.
 
 pub mod bounds;
+pub mod config;
 pub mod controller;
 pub mod dob;
 pub mod dynamics;
@@ -24,9 +25,18 @@ pub mod path;
 pub mod path_motion;
 pub mod pd;
 pub mod progress;
+pub mod task;
 pub mod time_scaling;
 pub mod topp;
 pub mod trajectory;
+
+// The unit tests share the integration tests' controller configuration, which names this
+// crate by its package name.
+#[cfg(test)]
+extern crate self as scarad_control;
+#[cfg(test)]
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 /// A vector with one entry per joint.
 pub type JointVector<const N: usize> = nalgebra::SVector<f64, N>;

@@ -10,6 +10,7 @@
 //! works at all).
 
 use crate::bounds::TorqueBounds;
+use crate::task::{Inadmissible, Modification, TaskSample};
 use crate::{JointMatrix, JointVector};
 use nalgebra::{Const, DimMin};
 
@@ -25,16 +26,6 @@ pub struct AlphaInterval {
     pub upper: f64,
     /// The joint (0-based) whose bound sets `upper`, if any.
     pub upper_binding_joint: Option<usize>,
-}
-
-/// Why no α is admissible.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Inadmissible {
-    /// `D` is singular: the arm is at a kinematic singularity.
-    SingularMap,
-    /// The joint intervals do not intersect: no acceleration along this direction (not even
-    /// zero) keeps every joint inside its bound.
-    Empty,
 }
 
 /// All α with `bounds.lower ≤ D⁻¹(α direction − c) ≤ bounds.upper`.
@@ -97,65 +88,6 @@ pub struct RecoveryGains {
     pub kv_per_s: f64,
     /// Gain on the position deficit (1/s²).
     pub kp_per_s2: f64,
-}
-
-/// What the modifier did with the requested acceleration.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Modification {
-    /// The request was admissible and passed unchanged (α = 1).
-    Nominal,
-    /// A joint would have left its bound: the request was scaled by α (saturated region).
-    Scaled {
-        /// The scale factor applied.
-        alpha: f64,
-        /// The joint (0-based) whose bound limited it, if one did.
-        binding_joint: Option<usize>,
-    },
-    /// No scale keeps every joint inside its bound; the modified trajectory coasts (zero
-    /// acceleration) and the PD's clip takes over.
-    Inadmissible(Inadmissible),
-    /// The request was zero (cruise at zero deficit): nothing to scale.
-    NoDirection,
-    /// Look-ahead: braking on the backward pass (or held at the speed cap), so the tip can
-    /// still stop at the end; within the torque bounds.
-    Braking,
-    /// Look-ahead: the backward pass asked for more braking than the bounds admit now (the
-    /// disturbance took more than the planning margin); braking at the bound.
-    BrakeShort,
-}
-
-impl Modification {
-    /// The α applied (1 when unmodified, 0 when inadmissible).
-    pub fn alpha(&self) -> f64 {
-        match self {
-            Modification::Nominal | Modification::NoDirection | Modification::Braking => 1.0,
-            Modification::Scaled { alpha, .. } => *alpha,
-            Modification::Inadmissible(_) | Modification::BrakeShort => 0.0,
-        }
-    }
-
-    /// Whether the modifier was limiting (the paper's saturated region).
-    pub fn is_saturated(&self) -> bool {
-        matches!(self, Modification::Scaled { .. } | Modification::Inadmissible(_) | Modification::BrakeShort)
-    }
-}
-
-/// A point of a task-space trajectory: position, velocity, acceleration.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TaskSample<const N: usize> {
-    /// Position (m).
-    pub position: JointVector<N>,
-    /// Velocity (m/s).
-    pub velocity: JointVector<N>,
-    /// Acceleration (m/s²).
-    pub acceleration: JointVector<N>,
-}
-
-impl<const N: usize> TaskSample<N> {
-    /// At rest at `position`.
-    pub fn at_rest(position: JointVector<N>) -> Self {
-        TaskSample { position, velocity: JointVector::zeros(), acceleration: JointVector::zeros() }
-    }
 }
 
 /// The modified trajectory `p_m` and the rule that steers it.

@@ -4,10 +4,10 @@
 //! result is `Copy` and sampled without allocation.
 
 use crate::bounds::TorqueBounds;
-use crate::controller::{ControllerConfig, Mode};
+use crate::config::{ControllerConfig, Mode};
 use crate::kinematics::Elbow;
-use crate::modifier::TaskSample;
 use crate::path::{Path, PathPoint};
+use crate::task::TaskSample;
 use crate::time_scaling::{PathTorque, PlanError, Planner, Serd, SerdCorrection, SpeedTable};
 use crate::topp::time_optimal;
 use crate::trajectory::{ProfilePoint, Trapezoid};

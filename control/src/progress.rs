@@ -7,7 +7,8 @@
 //! so the tip can always still stop at the end), and follow the nominal profile with recovery
 //! of lost progress.
 
-use crate::modifier::{AlphaInterval, Inadmissible, Modification};
+use crate::modifier::AlphaInterval;
+use crate::task::{Inadmissible, Modification};
 use crate::time_scaling::{largest_where, SpeedTable};
 
 /// A path acceleration beyond anything an arm does (m/s²): the bracket of the searches.

@@ -13,8 +13,9 @@
 use crate::bounds::TorqueBounds;
 use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
-use crate::modifier::{affine_interval, AlphaInterval, Inadmissible};
+use crate::modifier::{affine_interval, AlphaInterval};
 use crate::path::{Path, PathPoint};
+use crate::task::Inadmissible;
 use crate::{Cartesian, JointMatrix, JointVector};
 
 /// Grid intervals of a [`SpeedTable`] along the path.

@@ -5,7 +5,8 @@
 mod common;
 
 use common::reference_config;
-use scarad_control::controller::{Controller, Mode};
+use scarad_control::config::Mode;
+use scarad_control::controller::Controller;
 use scarad_control::kinematics::Elbow;
 use scarad_control::motion::Motion;
 use scarad_control::path::Path;

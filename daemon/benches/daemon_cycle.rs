@@ -20,7 +20,7 @@ use scarad::inprocess::{daemon_modes, paper_line, path_params, sim_config};
 use scarad::messages::{ArmState, Command, Telemetry};
 use scarad::realtime::make_current_thread_realtime;
 use scarad::requests::{MoveParams, PathParams, Validator};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{MemoryBus, MemoryEndpoint};
 use serde_json::json;

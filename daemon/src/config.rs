@@ -1,7 +1,7 @@
 //! `scarad --config FILE`: the daemon's configuration (TOML). Every key is checked; a wrong,
 //! unknown or missing key is an error naming the key and the file, and nothing starts.
 
-use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::config::{ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
 use scarad_control::kinematics::TwoLink;
 use scarad_control::modifier::RecoveryGains;

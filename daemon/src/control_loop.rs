@@ -6,11 +6,12 @@
 use crate::config::{FaultReaction, Pacing};
 use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
-use scarad_control::controller::{Controller, Mode};
+use scarad_control::config::Mode;
+use scarad_control::controller::Controller;
 use scarad_control::kinematics::TwoLink;
-use scarad_control::modifier::Modification;
 use scarad_control::motion::{JogSpace, Motion, MotionKind};
 use scarad_control::path_motion::{Braking, BrakingReplan};
+use scarad_control::task::Modification;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::bus_load::Traffic;
@@ -136,7 +137,7 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     /// The controller's configuration.
-    pub fn controller_config(&self) -> &scarad_control::controller::ControllerConfig {
+    pub fn controller_config(&self) -> &scarad_control::config::ControllerConfig {
         self.controller.config()
     }
 
@@ -509,7 +510,7 @@ impl<B: CanBus> ControlLoop<B> {
         self.cycle += 1;
         let kin = &self.kinematics;
         let tip = kin.forward(&q);
-        let rest = scarad_control::modifier::TaskSample::at_rest(tip);
+        let rest = scarad_control::task::TaskSample::at_rest(tip);
         let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
         let guard_stop = step.is_some_and(|o| o.guard_stop);
         let (setpoint, reference, modified, disturbance, velocity, alpha, saturated, at_limit) = match &step {

@@ -4,7 +4,7 @@
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::error::ErrorKind;
 use clap::{Args, CommandFactory, Parser, Subcommand};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use std::path::PathBuf;
 use std::time::Duration;
 

@@ -4,7 +4,7 @@
 use crate::client::Client;
 use crate::config::{Config, Pacing};
 use anyhow::{bail, Context};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use serde_json::{json, Value};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};

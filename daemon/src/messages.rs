@@ -2,7 +2,7 @@
 //! the daemon: commands in, replies and per-cycle telemetry out. Everything is `Copy` and
 //! fixed-size, so pushing and popping never allocates.
 
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use scarad_drivers::cia402::DriveState;

@@ -4,7 +4,7 @@
 //! wait-free queues.
 
 use anyhow::Context;
-use scarad_control::controller::ControllerConfig;
+use scarad_control::config::ControllerConfig;
 use scarad_control::path_motion::{Braking, BrakingReplan};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -4,7 +4,7 @@
 
 use crate::messages::Telemetry;
 use anyhow::{bail, Context};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use scarad_control::kinematics::TwoLink;
 use scarad_control::metrics::{evaluate, MetricSample};
 use scarad_control::motion::MotionKind;

@@ -4,7 +4,7 @@
 
 use crate::config::Config;
 use crate::messages::Command;
-use scarad_control::controller::{ControllerConfig, Mode};
+use scarad_control::config::{ControllerConfig, Mode};
 use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};

@@ -9,7 +9,7 @@ use crate::protocol::*;
 use crate::recording::Recorder;
 use crate::requests::{IdentifyParams, JogParams, LineParams, MoveParams, PathParams, Validator};
 use crate::status::{BusBudget, Tracker};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use scarad_control::identify::fit::MeasurementChain;
 use scarad_control::motion::Motion;
 use scarad_control::JointVector;

@@ -5,7 +5,8 @@
 //! and over one 1 kHz bus cycle, fed with that run's torques from its states.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use scarad_control::controller::{Controller, Mode};
+use scarad_control::config::Mode;
+use scarad_control::controller::Controller;
 use scarad_control::motion::Motion;
 use scarad_control::JointVector;
 use std::hint::black_box;

@@ -3,7 +3,7 @@
 
 use crate::sim::Injection;
 use clap::{Parser, Subcommand, ValueEnum};
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use std::path::PathBuf;
 
 /// Without a subcommand: emulate the arm's two CiA 402 drives on a CAN interface.

@@ -3,10 +3,11 @@
 
 use crate::plant::Plant;
 use crate::scenario::Scenario;
-use scarad_control::controller::{Controller, Mode};
+use scarad_control::config::Mode;
+use scarad_control::controller::Controller;
 use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
-use scarad_control::modifier::Modification;
 use scarad_control::motion::Motion;
+use scarad_control::task::Modification;
 use scarad_control::time_scaling::SerdCorrection;
 use scarad_control::{Cartesian, JointVector};
 

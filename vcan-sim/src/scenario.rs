@@ -2,7 +2,8 @@
 //! controller's gains and nominal model, and the rates. Unknown keys, wrong types and invalid
 //! values are errors that name the file and the key.
 
-use scarad_control::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::config::{ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::controller::Controller;
 use scarad_control::dob::DobConfig;
 use scarad_control::dynamics::{ArmModel, LinkParams};
 use scarad_control::modifier::RecoveryGains;
@@ -404,7 +405,7 @@ impl Validated for Scenario {
         }
         Controller::new(self.controller_config(Mode::Proposed), JointVector::<2>::new(0.0, 1.0)).map_err(|e| {
             let key = match e {
-                scarad_control::controller::ConfigError::Rates { .. } => "rates",
+                scarad_control::config::ConfigError::Rates { .. } => "rates",
                 _ => "controller",
             };
             (key, e.to_string())

@@ -7,7 +7,7 @@ use crate::plots;
 use crate::report::{self, ReportRow};
 use crate::scenario::Scenario;
 use crate::toml_file::Validated;
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! The project's look-ahead time scaling against the physical limit (the time-optimal
 //! traversal) on the shipped scenarios, and the paper's time-optimal feed-forward beside it.
 
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use std::path::Path;
 use vcan_sim::offline::run;
 use vcan_sim::scenario::Scenario;

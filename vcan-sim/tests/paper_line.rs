@@ -1,7 +1,7 @@
 //! The paper's simulation study on paper-line (DESIGN.md §2), checked against the
 //! acceptance criteria of the control-core issue and the known weak points of DESIGN.md §1.
 
-use scarad_control::controller::Mode;
+use scarad_control::config::Mode;
 use std::path::Path;
 use vcan_sim::offline::{run, Run};
 use vcan_sim::scenario::Scenario;

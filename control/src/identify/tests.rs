@@ -123,30 +123,11 @@ fn requests_the_cycle_cannot_measure_or_the_joint_cannot_take_are_refused() {
 
 #[test]
 fn the_controller_excites_only_the_tested_joint_and_ends_at_the_guard() {
-    use crate::controller::{Controller, ControllerConfig, LookaheadConfig, Mode};
-    use crate::dob::DobConfig;
-    use crate::kinematics::TwoLink;
-    use crate::modifier::RecoveryGains;
+    use crate::common::reference_config;
+    use crate::config::{ControllerConfig, Mode};
+    use crate::controller::Controller;
     use crate::motion::{Motion, MotionKind};
-    use crate::pd::PdGains;
-    let config = ControllerConfig {
-        mode: Mode::PdDob,
-        kinematics: TwoLink { l1: 0.45, l2: 0.45 },
-        torque_limit_nm: JointVector::<2>::new(115.0, 15.0),
-        dob: DobConfig {
-            nominal_inertia_kgm2: JointVector::<2>::new(2.28, 0.1),
-            bandwidth_rad_s: JointVector::<2>::new(500.0, 500.0),
-            order: 2,
-        },
-        gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
-        velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
-        recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 0.0 },
-        lookahead: LookaheadConfig::default(),
-        nominal_model: None,
-        pd_rate_hz: RATE_HZ,
-        modifier_rate_hz: RATE_HZ,
-        actuation_delay_cycles: 1,
-    };
+    let config = ControllerConfig { pd_rate_hz: RATE_HZ, modifier_rate_hz: RATE_HZ, ..reference_config(Mode::PdDob) };
     let id = Identification::new(&spec([2.0, 40.0], 3.0, 6.0)).unwrap();
     let mut controller = Controller::new(config, id.start).unwrap();
     controller.start(Motion::Identify(id));

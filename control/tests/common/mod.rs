@@ -1,7 +1,7 @@
 //! The controller configuration the integration tests share: DESIGN.md §2's arm with the
 //! paper's gains, PD/DOB at 10 kHz, the modifier at 1 kHz, a synchronous RPDO's delay.
 
-use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::config::{ControllerConfig, LookaheadConfig, Mode};
 use scarad_control::dob::DobConfig;
 use scarad_control::dynamics::ArmModel;
 use scarad_control::kinematics::TwoLink;
