@@ -25,6 +25,8 @@ pub mod path;
 pub mod path_motion;
 pub mod pd;
 pub mod progress;
+pub(crate) mod reference;
+pub(crate) mod servo;
 pub mod task;
 pub mod time_scaling;
 pub mod topp;

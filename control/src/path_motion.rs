@@ -24,9 +24,10 @@ pub enum Timing {
     Optimal(SpeedTable),
 }
 
-/// A path to follow, ready for the controller.
+/// What a path motion follows whatever its timing: the geometry, the elbow, the nominal
+/// profile and the speed cap.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PathMotion {
+pub struct Route {
     /// The geometry.
     pub path: Path,
     /// The inverse-kinematics solution it is followed on.
@@ -35,6 +36,21 @@ pub struct PathMotion {
     pub profile: Trapezoid,
     /// The tip-speed cap of the time scaling (m/s): the profile's cruise speed.
     pub speed_cap_m_s: f64,
+}
+
+impl Route {
+    /// The nominal reference `p_r(t)` at `t_s` after the start.
+    pub fn nominal(&self, t_s: f64) -> TaskSample<2> {
+        let ProfilePoint { s, speed, accel } = self.profile.sample(t_s);
+        task_sample(&self.path.at(s), speed, accel)
+    }
+}
+
+/// A path to follow, ready for the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathMotion {
+    /// The path, its elbow and nominal profile.
+    pub route: Route,
     /// What the mode planned.
     pub timing: Timing,
 }
@@ -75,7 +91,7 @@ impl PathMotion {
                 Timing::Optimal(time_optimal(&path, &model, elbow, &config.torque_limit_nm, speed_m_s)?.profile)
             }
         };
-        Ok(PathMotion { path, elbow, profile, speed_cap_m_s: speed_m_s, timing })
+        Ok(PathMotion { route: Route { path, elbow, profile, speed_cap_m_s: speed_m_s }, timing })
     }
 
     /// Whether this motion's timing is the one `mode` plans.
@@ -86,12 +102,6 @@ impl PathMotion {
                 | (Mode::Lookahead, Timing::Lookahead(_))
                 | (Mode::Topp, Timing::Optimal(_))
         )
-    }
-
-    /// The nominal reference `p_r(t)` at `t_s` after the start.
-    pub fn nominal(&self, t_s: f64) -> TaskSample<2> {
-        let ProfilePoint { s, speed, accel } = self.profile.sample(t_s);
-        task_sample(&self.path.at(s), speed, accel)
     }
 }
 

@@ -21,7 +21,7 @@ fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
     let line = Path::line(start, Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let motion = PathMotion::plan(&config, line, Elbow::Up, 2.0, 82.0).unwrap();
     let mut controller = Controller::new(config, config.kinematics.inverse(&start, Elbow::Up).unwrap()).unwrap();
-    controller.start(Motion::Path(motion));
+    assert!(controller.start(Motion::Path(motion)));
     assert_eq!(controller.take_braking_replan(), None, "nothing identified yet");
 
     let payload = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
@@ -36,7 +36,7 @@ fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
     let stale = Braking { motion_serial: controller.motion_serial().wrapping_sub(1), ..braking };
     assert!(!controller.install_braking(&stale), "an answer for another motion is ignored");
     assert!(controller.install_braking(&braking));
-    let Motion::Path(PathMotion { timing: Timing::Lookahead(limit), .. }) = controller.motion() else { panic!() };
+    let limit = controller.braking_limit().expect("a lookahead path brakes on a limit");
     assert_eq!(Ok(*limit), braking.limit);
     // A payload must brake earlier: near the end the limit with it is below SERD's.
     let Timing::Lookahead(serd) = motion.timing else { panic!() };
@@ -44,7 +44,7 @@ fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
     assert!(limit.sdot_sq(s) < serd.sdot_sq(s), "{} vs {}", limit.sdot_sq(s), serd.sdot_sq(s));
 
     // The next path asks for a plan with what was identified, at once, for itself.
-    controller.start(Motion::Path(motion));
+    assert!(controller.start(Motion::Path(motion)));
     let next = controller.take_braking_replan().expect("the payload is carried over");
     assert_eq!(next.correction, payload);
     assert_eq!(next.motion_serial, controller.motion_serial());

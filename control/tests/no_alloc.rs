@@ -1,12 +1,13 @@
 //! The controller step must not allocate (DESIGN.md §5): assert_no_alloc's allocator around
-//! thousands of steps in every mode, through saturation, recovery, the end of the move and
-//! the exchange of a braking re-plan.
+//! thousands of steps in every mode, through every kind of motion and its stop, saturation,
+//! recovery, the end of the move and the exchange of a braking re-plan.
 
 mod common;
 
 use common::reference_config;
 use scarad_control::config::Mode;
 use scarad_control::controller::Controller;
+use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::kinematics::{Elbow, TwoLink};
 use scarad_control::motion::{Jog, JogSpace, JointMove, Motion};
 use scarad_control::path::Path;
@@ -64,18 +65,35 @@ fn controller_step_does_not_allocate() {
             target: JointVector::<2>::new(0.05, 0.0),
             accel: JointVector::repeat(1.0),
         };
+        let identification = Identification::new(&IdentifySpec {
+            joint: 1,
+            start: q0,
+            band_hz: [5.0, 40.0],
+            peak_torque_nm: 3.0,
+            duration_s: 1.0,
+            sample_rate_hz: config.pd_rate_hz,
+            inertia_guess_kgm2: 0.1,
+            torque_limit_nm: 15.0,
+            allowed_rad: [q0[1] - 1.0, q0[1] + 1.0],
+        })
+        .unwrap();
+        // Which kinds of motion (`MotionKind as usize`) the run followed.
+        let mut followed = [false; 6];
         let allocations = count_allocations(|| {
-            for k in 0..6_000 {
+            for k in 0..7_000 {
                 // Every motion and every command the real-time thread may give, inside the count.
-                match k {
-                    1_000 => controller.stop(),
+                let started = match k {
                     2_000 => controller.start(Motion::Joint(joint_move)),
-                    2_500 => controller.stop(),
                     3_000 => controller.start(Motion::Jog(jog)),
-                    4_000 => controller.set_jog_target(JointVector::zeros()),
                     4_500 => controller.start(along_arc),
-                    5_000 => controller.stop(),
                     5_200 => controller.start(along_line),
+                    6_000 => controller.start(Motion::Identify(identification)),
+                    _ => true,
+                };
+                assert!(started, "every motion is for this controller");
+                match k {
+                    1_000 | 2_500 | 5_000 | 6_500 => controller.stop(),
+                    4_000 => controller.set_jog_target(JointVector::zeros()),
                     5_300 if mode == Mode::Lookahead => {
                         let current = Braking { motion_serial: controller.motion_serial(), ..braking };
                         assert!(controller.install_braking(&current), "the re-plan is for this motion");
@@ -85,10 +103,12 @@ fn controller_step_does_not_allocate() {
                 std::hint::black_box(controller.take_braking_replan());
                 let out = controller.step(&q);
                 saturated += usize::from(out.modification.is_saturated());
+                followed[out.motion as usize] = true;
                 q = out.setpoint.position;
             }
         });
-        assert_eq!(allocations, 0, "{mode}: {allocations} allocations in 6000 steps");
+        assert_eq!(allocations, 0, "{mode}: {allocations} allocations in 7000 steps");
+        assert_eq!(followed, [true; 6], "{mode}: the run must follow every kind of motion");
         if matches!(mode, Mode::Proposed | Mode::Lookahead) {
             assert!(saturated > 0, "the run must exercise the modifier's saturated branch");
         }

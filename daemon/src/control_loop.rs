@@ -295,8 +295,8 @@ impl<B: CanBus> ControlLoop<B> {
             Command::Jog { motion, lease_until } => {
                 self.latched()?;
                 let Motion::Jog(jog) = motion else { return wrong(self.state, "a jog motion") };
-                match (self.state, self.controller.motion()) {
-                    (Jogging, Motion::Jog(current)) if current.space == jog.space => {
+                match (self.state, self.controller.jog()) {
+                    (Jogging, Some(current)) if current.space == jog.space => {
                         self.controller.set_jog_target(jog.target);
                     }
                     (Holding, _) => {
@@ -391,8 +391,7 @@ impl<B: CanBus> ControlLoop<B> {
 
     /// Stops a jog whose lease lapsed or that would coast past a limit.
     fn guard_jog(&mut self, now: Instant) {
-        let Motion::Jog(jog) = self.controller.motion() else { return };
-        let jog = *jog;
+        let Some(&jog) = self.controller.jog() else { return };
         if self.jog_lease.is_some_and(|lease| now > lease) {
             self.controller.set_jog_target(JointVector::zeros());
             self.jog_lease = None;

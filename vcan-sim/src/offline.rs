@@ -87,7 +87,7 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let model = scenario.arm_model();
     let kin = model.kinematics();
     let motion = scenario.plan(mode);
-    let path = motion.path;
+    let path = motion.route.path;
     let limit = JointVector::<2>::from(scenario.arm.amplifier_limit_nm);
     let mut plant = Plant::new(
         model,

@@ -27,7 +27,7 @@ fn max_dev_before_final_deceleration(run: &Run, decel_start_s: f64) -> f64 {
 }
 
 fn decel_start_s(s: &Scenario) -> f64 {
-    let p = s.plan(Mode::Proposed).profile;
+    let p = s.plan(Mode::Proposed).route.profile;
     p.duration_s() - s.profile.speed_m_s / s.profile.accel_m_s2
 }
 

@@ -1,0 +1,202 @@
+//! The reference generator: what the joint servo is to track at each sample. Each kind of
+//! motion is a variant that carries its own state (a jog its velocity, a path its timing and
+//! progress), so a state exists only where it means something. A reference gives the nominal
+//! tip reference `p_r`, the one the setpoint came from (modified or time-scaled), and the joint
+//! setpoint; it sees the arm through the servo's [`Measurement`].
+
+mod jog;
+mod nominal;
+mod path;
+mod replan;
+mod scaled;
+
+pub use jog::JogReference;
+pub use path::{PathReference, PathStop};
+
+use crate::config::ControllerConfig;
+use crate::identify::Identification;
+use crate::kinematics::{Elbow, TwoLink};
+use crate::motion::{Brake, JointMove, MotionKind};
+use crate::online_model::CorrectionEstimate;
+use crate::pd::JointSetpoint;
+use crate::servo::{JointServo, Measurement, OpenLoopJoint};
+use crate::task::{Modification, TaskSample};
+
+/// What a reference is asked for at one sample.
+pub struct Sample<'a> {
+    /// The controller's configuration.
+    pub config: &'a ControllerConfig,
+    /// The servo, before it acts on this sample.
+    pub servo: &'a JointServo,
+    /// What the servo measured at this sample.
+    pub measured: &'a Measurement,
+    /// The PD period (s).
+    pub period_s: f64,
+    /// Time since the reference started (s).
+    pub time_s: f64,
+    /// This sample starts a modifier period: the modifier and the time scaling choose anew.
+    pub modifier_tick: bool,
+    /// The modifier period (s).
+    pub modifier_period_s: f64,
+}
+
+/// What a reference gives at one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Followed {
+    /// The nominal reference `p_r(t)`.
+    pub reference: TaskSample<2>,
+    /// The reference the setpoint came from (`p_r` unless modified or time-scaled).
+    pub modified: TaskSample<2>,
+    /// The joint setpoint; `None` where `modified` is unreachable or singular.
+    pub setpoint: Option<JointSetpoint<2>>,
+    /// What the modifier or the time scaling chose, where it chose this sample.
+    pub modification: Option<Modification>,
+    /// A joint that gets its own command rather than the servo's.
+    pub open_loop: Option<OpenLoopJoint>,
+}
+
+impl Followed {
+    /// A joint setpoint with its Cartesian image for telemetry.
+    fn joint(kinematics: &TwoLink, setpoint: JointSetpoint<2>) -> Followed {
+        let sample = tip_sample(kinematics, &setpoint);
+        Followed { reference: sample, modified: sample, setpoint: Some(setpoint), modification: None, open_loop: None }
+    }
+}
+
+/// What the controller is following, with the state of following it.
+// A path carries its speed table inline (a few kB): boxing it would make the real-time loop
+// free memory when a motion ends.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum Reference {
+    /// Standing still at the last setpoint.
+    Hold,
+    /// A joint-space point-to-point move.
+    Joint(JointMove),
+    /// Braking in joint space.
+    JointBrake(Brake),
+    /// A jog.
+    Jog(JogReference),
+    /// Identifying one joint's inertia: it is excited, the other holds.
+    Identify(Identification),
+    /// A path, timed as its mode planned.
+    Path(PathReference),
+    /// A controlled stop along a path.
+    PathStop(PathStop),
+}
+
+impl Reference {
+    /// What the controller is doing, for status and telemetry.
+    pub fn kind(&self) -> MotionKind {
+        match self {
+            Reference::Hold => MotionKind::Hold,
+            Reference::Joint(_) => MotionKind::Joint,
+            Reference::JointBrake(_) | Reference::PathStop(_) => MotionKind::Stopping,
+            Reference::Jog(_) => MotionKind::Jog,
+            Reference::Identify(_) => MotionKind::Identify,
+            Reference::Path(_) => MotionKind::Path,
+        }
+    }
+
+    /// The reference at `sample`.
+    pub fn follow(&mut self, sample: &Sample) -> Followed {
+        let kinematics = &sample.config.kinematics;
+        let t = sample.time_s;
+        match self {
+            Reference::Hold => Followed::joint(kinematics, JointSetpoint::hold(sample.servo.setpoint().position)),
+            Reference::Joint(m) => Followed::joint(kinematics, m.sample(t)),
+            Reference::JointBrake(brake) => {
+                let (position, velocity, acceleration) = brake.sample(t);
+                Followed::joint(kinematics, JointSetpoint { position, velocity, acceleration })
+            }
+            Reference::Identify(id) => {
+                let (q, velocity) = (&sample.measured.position, &sample.measured.velocity_rad_s);
+                // The tested joint's setpoint follows it, so that holding it where it is at the
+                // end is no step.
+                let mut position = id.start;
+                position[id.joint] = q[id.joint];
+                // The tested joint gets the excitation and the weak loop only: its DOB would
+                // make it the nominal inertia.
+                let j = id.joint;
+                let torque_nm = id.torque_nm(
+                    identification_sample(t, sample.config.pd_rate_hz),
+                    sample.servo.nominal_inertia()[j],
+                    q[j],
+                    velocity[j],
+                );
+                let open_loop = Some(OpenLoopJoint { joint: j, torque_nm });
+                Followed { open_loop, ..Followed::joint(kinematics, JointSetpoint::hold(position)) }
+            }
+            Reference::Jog(jog) => jog.follow(kinematics, sample.servo.setpoint(), sample.period_s),
+            Reference::Path(path) => path.follow(sample),
+            Reference::PathStop(stop) => stop.follow(sample),
+        }
+    }
+
+    /// Moves on by one PD period `period_s` whatever integrates its own state (a path's
+    /// progress or modified trajectory).
+    pub fn advance(&mut self, period_s: f64) {
+        match self {
+            Reference::Path(path) => path.advance(period_s),
+            Reference::PathStop(stop) => stop.advance(period_s),
+            Reference::Hold
+            | Reference::Joint(_)
+            | Reference::JointBrake(_)
+            | Reference::Jog(_)
+            | Reference::Identify(_) => {}
+        }
+    }
+
+    /// Whether the motion has come to rest at `time_s` after it started, `modified` being the
+    /// reference of its last sample.
+    pub fn is_done(&self, time_s: f64, modified: &TaskSample<2>) -> bool {
+        match self {
+            Reference::Hold => false,
+            Reference::Joint(m) => time_s >= m.duration_s(),
+            Reference::JointBrake(b) => time_s >= b.duration_s(),
+            Reference::Jog(jog) => jog.is_at_rest(),
+            // Ended at the start of a step, where the joint's position is known.
+            Reference::Identify(_) => false,
+            Reference::Path(path) => path.is_done(time_s, modified),
+            Reference::PathStop(stop) => stop.is_done(),
+        }
+    }
+
+    /// Whether this is a path or its stop.
+    pub fn is_on_path(&self) -> bool {
+        matches!(self, Reference::Path(_) | Reference::PathStop(_))
+    }
+
+    /// What the current path has identified of the arm beyond SERD so far.
+    pub fn identified(&self) -> Option<CorrectionEstimate> {
+        match self {
+            Reference::Path(path) => path.identified(),
+            Reference::PathStop(stop) => stop.identified(),
+            _ => None,
+        }
+    }
+}
+
+/// The sample of an identification at `time_s` after its start, at `rate_hz` (it counts its
+/// excitation in them); a saturating cast: infinity (a stop) is past any end.
+pub fn identification_sample(time_s: f64, rate_hz: f64) -> u64 {
+    (time_s * rate_hz).round() as u64
+}
+
+/// The tip's sample of a joint setpoint.
+fn tip_sample(kinematics: &TwoLink, setpoint: &JointSetpoint<2>) -> TaskSample<2> {
+    let j = kinematics.jacobian(&setpoint.position);
+    TaskSample {
+        position: kinematics.forward(&setpoint.position),
+        velocity: j * setpoint.velocity,
+        acceleration: j * setpoint.acceleration + kinematics.jdot_qdot(&setpoint.position, &setpoint.velocity),
+    }
+}
+
+/// The joint setpoint for a Cartesian sample on `elbow`; `None` where the sample is
+/// unreachable or singular.
+fn joint_setpoint(kinematics: &TwoLink, sample: &TaskSample<2>, elbow: Elbow) -> Option<JointSetpoint<2>> {
+    let (position, velocity, acceleration) =
+        kinematics.inverse_motion(&sample.position, &sample.velocity, &sample.acceleration, elbow)?;
+    Some(JointSetpoint { position, velocity, acceleration })
+}
