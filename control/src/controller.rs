@@ -54,9 +54,7 @@ pub struct StepOutput {
 #[derive(Debug, Clone)]
 pub struct Controller {
     config: ControllerConfig,
-    period_s: f64,
-    modifier_every: u64,
-    modifier_period_s: f64,
+    /// PD samples since the start.
     samples: u64,
     servo: JointServo,
     reference: Reference,
@@ -77,14 +75,9 @@ impl Controller {
     /// A controller holding the arm at `q_hold` (rad).
     pub fn new(config: ControllerConfig, q_hold: JointVector<2>) -> Result<Self, ConfigError> {
         config.validate()?;
-        let period_s = config.pd_period_s();
-        let modifier_every = config.pd_periods_per_modifier_period();
         Ok(Controller {
             servo: JointServo::new(&config, q_hold)?,
             config,
-            period_s,
-            modifier_every,
-            modifier_period_s: period_s * modifier_every as f64,
             samples: 0,
             reference: Reference::Hold,
             motion_time_s: 0.0,
@@ -230,15 +223,8 @@ impl Controller {
     pub fn step(&mut self, q: &JointVector<2>) -> StepOutput {
         let measured = self.servo.sense(q);
         let guard_stop = self.end_identification_if_due(q);
-        let sample = Sample {
-            config: &self.config,
-            servo: &self.servo,
-            measured: &measured,
-            period_s: self.period_s,
-            time_s: self.motion_time_s,
-            modifier_tick: self.samples % self.modifier_every == 0,
-            modifier_period_s: self.modifier_period_s,
-        };
+        let sample = Sample::new(&self.config, &self.servo, &measured, self.motion_time_s, self.samples);
+        let period_s = sample.period_s;
         let followed = self.reference.follow(&sample);
         if let Some(modification) = followed.modification {
             self.modification = modification;
@@ -247,8 +233,8 @@ impl Controller {
 
         let on_path = self.reference.is_on_path();
         let serd_correction = self.reference.identified();
-        self.reference.advance(self.period_s);
-        self.motion_time_s += self.period_s;
+        self.reference.advance(period_s);
+        self.motion_time_s += period_s;
         self.samples += 1;
         if self.reference.is_done(self.motion_time_s, &followed.modified) {
             self.follow(Reference::Hold);
@@ -269,5 +255,108 @@ impl Controller {
             serd_correction,
             guard_stop,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::common::reference_config;
+    use crate::config::Mode;
+    use crate::kinematics::Elbow;
+    use crate::motion::{JogSpace, JointMove};
+    use crate::path::Path;
+    use crate::path_motion::PathMotion;
+    use crate::Cartesian;
+
+    fn controller(mode: Mode) -> Controller {
+        let config = reference_config(mode);
+        Controller::new(config, config.kinematics.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap()).unwrap()
+    }
+
+    fn paper_line(config: &ControllerConfig) -> Motion {
+        let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+        Motion::Path(PathMotion::plan(config, line, Elbow::Up, 2.0, 82.0).unwrap())
+    }
+
+    /// One step with the arm on the setpoint.
+    fn step(controller: &mut Controller) -> StepOutput {
+        let q = controller.setpoint().position;
+        controller.step(&q)
+    }
+
+    /// Steps until the controller holds; the kinds it went through.
+    fn until_hold(controller: &mut Controller) -> Vec<MotionKind> {
+        let mut kinds: Vec<MotionKind> = Vec::new();
+        for _ in 0..100_000 {
+            let kind = step(controller).motion;
+            if kinds.last() != Some(&kind) {
+                kinds.push(kind);
+            }
+            if kind == MotionKind::Hold {
+                break;
+            }
+        }
+        kinds
+    }
+
+    #[test]
+    fn a_path_planned_for_another_mode_is_refused() {
+        let mut c = controller(Mode::PdDob);
+        let for_lookahead = paper_line(&reference_config(Mode::Lookahead));
+        assert!(!c.start(for_lookahead));
+        assert_eq!((c.motion_kind(), c.motion_serial()), (MotionKind::Hold, 0));
+        assert!(c.start(paper_line(&reference_config(Mode::Proposed))), "nominal timing serves every paper mode");
+        assert_eq!((c.motion_kind(), c.motion_serial()), (MotionKind::Path, 1));
+        assert_eq!(c.braking_limit(), None);
+    }
+
+    #[test]
+    fn every_motion_stops_under_control_and_then_holds() {
+        let mut c = controller(Mode::Lookahead);
+        let q = c.setpoint().position;
+        c.start(paper_line(c.config()));
+        for _ in 0..1_000 {
+            step(&mut c);
+        }
+        assert!(c.braking_limit().is_some());
+        c.stop();
+        assert_eq!((c.motion_kind(), c.braking_limit()), (MotionKind::Stopping, None));
+        assert_eq!(until_hold(&mut c), [MotionKind::Stopping, MotionKind::Hold]);
+
+        let m = JointMove::new(
+            q,
+            q + JointVector::<2>::new(0.2, 0.1),
+            &JointVector::repeat(1.0),
+            &JointVector::repeat(5.0),
+        );
+        c.start(Motion::Joint(m.unwrap()));
+        for _ in 0..2_000 {
+            step(&mut c);
+        }
+        c.stop();
+        assert_eq!(until_hold(&mut c), [MotionKind::Stopping, MotionKind::Hold]);
+
+        let jog =
+            Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(1.0) };
+        c.start(Motion::Jog(jog));
+        c.set_jog_target(JointVector::<2>::new(0.0, -0.1));
+        assert_eq!(c.jog().map(|j| j.target), Some(JointVector::<2>::new(0.0, -0.1)));
+        for _ in 0..2_000 {
+            step(&mut c);
+        }
+        c.stop();
+        assert_eq!(c.jog().map(|j| j.target), Some(JointVector::zeros()), "a jog stops by ramping to rest");
+        assert_eq!(until_hold(&mut c), [MotionKind::Jog, MotionKind::Hold]);
+        assert_eq!(c.jog(), None);
+    }
+
+    #[test]
+    fn what_a_path_chose_is_reported_on_it_only() {
+        let mut c = controller(Mode::Proposed);
+        c.start(paper_line(c.config()));
+        assert!(step(&mut c).modification.is_saturated(), "the line starts saturated");
+        c.start(Motion::Hold);
+        assert_eq!(step(&mut c).modification, Modification::Nominal);
     }
 }

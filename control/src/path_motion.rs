@@ -169,3 +169,49 @@ pub fn task_sample(point: &PathPoint, sdot: f64, sddot: f64) -> TaskSample<2> {
         acceleration: point.tangent * sddot + point.curvature * (sdot * sdot),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::common::reference_config;
+    use crate::Cartesian;
+
+    fn plan(config: &ControllerConfig) -> Result<PathMotion, PathMotionError> {
+        let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+        PathMotion::plan(config, line, Elbow::Up, 2.0, 82.0)
+    }
+
+    #[test]
+    fn each_mode_plans_its_own_timing_and_follows_only_that() {
+        for mode in Mode::ALL {
+            let motion = plan(&reference_config(mode)).unwrap();
+            let timing = match motion.timing {
+                Timing::Nominal => "nominal",
+                Timing::Lookahead(_) => "lookahead",
+                Timing::Optimal(_) => "optimal",
+            };
+            let expected = match mode {
+                Mode::Pd | Mode::PdDob | Mode::Proposed => "nominal",
+                Mode::Lookahead => "lookahead",
+                Mode::Topp => "optimal",
+            };
+            assert_eq!(timing, expected, "{mode}");
+            let followed_in: Vec<Mode> = Mode::ALL.into_iter().filter(|m| motion.planned_for(*m)).collect();
+            let nominal = [Mode::Pd, Mode::PdDob, Mode::Proposed];
+            assert_eq!(followed_in, if expected == "nominal" { nominal.to_vec() } else { vec![mode] }, "{mode}");
+        }
+        let without_model = ControllerConfig { nominal_model: None, ..reference_config(Mode::Topp) };
+        assert_eq!(plan(&without_model), Err(PathMotionError::NoModel));
+    }
+
+    #[test]
+    fn the_nominal_reference_runs_from_rest_at_the_start_to_rest_at_the_end() {
+        let route = plan(&reference_config(Mode::Pd)).unwrap().route;
+        let (start, end) = (route.nominal(0.0), route.nominal(route.profile.duration_s()));
+        assert_eq!(start, TaskSample::at_rest(route.path.start()));
+        assert!((end.position - route.path.end()).norm() < 1e-12 && end.velocity.norm() < 1e-12, "{end:?}");
+        // Cruising at the cap halfway, along the line.
+        let half = route.nominal(0.5 * route.profile.duration_s());
+        assert!((half.velocity.norm() - route.speed_cap_m_s).abs() < 1e-12 && half.acceleration.norm() < 1e-9);
+    }
+}

@@ -212,3 +212,153 @@ impl JointServo {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::common::reference_config;
+
+    const Q0: JointVector<2> = JointVector::<2>::new(0.3, 1.2);
+
+    fn servo(mode: Mode, delay: usize) -> JointServo {
+        JointServo::new(&ControllerConfig { actuation_delay_cycles: delay, ..reference_config(mode) }, Q0).unwrap()
+    }
+
+    /// One sample of an arm that does not move whatever the command (a blocked arm).
+    fn blocked(servo: &mut JointServo, setpoint: JointSetpoint<2>) -> (Measurement, Actuation) {
+        let measured = servo.sense(&Q0);
+        (measured, servo.actuate(&measured, Some(setpoint), None))
+    }
+
+    #[test]
+    fn the_velocity_is_the_encoder_difference_through_the_low_pass() {
+        let mut servo = servo(Mode::Pd, 0);
+        let first = servo.sense(&Q0);
+        assert_eq!(
+            (first.raw_velocity_rad_s, first.velocity_rad_s),
+            (JointVector::<2>::zeros(), JointVector::<2>::zeros())
+        );
+        let v = JointVector::<2>::new(0.5, -1.0);
+        let a = (-2000.0f64 * 1e-4).exp();
+        for k in 1..=200 {
+            let m = servo.sense(&(Q0 + v * (k as f64 * 1e-4)));
+            assert!((m.raw_velocity_rad_s - v).norm() < 1e-9, "{}", m.raw_velocity_rad_s);
+            let expected = v * (1.0 - a.powi(k));
+            assert!((m.velocity_rad_s - expected).norm() < 1e-9, "{k}: {} vs {expected}", m.velocity_rad_s);
+        }
+    }
+
+    #[test]
+    fn on_a_setpoint_ramp_the_filter_lags_both_sides_alike() {
+        // The arm on the setpoint at every sample: the setpoint's own difference through the
+        // same filter cancels the measurement's lag exactly, where the setpoint's velocity
+        // would leave `K_d` times the lag.
+        let mut servo = servo(Mode::Pd, 0);
+        let v = JointVector::<2>::new(0.5, -1.0);
+        for k in 0..100 {
+            let position = Q0 + v * (k as f64 * 1e-4);
+            let measured = servo.sense(&position);
+            let setpoint = JointSetpoint { position, velocity: v, acceleration: JointVector::zeros() };
+            let out = servo.actuate(&measured, Some(setpoint), None);
+            assert_eq!(out.pd_torque_nm, JointVector::<2>::zeros(), "{k}");
+            assert!(k < 30 || (v - measured.velocity_rad_s).norm() < 1e-2 * v.norm());
+        }
+    }
+
+    #[test]
+    fn the_pd_keeps_within_what_the_dob_leaves_and_the_command_within_the_limit() {
+        let mut servo = servo(Mode::PdDob, 0);
+        let limit = TorqueBounds::symmetric(&JointVector::<2>::new(115.0, 15.0));
+        let far = JointSetpoint::hold(Q0 + JointVector::<2>::new(0.5, -0.5));
+        let mut saw_compensation = false;
+        for _ in 0..2_000 {
+            let (measured, out) = blocked(&mut servo, far);
+            let bounds = measured.pd_bounds;
+            assert_eq!(bounds, TorqueBounds::after_disturbance(&limit.upper, &measured.disturbance_nm));
+            assert_eq!(out.pd_torque_nm, bounds.clip(&out.pd_torque_nm));
+            assert_eq!(out.torque_nm, limit.clip(&(out.pd_torque_nm + measured.disturbance_nm)));
+            assert_eq!(out.at_limit, limit.at_bound(&out.torque_nm, 1e-9));
+            saw_compensation |= measured.disturbance_nm.norm() > 1.0;
+        }
+        // Blocked, the DOB takes what is applied for a disturbance; the PD sits at its bound
+        // and the sum at the limit.
+        let (_, out) = blocked(&mut servo, far);
+        assert!(saw_compensation);
+        assert_eq!(out.at_limit, [true, true]);
+        assert_eq!(out.torque_nm, JointVector::<2>::new(115.0, -15.0));
+    }
+
+    #[test]
+    fn the_dob_sees_a_command_when_the_amplifier_applies_it() {
+        // Blocked at rest, a command from the first sample on: the estimate moves one sample
+        // later under a one-period actuation delay.
+        let first_estimate = |delay| {
+            let mut servo = servo(Mode::PdDob, delay);
+            let offset = JointSetpoint::hold(Q0 + JointVector::<2>::new(0.01, 0.01));
+            (0..10).position(|_| blocked(&mut servo, offset).0.disturbance_nm != JointVector::<2>::zeros()).unwrap()
+        };
+        assert_eq!(first_estimate(1), first_estimate(0) + 1);
+    }
+
+    #[test]
+    fn computed_torque_feeds_the_models_torque_forward_and_the_pd_corrects_without_acceleration() {
+        let setpoint = JointSetpoint {
+            position: Q0 + JointVector::<2>::new(1e-5, -1e-5),
+            velocity: JointVector::<2>::new(0.2, -0.1),
+            acceleration: JointVector::<2>::new(3.0, -2.0),
+        };
+        let (mut topp, mut pd) = (servo(Mode::Topp, 0), servo(Mode::Pd, 0));
+        let (measured, ct) = blocked(&mut topp, setpoint);
+        let (_, serd) = blocked(&mut pd, setpoint);
+        let model = reference_config(Mode::Topp).nominal_model.unwrap();
+        let feedforward = model.inverse_dynamics(&setpoint.position, &setpoint.velocity, &setpoint.acceleration);
+        assert_eq!(measured.disturbance_nm, JointVector::<2>::zeros());
+        assert!(ct.pd_torque_nm.norm() > 0.0 && ct.at_limit == [false, false]);
+        assert_eq!(ct.torque_nm, feedforward + ct.pd_torque_nm);
+        let inertia_times_acceleration = JointVector::<2>::new(2.28 * 3.0, 0.1 * -2.0);
+        assert!((serd.pd_torque_nm - ct.pd_torque_nm - inertia_times_acceleration).norm() < 1e-9);
+    }
+
+    #[test]
+    fn an_open_loop_joint_gets_its_own_command_clipped_without_compensation() {
+        let mut servo = servo(Mode::PdDob, 0);
+        let far = JointSetpoint::hold(Q0 + JointVector::<2>::new(0.05, 0.05));
+        for _ in 0..200 {
+            blocked(&mut servo, far);
+        }
+        let measured = servo.sense(&Q0);
+        assert!(measured.disturbance_nm[1] != 0.0 && measured.disturbance_nm[0] != 0.0);
+        let out = servo.actuate(&measured, Some(far), Some(OpenLoopJoint { joint: 1, torque_nm: 40.0 }));
+        assert_eq!((out.pd_torque_nm[1], out.torque_nm[1], out.disturbance_nm[1]), (40.0, 15.0, 0.0));
+        assert_eq!(out.disturbance_nm[0], measured.disturbance_nm[0]);
+        assert_eq!(out.torque_nm[0], (out.pd_torque_nm[0] + measured.disturbance_nm[0]).clamp(-115.0, 115.0));
+    }
+
+    #[test]
+    fn an_unreachable_setpoint_is_held_where_it_was() {
+        let mut servo = servo(Mode::PdDob, 0);
+        let measured = servo.sense(&Q0);
+        servo.actuate(&measured, None, None);
+        assert_eq!(*servo.setpoint(), JointSetpoint::hold(Q0));
+    }
+
+    #[test]
+    fn the_plan_leaves_the_pd_headroom_only_where_a_dob_takes_its_share() {
+        for (mode, observed) in [(Mode::Pd, false), (Mode::PdDob, true), (Mode::Lookahead, true), (Mode::Topp, false)] {
+            let mut servo = servo(mode, 0);
+            for _ in 0..50 {
+                blocked(&mut servo, JointSetpoint::hold(Q0 + JointVector::<2>::new(0.05, 0.05)));
+            }
+            let measured = servo.sense(&Q0);
+            let bounds = servo.planning_bounds(&measured, 0.1);
+            assert_eq!(servo.observed_motion(&measured).is_some(), observed, "{mode}");
+            let expected = if observed {
+                let headroom = JointVector::<2>::new(11.5, 1.5);
+                TorqueBounds { lower: measured.pd_bounds.lower + headroom, upper: measured.pd_bounds.upper - headroom }
+            } else {
+                TorqueBounds::symmetric(&JointVector::<2>::new(115.0, 15.0))
+            };
+            assert_eq!(bounds, expected, "{mode}");
+        }
+    }
+}

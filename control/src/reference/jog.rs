@@ -75,3 +75,67 @@ impl JogReference {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::bench::{Bench, START};
+    use super::super::Reference;
+    use super::*;
+    use crate::config::Mode;
+
+    fn jog(space: JogSpace, target: JointVector<2>) -> Jog {
+        Jog { space, target, accel: JointVector::<2>::new(2.0, 4.0) }
+    }
+
+    #[test]
+    fn a_joint_jog_ramps_to_its_target_and_back_to_rest() {
+        let mut bench = Bench::at_start(Mode::PdDob);
+        let start = *bench.servo.setpoint();
+        let target = JointVector::<2>::new(0.1, -0.2);
+        let mut reference =
+            Reference::Jog(JogReference::new(jog(JogSpace::Joint, target), &bench.config.kinematics, &start));
+        // 0.05 s at 2 and 4 rad/s² reach 0.1 and 0.2 rad/s.
+        let samples = bench.run(&mut reference, 1_000);
+        assert_eq!(samples.len(), 1_000, "a jog runs until its target is zero");
+        let ramp = samples[499].setpoint.unwrap();
+        assert!(
+            (ramp.velocity - target).norm() < 1e-12
+                && (ramp.acceleration - JointVector::<2>::new(2.0, -4.0)).norm() < 1e-9,
+            "{ramp:?}"
+        );
+        let cruise = samples[999].setpoint.unwrap();
+        assert_eq!((cruise.velocity, cruise.acceleration), (target, JointVector::zeros()));
+        // The position is the integral of the ramp: 0.05 s up, then 0.05 s at the target.
+        let travelled = cruise.position - start.position;
+        assert!((travelled - target * (0.1 - 0.025)).norm() < 1e-9, "{travelled}");
+
+        let Reference::Jog(j) = &mut reference else { panic!("a jog") };
+        j.set_target(JointVector::zeros());
+        let samples = bench.run(&mut reference, 1_000);
+        assert!(samples.len().abs_diff(500) <= 1, "down in 0.05 s: {}", samples.len());
+        assert!(reference.is_done(0.0, &samples[0].modified));
+    }
+
+    #[test]
+    fn a_cartesian_jog_moves_the_tip_on_its_elbow_and_stops_at_the_edge_of_reach() {
+        let mut bench = Bench::at_start(Mode::PdDob);
+        let start = *bench.servo.setpoint();
+        let outwards = Cartesian::new(0.5, 0.5) * 2.0f64.sqrt().recip();
+        let mut reference = JogReference::new(jog(JogSpace::Cartesian, outwards), &bench.config.kinematics, &start);
+        let mut last = TaskSample::at_rest(START);
+        for _ in 0..40_000 {
+            let followed = bench
+                .step(|sample| reference.follow(&sample.config.kinematics, sample.servo.setpoint(), sample.period_s));
+            let Some(setpoint) = followed.setpoint else {
+                // At the edge of reach (0.9 m): no setpoint, the jog's velocity is zero.
+                assert!((last.position.norm() - 0.9).abs() < 1e-3, "{last:?}");
+                assert!(reference.velocity == JointVector::<2>::zeros() && !reference.is_at_rest());
+                return;
+            };
+            assert_eq!(Elbow::of(&setpoint.position), Elbow::Up);
+            assert!((bench.config.kinematics.forward(&setpoint.position) - followed.reference.position).norm() < 1e-9);
+            last = followed.reference;
+        }
+        panic!("the jog never reached the edge: {last:?}");
+    }
+}

@@ -55,6 +55,30 @@ pub struct Followed {
     pub open_loop: Option<OpenLoopJoint>,
 }
 
+impl<'a> Sample<'a> {
+    /// The `pd_sample`-th PD sample since the controller started (the modifier runs at every
+    /// `pd_rate / modifier_rate`-th), `time_s` after the reference started.
+    pub fn new(
+        config: &'a ControllerConfig,
+        servo: &'a JointServo,
+        measured: &'a Measurement,
+        time_s: f64,
+        pd_sample: u64,
+    ) -> Self {
+        let period_s = config.pd_period_s();
+        let modifier_every = config.pd_periods_per_modifier_period();
+        Sample {
+            config,
+            servo,
+            measured,
+            period_s,
+            time_s,
+            modifier_tick: pd_sample % modifier_every == 0,
+            modifier_period_s: period_s * modifier_every as f64,
+        }
+    }
+}
+
 impl Followed {
     /// A joint setpoint with its Cartesian image for telemetry.
     fn joint(kinematics: &TwoLink, setpoint: JointSetpoint<2>) -> Followed {
@@ -199,4 +223,117 @@ fn joint_setpoint(kinematics: &TwoLink, sample: &TaskSample<2>, elbow: Elbow) ->
     let (position, velocity, acceleration) =
         kinematics.inverse_motion(&sample.position, &sample.velocity, &sample.acceleration, elbow)?;
     Some(JointSetpoint { position, velocity, acceleration })
+}
+
+#[cfg(test)]
+pub(crate) mod bench;
+
+#[cfg(test)]
+mod tests {
+    use super::bench::Bench;
+    use super::*;
+    use crate::config::Mode;
+    use crate::identify::IdentifySpec;
+    use crate::JointVector;
+
+    #[test]
+    fn hold_stays_at_the_setpoint_and_shows_it_at_the_tip() {
+        let mut bench = Bench::at_start(Mode::PdDob);
+        let held = bench.servo.setpoint().position;
+        let samples = bench.run(&mut Reference::Hold, 50);
+        assert_eq!(samples.len(), 50, "a hold never ends by itself");
+        for followed in samples {
+            assert_eq!(followed.setpoint, Some(JointSetpoint::hold(held)));
+            assert!((followed.reference.position - bench::START).norm() < 1e-12);
+            assert_eq!(
+                (followed.reference, followed.modification, followed.open_loop),
+                (followed.modified, None, None)
+            );
+        }
+    }
+
+    #[test]
+    fn a_joint_move_and_its_brake_end_on_their_own_clock() {
+        let mut bench = Bench::at_start(Mode::Pd);
+        let start = bench.servo.setpoint().position;
+        let m = JointMove::new(
+            start,
+            start + JointVector::<2>::new(0.2, -0.1),
+            &JointVector::repeat(1.0),
+            &JointVector::repeat(10.0),
+        )
+        .unwrap();
+        let mut reference = Reference::Joint(m);
+        let samples = bench.run(&mut reference, 100_000);
+        // Done at the first sample whose clock reaches the duration.
+        let expected = (m.duration_s() / bench.period_s()).ceil() as usize;
+        assert!(samples.len().abs_diff(expected) <= 1, "{} samples for {} s", samples.len(), m.duration_s());
+        let (followed, expected) = (samples[10].setpoint.unwrap(), m.sample(10.0 * bench.period_s()));
+        assert!((followed.velocity - expected.velocity).norm() < 1e-12, "{followed:?} vs {expected:?}");
+        let last = samples.last().unwrap().setpoint.unwrap();
+        assert!((last.position - m.end()).norm() < 1e-9 && last.velocity.norm() < 1e-6, "{last:?}");
+
+        let brake = Brake::new(start, JointVector::<2>::new(0.5, -0.2), &JointVector::repeat(5.0));
+        bench.time_s = 0.0;
+        let samples = bench.run(&mut Reference::JointBrake(brake), 100_000);
+        assert!(samples.len().abs_diff(1_000) <= 1, "0.5 rad/s at 5 rad/s² is 0.1 s: {}", samples.len());
+        assert_eq!(Reference::JointBrake(brake).kind(), MotionKind::Stopping);
+    }
+
+    #[test]
+    fn an_identification_excites_its_joint_open_loop_and_holds_the_other() {
+        let mut bench = Bench::new(Mode::PdDob, JointVector::<2>::new(0.3, 1.2));
+        let start = bench.servo.setpoint().position;
+        let id = Identification::new(&IdentifySpec {
+            joint: 1,
+            start,
+            band_hz: [5.0, 40.0],
+            peak_torque_nm: 3.0,
+            duration_s: 1.0,
+            sample_rate_hz: bench.config.pd_rate_hz,
+            inertia_guess_kgm2: 0.1,
+            torque_limit_nm: 15.0,
+            allowed_rad: [start[1] - 1.0, start[1] + 1.0],
+        })
+        .unwrap();
+        let mut reference = Reference::Identify(id);
+        let moved = JointVector::<2>::new(0.31, 1.25);
+        for k in 0..20u64 {
+            let measured = bench.servo.sense(&moved);
+            let followed = reference.follow(&Sample::new(&bench.config, &bench.servo, &measured, k as f64 * 1e-4, k));
+            // The tested joint's setpoint is where it is; the other holds the start.
+            assert_eq!(followed.setpoint.unwrap().position, JointVector::<2>::new(start[0], moved[1]));
+            let expected = id.torque_nm(k, 0.1, moved[1], measured.velocity_rad_s[1]);
+            assert_eq!(followed.open_loop, Some(OpenLoopJoint { joint: 1, torque_nm: expected }));
+            bench.servo.actuate(&measured, followed.setpoint, followed.open_loop);
+        }
+        assert!(!reference.is_done(f64::INFINITY, &TaskSample::at_rest(bench::START)), "ended by the controller");
+        assert_eq!(identification_sample(0.25, 1e4), 2_500);
+        assert_eq!(identification_sample(f64::INFINITY, 1e4), u64::MAX, "a stop is past any end");
+    }
+
+    #[test]
+    fn only_a_path_and_its_stop_are_on_the_path() {
+        let m = JointMove::new(
+            JointVector::zeros(),
+            JointVector::repeat(1.0),
+            &JointVector::repeat(1.0),
+            &JointVector::repeat(1.0),
+        )
+        .unwrap();
+        for (reference, kind) in [
+            (Reference::Hold, MotionKind::Hold),
+            (Reference::Joint(m), MotionKind::Joint),
+            (
+                Reference::JointBrake(Brake::new(
+                    JointVector::zeros(),
+                    JointVector::zeros(),
+                    &JointVector::repeat(1.0),
+                )),
+                MotionKind::Stopping,
+            ),
+        ] {
+            assert_eq!((reference.kind(), reference.is_on_path(), reference.identified()), (kind, false, None));
+        }
+    }
 }

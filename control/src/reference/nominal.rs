@@ -86,3 +86,64 @@ fn modify(sample: &Sample, modifier: &mut AccelerationModifier<2>, reference: &T
     let d = kin.jacobian(q) * inverse_inertia;
     modifier.update(reference, &c, &d, &sample.measured.pd_bounds)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::bench::Bench;
+    use super::super::Reference;
+    use super::*;
+
+    fn paper_line(bench: &Bench) -> (Route, Reference) {
+        let motion = bench.paper_line();
+        (motion.route, bench.start(&motion))
+    }
+
+    #[test]
+    fn without_the_modifier_the_setpoint_follows_the_nominal_in_time() {
+        let mut bench = Bench::at_start(Mode::PdDob);
+        let (route, mut reference) = paper_line(&bench);
+        let samples = bench.run(&mut reference, 20_000);
+        for (k, followed) in samples.iter().enumerate().step_by(97) {
+            assert_eq!((followed.modified, followed.modification), (followed.reference, None));
+            let q = followed.setpoint.unwrap().position;
+            assert!((bench.config.kinematics.forward(&q) - followed.reference.position).norm() < 1e-9, "{k}");
+        }
+        // Done at the end of the profile, at rest on the end point.
+        let t = samples.len() as f64 * bench.period_s();
+        assert!((t - route.profile.duration_s()).abs() < 2.0 * bench.period_s(), "{t} s");
+        assert!((samples.last().unwrap().reference.position - route.path.end()).norm() < 1e-9);
+    }
+
+    #[test]
+    fn the_modifier_scales_a_saturating_request_at_its_ticks_and_holds_it_between() {
+        let mut bench = Bench::at_start(Mode::Proposed);
+        let (route, mut reference) = paper_line(&bench);
+        let samples = bench.run(&mut reference, 30);
+        // DESIGN.md §2: the line's start acceleration is more than joint 1 can give.
+        let Some(Modification::Scaled { alpha, binding_joint: Some(0) }) = samples[0].modification else {
+            panic!("{:?}", samples[0].modification)
+        };
+        assert!(alpha > 0.0 && alpha < 1.0, "{alpha}");
+        assert!(samples[1..10].iter().all(|f| f.modification.is_none()) && samples[10].modification.is_some());
+        // p_m lags p_r, at the scaled acceleration.
+        let (lagging, nominal) = (samples[9].modified, samples[9].reference);
+        assert!(lagging.velocity.norm() < nominal.velocity.norm());
+        assert_eq!(lagging.acceleration, samples[1].modified.acceleration);
+        assert_eq!(route.nominal(0.0), samples[0].reference);
+    }
+
+    #[test]
+    fn a_stop_brakes_from_where_the_reference_is() {
+        let bench = Bench::at_start(Mode::PdDob);
+        let (route, _) = paper_line(&bench);
+        let nominal = NominalTiming::new(&route, &bench.config);
+        let t = 0.5 * route.profile.duration_s();
+        let progress = nominal.progress_at(&route, t);
+        let expected = route.profile.sample(t);
+        assert!(
+            (progress.s - expected.s).abs() < 1e-9 && (progress.sdot - expected.speed).abs() < 1e-9,
+            "{progress:?}"
+        );
+        assert_eq!(progress.sddot, 0.0);
+    }
+}

@@ -156,3 +156,77 @@ impl PathStop {
         self.identified
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::bench::Bench;
+    use super::super::Reference;
+    use super::*;
+    use crate::config::Mode;
+    use crate::motion::MotionKind;
+
+    #[test]
+    fn a_path_is_followed_only_in_a_mode_it_was_planned_for() {
+        let lookahead = Bench::at_start(Mode::Lookahead).paper_line();
+        let nominal = Bench::at_start(Mode::Proposed).paper_line();
+        for mode in Mode::ALL {
+            let config = Bench::at_start(mode).config;
+            for motion in [lookahead, nominal] {
+                let started = PathReference::start(&motion, &config, SerdCorrection::default());
+                assert_eq!(started.is_some(), motion.planned_for(mode), "{mode}");
+            }
+        }
+    }
+
+    #[test]
+    fn only_a_lookahead_path_brakes_on_a_limit_and_asks_for_re_plans() {
+        let carried = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
+        for mode in Mode::ALL {
+            let bench = Bench::at_start(mode);
+            let motion = bench.paper_line();
+            let mut path = PathReference::start(&motion, &bench.config, carried).unwrap();
+            let braking = Braking { motion_serial: 7, correction: carried, limit: Err(PlanError::SpeedCap(0.0)) };
+            if mode != Mode::Lookahead {
+                assert_eq!(path.braking_limit(), None, "{mode}");
+                assert_eq!(path.take_braking_replan(7), None, "{mode}");
+                assert_eq!(path.install_braking(&braking), None, "{mode}");
+                continue;
+            }
+            let Timing::Lookahead(limit) = motion.timing else { panic!("planned for lookahead") };
+            assert_eq!(path.braking_limit(), Some(&limit));
+            // What earlier paths identified is asked for at once, as this motion's, once.
+            let Route { path: geometry, elbow, speed_cap_m_s, .. } = motion.route;
+            let expected =
+                BrakingReplan { motion_serial: 7, path: geometry, elbow, speed_cap_m_s, correction: carried };
+            assert_eq!(path.take_braking_replan(7), Some(expected));
+            assert_eq!(path.take_braking_replan(7), None);
+            assert_eq!(path.install_braking(&braking), Some(Err(PlanError::SpeedCap(0.0))));
+        }
+    }
+
+    #[test]
+    fn a_stop_brakes_along_the_path_at_the_profiles_deceleration() {
+        for mode in [Mode::PdDob, Mode::Lookahead, Mode::Topp] {
+            let mut bench = Bench::at_start(mode);
+            let motion = bench.paper_line();
+            let mut reference = bench.start(&motion);
+            bench.run(&mut reference, 1_500);
+            let Reference::Path(path) = &reference else { panic!("{mode}: on the path") };
+            let stop = path.stop(bench.time_s);
+            let (s0, v0) = (stop.progress.s, stop.progress.sdot);
+            assert!(v0 > 0.5, "{mode}: moving at {v0} m/s");
+            let mut reference = Reference::PathStop(stop);
+            assert_eq!(reference.kind(), MotionKind::Stopping);
+            let samples = bench.run(&mut reference, 50_000);
+            let Reference::PathStop(stopped) = reference else { panic!("{mode}: still stopping") };
+            assert!(stopped.is_done());
+            assert!(samples.iter().filter_map(|f| f.modification).all(|m| m == Modification::Braking), "{mode}");
+            // At most the profile's deceleration: no shorter than v²/2a, on the path.
+            let a = motion.route.profile.accel();
+            let travelled = stopped.progress.s - s0;
+            assert!(travelled >= v0 * v0 / (2.0 * a) - 1e-3 && travelled < 0.8 - s0, "{mode}: {travelled} m");
+            let end = samples.last().unwrap().modified.position;
+            assert!(motion.route.path.distance(&end) < 1e-9, "{mode}");
+        }
+    }
+}

@@ -121,3 +121,56 @@ fn braking_correction(
     let planned = inertia(planned);
     (0..2).any(|j| effect(inertia(wanted) - planned, j) > REPLAN_FRACTION * effect(planned, j)).then_some(wanted)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::TwoLink;
+
+    const M_HAT: JointVector<2> = JointVector::<2>::new(2.28, 0.1);
+
+    fn jacobian() -> JointMatrix<2> {
+        TwoLink { l1: 0.45, l2: 0.45 }.jacobian(&JointVector::<2>::new(0.3, 1.2))
+    }
+
+    fn estimate(tip_mass_kg: f64, tip_mass_std_kg: f64) -> CorrectionEstimate {
+        CorrectionEstimate {
+            correction: SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg },
+            std_error: SerdCorrection { coupling_kgm2: 0.001, tip_mass_kg: tip_mass_std_kg },
+            coulomb_nm: JointVector::zeros(),
+            viscous_nms_per_rad: JointVector::zeros(),
+        }
+    }
+
+    #[test]
+    fn a_determined_payload_is_planned_for_with_its_safety_margin() {
+        let wanted = braking_correction(&estimate(2.0, 0.01), SerdCorrection::default(), &M_HAT, &jacobian());
+        assert_eq!(wanted, Some(SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 + 2.0 * 0.01 }));
+        // A slightly negative mass is none.
+        let light = braking_correction(&estimate(-0.05, 0.01), SerdCorrection::default(), &M_HAT, &jacobian());
+        assert_eq!(light.map(|c| c.tip_mass_kg), Some(0.0));
+    }
+
+    #[test]
+    fn an_undetermined_or_already_planned_correction_asks_for_nothing() {
+        assert_eq!(braking_correction(&estimate(2.0, 1.0), SerdCorrection::default(), &M_HAT, &jacobian()), None);
+        let planned = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
+        assert_eq!(braking_correction(&estimate(2.0, 0.01), planned, &M_HAT, &jacobian()), None, "within 5 %");
+        let lighter = SerdCorrection { tip_mass_kg: 1.0, ..planned };
+        assert!(braking_correction(&estimate(2.0, 0.01), lighter, &M_HAT, &jacobian()).is_some());
+    }
+
+    #[test]
+    fn a_re_plan_is_handed_out_once_and_its_answer_sets_what_was_planned() {
+        assert_eq!(OnlineCorrection::new(1e-4, SerdCorrection::default()).take_replan(), None);
+        let carried = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
+        let mut online = OnlineCorrection::new(1e-4, carried);
+        assert_eq!(online.take_replan(), Some(carried));
+        assert_eq!((online.take_replan(), online.replan), (None, Replan::Pending));
+        online.answered(None);
+        assert_eq!((online.replan, online.planned_with), (Replan::Idle, SerdCorrection::default()));
+        online.answered(Some(carried));
+        assert_eq!(online.planned_with, carried);
+        assert_eq!(online.estimate(), None, "nothing observed");
+    }
+}

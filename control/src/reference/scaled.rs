@@ -149,3 +149,95 @@ fn catch_up_speed(e: f64, accel: f64, bandwidth_rad_s: f64) -> f64 {
     };
     magnitude.copysign(e)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::bench::Bench;
+    use super::super::Followed;
+    use super::*;
+    use crate::config::Mode;
+    use crate::path_motion::{BrakingReplan, PathMotion, Timing};
+
+    #[test]
+    fn catching_up_is_linear_near_zero_and_joins_the_braking_speed_smoothly() {
+        let (a, w) = (80.0, 100.0);
+        let joint = a / (w * w);
+        assert_eq!(catch_up_speed(0.0, a, w), 0.0);
+        assert_eq!(catch_up_speed(0.5 * joint, a, w), 0.5 * w * joint);
+        assert_eq!(catch_up_speed(-0.5 * joint, a, w), -0.5 * w * joint, "ahead: slow down");
+        // Continuous in value and slope where the laws meet.
+        let h = 1e-9 * joint;
+        let (below, above) = (catch_up_speed(joint - h, a, w), catch_up_speed(joint + h, a, w));
+        assert!((above - below).abs() < 3.0 * w * h, "{below} {above}");
+        let slope = (catch_up_speed(joint * 1.001, a, w) - catch_up_speed(joint, a, w)) / (joint * 0.001);
+        assert!((slope - w).abs() < 1e-3 * w, "{slope}");
+        // Far behind, the speed from which braking at `a` closes the gap.
+        let e = 1.0;
+        assert!((catch_up_speed(e, a, w) - (2.0 * a * e).sqrt()).abs() < 0.01 * (2.0 * a * e).sqrt());
+    }
+
+    /// Follows `motion` on a bench in `mode` to its end; with the speed limit it rides.
+    fn ride(mode: Mode) -> (PathMotion, SpeedTable, Vec<Followed>) {
+        let mut bench = Bench::at_start(mode);
+        let motion = bench.paper_line();
+        let (Timing::Lookahead(limit) | Timing::Optimal(limit)) = motion.timing else {
+            panic!("{mode} is time-scaled")
+        };
+        let samples = bench.run(&mut bench.start(&motion), 50_000);
+        (motion, limit, samples)
+    }
+
+    #[test]
+    fn lookahead_stays_under_its_braking_limit_and_stops_on_the_end() {
+        let (motion, limit, samples) = ride(Mode::Lookahead);
+        let path = &motion.route.path;
+        for followed in &samples {
+            let s = path.nearest(&followed.modified.position);
+            let speed = followed.modified.velocity.norm();
+            // Each modifier period chooses the acceleration that keeps the next one within.
+            let at_tick = followed.modification.is_some();
+            assert!(!at_tick || speed * speed <= limit.sdot_sq(s) + 1e-9, "{speed} m/s at {s} m");
+        }
+        let modifications: Vec<Modification> = samples.iter().filter_map(|f| f.modification).collect();
+        assert!(modifications.iter().any(|m| matches!(m, Modification::Scaled { .. })), "saturated at the start");
+        assert!(modifications.contains(&Modification::Braking), "braked on the limit");
+        let end = samples.last().unwrap().modified;
+        assert!((end.position - path.end()).norm() < 1e-6 && end.velocity.norm() < 1e-2, "{end:?}");
+        assert!(samples.len() < 50_000, "ended");
+    }
+
+    #[test]
+    fn topp_rides_its_profile_to_the_end() {
+        let (motion, profile, samples) = ride(Mode::Topp);
+        let path = &motion.route.path;
+        let mut fastest: f64 = 0.0;
+        for followed in &samples {
+            let s = path.nearest(&followed.modified.position);
+            let speed = followed.modified.velocity.norm();
+            // Each modifier period chooses the acceleration that keeps the next one within.
+            let at_tick = followed.modification.is_some();
+            assert!(!at_tick || speed * speed <= profile.sdot_sq(s) + 1e-9, "{speed} m/s at {s} m");
+            assert!(followed.modification.is_none_or(|m| m == Modification::Nominal));
+            fastest = fastest.max(speed);
+        }
+        assert!(fastest > 1.0, "it rides the profile, {fastest} m/s at most");
+        assert!((samples.last().unwrap().modified.position - path.end()).norm() < 1e-6);
+    }
+
+    #[test]
+    fn a_braking_limit_is_installed_only_where_the_path_can_be_braked_on() {
+        let bench = Bench::at_start(Mode::Lookahead);
+        let Timing::Lookahead(limit) = bench.paper_line().timing else { panic!("lookahead") };
+        let mut lookahead = LookaheadTiming::new(limit, bench.period_s(), SerdCorrection::default());
+        let correction = SerdCorrection { coupling_kgm2: 0.07, tip_mass_kg: 2.0 };
+        let refused = Braking { motion_serial: 1, correction, limit: Err(PlanError::Stuck { s_m: 0.3 }) };
+        assert_eq!(lookahead.install(&refused), Err(PlanError::Stuck { s_m: 0.3 }));
+        assert_eq!(*lookahead.limit(), limit, "the limit it had");
+        let route = bench.paper_line().route;
+        let Route { path, elbow, speed_cap_m_s, .. } = route;
+        let braking = BrakingReplan { motion_serial: 1, path, elbow, speed_cap_m_s, correction }.plan(&bench.config);
+        assert_eq!(lookahead.install(&braking), Ok(()));
+        assert_eq!(Ok(*lookahead.limit()), braking.limit);
+        assert_ne!(*lookahead.limit(), limit);
+    }
+}
