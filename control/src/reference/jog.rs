@@ -1,7 +1,7 @@
 //! A jog as it is followed: its velocity ramps towards the target, and in Cartesian space the
 //! tip's setpoint moves on the elbow the jog started on.
 
-use super::{joint_setpoint, Followed};
+use super::sample::{joint_setpoint, Followed};
 use crate::kinematics::{Elbow, TwoLink};
 use crate::motion::{Jog, JogSpace};
 use crate::pd::JointSetpoint;

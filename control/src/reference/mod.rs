@@ -2,90 +2,25 @@
 //! motion is a variant that carries its own state (a jog its velocity, a path its timing and
 //! progress), so a state exists only where it means something. A reference gives the nominal
 //! tip reference `p_r`, the one the setpoint came from (modified or time-scaled), and the joint
-//! setpoint; it sees the arm through the servo's [`Measurement`].
+//! setpoint; it sees the arm through the servo's [`crate::servo::Measurement`].
 
 mod jog;
 mod nominal;
 mod path;
 mod replan;
+mod sample;
 mod scaled;
 
 pub use jog::JogReference;
 pub use path::{PathReference, PathStop};
+pub use sample::{Followed, Sample};
 
-use crate::config::ControllerConfig;
 use crate::identify::Identification;
-use crate::kinematics::{Elbow, TwoLink};
 use crate::motion::{Brake, JointMove, MotionKind};
 use crate::online_model::CorrectionEstimate;
 use crate::pd::JointSetpoint;
-use crate::servo::{JointServo, Measurement, OpenLoopJoint};
-use crate::task::{Modification, TaskSample};
-
-/// What a reference is asked for at one sample.
-pub struct Sample<'a> {
-    /// The controller's configuration.
-    pub config: &'a ControllerConfig,
-    /// The servo, before it acts on this sample.
-    pub servo: &'a JointServo,
-    /// What the servo measured at this sample.
-    pub measured: &'a Measurement,
-    /// The PD period (s).
-    pub period_s: f64,
-    /// Time since the reference started (s).
-    pub time_s: f64,
-    /// This sample starts a modifier period: the modifier and the time scaling choose anew.
-    pub modifier_tick: bool,
-    /// The modifier period (s).
-    pub modifier_period_s: f64,
-}
-
-/// What a reference gives at one sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Followed {
-    /// The nominal reference `p_r(t)`.
-    pub reference: TaskSample<2>,
-    /// The reference the setpoint came from (`p_r` unless modified or time-scaled).
-    pub modified: TaskSample<2>,
-    /// The joint setpoint; `None` where `modified` is unreachable or singular.
-    pub setpoint: Option<JointSetpoint<2>>,
-    /// What the modifier or the time scaling chose, where it chose this sample.
-    pub modification: Option<Modification>,
-    /// A joint that gets its own command rather than the servo's.
-    pub open_loop: Option<OpenLoopJoint>,
-}
-
-impl<'a> Sample<'a> {
-    /// The `pd_sample`-th PD sample since the controller started (the modifier runs at every
-    /// `pd_rate / modifier_rate`-th), `time_s` after the reference started.
-    pub fn new(
-        config: &'a ControllerConfig,
-        servo: &'a JointServo,
-        measured: &'a Measurement,
-        time_s: f64,
-        pd_sample: u64,
-    ) -> Self {
-        let period_s = config.pd_period_s();
-        let modifier_every = config.pd_periods_per_modifier_period();
-        Sample {
-            config,
-            servo,
-            measured,
-            period_s,
-            time_s,
-            modifier_tick: pd_sample % modifier_every == 0,
-            modifier_period_s: period_s * modifier_every as f64,
-        }
-    }
-}
-
-impl Followed {
-    /// A joint setpoint with its Cartesian image for telemetry.
-    fn joint(kinematics: &TwoLink, setpoint: JointSetpoint<2>) -> Followed {
-        let sample = tip_sample(kinematics, &setpoint);
-        Followed { reference: sample, modified: sample, setpoint: Some(setpoint), modification: None, open_loop: None }
-    }
-}
+use crate::servo::OpenLoopJoint;
+use crate::task::TaskSample;
 
 /// What the controller is following, with the state of following it.
 // A path carries its speed table inline (a few kB): boxing it would make the real-time loop
@@ -134,20 +69,16 @@ impl Reference {
                 Followed::joint(kinematics, JointSetpoint { position, velocity, acceleration })
             }
             Reference::Identify(id) => {
-                let (q, velocity) = (&sample.measured.position, &sample.measured.velocity_rad_s);
+                let (j, measured) = (id.joint, sample.measured);
                 // The tested joint's setpoint follows it, so that holding it where it is at the
                 // end is no step.
                 let mut position = id.start;
-                position[id.joint] = q[id.joint];
+                position[j] = measured.position[j];
                 // The tested joint gets the excitation and the weak loop only: its DOB would
                 // make it the nominal inertia.
-                let j = id.joint;
-                let torque_nm = id.torque_nm(
-                    identification_sample(t, sample.config.pd_rate_hz),
-                    sample.servo.nominal_inertia()[j],
-                    q[j],
-                    velocity[j],
-                );
+                let k = identification_sample(t, sample.config.pd_rate_hz);
+                let inertia = sample.servo.nominal_inertia()[j];
+                let torque_nm = id.torque_nm(k, inertia, measured.position[j], measured.velocity_rad_s[j]);
                 let open_loop = Some(OpenLoopJoint { joint: j, torque_nm });
                 Followed { open_loop, ..Followed::joint(kinematics, JointSetpoint::hold(position)) }
             }
@@ -205,24 +136,6 @@ impl Reference {
 /// excitation in them); a saturating cast: infinity (a stop) is past any end.
 pub fn identification_sample(time_s: f64, rate_hz: f64) -> u64 {
     (time_s * rate_hz).round() as u64
-}
-
-/// The tip's sample of a joint setpoint.
-fn tip_sample(kinematics: &TwoLink, setpoint: &JointSetpoint<2>) -> TaskSample<2> {
-    let j = kinematics.jacobian(&setpoint.position);
-    TaskSample {
-        position: kinematics.forward(&setpoint.position),
-        velocity: j * setpoint.velocity,
-        acceleration: j * setpoint.acceleration + kinematics.jdot_qdot(&setpoint.position, &setpoint.velocity),
-    }
-}
-
-/// The joint setpoint for a Cartesian sample on `elbow`; `None` where the sample is
-/// unreachable or singular.
-fn joint_setpoint(kinematics: &TwoLink, sample: &TaskSample<2>, elbow: Elbow) -> Option<JointSetpoint<2>> {
-    let (position, velocity, acceleration) =
-        kinematics.inverse_motion(&sample.position, &sample.velocity, &sample.acceleration, elbow)?;
-    Some(JointSetpoint { position, velocity, acceleration })
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! A path timed by its nominal profile, as in the paper: the reference `p_r(t)`, in `proposed`
 //! modified by the Cartesian acceleration modifier into `p_m` (eq. 13–24).
 
-use super::{joint_setpoint, Followed, Sample};
+use super::sample::{joint_setpoint, Followed, Sample};
 use crate::config::{ControllerConfig, Mode};
 use crate::modifier::AccelerationModifier;
 use crate::path_motion::Route;

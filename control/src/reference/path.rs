@@ -1,8 +1,8 @@
 //! A path as it is followed, in the timing its mode planned, and its controlled stop.
 
 use super::nominal::NominalTiming;
+use super::sample::{Followed, Sample};
 use super::scaled::{follow_progress, LookaheadTiming, OptimalTiming};
-use super::{Followed, Sample};
 use crate::config::ControllerConfig;
 use crate::online_model::CorrectionEstimate;
 use crate::path_motion::{Braking, BrakingReplan, PathMotion, Route, Timing};

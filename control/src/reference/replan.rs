@@ -2,7 +2,7 @@
 //! ([`crate::online_model`]), and the re-plan of its braking limit that this calls for once the
 //! estimate is determined and differs from what the limit was planned with.
 
-use super::Sample;
+use super::sample::Sample;
 use crate::online_model::{CorrectionEstimate, CorrectionEstimator};
 use crate::time_scaling::{Serd, SerdCorrection};
 use crate::{JointMatrix, JointVector};

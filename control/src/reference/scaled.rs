@@ -4,7 +4,7 @@
 //! arm's state.
 
 use super::replan::OnlineCorrection;
-use super::{Followed, Sample};
+use super::sample::{Followed, Sample};
 use crate::modifier::AlphaInterval;
 use crate::online_model::CorrectionEstimate;
 use crate::path_motion::{task_sample, Braking, Route};
