@@ -4,13 +4,13 @@
 //! [`ControllerSection::validate_for_scenario`]).
 
 use crate::{check, non_negative, positive, BadKey};
-use scarad_control::controller::{ControllerConfig, LookaheadConfig, Mode};
-use scarad_control::dob::DobConfig;
-use scarad_control::dynamics::ArmModel;
-use scarad_control::kinematics::TwoLink;
-use scarad_control::modifier::RecoveryGains;
-use scarad_control::pd::PdGains;
+use scarad_control::ArmModel;
+use scarad_control::DobConfig;
 use scarad_control::JointVector;
+use scarad_control::PdGains;
+use scarad_control::RecoveryGains;
+use scarad_control::TwoLink;
+use scarad_control::{ControllerConfig, LookaheadConfig, Mode};
 use serde::Deserialize;
 
 /// The `[controller]` section.
@@ -95,7 +95,7 @@ impl ControllerSection {
 
     /// The controller's configuration: `mode` on an arm of `kinematics`, at `rates`, with the
     /// full model it believes where it has one (`topp` needs it). Values are as validated;
-    /// [`scarad_control::controller::Controller::new`] checks what is left.
+    /// [`scarad_control::Controller::new`] checks what is left.
     pub fn controller_config(
         &self,
         mode: Mode,

@@ -4,12 +4,12 @@
 
 use crate::controller::{ControllerSection, Rates};
 use crate::{non_negative, positive, BadKey, FileError, Validated};
-use scarad_control::controller::{Controller, ControllerConfig, Mode};
-use scarad_control::dynamics::{ArmModel, LinkParams};
-use scarad_control::path::PathSpec;
-use scarad_control::path_motion::PathMotion;
-use scarad_control::topp::time_optimal;
+use scarad_control::time_optimal;
 use scarad_control::JointVector;
+use scarad_control::PathMotion;
+use scarad_control::PathSpec;
+use scarad_control::{ArmModel, LinkParams};
+use scarad_control::{Controller, ControllerConfig, Mode};
 use serde::Deserialize;
 use std::path::Path;
 
@@ -198,7 +198,7 @@ impl Scenario {
     }
 
     /// The geometric path.
-    pub fn path(&self) -> scarad_control::path::Path {
+    pub fn path(&self) -> scarad_control::Path {
         self.path.build().expect("validated when loaded")
     }
 
@@ -266,7 +266,7 @@ impl Scenario {
 
     /// Every millimetre of the path must be reachable on the chosen elbow and keep clear of
     /// the singularities.
-    fn check_path_reachable(&self, path: &scarad_control::path::Path) -> Result<(), BadKey> {
+    fn check_path_reachable(&self, path: &scarad_control::Path) -> Result<(), BadKey> {
         let kin = self.arm_model().kinematics();
         let margin = self.run.singularity_margin_deg.to_radians();
         let steps = (path.length_m() / 1e-3).ceil() as usize;
@@ -303,7 +303,7 @@ impl Validated for Scenario {
         // Rates, gains, DOB: the controller's own checks, reported against [controller]/[rates].
         Controller::new(self.controller_config(Mode::Proposed), JointVector::<2>::new(0.0, 1.0)).map_err(|e| {
             let key = match e {
-                scarad_control::controller::ConfigError::Rates { .. } => "rates",
+                scarad_control::ConfigError::Rates { .. } => "rates",
                 _ => "controller",
             };
             (key, e.to_string())

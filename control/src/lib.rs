@@ -2,31 +2,64 @@
 //! disturbance observer (DOB), PD on the simple equivalent robot dynamics (SERD), the paper's
 //! Cartesian acceleration modifier, trajectories, and the path metrics of DESIGN.md §3.
 //!
-//! Nothing here does I/O. [`controller::Controller::step`] and everything it calls works on
+//! Nothing here does I/O. [`Controller::step`] and everything it calls works on
 //! fixed-size `nalgebra` types and never allocates (proved by `tests/no_alloc.rs`).
 //!
 //! Conventions: SI units throughout (m, rad, s, kg, N m); joint vectors are
 //! [`JointVector`]s indexed from joint 1 = index 0; Cartesian vectors are [`Cartesian`] in the
 //! base frame of the arm. Field and argument names carry the unit where it is not obvious.
 
-pub mod bounds;
-pub mod controller;
-pub mod dob;
-pub mod dynamics;
+mod bounds;
+mod config;
+mod controller;
+mod dob;
+mod dynamics;
 pub mod identify;
-pub mod kinematics;
-pub mod lowpass;
-pub mod metrics;
-pub mod modifier;
-pub mod motion;
-pub mod online_model;
-pub mod path;
-pub mod path_motion;
-pub mod pd;
-pub mod progress;
-pub mod time_scaling;
-pub mod topp;
-pub mod trajectory;
+mod kinematics;
+mod lowpass;
+mod metrics;
+mod modifier;
+mod motion;
+mod online_model;
+mod path;
+mod path_motion;
+mod pd;
+mod progress;
+mod reference;
+mod servo;
+mod task;
+mod time_scaling;
+mod topp;
+mod trajectory;
+
+pub use bounds::TorqueBounds;
+pub use config::{ConfigError, ControllerConfig, LookaheadConfig, Mode};
+pub use controller::{Controller, StepOutput};
+pub use dob::{DisturbanceObserver, DobConfig, DobError, FilteredMotion, MAX_ORDER as MAX_DOB_ORDER};
+pub use dynamics::{ArmModel, InertiaConstants, LinkParams};
+pub use kinematics::{wrap_angle, Elbow, KinematicsError, TwoLink};
+pub use metrics::{evaluate, MetricSample, PathMetrics, ARRIVAL_TOLERANCE_M, END_ERROR_DELAY_S};
+pub use modifier::{affine_interval, alpha_interval, AccelerationModifier, AlphaInterval, RecoveryGains};
+pub use motion::{Brake, Jog, JogSpace, JointMove, Motion, MotionKind};
+pub use online_model::{CorrectionEstimate, CorrectionEstimator, IDENTIFICATION_BANDWIDTH_RAD_S};
+pub use path::{Path, PathError, PathKind, PathPoint, PathSpec, Segment, MAX_SEGMENTS};
+pub use path_motion::{task_sample, Braking, BrakingReplan, PathMotion, PathMotionError, Route, Timing};
+pub use pd::{pd_torque, JointSetpoint, PdGains};
+pub use progress::Progress;
+pub use task::{Inadmissible, Modification, TaskSample};
+pub use time_scaling::{
+    accel_interval, JointPathPoint, PathTorque, PlanError, Planner, Serd, SerdCorrection, SpeedTable, GRID_INTERVALS,
+};
+pub use topp::{time_optimal, TimeOptimal};
+pub use trajectory::{ProfilePoint, TrajectoryError, Trapezoid};
+
+// The unit tests share the integration tests' controller configuration, which names this
+// crate by its package name.
+#[cfg(test)]
+extern crate self as scarad_control;
+#[cfg(test)]
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 /// A vector with one entry per joint.
 pub type JointVector<const N: usize> = nalgebra::SVector<f64, N>;

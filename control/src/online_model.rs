@@ -129,8 +129,8 @@ impl CorrectionEstimator {
         }
     }
 
-    /// The least-squares estimate, or `None` before [`MIN_SAMPLES`] or where the data leave
-    /// it undetermined.
+    /// The least-squares estimate, or `None` before `MIN_SAMPLES` (30) modifier periods or
+    /// where the data leave it undetermined.
     pub fn estimate(&self) -> Option<CorrectionEstimate> {
         if self.equations < 2 * MIN_SAMPLES {
             return None;

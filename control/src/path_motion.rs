@@ -4,10 +4,10 @@
 //! result is `Copy` and sampled without allocation.
 
 use crate::bounds::TorqueBounds;
-use crate::controller::{ControllerConfig, Mode};
+use crate::config::{ControllerConfig, Mode};
 use crate::kinematics::Elbow;
-use crate::modifier::TaskSample;
 use crate::path::{Path, PathPoint};
+use crate::task::TaskSample;
 use crate::time_scaling::{PathTorque, PlanError, Planner, Serd, SerdCorrection, SpeedTable};
 use crate::topp::time_optimal;
 use crate::trajectory::{ProfilePoint, Trapezoid};
@@ -24,9 +24,10 @@ pub enum Timing {
     Optimal(SpeedTable),
 }
 
-/// A path to follow, ready for the controller.
+/// What a path motion follows whatever its timing: the geometry, the elbow, the nominal
+/// profile and the speed cap.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PathMotion {
+pub struct Route {
     /// The geometry.
     pub path: Path,
     /// The inverse-kinematics solution it is followed on.
@@ -35,6 +36,21 @@ pub struct PathMotion {
     pub profile: Trapezoid,
     /// The tip-speed cap of the time scaling (m/s): the profile's cruise speed.
     pub speed_cap_m_s: f64,
+}
+
+impl Route {
+    /// The nominal reference `p_r(t)` at `t_s` after the start.
+    pub fn nominal(&self, t_s: f64) -> TaskSample<2> {
+        let ProfilePoint { s, speed, accel } = self.profile.sample(t_s);
+        task_sample(&self.path.at(s), speed, accel)
+    }
+}
+
+/// A path to follow, ready for the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathMotion {
+    /// The path, its elbow and nominal profile.
+    pub route: Route,
     /// What the mode planned.
     pub timing: Timing,
 }
@@ -75,7 +91,7 @@ impl PathMotion {
                 Timing::Optimal(time_optimal(&path, &model, elbow, &config.torque_limit_nm, speed_m_s)?.profile)
             }
         };
-        Ok(PathMotion { path, elbow, profile, speed_cap_m_s: speed_m_s, timing })
+        Ok(PathMotion { route: Route { path, elbow, profile, speed_cap_m_s: speed_m_s }, timing })
     }
 
     /// Whether this motion's timing is the one `mode` plans.
@@ -86,12 +102,6 @@ impl PathMotion {
                 | (Mode::Lookahead, Timing::Lookahead(_))
                 | (Mode::Topp, Timing::Optimal(_))
         )
-    }
-
-    /// The nominal reference `p_r(t)` at `t_s` after the start.
-    pub fn nominal(&self, t_s: f64) -> TaskSample<2> {
-        let ProfilePoint { s, speed, accel } = self.profile.sample(t_s);
-        task_sample(&self.path.at(s), speed, accel)
     }
 }
 
@@ -110,7 +120,7 @@ fn braking_limit(
 }
 
 /// The controller's request to re-plan the braking of the path it is on, with what it has
-/// identified of the arm beyond SERD ([`crate::online_model`]). Planning takes milliseconds and
+/// identified of the arm beyond SERD ([`CorrectionEstimator`](crate::CorrectionEstimator)). Planning takes milliseconds and
 /// allocates, so it runs outside the real-time loop; the answer goes back through
 /// [`crate::controller::Controller::install_braking`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -157,5 +167,51 @@ pub fn task_sample(point: &PathPoint, sdot: f64, sddot: f64) -> TaskSample<2> {
         position: point.position,
         velocity: point.tangent * sdot,
         acceleration: point.tangent * sddot + point.curvature * (sdot * sdot),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::common::reference_config;
+    use crate::Cartesian;
+
+    fn plan(config: &ControllerConfig) -> Result<PathMotion, PathMotionError> {
+        let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+        PathMotion::plan(config, line, Elbow::Up, 2.0, 82.0)
+    }
+
+    #[test]
+    fn each_mode_plans_its_own_timing_and_follows_only_that() {
+        for mode in Mode::ALL {
+            let motion = plan(&reference_config(mode)).unwrap();
+            let timing = match motion.timing {
+                Timing::Nominal => "nominal",
+                Timing::Lookahead(_) => "lookahead",
+                Timing::Optimal(_) => "optimal",
+            };
+            let expected = match mode {
+                Mode::Pd | Mode::PdDob | Mode::Proposed => "nominal",
+                Mode::Lookahead => "lookahead",
+                Mode::Topp => "optimal",
+            };
+            assert_eq!(timing, expected, "{mode}");
+            let followed_in: Vec<Mode> = Mode::ALL.into_iter().filter(|m| motion.planned_for(*m)).collect();
+            let nominal = [Mode::Pd, Mode::PdDob, Mode::Proposed];
+            assert_eq!(followed_in, if expected == "nominal" { nominal.to_vec() } else { vec![mode] }, "{mode}");
+        }
+        let without_model = ControllerConfig { nominal_model: None, ..reference_config(Mode::Topp) };
+        assert_eq!(plan(&without_model), Err(PathMotionError::NoModel));
+    }
+
+    #[test]
+    fn the_nominal_reference_runs_from_rest_at_the_start_to_rest_at_the_end() {
+        let route = plan(&reference_config(Mode::Pd)).unwrap().route;
+        let (start, end) = (route.nominal(0.0), route.nominal(route.profile.duration_s()));
+        assert_eq!(start, TaskSample::at_rest(route.path.start()));
+        assert!((end.position - route.path.end()).norm() < 1e-12 && end.velocity.norm() < 1e-12, "{end:?}");
+        // Cruising at the cap halfway, along the line.
+        let half = route.nominal(0.5 * route.profile.duration_s());
+        assert!((half.velocity.norm() - route.speed_cap_m_s).abs() < 1e-12 && half.acceleration.norm() < 1e-9);
     }
 }

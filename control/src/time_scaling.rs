@@ -13,8 +13,9 @@
 use crate::bounds::TorqueBounds;
 use crate::dynamics::ArmModel;
 use crate::kinematics::{Elbow, TwoLink};
-use crate::modifier::{affine_interval, AlphaInterval, Inadmissible};
+use crate::modifier::{affine_interval, AlphaInterval};
 use crate::path::{Path, PathPoint};
+use crate::task::Inadmissible;
 use crate::{Cartesian, JointMatrix, JointVector};
 
 /// Grid intervals of a [`SpeedTable`] along the path.
@@ -115,7 +116,7 @@ impl Serd {
 
 /// What SERD misses of an arm, as far as a braking plan is concerned: the inertial coupling
 /// between the joints (`M₁₂`, which a per-joint DOB leaves out) and a point mass at the tip (a
-/// payload). Identified online by [`crate::online_model`].
+/// payload). Identified online by [`CorrectionEstimator`](crate::CorrectionEstimator).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SerdCorrection {
     /// `M₁₂` (kg m²).

@@ -3,9 +3,9 @@
 
 pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, positive, BadKey, ControllerSection, Rates, Validated};
-use scarad_control::controller::ControllerConfig;
-use scarad_control::kinematics::TwoLink;
+use scarad_control::ControllerConfig;
 use scarad_control::JointVector;
+use scarad_control::TwoLink;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{Direction, PositionScale, TorqueScale};
 use scarad_drivers::cia402::{DriveConfig, MasterHeartbeat, RpdoTransmission};
@@ -413,7 +413,7 @@ impl Validated for Config {
                 )
             },
         )?;
-        scarad_control::controller::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
+        scarad_control::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
             .map_err(|e| ("controller", e.to_string()))?;
         let l = &self.limits;
         check((0..2).all(|j| l.joint_min_deg[j] < l.joint_max_deg[j]), "limits.joint_min_deg", || {

@@ -6,12 +6,13 @@
 use crate::config::{FaultReaction, Pacing};
 use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
-use scarad_control::controller::{Controller, Mode};
-use scarad_control::kinematics::TwoLink;
-use scarad_control::modifier::Modification;
-use scarad_control::motion::{JogSpace, Motion, MotionKind};
-use scarad_control::path_motion::{Braking, BrakingReplan};
+use scarad_control::Controller;
 use scarad_control::JointVector;
+use scarad_control::Mode;
+use scarad_control::Modification;
+use scarad_control::TwoLink;
+use scarad_control::{Braking, BrakingReplan};
+use scarad_control::{JogSpace, Motion, MotionKind};
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
 use scarad_drivers::Feedback;
@@ -136,7 +137,7 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     /// The controller's configuration.
-    pub fn controller_config(&self) -> &scarad_control::controller::ControllerConfig {
+    pub fn controller_config(&self) -> &scarad_control::ControllerConfig {
         self.controller.config()
     }
 
@@ -294,8 +295,8 @@ impl<B: CanBus> ControlLoop<B> {
             Command::Jog { motion, lease_until } => {
                 self.latched()?;
                 let Motion::Jog(jog) = motion else { return wrong(self.state, "a jog motion") };
-                match (self.state, self.controller.motion()) {
-                    (Jogging, Motion::Jog(current)) if current.space == jog.space => {
+                match (self.state, self.controller.jog()) {
+                    (Jogging, Some(current)) if current.space == jog.space => {
                         self.controller.set_jog_target(jog.target);
                     }
                     (Holding, _) => {
@@ -390,8 +391,7 @@ impl<B: CanBus> ControlLoop<B> {
 
     /// Stops a jog whose lease lapsed or that would coast past a limit.
     fn guard_jog(&mut self, now: Instant) {
-        let Motion::Jog(jog) = self.controller.motion() else { return };
-        let jog = *jog;
+        let Some(&jog) = self.controller.jog() else { return };
         if self.jog_lease.is_some_and(|lease| now > lease) {
             self.controller.set_jog_target(JointVector::zeros());
             self.jog_lease = None;
@@ -410,7 +410,7 @@ impl<B: CanBus> ControlLoop<B> {
                 let v = self.kinematics.jacobian(&setpoint.position) * setpoint.velocity;
                 let stop = tip + v * (v.norm() / (2.0 * s.tip_accel_m_s2));
                 self.kinematics
-                    .inverse(&stop, scarad_control::kinematics::Elbow::of(&setpoint.position))
+                    .inverse(&stop, scarad_control::Elbow::of(&setpoint.position))
                     .and_then(|q| self.kinematics.check_away_from_singularity(&q, s.singularity_margin_rad).map(|_| q))
                     .is_ok_and(|q| (0..2).all(|j| q[j] >= s.joint_min_rad[j] && q[j] <= s.joint_max_rad[j]))
             }
@@ -509,7 +509,7 @@ impl<B: CanBus> ControlLoop<B> {
         self.cycle += 1;
         let kin = &self.kinematics;
         let tip = kin.forward(&q);
-        let rest = scarad_control::modifier::TaskSample::at_rest(tip);
+        let rest = scarad_control::TaskSample::at_rest(tip);
         let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
         let guard_stop = step.is_some_and(|o| o.guard_stop);
         let (setpoint, reference, modified, disturbance, velocity, modification, at_limit) = match &step {

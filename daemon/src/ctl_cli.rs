@@ -9,7 +9,7 @@ use crate::protocol::JogSpaceName;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::error::ErrorKind;
 use clap::{Args, CommandFactory, Parser, Subcommand};
-use scarad_control::controller::Mode;
+use scarad_control::Mode;
 use std::path::PathBuf;
 use std::time::Duration;
 

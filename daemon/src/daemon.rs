@@ -9,7 +9,7 @@ use crate::realtime::make_current_thread_realtime;
 use crate::server::{self, Shared};
 use crate::status::BusBudget;
 use anyhow::{bail, Context};
-use scarad_control::controller::Controller;
+use scarad_control::Controller;
 use scarad_control::JointVector;
 use scarad_drivers::bus::{CanBus, SocketCanBus};
 use scarad_drivers::canopen::NodeId;

@@ -5,9 +5,9 @@
 
 use crate::messages::{ArmState, Telemetry};
 use anyhow::Context;
-use scarad_control::identify::fit::{JointFit, MeasurementChain};
 use scarad_control::identify::{analyse, period_samples, Complex64, RunRecord};
-use scarad_control::motion::MotionKind;
+use scarad_control::identify::{JointFit, MeasurementChain};
+use scarad_control::MotionKind;
 use scarad_record::BodeCurve;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -6,7 +6,7 @@ use crate::config::{Config, Pacing};
 use crate::protocol::{ArmState, Disable, Enable, GetStatus, MoveParams, PathParams, Reset, SetModeParams, Status};
 use anyhow::{bail, Context};
 use scarad_config::Scenario;
-use scarad_control::controller::Mode;
+use scarad_control::Mode;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

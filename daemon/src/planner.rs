@@ -4,8 +4,8 @@
 //! wait-free queues.
 
 use anyhow::Context;
-use scarad_control::controller::ControllerConfig;
-use scarad_control::path_motion::{Braking, BrakingReplan};
+use scarad_control::ControllerConfig;
+use scarad_control::{Braking, BrakingReplan};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;

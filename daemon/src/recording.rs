@@ -4,10 +4,10 @@
 
 use crate::messages::Telemetry;
 use anyhow::{bail, Context};
-use scarad_control::controller::Mode;
-use scarad_control::kinematics::TwoLink;
-use scarad_control::motion::MotionKind;
-use scarad_control::path::Path as GeometricPath;
+use scarad_control::Mode;
+use scarad_control::MotionKind;
+use scarad_control::Path as GeometricPath;
+use scarad_control::TwoLink;
 use scarad_control::{Cartesian, JointVector};
 use scarad_record::{Record, Run};
 use std::collections::HashMap;
@@ -370,7 +370,7 @@ impl LineMotion {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use scarad_control::kinematics::Elbow;
+    use scarad_control::Elbow;
 
     const ARM: TwoLink = TwoLink { l1: 0.45, l2: 0.35 };
 

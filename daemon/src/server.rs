@@ -13,10 +13,10 @@ use crate::protocol::{
 use crate::recording::Recorder;
 use crate::requests::Validator;
 use crate::status::{BusBudget, Tracker};
-use scarad_control::controller::Mode;
-use scarad_control::identify::fit::MeasurementChain;
-use scarad_control::motion::Motion;
+use scarad_control::identify::MeasurementChain;
 use scarad_control::JointVector;
+use scarad_control::Mode;
+use scarad_control::Motion;
 use serde_json::{json, Value};
 use std::collections::HashMap;
 use std::future::Future;

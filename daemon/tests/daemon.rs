@@ -11,11 +11,11 @@ use scarad::protocol::{
     Telemetry,
 };
 use scarad::recording::{LineMotion, Span};
-use scarad_control::controller::Mode;
-use scarad_control::kinematics::{Elbow, TwoLink};
-use scarad_control::motion::MotionKind;
-use scarad_control::path::{Path as GeometricPath, PathKind, PathSpec};
 use scarad_control::Cartesian;
+use scarad_control::Mode;
+use scarad_control::MotionKind;
+use scarad_control::{Elbow, TwoLink};
+use scarad_control::{Path as GeometricPath, PathKind, PathSpec};
 use scarad_drivers::cia402::DriveState;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};

@@ -11,12 +11,12 @@ use scarad::protocol::{
     JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordAction, RecordParams,
     Recording, Request, Reset, Response, SetModeParams, Status, Stop, SubscribeParams, Telemetry,
 };
-use scarad_control::controller::Mode;
-use scarad_control::identify::fit::JointFit;
-use scarad_control::kinematics::Elbow;
-use scarad_control::motion::MotionKind;
-use scarad_control::path::PathSpec;
+use scarad_control::identify::JointFit;
 use scarad_control::Cartesian;
+use scarad_control::Elbow;
+use scarad_control::Mode;
+use scarad_control::MotionKind;
+use scarad_control::PathSpec;
 use scarad_drivers::cia402::DriveState;
 use serde::de::DeserializeOwned;
 use serde::Serialize;

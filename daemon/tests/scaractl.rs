@@ -4,8 +4,8 @@
 #![cfg(feature = "sim")]
 
 use scarad::protocol::{ArmState, ErrorCode, ErrorObject, Status, Telemetry};
-use scarad_control::controller::Mode;
-use scarad_control::motion::MotionKind;
+use scarad_control::Mode;
+use scarad_control::MotionKind;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

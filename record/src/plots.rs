@@ -7,7 +7,7 @@ use crate::{Record, Run};
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use scarad_control::path::Path as GeometricPath;
+use scarad_control::Path as GeometricPath;
 use std::ops::Range;
 use std::path::Path;
 

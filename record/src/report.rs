@@ -2,7 +2,7 @@
 //! per-controller CSV time series.
 
 use crate::{Record, Run};
-use scarad_control::metrics::PathMetrics;
+use scarad_control::PathMetrics;
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;

@@ -1,11 +1,11 @@
 //! A run as the daemon and the offline runner leave it: the record of every PD period, and the
 //! metrics measured on it.
 
-use scarad_control::controller::Mode;
-use scarad_control::metrics::{evaluate, MetricSample, PathMetrics};
-use scarad_control::path::Path;
-use scarad_control::time_scaling::SerdCorrection;
 use scarad_control::Cartesian;
+use scarad_control::Mode;
+use scarad_control::Path;
+use scarad_control::SerdCorrection;
+use scarad_control::{evaluate, MetricSample, PathMetrics};
 
 /// One PD period of a run: the arm's state at the sample instant (the plant's true state
 /// offline, the encoders' reading through scarad) and what the controller did.

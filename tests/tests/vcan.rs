@@ -3,9 +3,9 @@
 //! harness (`scripts/test`) runs them where vcan0 exists, inside User-Mode Linux here.
 
 use scarad::protocol::{ArmState, ErrorCode, Fault, Response};
-use scarad_control::kinematics::TwoLink;
-use scarad_control::metrics::{evaluate, MetricSample};
-use scarad_control::path::Path as GeometricPath;
+use scarad_control::Path as GeometricPath;
+use scarad_control::TwoLink;
+use scarad_control::{evaluate, MetricSample};
 use scarad_control::{Cartesian, JointVector};
 use scarad_drivers::cia402::DriveState;
 use scarad_integration::*;

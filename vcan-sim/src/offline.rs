@@ -3,10 +3,10 @@
 
 use crate::plant::{Encoder, Plant};
 use scarad_config::Scenario;
-use scarad_control::controller::{Controller, Mode};
-use scarad_control::modifier::Modification;
-use scarad_control::motion::Motion;
 use scarad_control::JointVector;
+use scarad_control::Modification;
+use scarad_control::Motion;
+use scarad_control::{Controller, Mode};
 use scarad_record::{Record, Run};
 
 /// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and
@@ -28,7 +28,7 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let model = scenario.arm_model();
     let kin = model.kinematics();
     let motion = scenario.plan(mode);
-    let path = motion.path;
+    let path = motion.route.path;
     let limit = JointVector::<2>::from(scenario.arm.amplifier_limit_nm);
     let mut plant = Plant::new(
         model,

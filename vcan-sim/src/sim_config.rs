@@ -3,7 +3,7 @@
 //! are errors naming the file and the key.
 
 use scarad_config::{ArmSection, BadKey, EncoderSection, FileError, Validated};
-use scarad_control::kinematics::Elbow;
+use scarad_control::Elbow;
 use serde::Deserialize;
 use std::path::Path;
 

@@ -4,7 +4,7 @@
 
 use crate::offline;
 use scarad_config::{Scenario, Validated};
-use scarad_control::controller::Mode;
+use scarad_control::Mode;
 use scarad_record::{arrival_cell, ratio_cell, write_sweep_plot, ReportRow};
 use serde::Serialize;
 use std::io::Write;

@@ -2,7 +2,7 @@
 //! traversal) on the shipped scenarios, and the paper's time-optimal feed-forward beside it.
 
 use scarad_config::Scenario;
-use scarad_control::controller::Mode;
+use scarad_control::Mode;
 use std::path::Path;
 use vcan_sim::offline::run;
 

@@ -2,7 +2,7 @@
 //! acceptance criteria of the control-core issue and the known weak points of DESIGN.md §1.
 
 use scarad_config::Scenario;
-use scarad_control::controller::Mode;
+use scarad_control::Mode;
 use scarad_record::Run;
 use std::path::Path;
 use vcan_sim::offline::run;
@@ -28,7 +28,7 @@ fn max_dev_before_final_deceleration(run: &Run, decel_start_s: f64) -> f64 {
 }
 
 fn decel_start_s(s: &Scenario) -> f64 {
-    let p = s.plan(Mode::Proposed).profile;
+    let p = s.plan(Mode::Proposed).route.profile;
     p.duration_s() - s.profile.speed_m_s / s.profile.accel_m_s2
 }
 

@@ -143,7 +143,7 @@ pub fn excited(points: &[FrfPoint], band_hz: [f64; 2]) -> Vec<bool> {
 /// coherence is at least `min_coherence`; `spectra` are at the same bins as `points`.
 pub fn fit_joint(
     points: &[FrfPoint],
-    spectra: &LineSpectra,
+    spectra: &LineSpectra<'_>,
     chain: &MeasurementChain,
     band_hz: [f64; 2],
     min_coherence: f64,

@@ -1,9 +1,9 @@
 //! Commissioning: a joint's nominal inertia `M̂_ii` from its frequency response, as the paper
 //! measures it (its §2 and Fig. 2). The other joint holds under its normal stiff control; the
-//! joint under test gets a periodic multisine torque with Schroeder phases ([`excitation`]) plus a weak position loop
+//! joint under test gets a periodic multisine torque with Schroeder phases ([`Multisine`]) plus a weak position loop
 //! that only keeps it near its start, and no DOB. From the torque commanded (excitation and
 //! loop together) to the encoder-difference velocity, the response is the open-loop plant
-//! `1/(M s + B)` whatever the loop does; [`frf`] estimates it and [`fit`] fits `M` and `B` (and
+//! `1/(M s + B)` whatever the loop does; [`estimate`] estimates it and [`fit_joint`] fits `M` and `B` (and
 //! the Coulomb friction that would otherwise bias them).
 //!
 //! [`Identification`] is the motion the controller follows (fixed-size, sampled without
@@ -11,12 +11,15 @@
 //! cycle rate cannot measure the band, the duration holds too few periods, or the amplitude
 //! would take the joint past its limits.
 
-pub mod excitation;
-pub mod fit;
-pub mod frf;
+mod excitation;
+mod fit;
+mod frf;
+
+pub use excitation::{Multisine, MAX_LINES};
+pub use fit::{excited, fit_joint, FitError, JointFit, LineSpectra, MeasurementChain, MIN_LINES};
+pub use frf::{estimate, mean_spectrum, FrfError, FrfPoint};
 
 use crate::JointVector;
-use excitation::Multisine;
 pub use realfft::num_complex::Complex64;
 use std::f64::consts::TAU;
 
@@ -214,7 +217,7 @@ impl Identification {
         // The lines are harmonics 1 ..= highest.
         let highest = (upper * period_s).floor() as u32;
         let available = highest as usize;
-        if available < fit::MIN_LINES {
+        if available < MIN_LINES {
             return Err(IdentifyError::TooFewLines { band_hz: spec.band_hz, lines: available, period_s });
         }
         let periods = (spec.duration_s / period_s + 1e-9).floor() as u32;
@@ -325,14 +328,14 @@ impl RunRecord {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Analysis {
     /// The H1 response at each bin of a period (the excited lines and the rest).
-    pub points: Vec<frf::FrfPoint>,
+    pub points: Vec<FrfPoint>,
     /// At each bin, the response without the fitted Coulomb friction's torque (what
     /// `1/(M s + B)` fits; equal to `points` for a joint without it).
     pub linear_response: Vec<Complex64>,
     /// At each bin, whether the excitation had a line there.
     pub excited: Vec<bool>,
     /// The fit.
-    pub fit: fit::JointFit,
+    pub fit: JointFit,
 }
 
 /// Why a run could not be analysed.
@@ -340,10 +343,10 @@ pub struct Analysis {
 pub enum AnalysisError {
     /// The spectra.
     #[error(transparent)]
-    Frf(#[from] frf::FrfError),
+    Frf(#[from] FrfError),
     /// The fit.
     #[error(transparent)]
-    Fit(#[from] fit::FitError),
+    Fit(#[from] FitError),
 }
 
 /// The coherence a line needs to be fitted.
@@ -355,25 +358,25 @@ pub fn analyse(
     record: &RunRecord,
     period_samples: usize,
     band_hz: [f64; 2],
-    chain: &fit::MeasurementChain,
+    chain: &MeasurementChain,
 ) -> Result<Analysis, AnalysisError> {
     let skip = period_samples.min(record.torque_nm.len());
     let (torque, velocity) =
         (&record.torque_nm[skip..], &record.velocity_rad_s[skip.min(record.velocity_rad_s.len())..]);
     let sign: Vec<f64> = velocity.iter().map(|v| if *v == 0.0 { 0.0 } else { v.signum() }).collect();
-    let points = frf::estimate(torque, velocity, period_samples, chain.sample_period_s)?;
+    let points = estimate(torque, velocity, period_samples, chain.sample_period_s)?;
     let (torque, velocity, sign) = (
-        frf::mean_spectrum(torque, period_samples)?,
-        frf::mean_spectrum(velocity, period_samples)?,
-        frf::mean_spectrum(&sign, period_samples)?,
+        mean_spectrum(torque, period_samples)?,
+        mean_spectrum(velocity, period_samples)?,
+        mean_spectrum(&sign, period_samples)?,
     );
-    let spectra = fit::LineSpectra { torque: &torque, velocity: &velocity, velocity_sign: &sign };
+    let spectra = LineSpectra { torque: &torque, velocity: &velocity, velocity_sign: &sign };
     // A line at the band's edge may sit a rounding of the period off it.
     let tolerance_hz = 0.5 / (period_samples as f64 * chain.sample_period_s);
     let band = [band_hz[0] - tolerance_hz, band_hz[1] + tolerance_hz];
-    let fit = fit::fit_joint(&points, &spectra, chain, band, MIN_COHERENCE)?;
+    let fit = fit_joint(&points, &spectra, chain, band, MIN_COHERENCE)?;
     let linear_response = (0..points.len()).map(|i| fit.linear_response(torque[i], velocity[i], sign[i])).collect();
-    Ok(Analysis { excited: fit::excited(&points, band), points, linear_response, fit })
+    Ok(Analysis { excited: excited(&points, band), points, linear_response, fit })
 }
 
 /// The period (control samples) of the excitation for a band with lower edge `lower_hz` at

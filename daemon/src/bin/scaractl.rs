@@ -13,7 +13,7 @@ use scarad::protocol::{
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_config::{ArmSection, Scenario};
-use scarad_control::identify::fit::MeasurementChain;
+use scarad_control::identify::MeasurementChain;
 use scarad_drivers::cia402::DriveState;
 use serde::Serialize;
 use serde_json::{json, Value};

@@ -4,8 +4,8 @@
 use super::{Method, Status};
 use crate::identify::IdentifyReport;
 use scarad_config::Scenario;
-use scarad_control::controller::Mode;
-use scarad_control::path::PathSpec;
+use scarad_control::Mode;
+use scarad_control::PathSpec;
 use serde::de::IgnoredAny;
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::PathBuf;
