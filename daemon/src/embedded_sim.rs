@@ -74,3 +74,35 @@ impl EmbeddedSim {
         let _ = self.thread.join();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scarad_drivers::bus::{BusEvent, CanBus};
+    use scarad_drivers::canopen::{Cob, NodeId};
+    use std::time::Duration;
+
+    #[test]
+    fn the_configured_drives_boot_on_the_bus_and_the_thread_stops() {
+        let mut config = crate::inprocess::sim_config().unwrap();
+        config.drives.nodes = [5, 9];
+        let bus = MemoryBus::new();
+        let mut master = bus.endpoint();
+        let sim = EmbeddedSim::start(&config, &bus).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut booted = Vec::new();
+        while booted.len() < 2 && Instant::now() < deadline {
+            if let Ok(Some(BusEvent::Frame(frame))) = master.recv_until(deadline) {
+                // A boot-up message: 0x700 + node, one byte 0x00.
+                if let Some(Cob::Heartbeat(node)) = Cob::classify(frame.id()) {
+                    if frame.data() == [0] && !booted.contains(&node) {
+                        booted.push(node);
+                    }
+                }
+            }
+        }
+        booted.sort();
+        assert_eq!(booted, [NodeId::new(5).unwrap(), NodeId::new(9).unwrap()], "the drives take the daemon's node ids");
+        sim.stop();
+    }
+}

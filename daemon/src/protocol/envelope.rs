@@ -43,3 +43,25 @@ impl Response {
         Response { id, result: None, error: Some(error) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::ErrorCode;
+    use serde_json::json;
+
+    #[test]
+    fn a_request_without_id_or_params_reads_with_nulls() {
+        let r: Request = serde_json::from_str(r#"{"method":"status"}"#).unwrap();
+        assert_eq!((r.id, r.method.as_str(), r.params), (Value::Null, "status", Value::Null));
+        assert!(serde_json::from_str::<Request>(r#"{"id":1}"#).is_err(), "a request names its method");
+    }
+
+    #[test]
+    fn an_answer_carries_either_its_result_or_its_error() {
+        let ok = serde_json::to_value(Response::ok(json!(3), json!({}))).unwrap();
+        assert_eq!(ok, json!({"id": 3, "result": {}}));
+        let err = Response::err(Value::Null, ErrorObject::new(ErrorCode::WrongState, "moving"));
+        assert_eq!(serde_json::to_value(err).unwrap(), json!({"id": null, "error": {"code": 2, "message": "moving"}}));
+    }
+}

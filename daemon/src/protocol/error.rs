@@ -78,3 +78,26 @@ impl ErrorObject {
         ErrorObject { code, message: message.into() }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_code_is_its_number_on_the_wire_and_back() {
+        for code in ErrorCode::ALL {
+            let wire = serde_json::to_value(code).unwrap();
+            assert_eq!(wire, serde_json::json!(code as i64));
+            assert_eq!(serde_json::from_value::<ErrorCode>(wire).unwrap(), code);
+        }
+        let numbers: std::collections::HashSet<i64> = ErrorCode::ALL.iter().map(|c| c.number()).collect();
+        assert_eq!(numbers.len(), ErrorCode::ALL.len(), "two codes share a number");
+    }
+
+    #[test]
+    fn a_number_that_is_no_code_is_refused_by_name() {
+        let e = serde_json::from_str::<ErrorCode>("7").unwrap_err().to_string();
+        assert!(e.contains("7") && e.contains("a scarad error code"), "{e}");
+        assert_eq!(ErrorCode::from_number(-32601), Some(ErrorCode::MethodNotFound));
+    }
+}

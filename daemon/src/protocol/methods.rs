@@ -237,3 +237,43 @@ pub struct SubscribeParams {
 fn default_rate_hz() -> f64 {
     10.0
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn a_scenarios_path_request_is_its_path_and_profile() {
+        let text = include_str!("../../../examples/paper-line.toml");
+        let scenario = Scenario::parse(text, Path::new("examples/paper-line.toml")).unwrap();
+        let params = PathParams::from(&scenario);
+        assert_eq!(params.path, scenario.path);
+        assert_eq!((params.speed_m_s, params.accel_m_s2), (scenario.profile.speed_m_s, scenario.profile.accel_m_s2));
+        let wire = serde_json::to_value(&params).unwrap();
+        assert_eq!(serde_json::from_value::<PathParams>(wire).unwrap(), params);
+    }
+
+    #[test]
+    fn every_method_has_its_own_name() {
+        let names = [
+            GetStatus::NAME,
+            Enable::NAME,
+            Disable::NAME,
+            Stop::NAME,
+            EStop::NAME,
+            Reset::NAME,
+            SetModeParams::NAME,
+            MoveParams::NAME,
+            LineParams::NAME,
+            PathParams::NAME,
+            JogParams::NAME,
+            IdentifyParams::NAME,
+            RecordParams::NAME,
+            SubscribeParams::NAME,
+        ];
+        let distinct: std::collections::HashSet<&str> = names.into_iter().collect();
+        assert_eq!(distinct.len(), names.len());
+        assert_eq!((GetStatus::NAME, EStop::NAME, SetModeParams::NAME), ("status", "estop", "set_mode"));
+    }
+}

@@ -192,3 +192,36 @@ pub struct Telemetry {
     /// (kg m²).
     pub identified_coupling_kgm2: Option<f64>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STATES: [ArmState; 8] = [
+        ArmState::Disabled,
+        ArmState::Enabling,
+        ArmState::Holding,
+        ArmState::Moving,
+        ArmState::Jogging,
+        ArmState::Stopping,
+        ArmState::Fault,
+        ArmState::EStop,
+    ];
+
+    #[test]
+    fn a_states_name_is_its_wire_form_and_reads_back() {
+        for state in STATES {
+            let wire = serde_json::to_value(state).unwrap();
+            assert_eq!(wire, serde_json::json!(state.name()));
+            assert_eq!(state.to_string(), state.name());
+            assert_eq!(serde_json::from_value::<ArmState>(wire).unwrap(), state);
+        }
+        assert!(serde_json::from_str::<ArmState>("\"EStop\"").is_err(), "only the wire names read");
+    }
+
+    #[test]
+    fn torque_is_applied_in_the_controlled_states_only() {
+        let powered: Vec<ArmState> = STATES.into_iter().filter(|s| s.is_powered()).collect();
+        assert_eq!(powered, [ArmState::Holding, ArmState::Moving, ArmState::Jogging, ArmState::Stopping]);
+    }
+}
