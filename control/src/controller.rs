@@ -10,7 +10,7 @@ use crate::motion::{Brake, Jog, Motion, MotionKind};
 use crate::online_model::CorrectionEstimate;
 use crate::path_motion::{Braking, BrakingReplan};
 use crate::pd::JointSetpoint;
-use crate::reference::{identification_sample, JogReference, PathReference, Reference, Sample};
+use crate::reference::{identification_sample, Clock, JogReference, PathReference, Reference, Sample};
 use crate::servo::JointServo;
 use crate::task::{Modification, TaskSample};
 use crate::time_scaling::{SerdCorrection, SpeedTable};
@@ -54,6 +54,7 @@ pub struct StepOutput {
 #[derive(Debug, Clone)]
 pub struct Controller {
     config: ControllerConfig,
+    clock: Clock,
     /// PD samples since the start.
     samples: u64,
     servo: JointServo,
@@ -77,6 +78,7 @@ impl Controller {
         config.validate()?;
         Ok(Controller {
             servo: JointServo::new(&config, q_hold)?,
+            clock: Clock::of(&config),
             config,
             samples: 0,
             reference: Reference::Hold,
@@ -223,7 +225,7 @@ impl Controller {
     pub fn step(&mut self, q: &JointVector<2>) -> StepOutput {
         let measured = self.servo.sense(q);
         let guard_stop = self.end_identification_if_due(q);
-        let sample = Sample::new(&self.config, &self.servo, &measured, self.motion_time_s, self.samples);
+        let sample = Sample::new(&self.config, self.clock, &self.servo, &measured, self.motion_time_s, self.samples);
         let period_s = sample.period_s;
         let followed = self.reference.follow(&sample);
         if let Some(modification) = followed.modification {

@@ -1,7 +1,8 @@
-//! SVG plots of offline runs: the tip path against the desired path, deviation along the path for
-//! all controllers (the paper's Fig. 10), and per controller the speed along the path and the
-//! joint torques with their limits (Fig. 7–9); for sweeps, a metric against a swept quantity;
-//! and for identification, the Bode plot of a measured response with its fit (Fig. 2).
+//! SVG plots of runs, offline or through scarad: the tip path against the desired path,
+//! deviation along the path for all controllers (the paper's Fig. 10), and per controller the
+//! speed along the path and the joint torques with their limits (Fig. 7–9); for sweeps, a
+//! metric against a swept quantity; and for identification, the Bode plot of a measured
+//! response with its fit (Fig. 2).
 
 use crate::{Record, Run};
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};

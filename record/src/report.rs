@@ -1,4 +1,4 @@
-//! What an offline run prints and writes: the metrics table, the JSON report, and the
+//! What a set of runs prints and writes: the metrics table, the JSON report, and the
 //! per-controller CSV time series.
 
 use crate::{Record, Run};

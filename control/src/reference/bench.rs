@@ -1,7 +1,7 @@
 //! A bench for the references' tests: the joint servo of the shared test configuration on an
 //! arm that is where the last setpoint was, no controller around them.
 
-use super::{Followed, PathReference, Reference, Sample};
+use super::{Clock, Followed, PathReference, Reference, Sample};
 use crate::common::reference_config;
 use crate::config::{ControllerConfig, Mode};
 use crate::kinematics::Elbow;
@@ -60,7 +60,14 @@ impl Bench {
     /// One sample: `follow` gives the reference, the servo acts on it, the arm moves.
     pub fn step(&mut self, follow: impl FnOnce(&Sample<'_>) -> Followed) -> Followed {
         let measured = self.servo.sense(&self.q);
-        let followed = follow(&Sample::new(&self.config, &self.servo, &measured, self.time_s, self.samples));
+        let followed = follow(&Sample::new(
+            &self.config,
+            Clock::of(&self.config),
+            &self.servo,
+            &measured,
+            self.time_s,
+            self.samples,
+        ));
         let command = self.servo.actuate(&measured, followed.setpoint, followed.open_loop).torque_nm;
         let applied = if self.config.actuation_delay_cycles == 0 { command } else { self.in_flight };
         self.in_flight = command;

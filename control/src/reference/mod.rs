@@ -13,7 +13,7 @@ mod scaled;
 
 pub use jog::JogReference;
 pub use path::{PathReference, PathStop};
-pub use sample::{Followed, Sample};
+pub use sample::{Clock, Followed, Sample};
 
 use crate::identify::Identification;
 use crate::motion::{Brake, JointMove, MotionKind};
@@ -213,7 +213,14 @@ mod tests {
         let moved = JointVector::<2>::new(0.31, 1.25);
         for k in 0..20u64 {
             let measured = bench.servo.sense(&moved);
-            let followed = reference.follow(&Sample::new(&bench.config, &bench.servo, &measured, k as f64 * 1e-4, k));
+            let followed = reference.follow(&Sample::new(
+                &bench.config,
+                Clock::of(&bench.config),
+                &bench.servo,
+                &measured,
+                k as f64 * 1e-4,
+                k,
+            ));
             // The tested joint's setpoint is where it is; the other holds the start.
             assert_eq!(followed.setpoint.unwrap().position, JointVector::<2>::new(start[0], moved[1]));
             let expected = id.torque_nm(k, 0.1, moved[1], measured.velocity_rad_s[1]);

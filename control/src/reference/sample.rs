@@ -7,6 +7,23 @@ use crate::pd::JointSetpoint;
 use crate::servo::{JointServo, Measurement, OpenLoopJoint};
 use crate::task::{Modification, TaskSample};
 
+/// The PD period and how many of them make a modifier period: fixed by the configuration, so
+/// worked out once rather than at every sample (two divisions cost the step ~10 %).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clock {
+    /// The PD period (s).
+    pub period_s: f64,
+    /// PD periods per modifier period.
+    pub modifier_every: u64,
+}
+
+impl Clock {
+    /// The clock of a validated configuration.
+    pub fn of(config: &ControllerConfig) -> Clock {
+        Clock { period_s: config.pd_period_s(), modifier_every: config.pd_periods_per_modifier_period() }
+    }
+}
+
 /// What a reference is asked for at one sample.
 pub struct Sample<'a> {
     /// The controller's configuration.
@@ -42,16 +59,16 @@ pub struct Followed {
 
 impl<'a> Sample<'a> {
     /// The `pd_sample`-th PD sample since the controller started (the modifier runs at every
-    /// `pd_rate / modifier_rate`-th), `time_s` after the reference started.
+    /// `clock.modifier_every`-th), `time_s` after the reference started.
     pub fn new(
         config: &'a ControllerConfig,
+        clock: Clock,
         servo: &'a JointServo,
         measured: &'a Measurement,
         time_s: f64,
         pd_sample: u64,
     ) -> Self {
-        let period_s = config.pd_period_s();
-        let modifier_every = config.pd_periods_per_modifier_period();
+        let Clock { period_s, modifier_every } = clock;
         Sample {
             config,
             servo,
@@ -141,10 +158,11 @@ mod tests {
         let servo = JointServo::new(&config, JointVector::zeros()).unwrap();
         let mut servo_for_measuring = servo.clone();
         let measured = servo_for_measuring.sense(&JointVector::zeros());
-        let ticks: Vec<u64> =
-            (0..35).filter(|k| Sample::new(&config, &servo, &measured, 0.0, *k).modifier_tick).collect();
+        let ticks: Vec<u64> = (0..35)
+            .filter(|k| Sample::new(&config, Clock::of(&config), &servo, &measured, 0.0, *k).modifier_tick)
+            .collect();
         assert_eq!(ticks, [0, 10, 20, 30]);
-        let sample = Sample::new(&config, &servo, &measured, 0.25, 3);
+        let sample = Sample::new(&config, Clock::of(&config), &servo, &measured, 0.25, 3);
         assert_eq!((sample.period_s, sample.modifier_period_s, sample.time_s), (1e-4, 1e-3, 0.25));
     }
 }
