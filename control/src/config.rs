@@ -198,6 +198,7 @@ impl ControllerConfig {
 
 /// Why a controller configuration was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum ConfigError {
     /// The rates are not positive, or the modifier rate does not divide the PD rate.
     #[error("the modifier rate ({modifier_hz} Hz) must be positive and divide the PD rate ({pd_hz} Hz)")]

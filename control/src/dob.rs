@@ -59,6 +59,7 @@ impl<const N: usize> DobConfig<N> {
 
 /// Why a DOB configuration was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum DobError {
     /// Order outside 1..=MAX_ORDER.
     #[error("DOB order {0} is not supported (use 1 to {MAX_ORDER})")]

@@ -30,6 +30,7 @@ impl Elbow {
 
 /// Why a Cartesian point or joint configuration is not usable.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum KinematicsError {
     /// The point is farther from the base than the arm reaches, or closer than it can fold.
     #[error("point ({x:.4}, {y:.4}) m is outside the workspace: its distance {radius_m:.4} m from the base is not within [{min_m:.4}, {max_m:.4}] m")]

@@ -16,6 +16,7 @@ pub const MAX_SEGMENTS: usize = 32;
 
 /// Why a path could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum PathError {
     /// A length or tolerance that must be positive and finite was not.
     #[error("{what} must be positive and finite, got {value}")]
@@ -170,6 +171,26 @@ impl Segment {
 
 /// A path: a chain of tangent-continuous (for blended polylines) or arbitrary segments, by
 /// arc length from its start.
+///
+/// paper-line, and a quarter circle of radius 0.2 m about the origin:
+///
+/// ```
+/// use scarad_control::{Cartesian, Path};
+/// let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+/// assert!((line.length_m() - 0.8).abs() < 1e-12);
+/// let half = line.at(0.4);
+/// assert!(half.curvature.norm() == 0.0 && (half.tangent.norm() - 1.0).abs() < 1e-12);
+/// // A point 2 mm beside the line's middle is 0.4 m along it and 2 mm from it.
+/// let normal = Cartesian::new(-half.tangent.y, half.tangent.x);
+/// let beside = half.position + normal * 2e-3;
+/// assert!((line.nearest(&beside) - 0.4).abs() < 1e-9 && (line.distance(&beside) - 2e-3).abs() < 1e-12);
+///
+/// let arc = Path::arc(Cartesian::new(0.2, 0.0), Cartesian::new(0.0, 0.0), std::f64::consts::FRAC_PI_2).unwrap();
+/// assert!((arc.length_m() - 0.2 * std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+/// assert!((arc.end() - Cartesian::new(0.0, 0.2)).norm() < 1e-12);
+/// // p'' points to the centre with magnitude 1/r.
+/// assert!((arc.at(0.1).curvature.norm() - 5.0).abs() < 1e-9);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Path {
     segments: [Segment; MAX_SEGMENTS],

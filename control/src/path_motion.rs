@@ -57,6 +57,7 @@ pub struct PathMotion {
 
 /// Why a path motion could not be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum PathMotionError {
     /// The speed profile's values.
     #[error(transparent)]

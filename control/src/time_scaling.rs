@@ -159,6 +159,7 @@ pub fn accel_interval(
 
 /// Why a path could not be time-scaled.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum PlanError {
     /// A point of the path is out of reach or singular.
     #[error("the path is not followable at s = {s_m:.4} m (out of reach or singular on this elbow)")]

@@ -2,6 +2,7 @@
 
 /// Why a trajectory could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum TrajectoryError {
     /// A value that must be positive and finite was not.
     #[error("{what} must be positive and finite, got {value}")]

@@ -110,6 +110,7 @@ impl JointFit {
 
 /// Why there is no fit.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum FitError {
     /// Too few excited lines in the band with good coherence.
     #[error(

@@ -27,6 +27,7 @@ pub struct FrfPoint {
 
 /// Why no estimate could be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum FrfError {
     /// Input and output of different lengths.
     #[error("the input has {input} samples but the output {output}")]

@@ -68,6 +68,7 @@ pub struct IdentifySpec {
 
 /// Why an identification was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum IdentifyError {
     /// No such joint.
     #[error("there is no joint {}: joints 1 and 2", .0 + 1)]
@@ -340,6 +341,7 @@ pub struct Analysis {
 
 /// Why a run could not be analysed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum AnalysisError {
     /// The spectra.
     #[error(transparent)]
