@@ -443,7 +443,23 @@ mod tests {
     use super::*;
 
     const SIM: &str = include_str!("../../examples/scarad-sim.toml");
+    const REAL_ARM: &str = include_str!("../../systemd/scarad.toml");
 
+    #[test]
+    fn the_shipped_real_arm_configuration_loads_with_or_without_the_simulator() {
+        let config = Config::parse(REAL_ARM, Path::new("systemd/scarad.toml")).unwrap();
+        assert_eq!(config.bus.kind, BusKind::Socketcan);
+        assert_eq!(config.controller.mode(), scarad_control::Mode::Lookahead);
+    }
+
+    #[cfg(not(feature = "sim"))]
+    #[test]
+    fn without_the_simulator_a_sim_bus_is_refused_by_its_key() {
+        let e = Config::parse(SIM, Path::new("scarad-sim.toml")).unwrap_err().to_string();
+        assert!(e.contains("`bus.kind`") && e.contains("without the embedded simulated arm"), "{e}");
+    }
+
+    #[cfg(feature = "sim")]
     #[test]
     fn writing_a_nominal_inertia_keeps_the_comments_and_the_other_keys() {
         let dir = tempfile::tempdir().unwrap();
