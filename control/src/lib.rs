@@ -43,7 +43,9 @@ pub use modifier::{affine_interval, alpha_interval, AccelerationModifier, AlphaI
 pub use motion::{Brake, Jog, JogSpace, JointMove, Motion, MotionKind};
 pub use online_model::{CorrectionEstimate, CorrectionEstimator, IDENTIFICATION_BANDWIDTH_RAD_S};
 pub use path::{Path, PathError, PathKind, PathPoint, PathSpec, Segment, MAX_SEGMENTS};
-pub use path_motion::{task_sample, Braking, BrakingReplan, PathMotion, PathMotionError, Route, Timing};
+pub use path_motion::{
+    task_sample, Braking, BrakingReplan, PathMotion, PathMotionError, Route, Timing, REPLAN_LATENCY_S,
+};
 pub use pd::{pd_torque, JointSetpoint, PdGains};
 pub use progress::Progress;
 pub use task::{Inadmissible, Modification, TaskSample};

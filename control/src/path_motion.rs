@@ -120,6 +120,13 @@ fn braking_limit(
     Planner::new(path, &config.kinematics, elbow, torque, bounds, speed_cap_m_s)?.backward()
 }
 
+/// How long a re-plan of the braking limit takes to reach the controller in simulated time (s).
+/// `scarad` plans on a thread beside the control loop, in a few milliseconds of the wall clock;
+/// where simulated time does not follow the wall clock (offline, and the daemon in lockstep)
+/// the plan is installed this much after it was asked for, so the runs see the delay the arm
+/// would, and see it the same every time.
+pub const REPLAN_LATENCY_S: f64 = 0.02;
+
 /// The controller's request to re-plan the braking of the path it is on, with what it has
 /// identified of the arm beyond SERD ([`CorrectionEstimator`](crate::CorrectionEstimator)). Planning takes milliseconds and
 /// allocates, so it runs outside the real-time loop; the answer goes back through

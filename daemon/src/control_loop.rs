@@ -11,7 +11,7 @@ use scarad_control::JointVector;
 use scarad_control::Mode;
 use scarad_control::Modification;
 use scarad_control::TwoLink;
-use scarad_control::{Braking, BrakingReplan};
+use scarad_control::{Braking, BrakingReplan, REPLAN_LATENCY_S};
 use scarad_control::{JogSpace, Motion, MotionKind};
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
@@ -97,7 +97,16 @@ pub struct ControlLoop<B: CanBus> {
     settled_cycles: u32,
     /// The master's traffic when the loop took over (bring-up's SDOs are not the cycle's).
     traffic_at_start: Traffic,
+    /// The cycle a braking re-plan was asked for in, while its answer is outstanding.
+    replan_asked_in: Option<u64>,
+    /// Lockstep: the cycles after its request that a re-plan is installed in
+    /// ([`REPLAN_LATENCY_S`] of simulated time).
+    lockstep_replan_cycles: u64,
 }
+
+/// Lockstep: how long the control thread waits for the planner's answer once it is due; past
+/// this the planner is taken to be stuck and its answer is installed whenever it comes.
+const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(2);
 
 impl<B: CanBus> ControlLoop<B> {
     /// A loop over a brought-up master; the drives are disabled at the first cycles.
@@ -133,6 +142,8 @@ impl<B: CanBus> ControlLoop<B> {
             telemetry_drops: 0,
             settled_cycles: 0,
             traffic_at_start,
+            replan_asked_in: None,
+            lockstep_replan_cycles: (REPLAN_LATENCY_S / period.as_secs_f64()).ceil() as u64,
         }
     }
 
@@ -196,9 +207,28 @@ impl<B: CanBus> ControlLoop<B> {
     /// Hands the controller's braking re-plan to the planner thread, and the planner's answer
     /// to the controller (which ignores one for a motion that has ended). Once per cycle, after
     /// [`ControlLoop::cycle_once`].
+    ///
+    /// Clock-paced, an answer is installed in the cycle it arrives in. In lockstep simulated
+    /// time runs as fast as the cycles do, so the planner's wall-clock milliseconds would be a
+    /// random number of cycles: there the answer is installed [`REPLAN_LATENCY_S`] of simulated
+    /// time after the request, as offline, and the cycle waits for it if it is late (a bounded
+    /// wait: lockstep is for simulated arms only).
     pub fn exchange_replans(&mut self, queues: &mut Queues) {
-        if let Ok(braking) = queues.brakings.pop() {
+        let answer = match (self.pacing, self.replan_asked_in) {
+            (Pacing::Lockstep, Some(asked)) if self.cycle < asked + self.lockstep_replan_cycles => None,
+            (Pacing::Lockstep, Some(_)) => {
+                let waited = wait_for_answer(&mut queues.brakings, LOCKSTEP_REPLAN_WAIT);
+                if waited.is_none() {
+                    tracing::warn!("the planner did not answer a braking re-plan within {LOCKSTEP_REPLAN_WAIT:?}");
+                    self.replan_asked_in = None;
+                }
+                waited
+            }
+            _ => queues.brakings.pop().ok(),
+        };
+        if let Some(braking) = answer {
             self.controller.install_braking(&braking);
+            self.replan_asked_in = None;
         }
         if queues.replans.slots() > 0 {
             if let Some(replan) = self.controller.take_braking_replan() {
@@ -206,6 +236,7 @@ impl<B: CanBus> ControlLoop<B> {
                 let _ = queues.replans.push(replan);
                 // A futex wake, no allocation or lock; rare (a few per path).
                 queues.planner.unpark();
+                self.replan_asked_in = Some(self.cycle);
             }
         }
     }
@@ -557,5 +588,20 @@ impl<B: CanBus> ControlLoop<B> {
             identified_tip_mass_kg: correction.map(|c| c.tip_mass_kg),
             identified_coupling_kgm2: correction.map(|c| c.coupling_kgm2),
         }
+    }
+}
+
+/// The planner's next answer, waiting for it up to `limit` (lockstep only: yields the CPU to
+/// the planner and the simulated drives meanwhile, allocates nothing).
+fn wait_for_answer(brakings: &mut rtrb::Consumer<Braking>, limit: Duration) -> Option<Braking> {
+    let until = Instant::now() + limit;
+    loop {
+        if let Ok(braking) = brakings.pop() {
+            return Some(braking);
+        }
+        if Instant::now() >= until {
+            return None;
+        }
+        std::thread::sleep(Duration::from_micros(50));
     }
 }

@@ -16,7 +16,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 /// The CSV columns, in order.
-pub const COLUMNS: [&str; 30] = [
+pub const COLUMNS: [&str; 32] = [
     "cycle",
     "t_s",
     "state",
@@ -47,7 +47,12 @@ pub const COLUMNS: [&str; 30] = [
     "latency_us",
     "compute_us",
     "overrun",
+    "identified_tip_mass_kg",
+    "identified_coupling_kgm2",
 ];
+
+/// The columns a recording may lack: they came later (a recording without them still reads).
+const LATER_COLUMNS: [&str; 2] = ["identified_tip_mass_kg", "identified_coupling_kgm2"];
 
 /// A recording in progress.
 pub struct Recorder {
@@ -109,6 +114,8 @@ impl Recorder {
             n(t.latency_us),
             n(t.compute_us),
             b(t.overrun),
+            t.identified_tip_mass_kg.map_or(String::new(), n),
+            t.identified_coupling_kgm2.map_or(String::new(), n),
         ];
         self.writer.write_record(&row)?;
         self.rows += 1;
@@ -148,6 +155,8 @@ struct Row {
     alpha: f64,
     saturated: bool,
     at_limit: [bool; 2],
+    /// The tip mass `lookahead` had identified on the path by this cycle (kg).
+    identified_tip_mass_kg: Option<f64>,
 }
 
 impl Row {
@@ -183,7 +192,7 @@ struct Header(HashMap<String, usize>);
 impl Header {
     fn new(headers: &csv::StringRecord) -> anyhow::Result<Header> {
         let index: HashMap<String, usize> = headers.iter().enumerate().map(|(i, h)| (h.to_string(), i)).collect();
-        if let Some(missing) = COLUMNS.iter().find(|c| !index.contains_key(**c)) {
+        if let Some(missing) = COLUMNS.iter().find(|c| !index.contains_key(**c) && !LATER_COLUMNS.contains(c)) {
             bail!("not a scarad recording: it has no column `{missing}`");
         }
         Ok(Header(index))
@@ -196,6 +205,14 @@ impl Header {
     fn number(&self, row: &csv::StringRecord, column: &str) -> anyhow::Result<f64> {
         let text = self.text(row, column)?;
         text.parse().with_context(|| format!("`{column}` is `{text}`, not a number"))
+    }
+
+    /// A number that may be absent: an empty cell, or a column the recording does not have.
+    fn optional(&self, row: &csv::StringRecord, column: &str) -> anyhow::Result<Option<f64>> {
+        match self.0.get(column).and_then(|&i| row.get(i)) {
+            None | Some("") => Ok(None),
+            Some(_) => self.number(row, column).map(Some),
+        }
     }
 
     fn row(&self, row: &csv::StringRecord) -> anyhow::Result<Row> {
@@ -217,6 +234,7 @@ impl Header {
             alpha: n("alpha")?,
             saturated: n("saturated")? != 0.0,
             at_limit: [n("at_limit1")? != 0.0, n("at_limit2")? != 0.0],
+            identified_tip_mass_kg: self.optional(row, "identified_tip_mass_kg")?,
         })
     }
 }
@@ -327,6 +345,11 @@ impl LineMotion {
         }
     }
 
+    /// The tip mass `lookahead` had identified by the end of the motion (kg), if it had.
+    pub fn identified_tip_mass_kg(&self) -> Option<f64> {
+        self.rows.iter().rev().find_map(|r| r.identified_tip_mass_kg)
+    }
+
     /// The control period (s): the recorded time over the recorded cycles.
     pub fn period_s(&self) -> anyhow::Result<f64> {
         let (first, last) = self.ends()?;
@@ -409,6 +432,26 @@ mod tests {
         }
         w.flush().unwrap();
         file
+    }
+
+    #[test]
+    fn the_identified_tip_mass_reads_back_and_a_recording_from_before_it_was_recorded_still_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let (from, to) = (Cartesian::new(0.4, 0.3), Cartesian::new(0.5, 0.1));
+        let file = recording(dir.path(), from, to);
+        // Every identification column of `recording` is 0: the mass it had by the end.
+        assert_eq!(LineMotion::read(&file, Span::Motion).unwrap().identified_tip_mass_kg(), Some(0.0));
+        // The same rows with the identification columns left empty, then without them.
+        let text = std::fs::read_to_string(&file).unwrap();
+        let cut = |line: &str, keep: usize| line.split(',').take(keep).collect::<Vec<_>>().join(",");
+        let empty: String = text.lines().map(|l| format!("{},,\n", cut(l, COLUMNS.len() - 2))).collect();
+        let header_kept = empty.replacen(",,\n", ",identified_tip_mass_kg,identified_coupling_kgm2\n", 1);
+        std::fs::write(&file, header_kept).unwrap();
+        assert_eq!(LineMotion::read(&file, Span::Motion).unwrap().identified_tip_mass_kg(), None);
+        let old: String = text.lines().map(|l| format!("{}\n", cut(l, COLUMNS.len() - 2))).collect();
+        std::fs::write(&file, old).unwrap();
+        let motion = LineMotion::read(&file, Span::Motion).unwrap();
+        assert_eq!((motion.identified_tip_mass_kg(), motion.rows.len()), (None, 101));
     }
 
     #[test]

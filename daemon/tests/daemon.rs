@@ -247,27 +247,19 @@ fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
     assert!((tip[0] - start.x).hypot(tip[1] - start.y) < 1e-4, "{tip:?}");
     c.request(&RecordParams { action: RecordAction::Start, name: Some("payload.csv".into()) }).unwrap();
     c.request(&line_path([start.x, start.y], [direction.x, direction.y], 0.8, 2.0, 82.0)).unwrap();
-    let in_path = |t: &Telemetry| t.motion == MotionKind::Path;
-    wait_for(&mut c, "the path motion", |s| s.telemetry.as_ref().is_some_and(in_path));
-    // The tip mass as identified by the end of the motion.
-    let mut mass = None;
-    loop {
-        let t = telemetry(&mut c);
-        if !in_path(&t) {
-            break;
-        }
-        mass = t.identified_tip_mass_kg.or(mass);
-    }
+    // The request's reply comes once the motion shows in the telemetry; in lockstep the whole
+    // path may be over before the next poll, so what it identified is read from the recording,
+    // which has every cycle.
     let settled = wait_state(&mut c, ArmState::Holding).t_s + 0.5;
     wait_for(&mut c, "the arm to settle", |s| s.telemetry.is_some_and(|t| t.t_s >= settled));
     c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
-    let mass = mass.expect("a tip mass identified during the motion");
+    let recording = daemon._dir.path().join("payload.csv");
+    let motion = LineMotion::read(&recording, Span::Seconds(1.0)).unwrap();
+    let mass = motion.identified_tip_mass_kg().expect("a tip mass identified during the motion");
     assert!((mass - 2.0).abs() < 0.3, "identified {mass} kg");
     // Measured on the encoders through the whole motion: within 1.5 mm of the line at the
     // bus rate with its actuation delay (the offline figure: 1.07 mm), no overshoot. Planned
     // on SERD alone it overshot by 95 mm.
-    let recording = daemon._dir.path().join("payload.csv");
-    let motion = LineMotion::read(&recording, Span::Seconds(1.0)).unwrap();
     let line = GeometricPath::line(start, direction, 0.8).unwrap();
     let m = motion.run(&line, &TwoLink { l1: 0.45, l2: 0.45 }, 1e-3).metrics;
     assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.2 && m.end_err_mm <= 0.1, "{m:?}");

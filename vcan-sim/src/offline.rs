@@ -3,21 +3,15 @@
 
 use crate::plant::{Encoder, Plant};
 use scarad_config::Scenario;
-use scarad_control::JointVector;
 use scarad_control::Modification;
 use scarad_control::Motion;
 use scarad_control::{Controller, Mode};
+use scarad_control::{JointVector, REPLAN_LATENCY_S};
 use scarad_record::{Record, Run};
 
 /// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and
 /// sweep points compare on equal terms.
 pub const NOISE_SEED: u64 = 0;
-
-/// How long a re-plan of the braking limit takes to reach the controller (s). The daemon plans
-/// on a thread beside the control loop, in a few milliseconds (`scarad`'s planner thread);
-/// offline the plan is made at once and installed this much later, so the experiments see
-/// the delay the arm would.
-pub const REPLAN_LATENCY_S: f64 = 0.02;
 
 fn pair(v: &JointVector<2>) -> [f64; 2] {
     [v[0], v[1]]
