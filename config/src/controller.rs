@@ -4,13 +4,9 @@
 //! [`ControllerSection::validate_for_scenario`]).
 
 use crate::{check, non_negative, positive, BadKey};
-use scarad_control::ArmModel;
-use scarad_control::DobConfig;
-use scarad_control::JointVector;
-use scarad_control::PdGains;
-use scarad_control::RecoveryGains;
-use scarad_control::TwoLink;
-use scarad_control::{ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::{
+    ArmModel, ControllerConfig, DobConfig, JointVector, LookaheadConfig, Mode, PdGains, RecoveryGains, TwoLink,
+};
 use serde::Deserialize;
 
 /// The `[controller]` section.

@@ -4,12 +4,9 @@
 
 use crate::controller::{ControllerSection, Rates};
 use crate::{non_negative, positive, BadKey, FileError, Validated};
-use scarad_control::time_optimal;
-use scarad_control::JointVector;
-use scarad_control::PathMotion;
-use scarad_control::PathSpec;
-use scarad_control::{ArmModel, LinkParams};
-use scarad_control::{Controller, ControllerConfig, Mode};
+use scarad_control::{
+    time_optimal, ArmModel, Controller, ControllerConfig, JointVector, LinkParams, Mode, PathMotion, PathSpec,
+};
 use serde::Deserialize;
 use std::path::Path;
 

@@ -5,14 +5,9 @@
 mod common;
 
 use common::reference_config;
-use scarad_control::Cartesian;
-use scarad_control::Controller;
-use scarad_control::Elbow;
-use scarad_control::Mode;
-use scarad_control::Motion;
-use scarad_control::Path;
-use scarad_control::SerdCorrection;
-use scarad_control::{Braking, BrakingReplan, PathMotion, Timing};
+use scarad_control::{
+    Braking, BrakingReplan, Cartesian, Controller, Elbow, Mode, Motion, Path, PathMotion, SerdCorrection, Timing,
+};
 
 #[test]
 fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {

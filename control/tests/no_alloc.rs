@@ -6,14 +6,10 @@ mod common;
 
 use common::reference_config;
 use scarad_control::identify::{Identification, IdentifySpec};
-use scarad_control::Controller;
-use scarad_control::Mode;
-use scarad_control::Path;
-use scarad_control::SerdCorrection;
-use scarad_control::{Braking, BrakingReplan, PathMotion};
-use scarad_control::{Cartesian, JointVector};
-use scarad_control::{Elbow, TwoLink};
-use scarad_control::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::{
+    Braking, BrakingReplan, Cartesian, Controller, Elbow, Jog, JogSpace, JointMove, JointVector, Mode, Motion, Path,
+    PathMotion, SerdCorrection, TwoLink,
+};
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
 

@@ -23,8 +23,7 @@ use scarad::protocol::{MoveParams, PathParams};
 use scarad::realtime::make_current_thread_realtime;
 use scarad::requests::Validator;
 use scarad_config::Scenario;
-use scarad_control::JointVector;
-use scarad_control::Mode;
+use scarad_control::{JointVector, Mode};
 use scarad_drivers::bus::{MemoryBus, MemoryEndpoint};
 use std::time::{Duration, Instant};
 

@@ -3,12 +3,9 @@
 
 pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, positive, BadKey, ControllerSection, Rates, Validated};
-use scarad_control::ControllerConfig;
-use scarad_control::JointVector;
-use scarad_control::TwoLink;
+use scarad_control::{ControllerConfig, JointVector, TwoLink};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::{Direction, PositionScale, TorqueScale};
-use scarad_drivers::cia402::{DriveConfig, MasterHeartbeat, RpdoTransmission};
+use scarad_drivers::cia402::{Direction, DriveConfig, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;

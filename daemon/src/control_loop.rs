@@ -6,18 +6,13 @@
 use crate::config::{FaultReaction, Pacing};
 use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
-use scarad_control::Controller;
-use scarad_control::JointVector;
-use scarad_control::Mode;
-use scarad_control::Modification;
-use scarad_control::TwoLink;
-use scarad_control::{Braking, BrakingReplan, REPLAN_LATENCY_S};
-use scarad_control::{JogSpace, Motion, MotionKind};
+use scarad_control::{
+    Braking, BrakingReplan, Controller, JogSpace, JointVector, Mode, Modification, Motion, MotionKind, TwoLink,
+    REPLAN_LATENCY_S,
+};
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::Feedback;
-use scarad_drivers::Master;
-use scarad_drivers::Traffic;
+use scarad_drivers::{Feedback, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 

@@ -5,8 +5,7 @@
 
 use crate::messages::{ArmState, Telemetry};
 use anyhow::Context;
-use scarad_control::identify::{analyse, period_samples, Complex64, RunRecord};
-use scarad_control::identify::{JointFit, MeasurementChain};
+use scarad_control::identify::{analyse, period_samples, Complex64, JointFit, MeasurementChain, RunRecord};
 use scarad_control::MotionKind;
 use scarad_record::BodeCurve;
 use serde::{Deserialize, Serialize};

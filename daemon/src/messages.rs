@@ -5,9 +5,7 @@
 // What the control thread reports is what the status document carries, so its records are
 // the protocol's types; they cross the queues as they are.
 pub use crate::protocol::{ArmState, Fault, Telemetry};
-use scarad_control::JointVector;
-use scarad_control::Mode;
-use scarad_control::Motion;
+use scarad_control::{JointVector, Mode, Motion};
 use serde::Serialize;
 use std::fmt;
 use std::time::Instant;

@@ -4,8 +4,7 @@
 //! wait-free queues.
 
 use anyhow::Context;
-use scarad_control::ControllerConfig;
-use scarad_control::{Braking, BrakingReplan};
+use scarad_control::{Braking, BrakingReplan, ControllerConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;

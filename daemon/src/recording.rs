@@ -4,11 +4,8 @@
 
 use crate::messages::Telemetry;
 use anyhow::{bail, Context};
-use scarad_control::Mode;
-use scarad_control::MotionKind;
 use scarad_control::Path as GeometricPath;
-use scarad_control::TwoLink;
-use scarad_control::{Cartesian, JointVector};
+use scarad_control::{Cartesian, JointVector, Mode, MotionKind, TwoLink};
 use scarad_record::{Record, Run};
 use std::collections::HashMap;
 use std::fs::File;

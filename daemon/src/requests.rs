@@ -6,12 +6,10 @@ use crate::config::Config;
 use crate::messages::Command;
 use crate::protocol::{IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams, PathParams};
 use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
-use scarad_control::PathMotion;
-use scarad_control::PathSpec;
-use scarad_control::{Cartesian, JointVector};
-use scarad_control::{ControllerConfig, Mode};
-use scarad_control::{Elbow, TwoLink};
-use scarad_control::{Jog, JogSpace, JointMove, Motion};
+use scarad_control::{
+    Cartesian, ControllerConfig, Elbow, Jog, JogSpace, JointMove, JointVector, Mode, Motion, PathMotion, PathSpec,
+    TwoLink,
+};
 use std::time::{Duration, Instant};
 
 /// The speed scale of a move that gives none: the full limits.

@@ -11,10 +11,7 @@ use scarad::protocol::{
     Telemetry,
 };
 use scarad::recording::{LineMotion, Span};
-use scarad_control::Cartesian;
-use scarad_control::Mode;
-use scarad_control::MotionKind;
-use scarad_control::{Elbow, TwoLink};
+use scarad_control::{Cartesian, Elbow, Mode, MotionKind, TwoLink};
 use scarad_control::{Path as GeometricPath, PathKind, PathSpec};
 use scarad_drivers::cia402::DriveState;
 use serde_json::{json, Value};

@@ -12,11 +12,7 @@ use scarad::protocol::{
     Recording, Request, Reset, Response, SetModeParams, Status, Stop, SubscribeParams, Telemetry,
 };
 use scarad_control::identify::JointFit;
-use scarad_control::Cartesian;
-use scarad_control::Elbow;
-use scarad_control::Mode;
-use scarad_control::MotionKind;
-use scarad_control::PathSpec;
+use scarad_control::{Cartesian, Elbow, Mode, MotionKind, PathSpec};
 use scarad_drivers::cia402::DriveState;
 use serde::de::DeserializeOwned;
 use serde::Serialize;

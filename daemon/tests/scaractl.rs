@@ -4,8 +4,7 @@
 #![cfg(feature = "sim")]
 
 use scarad::protocol::{ArmState, ErrorCode, ErrorObject, Status, Telemetry};
-use scarad_control::Mode;
-use scarad_control::MotionKind;
+use scarad_control::{Mode, MotionKind};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

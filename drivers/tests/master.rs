@@ -10,9 +10,7 @@ use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint}
 use scarad_drivers::canopen::heartbeat::NodeHealth;
 use scarad_drivers::canopen::nmt::NmtState;
 use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::Feedback;
-use scarad_drivers::Frame;
-use scarad_drivers::{FrameCounters, Master};
+use scarad_drivers::{Feedback, Frame, FrameCounters, Master};
 
 struct Rig {
     bus: MemoryBus,

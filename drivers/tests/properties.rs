@@ -10,8 +10,7 @@ use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
 use scarad_drivers::canopen::pdo::{Rpdo1, Tpdo1, Tpdo2};
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{Direction, DriveConfig, PositionScale, TorqueScale};
-use scarad_drivers::Frame;
-use scarad_drivers::{Master, MasterConfig};
+use scarad_drivers::{Frame, Master, MasterConfig};
 
 fn node() -> impl Strategy<Value = NodeId> {
     (1u8..=127).prop_map(|n| NodeId::new(n).unwrap())

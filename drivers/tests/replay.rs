@@ -23,12 +23,10 @@ use common::node;
 use scarad_drivers::bus::{BusError, BusEvent, BusFaults, CanBus};
 use scarad_drivers::canopen::pdo::Tpdo1;
 use scarad_drivers::canopen::Cob;
-use scarad_drivers::cia402::Command;
-use scarad_drivers::cia402::MasterHeartbeat;
-use scarad_drivers::cia402::{Direction, DriveConfig, DriveTarget, PositionScale, TorqueScale};
-use scarad_drivers::Feedback;
-use scarad_drivers::{CanId, Frame};
-use scarad_drivers::{FrameCounters, Master, MasterConfig};
+use scarad_drivers::cia402::{
+    Command, Direction, DriveConfig, DriveTarget, MasterHeartbeat, PositionScale, TorqueScale,
+};
+use scarad_drivers::{CanId, Feedback, Frame, FrameCounters, Master, MasterConfig};
 
 const FIXTURE: &str = include_str!("data/paper-line.candump");
 

@@ -10,8 +10,7 @@ use std::time::{Duration, Instant};
 use common::{deadline, master_config, spawn_drive_on};
 use scarad_drivers::bus::{BusEvent, CanBus, SocketCanBus};
 use scarad_drivers::cia402::DriveState;
-use scarad_drivers::Frame;
-use scarad_drivers::Master;
+use scarad_drivers::{Frame, Master};
 
 const IFACE: &str = "vcan0";
 

@@ -1,11 +1,7 @@
 //! A run as the daemon and the offline runner leave it: the record of every PD period, and the
 //! metrics measured on it.
 
-use scarad_control::Cartesian;
-use scarad_control::Mode;
-use scarad_control::Path;
-use scarad_control::SerdCorrection;
-use scarad_control::{evaluate, MetricSample, PathMetrics};
+use scarad_control::{evaluate, Cartesian, MetricSample, Mode, Path, PathMetrics, SerdCorrection};
 
 /// One PD period of a run: the arm's state at the sample instant (the plant's true state
 /// offline, the encoders' reading through scarad) and what the controller did.

@@ -4,9 +4,7 @@
 
 use scarad::protocol::{ArmState, ErrorCode, Fault, Response};
 use scarad_control::Path as GeometricPath;
-use scarad_control::TwoLink;
-use scarad_control::{evaluate, MetricSample};
-use scarad_control::{Cartesian, JointVector};
+use scarad_control::{evaluate, Cartesian, JointVector, MetricSample, TwoLink};
 use scarad_drivers::cia402::DriveState;
 use scarad_integration::*;
 use serde_json::{json, Value};

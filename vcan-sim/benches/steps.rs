@@ -6,9 +6,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use scarad_config::Scenario;
-use scarad_control::JointVector;
-use scarad_control::Motion;
-use scarad_control::{Controller, Mode};
+use scarad_control::{Controller, JointVector, Mode, Motion};
 use std::hint::black_box;
 use std::path::Path;
 use vcan_sim::offline::NOISE_SEED;

@@ -3,10 +3,7 @@
 
 use crate::plant::{Encoder, Plant};
 use scarad_config::Scenario;
-use scarad_control::Modification;
-use scarad_control::Motion;
-use scarad_control::{Controller, Mode};
-use scarad_control::{JointVector, REPLAN_LATENCY_S};
+use scarad_control::{Controller, JointVector, Mode, Modification, Motion, REPLAN_LATENCY_S};
 use scarad_record::{Record, Run};
 
 /// The encoder noise's seed: every run of a scenario sees the same noise, so controllers and

@@ -5,8 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use scarad_config::EncoderSection;
-use scarad_control::ArmModel;
-use scarad_control::JointVector;
+use scarad_control::{ArmModel, JointVector};
 use std::f64::consts::TAU;
 
 /// Joint positions and velocities (rad, rad/s).

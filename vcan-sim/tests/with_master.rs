@@ -3,9 +3,9 @@
 
 use scarad_drivers::bus::MemoryBus;
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::{Direction, PositionScale, TorqueScale};
-use scarad_drivers::cia402::{DriveConfig, MasterHeartbeat, RpdoTransmission};
-use scarad_drivers::cia402::{DriveState, DriveTarget};
+use scarad_drivers::cia402::{
+    Direction, DriveConfig, DriveState, DriveTarget, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale,
+};
 use scarad_drivers::{Master, MasterConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -1,13 +1,9 @@
 //! The controller configuration the integration tests share: DESIGN.md §2's arm with the project's
 //! gains (§2.6), PD/DOB at 10 kHz, the modifier at 1 kHz, a synchronous RPDO's delay.
 
-use scarad_control::ArmModel;
-use scarad_control::DobConfig;
-use scarad_control::JointVector;
-use scarad_control::PdGains;
-use scarad_control::RecoveryGains;
-use scarad_control::TwoLink;
-use scarad_control::{ControllerConfig, LookaheadConfig, Mode};
+use scarad_control::{
+    ArmModel, ControllerConfig, DobConfig, JointVector, LookaheadConfig, Mode, PdGains, RecoveryGains, TwoLink,
+};
 
 pub fn reference_config(mode: Mode) -> ControllerConfig {
     ControllerConfig {

@@ -4,8 +4,7 @@
 use super::{Method, Status};
 use crate::identify::IdentifyReport;
 use scarad_config::Scenario;
-use scarad_control::Mode;
-use scarad_control::PathSpec;
+use scarad_control::{Mode, PathSpec};
 use serde::de::IgnoredAny;
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::PathBuf;

@@ -1,8 +1,7 @@
 //! What the control thread reports of each cycle: the arm's state, its latched fault and the
 //! cycle's telemetry record, as the status document carries them.
 
-use scarad_control::Mode;
-use scarad_control::MotionKind;
+use scarad_control::{Mode, MotionKind};
 use scarad_drivers::cia402::DriveState;
 use serde::{Deserialize, Serialize};
 use std::fmt;

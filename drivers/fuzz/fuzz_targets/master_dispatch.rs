@@ -8,8 +8,7 @@ use libfuzzer_sys::fuzz_target;
 use scarad_drivers::bus::{CanBus, MemoryBus};
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{Direction, DriveConfig, PositionScale, TorqueScale};
-use scarad_drivers::Frame;
-use scarad_drivers::{Master, MasterConfig};
+use scarad_drivers::{Frame, Master, MasterConfig};
 
 fuzz_target!(|input: &[u8]| {
     let bus = MemoryBus::new();

@@ -15,10 +15,10 @@ use std::time::{Duration, Instant};
 
 use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::MasterHeartbeat;
-use scarad_drivers::cia402::{Direction, DriveConfig, DriveState, PositionScale, Statusword, TorqueScale};
-use scarad_drivers::Frame;
-use scarad_drivers::MasterConfig;
+use scarad_drivers::cia402::{
+    Direction, DriveConfig, DriveState, MasterHeartbeat, PositionScale, Statusword, TorqueScale,
+};
+use scarad_drivers::{Frame, MasterConfig};
 
 pub fn node(raw: u8) -> NodeId {
     NodeId::new(raw).unwrap()
