@@ -5,7 +5,8 @@
 
 use crate::{check, non_negative, positive, BadKey};
 use scarad_control::{
-    ArmModel, ControllerConfig, DobConfig, JointVector, LookaheadConfig, Mode, PdGains, RecoveryGains, TwoLink,
+    ArmModel, ControllerConfig, DobConfig, EstimatorConfig, JointVector, LookaheadConfig, Mode, PdGains, RecoveryGains,
+    TwoLink, VelocitySensing, DEFAULT_SPEED_RATIO, MAX_BANDWIDTH_PERIODS,
 };
 use serde::Deserialize;
 
@@ -33,8 +34,28 @@ pub struct ControllerSection {
     /// Binomial order of Q.
     #[serde(default = "default_dob_order")]
     pub dob_order: usize,
-    /// Cut-off of the velocity filter the PD and modifier use (rad/s).
-    pub velocity_filter_rad_s: [f64; 2],
+    /// The cut-off of a low-pass on the encoder difference (rad/s): given, the PD and the
+    /// references see the low-passed difference instead of the state estimator's estimate, and
+    /// the estimator's keys may not be given.
+    #[serde(default)]
+    pub velocity_filter_rad_s: Option<[f64; 2]>,
+    /// The state estimator's bandwidth while moving (rad/s); by default
+    /// [`DEFAULT_SPEED_RATIO`] times the DOB's, at most the PD rate in rad/s.
+    #[serde(default)]
+    pub estimator_bandwidth_rad_s: Option<[f64; 2]>,
+    /// The state estimator's bandwidth while a joint holds still (rad/s); by default
+    /// 5 times the PD's natural frequency `√kp` (`HOLDING_BANDWIDTH_PER_PD_POLE`).
+    #[serde(default)]
+    pub estimator_holding_bandwidth_rad_s: Option<[f64; 2]>,
+    /// Half-width of the window around a setpoint at rest in which a stopped joint holds
+    /// still (encoder counts).
+    #[serde(default)]
+    pub hold_window_counts: Option<f64>,
+    /// The reading noise the DOB's bandwidth is made for (counts, a standard deviation): noisier
+    /// readings, measured as the arm runs, lower the DOB's and the estimator's bandwidths by the
+    /// square root of the ratio; by default 1 count (`DEFAULT_REFERENCE_NOISE_COUNTS`).
+    #[serde(default)]
+    pub estimator_reference_noise_counts: Option<f64>,
     /// Recovery gain on the velocity deficit (1/s).
     pub recovery_kv_per_s: f64,
     /// Recovery gain on the position deficit (1/s²); 0 is the paper's eq. 24.
@@ -61,8 +82,20 @@ fn default_dob_order() -> usize {
     1
 }
 
-/// The rates a controller runs at, which come from outside its section (the bus cycle, or a
-/// scenario's `[rates]`).
+/// The holding window by default (counts): wider than a good encoder's read noise of a count,
+/// narrow enough that a held joint is where it was sent.
+pub const DEFAULT_HOLD_WINDOW_COUNTS: f64 = 2.0;
+
+/// The reading noise the DOB's configured bandwidth is made for by default (counts).
+pub const DEFAULT_REFERENCE_NOISE_COUNTS: f64 = 1.0;
+
+/// The estimator's holding bandwidth by default, per unit of the PD's natural frequency: fast
+/// enough not to slow the PD, slow enough that a count's flip moves the torque by hundredths
+/// of a N m.
+pub const HOLDING_BANDWIDTH_PER_PD_POLE: f64 = 5.0;
+
+/// What a controller is told from outside its section: the rates it runs at (the bus cycle,
+/// or a scenario's `[rates]`) and its encoders' resolution.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rates {
     /// PD/DOB rate (Hz).
@@ -71,6 +104,8 @@ pub struct Rates {
     pub modifier_hz: f64,
     /// PD periods before the amplifier applies a command.
     pub actuation_delay_cycles: usize,
+    /// The quantum of a joint position reading (rad).
+    pub encoder_resolution_rad: [f64; 2],
 }
 
 impl ControllerSection {
@@ -82,6 +117,23 @@ impl ControllerSection {
     /// The relative error of the controller's inertias (0 unless a scenario sets it).
     pub fn inertia_error(&self) -> f64 {
         self.model_inertia_error.unwrap_or(0.0)
+    }
+
+    /// The estimator's bandwidths at the PD rate `pd_hz`: as configured, else the defaults,
+    /// which never ask for more than the rate gives.
+    pub fn estimator(&self, pd_hz: f64) -> EstimatorConfig<2> {
+        let fastest = MAX_BANDWIDTH_PERIODS * pd_hz;
+        let default = |bandwidth: f64| bandwidth.min(fastest);
+        EstimatorConfig {
+            bandwidth_rad_s: JointVector::from(
+                self.estimator_bandwidth_rad_s
+                    .unwrap_or(self.dob_bandwidth_rad_s.map(|g| default(DEFAULT_SPEED_RATIO * g))),
+            ),
+            holding_bandwidth_rad_s: JointVector::from(
+                self.estimator_holding_bandwidth_rad_s
+                    .unwrap_or(self.kp_per_s2.map(|kp| default(HOLDING_BANDWIDTH_PER_PD_POLE * kp.sqrt()))),
+            ),
+        }
     }
 
     /// The relative error of the `topp` model's friction (0 unless a scenario sets it).
@@ -109,7 +161,18 @@ impl ControllerSection {
                 order: self.dob_order,
             },
             gains: PdGains { kp_per_s2: JointVector::from(self.kp_per_s2), kd_per_s: JointVector::from(self.kd_per_s) },
-            velocity_filter_rad_s: JointVector::from(self.velocity_filter_rad_s),
+            velocity: match self.velocity_filter_rad_s {
+                Some(cutoff) => VelocitySensing::LowPass { cutoff_rad_s: JointVector::from(cutoff) },
+                None => VelocitySensing::Estimator {
+                    estimator: self.estimator(rates.pd_hz),
+                    hold_window_rad: JointVector::from(rates.encoder_resolution_rad)
+                        * self.hold_window_counts.unwrap_or(DEFAULT_HOLD_WINDOW_COUNTS),
+                    reference_noise_rad: Some(
+                        JointVector::from(rates.encoder_resolution_rad)
+                            * self.estimator_reference_noise_counts.unwrap_or(DEFAULT_REFERENCE_NOISE_COUNTS),
+                    ),
+                },
+            },
             recovery: RecoveryGains { kv_per_s: self.recovery_kv_per_s, kp_per_s2: self.recovery_kp_per_s2 },
             lookahead: LookaheadConfig {
                 brake_margin: self.brake_margin,
@@ -130,6 +193,31 @@ impl ControllerSection {
         positive("controller.torque_limit_nm", &self.torque_limit_nm)?;
         positive("controller.kp_per_s2", &self.kp_per_s2)?;
         positive("controller.kd_per_s", &self.kd_per_s)?;
+        if let Some(window) = self.hold_window_counts {
+            positive("controller.hold_window_counts", &[window])?;
+        }
+        if let Some(noise) = self.estimator_reference_noise_counts {
+            positive("controller.estimator_reference_noise_counts", &[noise])?;
+        }
+        if let Some(cutoff) = &self.velocity_filter_rad_s {
+            positive("controller.velocity_filter_rad_s", cutoff)?;
+            for (key, given) in [
+                ("controller.estimator_bandwidth_rad_s", self.estimator_bandwidth_rad_s.is_some()),
+                ("controller.estimator_holding_bandwidth_rad_s", self.estimator_holding_bandwidth_rad_s.is_some()),
+                ("controller.hold_window_counts", self.hold_window_counts.is_some()),
+                ("controller.estimator_reference_noise_counts", self.estimator_reference_noise_counts.is_some()),
+            ] {
+                check(!given, key, || "is the state estimator's: velocity_filter_rad_s replaces it".into())?;
+            }
+        }
+        for (key, bandwidth) in [
+            ("controller.estimator_bandwidth_rad_s", &self.estimator_bandwidth_rad_s),
+            ("controller.estimator_holding_bandwidth_rad_s", &self.estimator_holding_bandwidth_rad_s),
+        ] {
+            if let Some(bandwidth) = bandwidth {
+                positive(key, bandwidth)?;
+            }
+        }
         non_negative("controller.recovery_kv_per_s", self.recovery_kv_per_s)?;
         non_negative("controller.recovery_kp_per_s2", self.recovery_kp_per_s2)
     }
@@ -187,7 +275,8 @@ recovery_kp_per_s2 = 0.0
         toml::from_str(&format!("{SECTION}{extra}")).unwrap()
     }
 
-    const RATES: Rates = Rates { pd_hz: 1000.0, modifier_hz: 1000.0, actuation_delay_cycles: 1 };
+    const RATES: Rates =
+        Rates { pd_hz: 1000.0, modifier_hz: 1000.0, actuation_delay_cycles: 1, encoder_resolution_rad: [6e-6, 6e-6] };
 
     #[test]
     fn the_section_maps_key_for_key_onto_the_controllers_configuration() {

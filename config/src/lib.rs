@@ -13,7 +13,7 @@ mod controller;
 mod file;
 mod scenario;
 
-pub use checks::{check, non_negative, positive};
+pub use checks::{check, in_range, non_negative, positive, positive_at_most};
 pub use controller::{ControllerSection, Rates};
 pub use file::{load, parse, BadKey, FileError, Validated};
-pub use scenario::{ArmSection, EncoderSection, ProfileSection, RatesSection, RunSection, Scenario};
+pub use scenario::{AmplifierSection, ArmSection, EncoderSection, ProfileSection, RatesSection, RunSection, Scenario};

@@ -22,6 +22,9 @@ pub struct Scenario {
     /// The encoders.
     #[serde(default)]
     pub encoder: EncoderSection,
+    /// The amplifiers' current loop and torque resolution (ideal by default).
+    #[serde(default)]
+    pub amplifier: AmplifierSection,
     /// The geometric path (`kind` = line, arc or polyline) and its elbow.
     pub path: PathSpec,
     /// The speed profile along it.
@@ -48,6 +51,21 @@ pub struct ArmSection {
     pub coulomb_smoothing_rad_s: f64,
     /// The amplifiers' clip (N m).
     pub amplifier_limit_nm: [f64; 2],
+    /// Amplitude of each joint's cogging / torque ripple `a sin(n q)` (N m, ≥ 0, at most the
+    /// amplifier limit); 0 (the default): none.
+    pub ripple_nm: [f64; 2],
+    /// Ripple periods per joint revolution `n` (1..=10000; 50 by default, used only where
+    /// `ripple_nm` is not 0).
+    pub ripple_periods_per_rev: [u32; 2],
+    /// Each joint's breakaway (static friction) torque `F_s` (N m): 0 (the default) for none,
+    /// else at least the link's `coulomb_nm` and at most the amplifier limit. Friction then
+    /// falls from `F_s` to the Coulomb level along a Stribeck curve, smoothed at zero speed by
+    /// the same `tanh(q̇ / coulomb_smoothing_rad_s)` as the Coulomb term.
+    pub stiction_nm: [f64; 2],
+    /// Stribeck velocity `v_st` of `(F_s − F_c) exp(−(q̇/v_st)²)` (rad/s, at least 10 ×
+    /// `coulomb_smoothing_rad_s` and at most 10 rad/s; 0.02 by default, used only where
+    /// `stiction_nm` is not 0).
+    pub stribeck_velocity_rad_s: f64,
 }
 
 impl Default for ArmSection {
@@ -59,6 +77,10 @@ impl Default for ArmSection {
             payload_kg: arm.payload_kg,
             coulomb_smoothing_rad_s: arm.coulomb_smoothing_rad_s,
             amplifier_limit_nm: [115.0, 15.0],
+            ripple_nm: [0.0; 2],
+            ripple_periods_per_rev: [50; 2],
+            stiction_nm: [0.0; 2],
+            stribeck_velocity_rad_s: 0.02,
         }
     }
 }
@@ -72,11 +94,64 @@ pub struct EncoderSection {
     /// Standard deviation of the zero-mean Gaussian noise on each reading (counts); 0 reads
     /// exactly.
     pub noise_counts: f64,
+    /// Half-width of the uniform jitter of the instant each drive latches its position
+    /// around the SYNC (µs, 0..=500; in a scenario also at most half the PD period): each
+    /// joint's reading is the position at `t + δ`, `δ` uniform on ±this, drawn per joint and
+    /// sample from the noise's seed, while the controller assumes the nominal period. 0 (the
+    /// default): latched exactly at the SYNC.
+    pub latch_jitter_us: f64,
 }
 
 impl Default for EncoderSection {
     fn default() -> Self {
-        EncoderSection { counts_per_rev: 1 << 20, noise_counts: 0.0 }
+        EncoderSection { counts_per_rev: 1 << 20, noise_counts: 0.0, latch_jitter_us: 0.0 }
+    }
+}
+
+/// `[amplifier]`: what the amplifiers do between the command and the motor's torque. Ideal by
+/// default (the torque is the clipped command, at once and continuous).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AmplifierSection {
+    /// Bandwidth of the current (torque) loop, a first-order lag `τ̇ = ω (u − τ)` with
+    /// `ω = 2π ×` this (Hz, 10..=100000); 0 (the default): ideal, the torque is the command.
+    pub current_bandwidth_hz: f64,
+    /// Resolution of the torque command (‰ of the rated torque, here the amplifier limit;
+    /// (0, 100]): the command is rounded to the nearest multiple, as the RPDO's target torque
+    /// 0x6071 in ‰ is. 0 (the default): continuous (offline; on the bus the RPDO's 1 ‰ still
+    /// applies).
+    pub torque_quantum_permille: f64,
+}
+
+impl Default for AmplifierSection {
+    fn default() -> Self {
+        AmplifierSection { current_bandwidth_hz: 0.0, torque_quantum_permille: 0.0 }
+    }
+}
+
+impl AmplifierSection {
+    /// Checks the values; on failure, the dotted key and what is wrong.
+    pub fn validate(&self) -> Result<(), BadKey> {
+        let bw = self.current_bandwidth_hz;
+        if !(bw == 0.0 || (10.0..=100_000.0).contains(&bw)) {
+            return Err((
+                "amplifier.current_bandwidth_hz",
+                format!("= {bw} Hz, outside the allowed 0 (ideal) or [10, 100000] Hz"),
+            ));
+        }
+        let q = self.torque_quantum_permille;
+        if !(q == 0.0 || (q > 0.0 && q <= 100.0)) {
+            return Err((
+                "amplifier.torque_quantum_permille",
+                format!("= {q} ‰, outside the allowed 0 (continuous) or (0, 100] ‰"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The current loop's bandwidth (rad/s), `None` when ideal.
+    pub fn current_bandwidth_rad_s(&self) -> Option<f64> {
+        (self.current_bandwidth_hz > 0.0).then_some(std::f64::consts::TAU * self.current_bandwidth_hz)
     }
 }
 
@@ -86,7 +161,12 @@ impl EncoderSection {
         if self.counts_per_rev == 0 {
             return Err(("encoder.counts_per_rev", "must be at least 1".into()));
         }
-        non_negative("encoder.noise_counts", self.noise_counts)
+        non_negative("encoder.noise_counts", self.noise_counts)?;
+        let j = self.latch_jitter_us;
+        if !(0.0..=500.0).contains(&j) {
+            return Err(("encoder.latch_jitter_us", format!("= {j} µs, outside the allowed [0, 500] µs")));
+        }
+        Ok(())
     }
 }
 
@@ -158,7 +238,34 @@ impl ArmSection {
         }
         non_negative("arm.payload_kg", self.payload_kg)?;
         positive("arm.coulomb_smoothing_rad_s", &[self.coulomb_smoothing_rad_s])?;
-        positive("arm.amplifier_limit_nm", &self.amplifier_limit_nm)
+        positive("arm.amplifier_limit_nm", &self.amplifier_limit_nm)?;
+        let limit = self.amplifier_limit_nm;
+        for j in 0..2 {
+            let a = self.ripple_nm[j];
+            if !(0.0..=limit[j]).contains(&a) {
+                return Err(("arm.ripple_nm", format!("[{j}] = {a} N m, outside the allowed [0, {}] N m", limit[j])));
+            }
+            let n = self.ripple_periods_per_rev[j];
+            if !(1..=10_000).contains(&n) {
+                return Err(("arm.ripple_periods_per_rev", format!("[{j}] = {n}, outside the allowed [1, 10000]")));
+            }
+            let (s, c) = (self.stiction_nm[j], [self.link1, self.link2][j].coulomb_nm);
+            if !(s == 0.0 || (c..=limit[j]).contains(&s)) {
+                return Err((
+                    "arm.stiction_nm",
+                    format!("[{j}] = {s} N m, outside the allowed 0 (none) or [{c}, {}] N m (Coulomb to the amplifier limit)", limit[j]),
+                ));
+            }
+        }
+        let (v, min) = (self.stribeck_velocity_rad_s, 10.0 * self.coulomb_smoothing_rad_s);
+        let used = self.stiction_nm.iter().any(|s| *s > 0.0);
+        if !(v.is_finite() && v > 0.0) || used && !(min..=10.0).contains(&v) {
+            return Err((
+                "arm.stribeck_velocity_rad_s",
+                format!("= {v} rad/s, outside the allowed [{min}, 10] rad/s (from 10 × coulomb_smoothing_rad_s)"),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -252,6 +359,7 @@ impl Scenario {
             pd_hz: self.rates.pd_hz,
             modifier_hz: self.rates.modifier_hz,
             actuation_delay_cycles: self.rates.actuation_delay_cycles,
+            encoder_resolution_rad: [std::f64::consts::TAU / f64::from(self.encoder.counts_per_rev); 2],
         };
         self.controller.controller_config(mode, self.arm_model().kinematics(), rates, Some(self.nominal_model()))
     }
@@ -281,6 +389,17 @@ impl Validated for Scenario {
     fn validate(&self) -> Result<(), BadKey> {
         self.arm.validate()?;
         self.encoder.validate()?;
+        let half_period_us = 0.5e6 / self.rates.pd_hz;
+        if self.encoder.latch_jitter_us > half_period_us {
+            return Err((
+                "encoder.latch_jitter_us",
+                format!(
+                    "= {} µs, outside the allowed [0, {half_period_us}] µs (half the PD period)",
+                    self.encoder.latch_jitter_us
+                ),
+            ));
+        }
+        self.amplifier.validate()?;
         let c = &self.controller;
         c.validate_for_scenario()?;
         if (0..2).any(|j| c.torque_limit_nm[j] > self.arm.amplifier_limit_nm[j]) {
@@ -363,13 +482,49 @@ mod tests {
             ("kd_per_s = [", "kd_per_s = [-1.0, ", "controller.kd_per_s"),
             ("torque_limit_nm = [115.0, 15.0]", "torque_limit_nm = [150.0, 15.0]", "controller.torque_limit_nm"),
             ("duration_s = 1.0", "duration_s = -1.0", "run.duration_s"),
+            ("ripple_nm = [0.0, 0.0]", "ripple_nm = [-0.1, 0.0]", "arm.ripple_nm"),
+            ("ripple_nm = [0.0, 0.0]", "ripple_nm = [0.0, 16.0]", "arm.ripple_nm"),
+            ("ripple_periods_per_rev = [50, 50]", "ripple_periods_per_rev = [0, 50]", "arm.ripple_periods_per_rev"),
+            ("stiction_nm = [0.0, 0.0]", "stiction_nm = [7.0, 0.0]", "arm.stiction_nm"),
+            ("stiction_nm = [0.0, 0.0]", "stiction_nm = [0.0, 16.0]", "arm.stiction_nm"),
+            ("latch_jitter_us = 0.0", "latch_jitter_us = -1.0", "encoder.latch_jitter_us"),
+            ("latch_jitter_us = 0.0", "latch_jitter_us = 60.0", "encoder.latch_jitter_us"),
+            ("current_bandwidth_hz = 0.0", "current_bandwidth_hz = 5.0", "amplifier.current_bandwidth_hz"),
+            ("torque_quantum_permille = 0.0", "torque_quantum_permille = 101.0", "amplifier.torque_quantum_permille"),
         ];
         for (from, to, key) in cases {
             let text = paper_line();
             assert!(text.contains(from), "fixture lacks {from}");
             let e = error_of(&text.replacen(from, to, 1));
             assert!(e.contains(&format!("`{key}`")), "{to}: {e}");
+            if key.starts_with("arm.r") || key.starts_with("arm.s") || key.contains("latch") || key.starts_with("amp") {
+                assert!(e.contains("outside the allowed"), "{to}: the range is named: {e}");
+            }
         }
+    }
+
+    #[test]
+    fn the_stribeck_velocity_is_checked_where_there_is_stiction() {
+        let text = paper_line().replace("stribeck_velocity_rad_s = 0.02", "stribeck_velocity_rad_s = 0.005");
+        assert!(Scenario::parse(&text, Path::new("ok.toml")).is_ok(), "unused without stiction");
+        let e = error_of(&text.replace("stiction_nm = [0.0, 0.0]", "stiction_nm = [8.0, 2.0]"));
+        assert!(e.contains("`arm.stribeck_velocity_rad_s`") && e.contains("[0.01, 10] rad/s"), "{e}");
+        let e = error_of(&paper_line().replace("stribeck_velocity_rad_s = 0.02", "stribeck_velocity_rad_s = -1.0"));
+        assert!(e.contains("`arm.stribeck_velocity_rad_s`"), "{e}");
+    }
+
+    #[test]
+    fn the_realism_options_are_off_by_default_and_on_in_paper_line_real() {
+        let s = Scenario::parse(&paper_line(), Path::new("paper-line.toml")).unwrap();
+        assert_eq!((s.arm.ripple_nm, s.arm.stiction_nm), ([0.0; 2], [0.0; 2]));
+        assert_eq!((s.encoder.latch_jitter_us, s.amplifier.current_bandwidth_rad_s()), (0.0, None));
+        let real =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/paper-line-real.toml")).unwrap();
+        let r = Scenario::parse(&real, Path::new("paper-line-real.toml")).unwrap();
+        assert!(r.arm.ripple_nm[0] > 0.0 && r.arm.stiction_nm[1] > r.arm.link2.coulomb_nm);
+        assert!(r.encoder.latch_jitter_us > 0.0 && r.encoder.noise_counts > 0.0);
+        assert!(r.amplifier.current_bandwidth_hz > 0.0 && r.amplifier.torque_quantum_permille > 0.0);
+        assert_eq!((r.rates.pd_hz, r.rates.actuation_delay_cycles), (1000.0, 1));
     }
 
     #[test]

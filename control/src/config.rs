@@ -3,6 +3,7 @@
 
 use crate::dob::{DobConfig, DobError};
 use crate::dynamics::ArmModel;
+use crate::estimator::{EstimatorConfig, EstimatorError};
 use crate::kinematics::TwoLink;
 use crate::modifier::RecoveryGains;
 use crate::pd::PdGains;
@@ -107,6 +108,58 @@ impl Default for LookaheadConfig {
     }
 }
 
+/// How the servo senses the joints' velocity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VelocitySensing {
+    /// The encoder difference through a first-order low-pass of this cut-off per joint
+    /// (rad/s) for the PD and the references, the raw difference for the DOB; the PD's velocity
+    /// error compares it with the setpoint's own difference through the same filter, so the
+    /// filter's lag is on both sides and leaves no bias.
+    LowPass {
+        /// The cut-off (rad/s).
+        cutoff_rad_s: JointVector<2>,
+    },
+    /// The state estimator ([`crate::StateEstimator`]), and the holding still at rest it allows.
+    Estimator {
+        /// Its bandwidths.
+        estimator: EstimatorConfig<2>,
+        /// Half-width of the window around a setpoint at rest inside which a joint that has
+        /// stopped holds still, its DOB estimate held (rad; a few encoder counts).
+        hold_window_rad: JointVector<2>,
+        /// The reading noise the DOB's bandwidth is made for (rad, a standard deviation): the
+        /// servo measures the noise as it runs, and where it is larger lowers the DOB's and the
+        /// estimator's bandwidths by `√(σ_0/σ_n)`. `None`: the bandwidths stay as configured.
+        reference_noise_rad: Option<JointVector<2>>,
+    },
+}
+
+impl VelocitySensing {
+    fn validate(&self, period_s: f64) -> Result<(), ConfigError> {
+        for j in 0..2 {
+            let (what, value) = match self {
+                VelocitySensing::LowPass { cutoff_rad_s } => ("velocity filter cut-off (rad/s)", cutoff_rad_s[j]),
+                VelocitySensing::Estimator { hold_window_rad, reference_noise_rad, .. } => {
+                    if let Some(noise) = reference_noise_rad.filter(|n| !(n[j].is_finite() && n[j] > 0.0)) {
+                        return Err(ConfigError::NotPositive {
+                            what: "reference noise (rad)",
+                            joint: j + 1,
+                            value: noise[j],
+                        });
+                    }
+                    ("holding window (rad)", hold_window_rad[j])
+                }
+            };
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConfigError::NotPositive { what, joint: j + 1, value });
+            }
+        }
+        match self {
+            VelocitySensing::LowPass { .. } => Ok(()),
+            VelocitySensing::Estimator { estimator, .. } => Ok(estimator.validate(period_s)?),
+        }
+    }
+}
+
 /// Everything the controller needs to know: its nominal models, gains and rates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerConfig {
@@ -121,13 +174,8 @@ pub struct ControllerConfig {
     pub dob: DobConfig<2>,
     /// PD gains on SERD.
     pub gains: PdGains<2>,
-    /// Cut-off of the first-order low-pass on the encoder-difference velocity that the PD and
-    /// the modifier use (rad/s); the PD's velocity error compares it with the setpoint's own
-    /// difference through the same filter, so the filter's lag (`a/ω_f` under an acceleration
-    /// `a`) is on both sides and leaves no bias. A 2^20-count encoder differenced at 10 kHz has a 0.06 rad/s
-    /// velocity quantum; unfiltered, `M̂ K_d` turns it into torque spikes of tens of N m. The
-    /// DOB takes the raw difference: its own Q filters it.
-    pub velocity_filter_rad_s: JointVector<2>,
+    /// How the servo senses the joints' velocity.
+    pub velocity: VelocitySensing,
     /// Recovery of lost progress after saturation (`proposed`).
     pub recovery: RecoveryGains,
     /// The look-ahead time scaling (`lookahead`).
@@ -164,7 +212,6 @@ impl ControllerConfig {
                 ("torque limit (N m)", self.torque_limit_nm[j]),
                 ("position gain kp (1/s²)", self.gains.kp_per_s2[j]),
                 ("velocity gain kd (1/s)", self.gains.kd_per_s[j]),
-                ("velocity filter cut-off (rad/s)", self.velocity_filter_rad_s[j]),
                 ("progress recovery bandwidth (rad/s)", self.lookahead.progress_bandwidth_rad_s),
             ] {
                 if !(value.is_finite() && value > 0.0) {
@@ -182,7 +229,26 @@ impl ControllerConfig {
         if self.mode == Mode::Topp && self.nominal_model.is_none() {
             return Err(ConfigError::NoModel);
         }
+        self.velocity.validate(self.pd_period_s())?;
         Ok(self.dob.validate(self.pd_period_s())?)
+    }
+
+    /// The deceleration (rad/s²) each joint can brake at on SERD, moving at `velocity` with the
+    /// DOB's estimate `disturbance`: `(1 − brake_margin) · (τ_lim ± δ̂) / M̂_ii`, with `δ̂` taken
+    /// where it helps the braking (friction does) and where it works against it (a payload
+    /// pushing on), and never less than the margin's share of `τ_lim / M̂_ii`. At rest with no
+    /// disturbance, `(1 − brake_margin) τ_lim / M̂_ii`: what joint moves and jogs may be planned
+    /// with.
+    pub fn admissible_decel(&self, velocity: &JointVector<2>, disturbance_nm: &JointVector<2>) -> JointVector<2> {
+        let keep = 1.0 - self.lookahead.brake_margin;
+        JointVector::from_fn(|j, _| {
+            let limit = self.torque_limit_nm[j];
+            // The servo commands τ = τ_pd + δ̂ within ±τ_lim: braking a joint moving at v > 0
+            // (τ_pd < 0) it has τ_lim + δ̂ of PD torque.
+            let available = (limit + velocity[j].signum() * disturbance_nm[j])
+                .clamp(self.lookahead.brake_margin * limit, 2.0 * limit);
+            keep * available / self.dob.nominal_inertia_kgm2[j]
+        })
     }
 
     /// The PD/DOB period (s).
@@ -221,6 +287,9 @@ pub enum ConfigError {
     /// The DOB's settings.
     #[error(transparent)]
     Dob(#[from] DobError),
+    /// The state estimator's settings.
+    #[error(transparent)]
+    Estimator(#[from] EstimatorError),
     /// More actuation delay than modelled.
     #[error("an actuation delay of {0} cycles is not supported (0 or 1)")]
     Delay(usize),
@@ -271,8 +340,26 @@ mod tests {
             ConfigError::NotPositive { what: "velocity gain kd (1/s)", joint: 2, value: 0.0 }
         );
         assert!(matches!(
-            refused(&|c| c.velocity_filter_rad_s[0] = f64::NAN),
+            refused(&|c| c.velocity = VelocitySensing::LowPass { cutoff_rad_s: JointVector::<2>::new(f64::NAN, 1.0) }),
             ConfigError::NotPositive { joint: 1, .. }
+        ));
+        let estimator = EstimatorConfig {
+            bandwidth_rad_s: JointVector::<2>::new(3000.0, 3000.0),
+            holding_bandwidth_rad_s: JointVector::<2>::new(300.0, 0.0),
+        };
+        let window = JointVector::<2>::repeat(1e-5);
+        assert!(matches!(
+            refused(&|c| c.velocity =
+                VelocitySensing::Estimator { estimator, hold_window_rad: window, reference_noise_rad: None }),
+            ConfigError::Estimator(EstimatorError::Bandwidth { joint: 2, .. })
+        ));
+        assert!(matches!(
+            refused(&|c| c.velocity = VelocitySensing::Estimator {
+                estimator: EstimatorConfig { holding_bandwidth_rad_s: JointVector::<2>::repeat(300.0), ..estimator },
+                hold_window_rad: JointVector::<2>::new(1e-5, -1.0),
+                reference_noise_rad: None,
+            }),
+            ConfigError::NotPositive { what: "holding window (rad)", joint: 2, .. }
         ));
         assert_eq!(
             refused(&|c| c.lookahead.brake_margin = 1.0),

@@ -10,7 +10,7 @@ use crate::motion::{Brake, Jog, Motion, MotionKind};
 use crate::online_model::CorrectionEstimate;
 use crate::path_motion::{Braking, BrakingReplan};
 use crate::pd::JointSetpoint;
-use crate::reference::{identification_sample, Clock, JogReference, PathReference, Reference, Sample};
+use crate::reference::{identification_sample, Clock, JogReference, JointStop, PathReference, Reference, Sample};
 use crate::servo::JointServo;
 use crate::task::{Modification, TaskSample};
 use crate::time_scaling::{SerdCorrection, SpeedTable};
@@ -25,8 +25,12 @@ pub struct StepOutput {
     pub pd_torque_nm: JointVector<2>,
     /// Disturbance estimate `δ̂` (N m; zero without a DOB).
     pub disturbance_nm: JointVector<2>,
-    /// Filtered joint velocity estimate from the encoder positions (rad/s).
+    /// The state estimator's joint positions (rad).
+    pub position_rad: JointVector<2>,
+    /// The state estimator's joint velocities (rad/s).
     pub velocity_rad_s: JointVector<2>,
+    /// Joints holding still inside their window, their DOB estimate held.
+    pub holding: [bool; 2],
     /// The joint setpoint the PD tracked.
     pub setpoint: JointSetpoint<2>,
     /// The nominal reference `p_r(t)`.
@@ -47,6 +51,17 @@ pub struct StepOutput {
     pub serd_correction: Option<CorrectionEstimate>,
     /// An identification ended this step because its joint left where it may be.
     pub guard_stop: bool,
+}
+
+/// What became of a re-planned braking limit handed to [`Controller::install_braking`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BrakingInstall {
+    /// Not for the motion being followed (it ended, or another started): ignored.
+    Stale,
+    /// The path brakes on it from now on.
+    Installed,
+    /// The path cannot be braked on with the model it was planned for: it stops along itself.
+    Unbrakeable,
 }
 
 /// The controller's state. Construct with [`Controller::new`], call [`Controller::step`] once
@@ -70,6 +85,16 @@ pub struct Controller {
     /// The correction the last braking limit was planned with: a payload stays on between
     /// paths, so the next path asks for a plan with it at once.
     identified_before: SerdCorrection,
+    /// What the last step sensed: a controlled stop brakes from there.
+    last_sensed: Sensed,
+}
+
+/// The measured state of a step, as a stop needs it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Sensed {
+    position: JointVector<2>,
+    velocity_rad_s: JointVector<2>,
+    disturbance_nm: JointVector<2>,
 }
 
 impl Controller {
@@ -86,6 +111,7 @@ impl Controller {
             modification: Modification::Nominal,
             motion_serial: 0,
             identified_before: SerdCorrection::default(),
+            last_sensed: Sensed { position: q_hold, ..Sensed::default() },
         })
     }
 
@@ -176,26 +202,31 @@ impl Controller {
     }
 
     /// Installs a re-planned braking limit, if it is for the path being followed (else it is
-    /// stale and ignored: `false`). Where the path cannot be braked on with the identified
-    /// model, the controller stops along the path.
-    pub fn install_braking(&mut self, braking: &Braking) -> bool {
-        let Reference::Path(path) = &mut self.reference else { return false };
+    /// stale and ignored). Where the path cannot be braked on with the identified model, the
+    /// controller stops along the path, and says so.
+    pub fn install_braking(&mut self, braking: &Braking) -> BrakingInstall {
+        let Reference::Path(path) = &mut self.reference else { return BrakingInstall::Stale };
         if braking.motion_serial != self.motion_serial {
-            return false;
+            return BrakingInstall::Stale;
         }
         match path.install_braking(braking) {
-            None => return false,
-            Some(Ok(())) => self.identified_before = braking.correction,
-            Some(Err(_)) => self.stop(),
+            None => BrakingInstall::Stale,
+            Some(Ok(())) => {
+                self.identified_before = braking.correction;
+                BrakingInstall::Installed
+            }
+            Some(Err(_)) => {
+                self.stop();
+                BrakingInstall::Unbrakeable
+            }
         }
-        true
     }
 
     /// A controlled stop at the motion's own deceleration: along the path for a path, in
     /// joint space for a joint move.
     pub fn stop(&mut self) {
         match &mut self.reference {
-            Reference::Hold | Reference::JointBrake(_) | Reference::PathStop(_) => {}
+            Reference::Hold | Reference::JointBrake(_) | Reference::PathStop(_) | Reference::JointStop(_) => {}
             Reference::Jog(jog) => jog.set_target(JointVector::zeros()),
             // The nominal reference runs on in time while the path brakes.
             Reference::Path(path) => self.reference = Reference::PathStop(path.stop(self.motion_time_s)),
@@ -207,6 +238,35 @@ impl Controller {
             // Past its end: the next step holds the joint where it is.
             Reference::Identify(_) => self.motion_time_s = f64::INFINITY,
         }
+    }
+
+    /// A category-1 stop: the largest deceleration each joint has within its torque limit
+    /// ([`Controller::admissible_decel`]). A path (if `along_path`) brakes along itself at its
+    /// braking limit; anything else (or a path the arm is off) brakes each joint from where the
+    /// arm is, as the encoders saw it in the last step, not from where the setpoint had got to,
+    /// at its measured velocity (no faster than the setpoint's), and comes to rest where the
+    /// torque allows (`reference::JointStop`).
+    pub fn controlled_stop(&mut self, along_path: bool) {
+        if along_path && matches!(self.reference, Reference::Path(_) | Reference::PathStop(_)) {
+            self.stop();
+            return;
+        }
+        let Sensed { position, velocity_rad_s, .. } = self.last_sensed;
+        // Between rest and the setpoint's velocity: an encoder glitch (a jump that made the
+        // following error) reads as a huge velocity that braking from would chase. An arm
+        // faster than its setpoint brakes at the torque limit either way.
+        let commanded = self.servo.setpoint().velocity;
+        let velocity = velocity_rad_s.zip_map(&commanded, |v, c| v.clamp(c.min(0.0), c.max(0.0)));
+        let decel = self.admissible_decel();
+        self.servo.rebase(position, velocity);
+        self.motion_serial = self.motion_serial.wrapping_add(1);
+        self.follow(Reference::JointStop(JointStop::new(velocity, decel)));
+    }
+
+    /// The deceleration (rad/s²) each joint can brake at from the last step's velocity with
+    /// the DOB's last estimate ([`ControllerConfig::admissible_decel`]).
+    pub fn admissible_decel(&self) -> JointVector<2> {
+        self.config.admissible_decel(&self.last_sensed.velocity_rad_s, &self.last_sensed.disturbance_nm)
     }
 
     /// Ends an identification that has run its course, was stopped, or whose joint left where
@@ -224,12 +284,19 @@ impl Controller {
     /// One PD/DOB sample with the measured joint positions `q` (rad).
     pub fn step(&mut self, q: &JointVector<2>) -> StepOutput {
         let measured = self.servo.sense(q);
+        self.last_sensed =
+            Sensed { position: *q, velocity_rad_s: measured.velocity_rad_s, disturbance_nm: measured.disturbance_nm };
         let guard_stop = self.end_identification_if_due(q);
         let sample = Sample::new(&self.config, self.clock, &self.servo, &measured, self.motion_time_s, self.samples);
         let period_s = sample.period_s;
         let followed = self.reference.follow(&sample);
         if let Some(modification) = followed.modification {
             self.modification = modification;
+        }
+        if let (Reference::JointStop(_), Some(s)) = (&self.reference, &followed.setpoint) {
+            // The stop's setpoint may jump to the arm: the servo tracks its velocity as given,
+            // not the jump's difference.
+            self.servo.rebase(s.position - s.velocity * period_s, s.velocity);
         }
         let actuation = self.servo.actuate(&measured, followed.setpoint, followed.open_loop);
 
@@ -246,7 +313,9 @@ impl Controller {
             torque_nm: actuation.torque_nm,
             pd_torque_nm: actuation.pd_torque_nm,
             disturbance_nm: actuation.disturbance_nm,
+            position_rad: measured.position,
             velocity_rad_s: measured.velocity_rad_s,
+            holding: measured.holding,
             setpoint: *self.servo.setpoint(),
             reference: followed.reference,
             modified: followed.modified,
@@ -339,8 +408,16 @@ mod tests {
         c.stop();
         assert_eq!(until_hold(&mut c), [MotionKind::Stopping, MotionKind::Hold]);
 
-        let jog =
-            Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(1.0) };
+        let jog = Jog {
+            space: JogSpace::Joint,
+            target: JointVector::<2>::new(0.1, 0.0),
+            accel: JointVector::repeat(1.0),
+            limits: crate::motion::JogLimits {
+                min_rad: JointVector::repeat(-3.0),
+                max_rad: JointVector::repeat(3.0),
+                decel_rad_s2: JointVector::repeat(5.0),
+            },
+        };
         c.start(Motion::Jog(jog));
         c.set_jog_target(JointVector::<2>::new(0.0, -0.1));
         assert_eq!(c.jog().map(|j| j.target), Some(JointVector::<2>::new(0.0, -0.1)));

@@ -6,7 +6,7 @@
 //!
 //! ```text
 //! δ̂ = Q[τ] − M̂ (s Q)[q̇],   and since s Q_r = g (Q_{r−1} − Q_r):
-//! δ̂ = Q_r[τ + g M̂ q̇] − g M̂ Q_{r−1}[q̇]          (Q_0 = 1)
+//! δ̂ = Q_r[τ] − g M̂ (Q_{r−1}[q̇] − Q_r[q̇])          (Q_0 = 1)
 //! ```
 //!
 //! so no acceleration signal is needed. Each `Q_1` is the exact zero-order-hold
@@ -17,7 +17,9 @@
 //! `gT/2` of `M̂ q̈`, 25 % at g = 500 rad/s and 1 kHz).
 //!
 //! Feed [`DisturbanceObserver::advance`] the torque that was really applied (after the
-//! amplifier's clip), or the estimate winds up during saturation.
+//! amplifier's clip), or the estimate winds up during saturation. The cascades filter `τ` and
+//! `q̇` themselves, so the bandwidth may change between samples
+//! ([`DisturbanceObserver::set_bandwidth`]) and the estimate moves with it continuously.
 
 use crate::{lowpass, JointVector};
 
@@ -94,7 +96,7 @@ pub struct DisturbanceObserver<const N: usize> {
     /// `g_d M̂` per joint (N m s/rad).
     velocity_gain: JointVector<N>,
     order: usize,
-    /// Outputs of `Q_1 … Q_r` applied to `τ + g_d M̂ q̇`.
+    /// Outputs of `Q_1 … Q_r` applied to `τ`.
     torque_chain: [JointVector<N>; MAX_ORDER],
     /// Outputs of `Q_1 … Q_r` applied to `q̇` (the estimate uses up to `Q_{r−1}`).
     velocity_chain: [JointVector<N>; MAX_ORDER],
@@ -143,7 +145,16 @@ impl<const N: usize> DisturbanceObserver<N> {
 
     /// The disturbance estimate `δ̂[k]` (N m) given this sample's velocity `q̇[k]` (rad/s).
     pub fn estimate(&self, qd: &JointVector<N>) -> JointVector<N> {
-        self.torque_chain[self.order - 1] - self.velocity_gain.component_mul(&self.velocity_below(qd))
+        let filtered = self.velocity_chain[self.order - 1];
+        self.torque_chain[self.order - 1] - self.velocity_gain.component_mul(&(self.velocity_below(qd) - filtered))
+    }
+
+    /// The cut-off `g` of each joint's `Q` from the next sample on (rad/s, positive and at most
+    /// π/T; the caller keeps it there).
+    pub fn set_bandwidth(&mut self, bandwidth_rad_s: &JointVector<N>, period_s: f64) {
+        self.pole = lowpass::pole(bandwidth_rad_s, period_s);
+        self.discrete_bandwidth = self.pole.map(|a| (1.0 - a) / period_s);
+        self.velocity_gain = self.discrete_bandwidth.component_mul(&self.nominal_inertia);
     }
 
     /// The motion behind [`DisturbanceObserver::estimate`] at this sample, given the same
@@ -159,9 +170,21 @@ impl<const N: usize> DisturbanceObserver<N> {
     /// Moves the filters on by one sample with this sample's velocity and the torque that was
     /// applied over the coming period (N m).
     pub fn advance(&mut self, qd: &JointVector<N>, applied_torque: &JointVector<N>) {
-        let input = applied_torque + self.velocity_gain.component_mul(qd);
-        step_chain(&mut self.torque_chain[..self.order], input, &self.pole);
+        self.advance_except(qd, applied_torque, &[false; N]);
+    }
+
+    /// [`DisturbanceObserver::advance`] for the joints not `held`; a held joint's filters keep
+    /// their state, so its estimate carries on from where it was held.
+    pub fn advance_except(&mut self, qd: &JointVector<N>, applied_torque: &JointVector<N>, held: &[bool; N]) {
+        let (torque_before, velocity_before) = (self.torque_chain, self.velocity_chain);
+        step_chain(&mut self.torque_chain[..self.order], *applied_torque, &self.pole);
         step_chain(&mut self.velocity_chain[..self.order], *qd, &self.pole);
+        for j in (0..N).filter(|&j| held[j]) {
+            for stage in 0..self.order {
+                self.torque_chain[stage][j] = torque_before[stage][j];
+                self.velocity_chain[stage][j] = velocity_before[stage][j];
+            }
+        }
     }
 
     /// Forgets the estimate (a new start from rest).

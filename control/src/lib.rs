@@ -14,6 +14,7 @@ mod config;
 mod controller;
 mod dob;
 mod dynamics;
+mod estimator;
 pub mod identify;
 mod kinematics;
 mod lowpass;
@@ -33,14 +34,18 @@ mod topp;
 mod trajectory;
 
 pub use bounds::TorqueBounds;
-pub use config::{ConfigError, ControllerConfig, LookaheadConfig, Mode};
-pub use controller::{Controller, StepOutput};
+pub use config::{ConfigError, ControllerConfig, LookaheadConfig, Mode, VelocitySensing};
+pub use controller::{BrakingInstall, Controller, StepOutput};
 pub use dob::{DisturbanceObserver, DobConfig, DobError, FilteredMotion, MAX_ORDER as MAX_DOB_ORDER};
 pub use dynamics::{ArmModel, InertiaConstants, LinkParams};
+pub use estimator::{
+    gains_for_bandwidth, steady_state_gains, tracking_index, EstimatorConfig, EstimatorError, JointState,
+    StateEstimator, DEFAULT_SPEED_RATIO, MAX_BANDWIDTH_PERIODS,
+};
 pub use kinematics::{wrap_angle, Elbow, KinematicsError, TwoLink};
 pub use metrics::{evaluate, MetricSample, PathMetrics, ARRIVAL_TOLERANCE_M, END_ERROR_DELAY_S};
 pub use modifier::{affine_interval, alpha_interval, AccelerationModifier, AlphaInterval, RecoveryGains};
-pub use motion::{Brake, Jog, JogSpace, JointMove, Motion, MotionKind};
+pub use motion::{Brake, Jog, JogLimits, JogSpace, JointMove, Motion, MotionKind};
 pub use online_model::{CorrectionEstimate, CorrectionEstimator, IDENTIFICATION_BANDWIDTH_RAD_S};
 pub use path::{Path, PathError, PathKind, PathPoint, PathSpec, Segment, MAX_SEGMENTS};
 pub use path_motion::{
@@ -48,6 +53,7 @@ pub use path_motion::{
 };
 pub use pd::{pd_torque, JointSetpoint, PdGains};
 pub use progress::Progress;
+pub use reference::JogReference;
 pub use task::{Inadmissible, Modification, TaskSample};
 pub use time_scaling::{
     accel_interval, JointPathPoint, PathTorque, PlanError, Planner, Serd, SerdCorrection, SpeedTable, GRID_INTERVALS,

@@ -79,7 +79,8 @@ pub enum JogSpace {
 }
 
 /// A continuous jog: the velocity ramps towards `target` at `accel` per component, and back
-/// to zero when the target is set to zero (a lapsed lease or a stop).
+/// to zero when the target is set to zero (a lapsed lease or a stop). Each joint slows down
+/// in time to stop exactly at its `limits`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Jog {
     /// Joint or Cartesian.
@@ -88,6 +89,58 @@ pub struct Jog {
     pub target: JointVector<2>,
     /// Ramp rate (rad/s² or m/s² per component).
     pub accel: JointVector<2>,
+    /// Where each joint must stop, and how hard it may brake to.
+    pub limits: JogLimits,
+}
+
+/// The joint range a jog stays inside: each joint's velocity is kept low enough that braking
+/// at `decel_rad_s2` stops it at `min_rad` or `max_rad`, not past.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JogLimits {
+    /// Lowest joint angles (rad).
+    pub min_rad: JointVector<2>,
+    /// Highest joint angles (rad).
+    pub max_rad: JointVector<2>,
+    /// Deceleration the stop at a limit is planned with (rad/s², positive).
+    pub decel_rad_s2: JointVector<2>,
+}
+
+impl JogLimits {
+    /// The fastest joint `j`, at `position` (rad) and moving at `velocity` (rad/s) now, may
+    /// move at the end of the next `period_s` in the direction of `direction`'s sign and still
+    /// stop exactly at its limit there.
+    ///
+    /// The setpoint moves by the step's mean velocity, `(v + v')·T/2`; `v'` is the largest
+    /// value that leaves the continuous braking distance `v'²/2a` after the step:
+    /// `v'²/2a + (v + v')·T/2 = d`. Once this binds, each next solution is `v' − aT`: the
+    /// setpoint brakes at exactly `a`, with `v²/2a` left, until a last partial step (see
+    /// [`JogLimits::clamp`]).
+    pub fn speed_towards(&self, j: usize, position: f64, velocity: f64, direction: f64, period_s: f64) -> f64 {
+        let a = self.decel_rad_s2[j];
+        let (distance, speed) = if direction > 0.0 {
+            (self.max_rad[j] - position, velocity)
+        } else {
+            (position - self.min_rad[j], -velocity)
+        };
+        let left = distance - 0.5 * speed * period_s;
+        if left <= 0.0 {
+            return 0.0;
+        }
+        let half = 0.5 * a * period_s;
+        ((half * half + 2.0 * a * left).sqrt() - half).max(0.0)
+    }
+
+    /// `position` held inside the limits: a step that would pass a limit ends on it (the
+    /// last, partial step of a stop, shorter than a period at the braking rate).
+    pub fn clamp(&self, j: usize, position: f64) -> f64 {
+        position.clamp(self.min_rad[j], self.max_rad[j])
+    }
+
+    /// The range widened to take in `position` (rad): a joint outside its limits may move
+    /// back inside but no further out than it is.
+    pub fn containing(self, position: &JointVector<2>) -> JogLimits {
+        JogLimits { min_rad: self.min_rad.inf(position), max_rad: self.max_rad.sup(position), ..self }
+    }
 }
 
 /// Braking to rest from a moving setpoint at constant deceleration.
@@ -149,6 +202,21 @@ pub enum Motion {
     Identify(Identification),
 }
 
+impl Motion {
+    /// How long the motion is planned to take (s): a path at its profile's speed (the
+    /// look-ahead arrives later where the torque limits slow it); `None` for holding and a jog,
+    /// which lasts as long as it is renewed.
+    pub fn planned_duration_s(&self) -> Option<f64> {
+        match self {
+            Motion::Path(path) => Some(path.route.profile.duration_s()),
+            Motion::Joint(m) => Some(m.duration_s()),
+            Motion::JointBrake(b) => Some(b.duration_s()),
+            Motion::Identify(id) => Some(id.duration_s()),
+            Motion::Hold | Motion::Jog(_) => None,
+        }
+    }
+}
+
 /// What the controller is doing, without the motion's data (for status and telemetry). Its
 /// serde form is its [`name`](MotionKind::name), as the daemon's telemetry carries it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
@@ -207,6 +275,22 @@ mod tests {
         // Joint 2's acceleration limit binds: 0.5 rad at 1 rad/s² is a triangle of 2·√0.5 s.
         assert!((m.duration_s() - 2.0 * 0.5f64.sqrt()).abs() < 1e-9, "{}", m.duration_s());
         assert_eq!(m.sample(m.duration_s()).position, m.end());
+    }
+
+    #[test]
+    fn jog_limits_let_a_joint_outside_move_back_in_but_no_further_out() {
+        let limits = JogLimits {
+            min_rad: JointVector::<2>::new(-1.0, -1.0),
+            max_rad: JointVector::<2>::new(1.0, 1.0),
+            decel_rad_s2: JointVector::repeat(10.0),
+        };
+        let widened = limits.containing(&JointVector::<2>::new(1.2, 0.0));
+        assert_eq!((widened.min_rad, widened.max_rad), (limits.min_rad, JointVector::<2>::new(1.2, 1.0)));
+        assert_eq!(widened.speed_towards(0, 1.2, 0.0, 1.0, 1e-3), 0.0, "outwards: nowhere to go");
+        // Inwards from rest 2.2 rad from the far limit: sqrt(2 a d) less the half step.
+        let inwards = widened.speed_towards(0, 1.2, 0.0, -1.0, 1e-3);
+        assert!((inwards - ((0.005f64.powi(2) + 44.0).sqrt() - 0.005)).abs() < 1e-12, "{inwards}");
+        assert_eq!(widened.clamp(0, 1.3), 1.2);
     }
 
     #[test]

@@ -1,30 +1,55 @@
-//! The joint servo, the same whatever the arm is asked to follow: the velocity estimate from
-//! encoder differences, the DOB, PD on SERD within the bound `τ_max = τ_lim − δ̂` that the DOB
-//! leaves it, the clip to `±τ_lim`, and the actuation delay the DOB must know of. One sample is
+//! The joint servo, the same whatever the arm is asked to follow: the joint state it senses
+//! ([`Sensing`]: the state estimator of [`crate::estimator`], or the encoder difference through
+//! a low-pass), the DOB, PD on SERD within the bound `τ_max = τ_lim − δ̂` that the DOB leaves
+//! it, the clip to `±τ_lim`, and the actuation delay: the DOB (and the estimator) are fed the
+//! torque in force over each period, and with the estimator under a one-period delay the PD
+//! acts on the state predicted for the instant its command will act. One sample is
 //! [`JointServo::sense`] (what the arm did) and then [`JointServo::actuate`] (the command for a
 //! joint setpoint); the reference in between may use what was sensed.
 
 use crate::bounds::TorqueBounds;
-use crate::config::{ControllerConfig, Mode};
-use crate::dob::{DisturbanceObserver, DobError, FilteredMotion};
+use crate::config::{ConfigError, ControllerConfig, Mode, VelocitySensing};
+use crate::dob::{DisturbanceObserver, FilteredMotion};
 use crate::dynamics::ArmModel;
+use crate::estimator::{JointState, NoiseMeter, StateEstimator, DEFAULT_SPEED_RATIO, MAX_BANDWIDTH_PERIODS};
 use crate::lowpass;
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
 use crate::JointVector;
 
+/// Bandwidth of the running mean of `δ̂` at rest (rad/s), what a joint that starts to hold
+/// holds: the load at rest, learnt over seconds. A SCARA's joints carry no gravity load; at
+/// rest the DOB's estimate is mostly the friction of the joint's last creep, which the joint's
+/// static friction provides by itself and whose sign changes as it settles, and a held torque
+/// that is not the load makes a joint without static friction creep out of its window. The
+/// mean starts from zero and learns only at rest, outside the window.
+pub const RESTING_DISTURBANCE_BANDWIDTH_RAD_S: f64 = 0.5;
+
 /// What the servo measured at the start of a sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
-    /// Joint positions from the encoders (rad).
+    /// Joint positions as the encoders read them (rad).
+    pub encoder_position: JointVector<2>,
+    /// The joint positions the PD and the references use (rad): the estimate, or the reading.
     pub position: JointVector<2>,
-    /// The encoder-difference velocity (rad/s): what the DOB takes (its `Q` filters it).
-    pub raw_velocity_rad_s: JointVector<2>,
-    /// The low-passed velocity (rad/s): what the PD and the modifier use.
+    /// The joint velocities the PD and the references use (rad/s): the estimate, or the
+    /// low-passed encoder difference.
     pub velocity_rad_s: JointVector<2>,
+    /// The velocity the DOB takes (rad/s): the estimate where the estimator is fast enough to
+    /// build the DOB on, else the encoder difference (the DOB's `Q` filters it).
+    pub dob_velocity_rad_s: JointVector<2>,
     /// The DOB's estimate `δ̂` (N m; zero without a DOB).
     pub disturbance_nm: JointVector<2>,
     /// What the PD may use once the DOB has taken `δ̂`: `−τ_lim − δ̂ ≤ τ_pd ≤ τ_lim − δ̂`.
     pub pd_bounds: TorqueBounds<2>,
+    /// Joints holding still inside their window around a setpoint at rest.
+    pub holding: [bool; 2],
+}
+
+impl Measurement {
+    /// The joint state the PD and the references use.
+    fn state(&self) -> JointState<2> {
+        JointState { position: self.position, velocity: self.velocity_rad_s }
+    }
 }
 
 /// A joint whose command this sample is given rather than servoed (an identification's
@@ -60,7 +85,82 @@ enum Law {
     ComputedTorque(ArmModel),
 }
 
-/// The servo's state: the filters, the DOB, the setpoint it tracks and the command in flight.
+/// How the servo senses the joints' state.
+#[derive(Debug, Clone)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "not boxed: the servo is rebuilt inside the control cycle (Controller::reset), which must not allocate"
+)]
+enum Sensing {
+    /// The encoder difference through a first-order low-pass for the PD and the references,
+    /// the raw difference for the DOB; the PD compares the filtered velocity with the
+    /// setpoint's own difference through the same filter, so the filter's lag is on both
+    /// sides.
+    LowPass {
+        pole: JointVector<2>,
+        filtered_velocity: JointVector<2>,
+        /// The setpoint's position difference through the filter (rad/s).
+        filtered_setpoint_velocity: JointVector<2>,
+    },
+    /// The state estimator, with the holding of joints at rest it makes possible.
+    Estimator(Estimating),
+}
+
+/// The state estimator and what holding still needs.
+#[derive(Debug, Clone)]
+struct Estimating {
+    estimator: StateEstimator<2>,
+    /// The DOB is built on the estimate: the two close a loop (`δ̂` drives the estimator's
+    /// model) that is well damped only with the estimator [`DEFAULT_SPEED_RATIO`] times faster
+    /// than the DOB, which a slow rate may not allow; there the DOB takes the encoder
+    /// difference, as the paper's does, and only the PD and the references see the estimate.
+    dob_on_estimate: bool,
+    /// Per joint: holding still inside its window around a setpoint at rest. There the DOB's
+    /// estimate is held and the estimator runs at its holding bandwidth: near rest a DOB that
+    /// goes on compensating friction, whose slope there is far steeper than any damping the
+    /// servo adds, makes the joint hunt — a limit cycle of tens of counts.
+    holding: [bool; 2],
+    /// The DOB's estimate each holding joint holds (N m).
+    held_disturbance: JointVector<2>,
+    /// The running mean of `δ̂` at rest outside the window (N m).
+    resting_disturbance: JointVector<2>,
+    resting_pole: f64,
+    /// The half-width of the window a joint holds in (rad).
+    hold_window_rad: JointVector<2>,
+    /// The speed below which a joint inside its window starts to hold (rad/s).
+    hold_speed_rad_s: JointVector<2>,
+    /// The bandwidths' fall with the measured noise, where the DOB is built on the estimate.
+    adaptation: Option<Adaptation>,
+}
+
+/// The DOB's and the estimator's bandwidths under the measured reading noise `σ_n`: as
+/// configured up to a reference noise `σ_0`, above it both times `√(σ_0/σ_n)`, the law of the
+/// steady-state Kalman filter's bandwidth (`ω = √(σ_a/σ_n)`, [`crate::estimator`]).
+#[derive(Debug, Clone)]
+struct Adaptation {
+    meter: NoiseMeter<2>,
+    reference_noise_rad: JointVector<2>,
+    /// The configured bandwidths (rad/s).
+    dob_bandwidth_rad_s: JointVector<2>,
+    estimator_bandwidth_rad_s: JointVector<2>,
+}
+
+impl Adaptation {
+    /// The DOB's and the estimator's bandwidths for the noise measured so far (rad/s).
+    fn bandwidths(&self) -> (JointVector<2>, JointVector<2>) {
+        let noise = self.meter.noise_rad();
+        let scale = JointVector::<2>::from_fn(|j, _| {
+            if noise[j] > self.reference_noise_rad[j] {
+                (self.reference_noise_rad[j] / noise[j]).sqrt()
+            } else {
+                1.0
+            }
+        });
+        (self.dob_bandwidth_rad_s.component_mul(&scale), self.estimator_bandwidth_rad_s.component_mul(&scale))
+    }
+}
+
+/// The servo's state: the sensing, the DOB, the setpoint it tracks and the command in flight.
 #[derive(Debug, Clone)]
 pub struct JointServo {
     period_s: f64,
@@ -70,25 +170,55 @@ pub struct JointServo {
     law: Law,
     /// The amplifier applies a command one period late (a synchronous RPDO).
     delayed: bool,
-    velocity_pole: JointVector<2>,
-    previous_position: Option<JointVector<2>>,
-    filtered_velocity: JointVector<2>,
+    sensing: Sensing,
+    /// The last encoder reading, for the difference.
+    previous_reading: Option<JointVector<2>>,
     setpoint: JointSetpoint<2>,
-    /// The setpoint's position difference through the velocity filter (rad/s).
-    filtered_setpoint_velocity: JointVector<2>,
     /// The last command, for a one-period actuation delay.
     previous_command: JointVector<2>,
 }
 
 impl JointServo {
     /// A servo holding `q_hold` (rad) with the law `config.mode` calls for.
-    pub fn new(config: &ControllerConfig, q_hold: JointVector<2>) -> Result<Self, DobError> {
+    pub fn new(config: &ControllerConfig, q_hold: JointVector<2>) -> Result<Self, ConfigError> {
         let period_s = config.pd_period_s();
         let law = match (config.mode, config.nominal_model) {
             (Mode::Topp, Some(model)) => Law::ComputedTorque(model),
             (mode, _) => Law::Serd {
                 observer: mode.uses_dob().then(|| DisturbanceObserver::new(&config.dob, period_s)).transpose()?,
             },
+        };
+        let dob_runs = matches!(law, Law::Serd { observer: Some(_) });
+        let sensing = match &config.velocity {
+            VelocitySensing::LowPass { cutoff_rad_s } => Sensing::LowPass {
+                pole: lowpass::pole(cutoff_rad_s, period_s),
+                filtered_velocity: JointVector::zeros(),
+                filtered_setpoint_velocity: JointVector::zeros(),
+            },
+            VelocitySensing::Estimator { estimator, hold_window_rad, reference_noise_rad } => {
+                let dob_on_estimate = (0..2).all(|j| {
+                    estimator.bandwidth_rad_s[j] >= DEFAULT_SPEED_RATIO * config.dob.bandwidth_rad_s[j] * (1.0 - 1e-9)
+                });
+                Sensing::Estimator(Estimating {
+                    estimator: StateEstimator::new(estimator, period_s)?,
+                    dob_on_estimate,
+                    adaptation: reference_noise_rad.filter(|_| dob_on_estimate && dob_runs).map(|reference| {
+                        Adaptation {
+                            meter: NoiseMeter::new(&reference, period_s),
+                            reference_noise_rad: reference,
+                            dob_bandwidth_rad_s: config.dob.bandwidth_rad_s,
+                            estimator_bandwidth_rad_s: estimator.bandwidth_rad_s,
+                        }
+                    }),
+                    holding: [false; 2],
+                    held_disturbance: JointVector::zeros(),
+                    resting_disturbance: JointVector::zeros(),
+                    resting_pole: (-RESTING_DISTURBANCE_BANDWIDTH_RAD_S * period_s).exp(),
+                    hold_window_rad: *hold_window_rad,
+                    // A joint crossing its window at the PD's own speed of response is not at rest.
+                    hold_speed_rad_s: hold_window_rad.component_mul(&config.gains.kp_per_s2.map(f64::sqrt)),
+                })
+            }
         };
         Ok(JointServo {
             period_s,
@@ -97,11 +227,9 @@ impl JointServo {
             gains: config.gains,
             law,
             delayed: config.actuation_delay_cycles != 0,
-            velocity_pole: lowpass::pole(&config.velocity_filter_rad_s, period_s),
-            previous_position: None,
-            filtered_velocity: JointVector::zeros(),
+            sensing,
+            previous_reading: None,
             setpoint: JointSetpoint::hold(q_hold),
-            filtered_setpoint_velocity: JointVector::zeros(),
             previous_command: JointVector::zeros(),
         })
     }
@@ -111,34 +239,67 @@ impl JointServo {
         &self.setpoint
     }
 
+    /// Tracks `position` moving at `velocity` from now on, without a step in the tracked
+    /// velocity: a stop that starts from where the arm is rather than from where the setpoint
+    /// had got to.
+    pub fn rebase(&mut self, position: JointVector<2>, velocity: JointVector<2>) {
+        self.setpoint = JointSetpoint { position, velocity, acceleration: JointVector::zeros() };
+        if let Sensing::LowPass { filtered_setpoint_velocity, .. } = &mut self.sensing {
+            *filtered_setpoint_velocity = velocity;
+        }
+    }
+
     /// The nominal inertias `M̂_ii` of SERD (kg m²).
     pub fn nominal_inertia(&self) -> &JointVector<2> {
         &self.nominal_inertia_kgm2
     }
 
-    /// The start of a sample with the measured joint positions `q` (rad): the velocity
-    /// estimate, and the DOB's estimate with the bound it leaves the PD.
+    /// The start of a sample with the encoder readings `q` (rad): the joint state, and the
+    /// DOB's estimate with the bound it leaves the PD.
     pub fn sense(&mut self, q: &JointVector<2>) -> Measurement {
-        let raw_velocity = self.previous_position.map_or(JointVector::zeros(), |prev| (q - prev) / self.period_s);
-        self.previous_position = Some(*q);
-        self.filtered_velocity = lowpass::step(&self.filtered_velocity, &raw_velocity, &self.velocity_pole);
-        let disturbance = match &self.law {
-            Law::Serd { observer: Some(dob) } => dob.estimate(&raw_velocity),
+        let difference = self.previous_reading.map_or(JointVector::zeros(), |previous| (q - previous) / self.period_s);
+        self.previous_reading = Some(*q);
+        let (state, dob_velocity, holding) = match &mut self.sensing {
+            Sensing::LowPass { pole, filtered_velocity, .. } => {
+                *filtered_velocity = lowpass::step(filtered_velocity, &difference, pole);
+                (JointState { position: *q, velocity: *filtered_velocity }, difference, [false; 2])
+            }
+            Sensing::Estimator(e) => {
+                if let Some(adaptation) = &e.adaptation {
+                    let (dob, estimator) = adaptation.bandwidths();
+                    e.estimator.set_bandwidth(&estimator.map(|w| w.min(MAX_BANDWIDTH_PERIODS / self.period_s)));
+                    if let Law::Serd { observer: Some(observer) } = &mut self.law {
+                        observer.set_bandwidth(&dob, self.period_s);
+                    }
+                }
+                let state = e.estimator.update(q, &e.holding);
+                (state, if e.dob_on_estimate { state.velocity } else { difference }, e.holding)
+            }
+        };
+        let mut disturbance = match &self.law {
+            Law::Serd { observer: Some(dob) } => dob.estimate(&dob_velocity),
             _ => JointVector::zeros(),
         };
+        if let Sensing::Estimator(e) = &self.sensing {
+            for j in (0..2).filter(|&j| e.holding[j]) {
+                disturbance[j] = e.held_disturbance[j];
+            }
+        }
         Measurement {
-            position: *q,
-            raw_velocity_rad_s: raw_velocity,
-            velocity_rad_s: self.filtered_velocity,
+            encoder_position: *q,
+            position: state.position,
+            velocity_rad_s: state.velocity,
+            dob_velocity_rad_s: dob_velocity,
             disturbance_nm: disturbance,
             pd_bounds: TorqueBounds::after_disturbance(&self.torque_limit_nm, &disturbance),
+            holding,
         }
     }
 
     /// The joint motion behind the DOB's estimate of this sample (`None` without a DOB).
     pub fn observed_motion(&self, measured: &Measurement) -> Option<FilteredMotion<2>> {
         match &self.law {
-            Law::Serd { observer: Some(dob) } => Some(dob.filtered_motion(&measured.raw_velocity_rad_s)),
+            Law::Serd { observer: Some(dob) } => Some(dob.filtered_motion(&measured.dob_velocity_rad_s)),
             _ => None,
         }
     }
@@ -156,6 +317,25 @@ impl JointServo {
         }
     }
 
+    /// What the PD acts on and tracks: with the estimator under a one-period actuation delay,
+    /// the state one period on under the torque in flight and the setpoint there (the command
+    /// made now acts then); with the low-pass, the setpoint's velocity seen through the
+    /// measurement's filter.
+    fn acting(&mut self, measured: &Measurement) -> (JointState<2>, JointSetpoint<2>) {
+        let estimated = measured.state();
+        match &mut self.sensing {
+            Sensing::LowPass { filtered_setpoint_velocity, .. } => {
+                (estimated, JointSetpoint { velocity: *filtered_setpoint_velocity, ..self.setpoint })
+            }
+            Sensing::Estimator(e) if self.delayed => {
+                let in_flight =
+                    (self.previous_command - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
+                (e.estimator.predicted(&estimated, &in_flight), self.setpoint.one_period_on(self.period_s))
+            }
+            Sensing::Estimator(_) => (estimated, self.setpoint),
+        }
+    }
+
     /// The end of a sample: the command that tracks `setpoint` (held where it is for `None`,
     /// a reference that left the reachable region) with `open_loop`'s joint given its own
     /// command, and the DOB moved on with the torque in force over the coming period.
@@ -167,18 +347,19 @@ impl JointServo {
     ) -> Actuation {
         let previous_setpoint = self.setpoint.position;
         self.setpoint = setpoint.unwrap_or_else(|| JointSetpoint::hold(self.setpoint.position));
-        let setpoint_rate = (self.setpoint.position - previous_setpoint) / self.period_s;
-        self.filtered_setpoint_velocity =
-            lowpass::step(&self.filtered_setpoint_velocity, &setpoint_rate, &self.velocity_pole);
-        // What the PD tracks: the setpoint, its velocity seen through the measurement's filter.
-        let tracked = JointSetpoint { velocity: self.filtered_setpoint_velocity, ..self.setpoint };
+        if let Sensing::LowPass { pole, filtered_setpoint_velocity, .. } = &mut self.sensing {
+            let setpoint_rate = (self.setpoint.position - previous_setpoint) / self.period_s;
+            *filtered_setpoint_velocity = lowpass::step(filtered_setpoint_velocity, &setpoint_rate, pole);
+        }
+        let (acting, tracked) = self.acting(measured);
 
-        let (q, velocity) = (&measured.position, &measured.velocity_rad_s);
+        let (q, velocity) = (&acting.position, &acting.velocity);
         let limit = TorqueBounds::symmetric(&self.torque_limit_nm);
         let (mut pd, mut torque) = match &self.law {
             Law::ComputedTorque(model) => {
-                // Computed torque of the nominal model along the setpoint, PD on the error.
-                let s = &self.setpoint;
+                // Computed torque of the nominal model along the setpoint (its own velocity, not
+                // the filtered one the PD compares with), PD on the error.
+                let s = if matches!(self.sensing, Sensing::LowPass { .. }) { self.setpoint } else { tracked };
                 let feedback = JointSetpoint { acceleration: JointVector::zeros(), ..tracked };
                 let pd = pd_torque(&self.gains, &self.nominal_inertia_kgm2, &feedback, q, velocity);
                 (pd, limit.clip(&(model.inverse_dynamics(&s.position, &s.velocity, &s.acceleration) + pd)))
@@ -202,7 +383,16 @@ impl JointServo {
         let applied = if self.delayed { self.previous_command } else { torque };
         self.previous_command = torque;
         if let Law::Serd { observer: Some(dob) } = &mut self.law {
-            dob.advance(&measured.raw_velocity_rad_s, &applied);
+            dob.advance_except(&measured.dob_velocity_rad_s, &applied, &measured.holding);
+        }
+        if let Sensing::Estimator(e) = &mut self.sensing {
+            let estimated = measured.state();
+            let acceleration = (applied - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
+            e.estimator.advance(&estimated, &acceleration);
+            if let Some(adaptation) = &mut e.adaptation {
+                adaptation.meter.observe(&measured.encoder_position, &acceleration);
+            }
+            e.update_holding(&estimated, measured, &self.setpoint, open_loop.map(|o| o.joint));
         }
         Actuation {
             torque_nm: torque,
@@ -213,12 +403,64 @@ impl JointServo {
     }
 }
 
+impl Estimating {
+    /// Whether each joint holds from the next sample on: its setpoint at rest, and the joint
+    /// inside its window and slower than its holding speed to start holding, inside twice the
+    /// window to go on. A joint that starts to hold holds the running mean of `δ̂` at rest
+    /// ([`RESTING_DISTURBANCE_BANDWIDTH_RAD_S`]). An open-loop joint does not hold.
+    fn update_holding(
+        &mut self,
+        estimated: &JointState<2>,
+        measured: &Measurement,
+        setpoint: &JointSetpoint<2>,
+        open_loop: Option<usize>,
+    ) {
+        for j in 0..2 {
+            let at_rest = setpoint.velocity[j] == 0.0 && setpoint.acceleration[j] == 0.0 && open_loop != Some(j);
+            let error = (estimated.position[j] - setpoint.position[j]).abs();
+            let window = self.hold_window_rad[j];
+            let holds = at_rest
+                && if self.holding[j] {
+                    error <= 2.0 * window
+                } else {
+                    error <= window && estimated.velocity[j].abs() <= self.hold_speed_rad_s[j]
+                };
+            if at_rest && !self.holding[j] {
+                let a = self.resting_pole;
+                self.resting_disturbance[j] = a * self.resting_disturbance[j] + (1.0 - a) * measured.disturbance_nm[j];
+            }
+            if holds && !self.holding[j] {
+                self.held_disturbance[j] = self.resting_disturbance[j];
+            }
+            self.holding[j] = holds;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::common::reference_config;
+    use crate::estimator::EstimatorConfig;
 
     const Q0: JointVector<2> = JointVector::<2>::new(0.3, 1.2);
+
+    /// A 2^20-count encoder's quantum (rad).
+    const COUNT: f64 = std::f64::consts::TAU / 1_048_576.0;
+
+    /// The reference configuration with the state estimator at `bandwidth` (rad/s).
+    fn estimating(mode: Mode, delay: usize, bandwidth: f64) -> JointServo {
+        let velocity = VelocitySensing::Estimator {
+            estimator: EstimatorConfig {
+                bandwidth_rad_s: JointVector::<2>::repeat(bandwidth),
+                holding_bandwidth_rad_s: JointVector::<2>::repeat(bandwidth / 10.0),
+            },
+            hold_window_rad: JointVector::<2>::repeat(3.0 * COUNT),
+            reference_noise_rad: None,
+        };
+        let config = ControllerConfig { actuation_delay_cycles: delay, velocity, ..reference_config(mode) };
+        JointServo::new(&config, Q0).unwrap()
+    }
 
     fn servo(mode: Mode, delay: usize) -> JointServo {
         JointServo::new(&ControllerConfig { actuation_delay_cycles: delay, ..reference_config(mode) }, Q0).unwrap()
@@ -235,14 +477,14 @@ mod tests {
         let mut servo = servo(Mode::Pd, 0);
         let first = servo.sense(&Q0);
         assert_eq!(
-            (first.raw_velocity_rad_s, first.velocity_rad_s),
+            (first.dob_velocity_rad_s, first.velocity_rad_s),
             (JointVector::<2>::zeros(), JointVector::<2>::zeros())
         );
         let v = JointVector::<2>::new(0.5, -1.0);
         let a = (-2000.0f64 * 1e-4).exp();
         for k in 1..=200 {
             let m = servo.sense(&(Q0 + v * (k as f64 * 1e-4)));
-            assert!((m.raw_velocity_rad_s - v).norm() < 1e-9, "{}", m.raw_velocity_rad_s);
+            assert!((m.dob_velocity_rad_s - v).norm() < 1e-9, "{}", m.dob_velocity_rad_s);
             let expected = v * (1.0 - a.powi(k));
             assert!((m.velocity_rad_s - expected).norm() < 1e-9, "{k}: {} vs {expected}", m.velocity_rad_s);
         }
@@ -360,5 +602,110 @@ mod tests {
             };
             assert_eq!(bounds, expected, "{mode}");
         }
+    }
+
+    #[test]
+    fn under_a_delay_the_pd_acts_on_the_state_when_its_command_acts() {
+        // SERD exactly (M̂ q̈ = τ, no disturbance) with the command applied one period late:
+        // the PD's torque is the PD law on the true state one period on, against the setpoint
+        // there, though that state is not yet read.
+        let mut servo = estimating(Mode::Pd, 1, 3000.0);
+        let m = JointVector::<2>::new(2.28, 0.1);
+        let gains = reference_config(Mode::Pd).gains;
+        let (mut q, mut v, mut in_flight) = (Q0, JointVector::<2>::new(0.3, -0.2), JointVector::<2>::zeros());
+        let setpoint = |k: usize| {
+            let t = k as f64 * 1e-4;
+            JointSetpoint {
+                position: Q0 + JointVector::<2>::new(0.5 * t * t, -0.2 * t * t),
+                velocity: JointVector::<2>::new(t, -0.4 * t),
+                acceleration: JointVector::<2>::new(1.0, -0.4),
+            }
+        };
+        let mut checked = 0;
+        for k in 0..400 {
+            let measured = servo.sense(&q);
+            let out = servo.actuate(&measured, Some(setpoint(k)), None);
+            // The arm over this period, under the command in flight.
+            let a = in_flight.component_div(&m);
+            q += v * 1e-4 + a * 0.5e-8;
+            v += a * 1e-4;
+            in_flight = out.torque_nm;
+            // From rest, the estimate has converged to the arm's motion within 150 periods.
+            if k >= 150 {
+                let expected = pd_torque(&gains, &m, &setpoint(k).one_period_on(1e-4), &q, &v);
+                assert!((out.pd_torque_nm - expected).norm() < 1e-6, "{k}: {} vs {expected}", out.pd_torque_nm);
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 250);
+    }
+
+    #[test]
+    fn the_dob_is_built_on_the_estimate_only_where_the_estimator_is_fast_enough() {
+        // The reference DOB is at 500 rad/s: at 1500 rad/s the estimator is three times faster.
+        for (bandwidth, on_estimate) in [(1500.0, true), (1000.0, false)] {
+            let mut servo = estimating(Mode::PdDob, 0, bandwidth);
+            blocked(&mut servo, JointSetpoint::hold(Q0));
+            let step = Q0 + JointVector::<2>::new(COUNT, 0.0);
+            let measured = servo.sense(&step);
+            let difference = (step - Q0) / 1e-4;
+            assert_eq!(measured.dob_velocity_rad_s == difference, !on_estimate, "{bandwidth}");
+            assert_eq!(measured.dob_velocity_rad_s == measured.velocity_rad_s, on_estimate, "{bandwidth}");
+            // At rest on its setpoint the joint holds: one count moves the estimate by
+            // (ω_h T)² of the difference, ω_h the holding bandwidth.
+            assert_eq!(measured.holding, [true; 2]);
+            let share = (bandwidth / 10.0 * 1e-4_f64).powi(2);
+            assert!((measured.velocity_rad_s[0] - share * difference[0]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_joint_at_rest_in_its_window_holds_its_estimate_until_it_leaves_twice_the_window() {
+        let mut servo = estimating(Mode::PdDob, 0, 3000.0);
+        // Blocked away from its setpoint, the DOB takes what holds the arm for a disturbance.
+        // The setpoint has been at rest from the start: the servo keeps the running mean of δ̂.
+        let away = JointSetpoint::hold(Q0 + JointVector::<2>::new(-0.01, 0.01));
+        let pole = (-RESTING_DISTURBANCE_BANDWIDTH_RAD_S * 1e-4).exp();
+        let mut mean = JointVector::<2>::zeros();
+        for _ in 0..500 {
+            let (measured, _) = blocked(&mut servo, away);
+            assert_eq!(measured.holding, [false; 2]);
+            mean = mean * pole + measured.disturbance_nm * (1.0 - pole);
+        }
+        // The setpoint comes to the arm: it holds from the next sample on, with that mean,
+        // which it keeps while it holds.
+        let there = JointSetpoint::hold(Q0);
+        let (before, _) = blocked(&mut servo, there);
+        mean = mean * pole + before.disturbance_nm * (1.0 - pole);
+        let (first, _) = blocked(&mut servo, there);
+        assert_eq!(first.holding, [true; 2]);
+        assert!(mean.norm() > 0.1 && (first.disturbance_nm - mean).norm() < 1e-9, "{} vs {mean}", first.disturbance_nm);
+        for _ in 0..100 {
+            let (measured, out) = blocked(&mut servo, there);
+            assert_eq!((measured.holding, measured.disturbance_nm), ([true; 2], first.disturbance_nm));
+            assert_eq!(out.torque_nm, out.pd_torque_nm + first.disturbance_nm);
+        }
+        // Pushed 5 counts off, joint 1 holds on; at 7 counts it servos again.
+        for (counts, holds) in [(5.0, true), (7.0, false)] {
+            let pushed = Q0 + JointVector::<2>::new(counts * COUNT, 0.0);
+            let mut measured = servo.sense(&pushed);
+            servo.actuate(&measured, Some(there), None);
+            for _ in 0..200 {
+                measured = servo.sense(&pushed);
+                servo.actuate(&measured, Some(there), None);
+            }
+            assert_eq!(measured.holding, [holds, true], "{counts} counts");
+        }
+    }
+
+    #[test]
+    fn a_moving_setpoint_or_an_open_loop_joint_never_holds() {
+        let mut servo = estimating(Mode::PdDob, 0, 3000.0);
+        let creeping = JointSetpoint { velocity: JointVector::<2>::new(1e-9, 0.0), ..JointSetpoint::hold(Q0) };
+        for _ in 0..10 {
+            let measured = servo.sense(&Q0);
+            servo.actuate(&measured, Some(creeping), Some(OpenLoopJoint { joint: 1, torque_nm: 0.0 }));
+        }
+        assert_eq!(servo.sense(&Q0).holding, [false; 2]);
     }
 }

@@ -6,7 +6,8 @@ mod common;
 
 use common::reference_config;
 use scarad_control::{
-    Braking, BrakingReplan, Cartesian, Controller, Elbow, Mode, Motion, Path, PathMotion, SerdCorrection, Timing,
+    Braking, BrakingInstall, BrakingReplan, Cartesian, Controller, Elbow, Mode, Motion, Path, PathMotion,
+    SerdCorrection, Timing,
 };
 
 #[test]
@@ -29,8 +30,8 @@ fn a_replan_reaches_its_own_motion_and_the_next_path_starts_from_it() {
     };
     let braking = request(controller.motion_serial()).plan(&config);
     let stale = Braking { motion_serial: controller.motion_serial().wrapping_sub(1), ..braking };
-    assert!(!controller.install_braking(&stale), "an answer for another motion is ignored");
-    assert!(controller.install_braking(&braking));
+    assert_eq!(controller.install_braking(&stale), BrakingInstall::Stale, "an answer for another motion is ignored");
+    assert_ne!(controller.install_braking(&braking), BrakingInstall::Stale);
     let limit = controller.braking_limit().expect("a lookahead path brakes on a limit");
     assert_eq!(Ok(*limit), braking.limit);
     // A payload must brake earlier: near the end the limit with it is below SERD's.

@@ -7,8 +7,8 @@ mod common;
 use common::reference_config;
 use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::{
-    Braking, BrakingReplan, Cartesian, Controller, Elbow, Jog, JogSpace, JointMove, JointVector, Mode, Motion, Path,
-    PathMotion, SerdCorrection, TwoLink,
+    Braking, BrakingInstall, BrakingReplan, Cartesian, Controller, ControllerConfig, Elbow, EstimatorConfig, Jog,
+    JogSpace, JointMove, JointVector, Mode, Motion, Path, PathMotion, SerdCorrection, TwoLink, VelocitySensing,
 };
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
@@ -28,8 +28,19 @@ fn controller_step_does_not_allocate() {
     let kin = TwoLink { l1: 0.45, l2: 0.45 };
     let line = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let arc = Path::arc(Cartesian::new(0.4, 0.4), Cartesian::new(0.4, 0.2), -1.5).unwrap();
-    for mode in Mode::ALL {
-        let config = reference_config(mode);
+    // The encoder difference through a low-pass, and the state estimator with its holding and
+    // its noise adaptation.
+    let estimating = VelocitySensing::Estimator {
+        estimator: EstimatorConfig {
+            bandwidth_rad_s: JointVector::repeat(1500.0),
+            holding_bandwidth_rad_s: JointVector::repeat(300.0),
+        },
+        hold_window_rad: JointVector::repeat(2e-5),
+        reference_noise_rad: Some(JointVector::repeat(6e-6)),
+    };
+    let sensings = [reference_config(Mode::Pd).velocity, estimating];
+    for (mode, velocity) in Mode::ALL.into_iter().flat_map(|m| sensings.map(|v| (m, v))) {
+        let config = ControllerConfig { velocity, ..reference_config(mode) };
         let q0 = kin.inverse(&Cartesian::new(0.4, 0.4), Elbow::Up).unwrap();
         let mut controller = Controller::new(config, q0).unwrap();
         // Planning allocates; it happens before the motion reaches the real-time loop.
@@ -60,6 +71,11 @@ fn controller_step_does_not_allocate() {
             space: JogSpace::Cartesian,
             target: JointVector::<2>::new(0.05, 0.0),
             accel: JointVector::repeat(1.0),
+            limits: scarad_control::JogLimits {
+                min_rad: JointVector::repeat(-3.0),
+                max_rad: JointVector::repeat(3.0),
+                decel_rad_s2: JointVector::repeat(5.0),
+            },
         };
         let identification = Identification::new(&IdentifySpec {
             joint: 1,
@@ -92,7 +108,8 @@ fn controller_step_does_not_allocate() {
                     4_000 => controller.set_jog_target(JointVector::zeros()),
                     5_300 if mode == Mode::Lookahead => {
                         let current = Braking { motion_serial: controller.motion_serial(), ..braking };
-                        assert!(controller.install_braking(&current), "the re-plan is for this motion");
+                        let installed = controller.install_braking(&current);
+                        assert_ne!(installed, BrakingInstall::Stale, "the re-plan is for this motion");
                     }
                     _ => {}
                 }

@@ -22,6 +22,11 @@ pub struct Cli {
     /// Configuration file (TOML), e.g. /etc/scarad/scarad.toml; see systemd/scarad.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Run the daemon as root. It refuses to by default: anyone who can write to its socket
+    /// or recording directory would be talking to root, and the systemd unit runs it as user
+    /// scarad with only the capabilities it needs (CAP_SYS_NICE, CAP_IPC_LOCK).
+    #[arg(long)]
+    pub allow_root: bool,
 }
 
 #[derive(Subcommand)]
@@ -33,6 +38,11 @@ pub enum Command {
         /// Directory for the CSV files and plots.
         #[arg(long, default_value = "target/demo")]
         out: PathBuf,
+        /// A scenario file to drive instead of paper-line: its path and profile, and its
+        /// `[arm]`, `[encoder]`, `[amplifier]` and `[controller]` for the embedded arm and scarad's
+        /// controller (at the 1 kHz bus cycle, whatever its `[rates]`).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
     },
     #[cfg(feature = "sim")]
     /// Measures the control thread's wake-up latency the way cyclictest does: the real
@@ -89,10 +99,25 @@ fn period(text: &str) -> Result<Duration, String> {
     }
 }
 
-#[cfg(all(test, feature = "sim"))]
+#[cfg(test)]
 mod tests {
     use super::*;
 
+    #[test]
+    fn root_is_allowed_on_the_run_command_only() {
+        let cli = Cli::try_parse_from(["scarad", "--config", "a.toml", "--allow-root"]).unwrap();
+        assert!(cli.allow_root && cli.command.is_none());
+        assert!(!Cli::try_parse_from(["scarad", "--config", "a.toml"]).unwrap().allow_root);
+        #[cfg(feature = "sim")]
+        assert!(Cli::try_parse_from(["scarad", "demo", "--allow-root"]).is_err());
+        #[cfg(feature = "sim")]
+        assert!(matches!(
+            Cli::try_parse_from(["scarad", "demo", "--scenario", "x.toml"]).unwrap().command,
+            Some(Command::Demo { scenario: Some(file), .. }) if file == std::path::Path::new("x.toml")
+        ));
+    }
+
+    #[cfg(feature = "sim")]
     #[test]
     fn periods_and_durations_are_checked() {
         assert_eq!(period("1ms"), Ok(Duration::from_millis(1)));
@@ -104,6 +129,7 @@ mod tests {
         assert!(duration("10ms").unwrap_err().contains("at least"));
     }
 
+    #[cfg(feature = "sim")]
     #[test]
     fn latency_defaults() {
         let cli = Cli::try_parse_from(["scarad", "latency"]).unwrap();

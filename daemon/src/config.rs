@@ -2,10 +2,12 @@
 //! unknown or missing key is an error naming the key and the file, and nothing starts.
 
 pub use scarad_config::FileError as ConfigError;
-use scarad_config::{check, positive, BadKey, ControllerSection, Rates, Validated};
+use scarad_config::{check, in_range, positive, positive_at_most, BadKey, ControllerSection, Rates, Validated};
 use scarad_control::{ControllerConfig, JointVector, TwoLink};
 use scarad_drivers::canopen::NodeId;
-use scarad_drivers::cia402::{Direction, DriveConfig, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale};
+use scarad_drivers::cia402::{
+    Direction, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale,
+};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -100,6 +102,16 @@ pub struct DrivesSection {
     pub heartbeat_timeout_ms: u64,
     /// The drives go torque-off if the master's heartbeat is missing this long (ms).
     pub master_heartbeat_timeout_ms: u64,
+    /// Which joints have a holding brake (the drive's brake output); none by default.
+    #[serde(default)]
+    pub brake: [bool; 2],
+    /// How long each brake takes to grip once released power is cut (ms); required with a
+    /// brake.
+    #[serde(default)]
+    pub brake_engage_ms: Option<[u32; 2]>,
+    /// How long each brake takes to open once powered (ms); required with a brake.
+    #[serde(default)]
+    pub brake_release_ms: Option<[u32; 2]>,
 }
 
 /// Encoder direction.
@@ -184,27 +196,42 @@ pub struct LimitsSection {
     pub in_position_rad: [f64; 2],
     /// Keep the elbow this far from 0° and ±180° (degrees).
     pub singularity_margin_deg: f64,
+    /// A motion not in position this long after its planned end is stopped and faulted (s).
+    pub settle_timeout_s: f64,
 }
 
 /// `[faults]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FaultsSection {
-    /// `torque-off` (disable the drives at once) or `quick-stop` (the drives brake, then
-    /// disable).
-    pub reaction: FaultReaction,
+    /// What the drives do by themselves when they lose the master or fault (written to them
+    /// at bring-up): `quick-stop` (brake, then disable) or `torque-off`.
+    pub drive_stop: DriveStopName,
+    /// What the master's controlled stop after a fault ends in: `hold` (position held,
+    /// drives enabled) or `disable`.
+    pub after_stop: AfterStop,
     /// Treat the CAN controller's error-passive state as a fault (bus-off always is).
     pub error_passive_is_fault: bool,
 }
 
-/// What a fault does to the drives.
+/// What a drive does by itself on a fault or when the master falls silent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum FaultReaction {
+pub enum DriveStopName {
     /// Disable voltage: torque off at once.
     TorqueOff,
     /// The drives' quick stop.
     QuickStop,
+}
+
+/// What a controlled stop after a fault ends in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AfterStop {
+    /// Keep the drives enabled, holding where the arm stopped (latched until `reset`).
+    Hold,
+    /// Close the brakes, then take the torque off.
+    Disable,
 }
 
 /// `[socket]`.
@@ -250,6 +277,7 @@ impl Config {
                 RpdoName::Synchronous => 1,
                 RpdoName::Asynchronous => 0,
             },
+            encoder_resolution_rad: self.drives.counts_per_rev.map(|counts| std::f64::consts::TAU / f64::from(counts)),
         };
         // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
         k.controller_config(k.mode(), self.kinematics(), rates, None)
@@ -279,6 +307,12 @@ impl Config {
             master: NodeId::new(d.master_node).map_err(|e| e.to_string())?,
             timeout: master_timeout,
         });
+        config.stop = Some(match self.faults.drive_stop {
+            // The drive's own stop brakes at what the controller's would.
+            DriveStopName::QuickStop => DriveStop::QuickStop { deceleration_rad_s2: self.admissible_decel_rad_s2()[j] },
+            DriveStopName::TorqueOff => DriveStop::TorqueOff,
+        });
+        config.brake = self.holding_brakes()[j];
         config.sdo_writes().map_err(|e| e.to_string())?;
         Ok(config)
     }
@@ -286,6 +320,28 @@ impl Config {
     /// The cycle period.
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(1.0 / self.cycle.rate_hz)
+    }
+
+    /// The acceleration, and the deceleration, each joint's torque delivers on the nominal
+    /// model with the `controller.brake_margin` reserve kept for what SERD leaves to the DOB
+    /// (friction, coupling, model error): `(1 − brake_margin) τ_lim / M̂_jj` (rad/s²). Joint
+    /// moves and jogs are planned within it; a controlled stop brakes with it.
+    pub fn admissible_decel_rad_s2(&self) -> JointVector<2> {
+        self.controller_config().admissible_decel(&JointVector::zeros(), &JointVector::zeros())
+    }
+
+    /// How long past its planned end a motion may take to come into position.
+    pub fn settle_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.limits.settle_timeout_s)
+    }
+
+    /// Each joint's holding brake, if it has one.
+    pub fn holding_brakes(&self) -> [Option<HoldingBrake>; 2] {
+        let d = &self.drives;
+        let ms = |times: Option<[u32; 2]>, j: usize| Duration::from_millis(times.expect("validated")[j].into());
+        [0, 1].map(|j| {
+            d.brake[j].then(|| HoldingBrake { engage: ms(d.brake_engage_ms, j), release: ms(d.brake_release_ms, j) })
+        })
     }
 }
 
@@ -337,6 +393,27 @@ impl Config {
     }
 }
 
+/// The longest a heartbeat or brake may take (ms): beyond a second a lost drive or master
+/// goes unnoticed while the arm can cross its whole range.
+const MAX_TIMEOUT_MS: u64 = 1000;
+/// The longest the control loop may dead-reckon a joint on missing TPDOs (s).
+const MAX_DEAD_RECKONING_S: f64 = 0.1;
+/// ... and never more cycles than this, whatever the rate.
+const MAX_MISSING_TPDO_CYCLES: u32 = 100;
+/// A following error beyond a quarter turn is no longer a lag but a runaway: the supervisor
+/// must trip before the arm has swept a quadrant (rad).
+const MAX_FOLLOWING_ERROR_RAD: f64 = std::f64::consts::FRAC_PI_2;
+/// Soft limits beyond a full turn either way mean nothing on a revolute joint (°).
+const MAX_SOFT_LIMIT_DEG: f64 = 360.0;
+/// Below 1° of elbow the Jacobian's inverse is over 57 times the link's; above 45° a Cartesian
+/// motion loses half the elbow's range (°).
+const SINGULARITY_MARGIN_DEG: std::ops::RangeInclusive<f64> = 1.0..=45.0;
+/// The settle timeout (s): at least a few servo time constants, at most a minute.
+const SETTLE_TIMEOUT_S: std::ops::RangeInclusive<f64> = 0.05..=60.0;
+/// The bus cycle (Hz): fast enough for a servo with poles at tens of rad/s under a cycle of
+/// delay, within what a 1 Mbit/s bus carries for two axes.
+const RATE_HZ: std::ops::RangeInclusive<f64> = 100.0..=4000.0;
+
 impl Validated for Config {
     fn validate(&self) -> Result<(), BadKey> {
         match self.bus.kind {
@@ -355,37 +432,29 @@ impl Validated for Config {
             }
         }
         check(self.bus.bitrate > 0, "bus.bitrate", || "must be positive".into())?;
-        let d = &self.drives;
-        let nodes_ok = d.nodes.iter().chain([&d.master_node]).all(|n| (1..=127).contains(n))
-            && d.nodes[0] != d.nodes[1]
-            && !d.nodes.contains(&d.master_node);
-        check(nodes_ok, "drives.nodes", || {
-            format!("drives {:?} and master {} must be distinct node ids in 1..=127", d.nodes, d.master_node)
-        })?;
-        check(d.heartbeat_timeout_ms > d.heartbeat_ms && d.heartbeat_ms > 0, "drives.heartbeat_timeout_ms", || {
-            "must exceed drives.heartbeat_ms, which must be positive".into()
-        })?;
-        check(d.master_heartbeat_timeout_ms > 0, "drives.master_heartbeat_timeout_ms", || "must be positive".into())?;
-        positive("drives.rated_torque_nm", &d.rated_torque_nm)?;
-        check(
-            (0..2).all(|j| d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= 65.535 * d.rated_torque_nm[j]),
-            "drives.max_torque_nm",
-            || "must be positive and at most 65535 ‰ of the rated torque".into(),
-        )?;
-        for j in 0..2 {
-            self.drive_config(j, Duration::from_millis(d.master_heartbeat_timeout_ms))
-                .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
-        }
+        self.validate_cycle()?;
+        self.validate_drives()?;
+        check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
+        self.validate_controller()?;
+        self.validate_drive_configs()?;
+        self.validate_limits()?;
+        check(!self.socket.path.as_os_str().is_empty(), "socket.path", || "must not be empty".into())?;
+        Ok(())
+    }
+}
+
+impl Config {
+    fn validate_cycle(&self) -> Result<(), BadKey> {
         let c = &self.cycle;
-        check(c.rate_hz.is_finite() && c.rate_hz > 0.0 && c.rate_hz <= 4000.0, "cycle.rate_hz", || {
-            format!("must be in (0, 4000] Hz, got {}", c.rate_hz)
+        in_range("cycle.rate_hz", &[c.rate_hz], RATE_HZ, "Hz")?;
+        let period_us = 1e6 / c.rate_hz;
+        check(c.tpdo_deadline_us > 0 && (c.tpdo_deadline_us as f64) < period_us, "cycle.tpdo_deadline_us", || {
+            format!("= {} µs, outside the allowed (0, {period_us:.0}) µs (shorter than the cycle)", c.tpdo_deadline_us)
         })?;
-        check(
-            c.tpdo_deadline_us > 0 && (c.tpdo_deadline_us as f64) < 1e6 / c.rate_hz,
-            "cycle.tpdo_deadline_us",
-            || format!("must be positive and shorter than the cycle ({:.0} µs)", 1e6 / c.rate_hz),
-        )?;
-        check(c.missing_tpdo_fault_cycles >= 1, "cycle.missing_tpdo_fault_cycles", || "must be at least 1".into())?;
+        // The loop carries a joint on at its last velocity while its TPDO is missing: bounded
+        // in time, since that is how far the arm moves unseen.
+        let most = MAX_MISSING_TPDO_CYCLES.min((MAX_DEAD_RECKONING_S * c.rate_hz) as u32);
+        in_range("cycle.missing_tpdo_fault_cycles", &[c.missing_tpdo_fault_cycles], 1..=most, "cycles")?;
         if c.pacing == Pacing::Lockstep {
             // Lockstep sends SYNCs as fast as the drives answer: right for a simulated arm in
             // lockstep, dangerous for a real one, whose physics keeps the wall clock.
@@ -397,8 +466,66 @@ impl Validated for Config {
                     .into()
             })?;
         }
-        check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
-        let k = &self.controller;
+        Ok(())
+    }
+
+    /// After [`Config::validate_cycle`]: the timeouts are counted in cycles.
+    fn validate_drives(&self) -> Result<(), BadKey> {
+        let d = &self.drives;
+        let nodes_ok = d.nodes.iter().chain([&d.master_node]).all(|n| (1..=127).contains(n))
+            && d.nodes[0] != d.nodes[1]
+            && !d.nodes.contains(&d.master_node);
+        check(nodes_ok, "drives.nodes", || {
+            format!("drives {:?} and master {} must be distinct node ids in 1..=127", d.nodes, d.master_node)
+        })?;
+        let period_ms = (1e3 / self.cycle.rate_hz).ceil() as u64;
+        in_range("drives.heartbeat_ms", &[d.heartbeat_ms], 1..=MAX_TIMEOUT_MS / 2, "ms")?;
+        // A drive is lost after missing more than one heartbeat, seen by a cycle.
+        let lost_after = d.heartbeat_ms.max(period_ms) + 1;
+        in_range("drives.heartbeat_timeout_ms", &[d.heartbeat_timeout_ms], lost_after..=MAX_TIMEOUT_MS, "ms")?;
+        // The master beats at a third of the drives' timeout, at most once a cycle.
+        let master_lost_after = 3 * period_ms.max(1);
+        in_range(
+            "drives.master_heartbeat_timeout_ms",
+            &[d.master_heartbeat_timeout_ms],
+            master_lost_after..=MAX_TIMEOUT_MS,
+            "ms",
+        )?;
+        // 0x6076 is a u32 of mN m.
+        positive_at_most("drives.rated_torque_nm", &d.rated_torque_nm, f64::from(u32::MAX) / 1e3, "N m")?;
+        for j in 0..2 {
+            let most = 65.535 * d.rated_torque_nm[j];
+            check(d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= most, "drives.max_torque_nm", || {
+                format!(
+                    "[{j}] = {} N m, outside the allowed (0, {most}] N m (65535 ‰ of the rated torque)",
+                    d.max_torque_nm[j]
+                )
+            })?;
+        }
+        for (key, times) in
+            [("drives.brake_engage_ms", d.brake_engage_ms), ("drives.brake_release_ms", d.brake_release_ms)]
+        {
+            check(times.is_some() || !d.brake.contains(&true), key, || {
+                format!("is required with a holding brake (drives.brake = {:?})", d.brake)
+            })?;
+            in_range(key, &times.unwrap_or([1; 2]), 1..=MAX_TIMEOUT_MS as u32, "ms")?;
+        }
+        Ok(())
+    }
+
+    /// The drives' CiA 402 configuration as the master will write it: after the controller's
+    /// keys, since the drives' own quick stop brakes at the controller's admissible
+    /// deceleration.
+    fn validate_drive_configs(&self) -> Result<(), BadKey> {
+        for j in 0..2 {
+            self.drive_config(j, Duration::from_millis(self.drives.master_heartbeat_timeout_ms))
+                .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
+        }
+        Ok(())
+    }
+
+    fn validate_controller(&self) -> Result<(), BadKey> {
+        let (k, d) = (&self.controller, &self.drives);
         k.validate_for_daemon()?;
         check(
             (0..2).all(|j| k.torque_limit_nm[j] > 0.0 && k.torque_limit_nm[j] <= d.max_torque_nm[j]),
@@ -412,26 +539,72 @@ impl Validated for Config {
         )?;
         scarad_control::Controller::new(self.controller_config(), JointVector::<2>::new(0.0, 1.0))
             .map_err(|e| ("controller", e.to_string()))?;
-        let l = &self.limits;
-        check((0..2).all(|j| l.joint_min_deg[j] < l.joint_max_deg[j]), "limits.joint_min_deg", || {
-            "each lower soft limit must be below its upper one".into()
-        })?;
-        positive("limits.joint_speed_rad_s", &l.joint_speed_rad_s)?;
-        positive("limits.joint_accel_rad_s2", &l.joint_accel_rad_s2)?;
-        positive("limits.tip_speed_m_s", &[l.tip_speed_m_s])?;
-        positive("limits.tip_accel_m_s2", &[l.tip_accel_m_s2])?;
-        positive("limits.following_error_rad", &l.following_error_rad)?;
-        positive("limits.in_position_rad", &l.in_position_rad)?;
-        check((0..2).all(|j| l.in_position_rad[j] < l.following_error_rad[j]), "limits.in_position_rad", || {
-            "must be below the following error limit".into()
-        })?;
-        check(
-            l.singularity_margin_deg > 0.0 && l.singularity_margin_deg < 90.0,
-            "limits.singularity_margin_deg",
-            || "must be in (0, 90)".into(),
-        )?;
-        check(!self.socket.path.as_os_str().is_empty(), "socket.path", || "must not be empty".into())?;
         Ok(())
+    }
+
+    /// After [`Config::validate_controller`]: the motion limits are what its torque delivers.
+    fn validate_limits(&self) -> Result<(), BadKey> {
+        let (l, k) = (&self.limits, &self.controller);
+        let degrees = -MAX_SOFT_LIMIT_DEG..=MAX_SOFT_LIMIT_DEG;
+        in_range("limits.joint_min_deg", &l.joint_min_deg, degrees.clone(), "°")?;
+        in_range("limits.joint_max_deg", &l.joint_max_deg, degrees, "°")?;
+        for j in 0..2 {
+            check(l.joint_min_deg[j] < l.joint_max_deg[j], "limits.joint_min_deg", || {
+                format!(
+                    "[{j}] = {}° must be below limits.joint_max_deg[{j}] = {}°",
+                    l.joint_min_deg[j], l.joint_max_deg[j]
+                )
+            })?;
+        }
+        let admissible = self.admissible_decel_rad_s2();
+        positive("limits.joint_accel_rad_s2", &l.joint_accel_rad_s2)?;
+        for j in 0..2 {
+            let (a, inertia, torque) = (l.joint_accel_rad_s2[j], k.nominal_inertia_kgm2[j], k.torque_limit_nm[j]);
+            check(a <= admissible[j], "limits.joint_accel_rad_s2", || {
+                format!(
+                    "[{j}] = {a:?} rad/s² needs {:.1} N m on joint {} (M̂{} = {inertia} kg m²), but \
+                     controller.torque_limit_nm[{j}] = {torque} N m allows at most {:.1} rad/s² with the \
+                     controller.brake_margin reserve of {:.0} %",
+                    a * inertia,
+                    j + 1,
+                    ["₁₁", "₂₂"][j],
+                    admissible[j],
+                    100.0 * k.brake_margin
+                )
+            })?;
+        }
+        for j in 0..2 {
+            // The fastest a joint gets accelerating over half its range and braking over the
+            // other half: a higher limit could never be reached, and never stopped from.
+            let range_rad = (l.joint_max_deg[j] - l.joint_min_deg[j]).to_radians();
+            let (v, most) = (l.joint_speed_rad_s[j], (l.joint_accel_rad_s2[j] * range_rad).sqrt());
+            check(v > 0.0 && v <= most, "limits.joint_speed_rad_s", || {
+                format!(
+                    "[{j}] = {v:?} rad/s, outside the allowed (0, {most:.2}] rad/s: joint {} cannot reach more at \
+                     limits.joint_accel_rad_s2[{j}] within its soft limits",
+                    j + 1
+                )
+            })?;
+        }
+        // The tip moves at most as fast as both links turning at their limits add up to,
+        // |ṗ| ≤ l₁|q̇₁| + l₂|q̇₁ + q̇₂|, and accelerates (from rest) at most as the torque turns
+        // them. Paths may ask more than the joint limits: the time scaling keeps to the torque.
+        let [l1, l2] = k.link_lengths_m.expect("validated");
+        let tip = |[v1, v2]: [f64; 2]| (l1 + l2) * v1 + l2 * v2;
+        positive_at_most("limits.tip_speed_m_s", &[l.tip_speed_m_s], tip(l.joint_speed_rad_s), "m/s")?;
+        positive_at_most("limits.tip_accel_m_s2", &[l.tip_accel_m_s2], tip(admissible.into()), "m/s²")?;
+        positive_at_most("limits.following_error_rad", &l.following_error_rad, MAX_FOLLOWING_ERROR_RAD, "rad")?;
+        positive("limits.in_position_rad", &l.in_position_rad)?;
+        for j in 0..2 {
+            check(l.in_position_rad[j] < l.following_error_rad[j], "limits.in_position_rad", || {
+                format!(
+                    "[{j}] = {} rad must be below limits.following_error_rad[{j}] = {} rad",
+                    l.in_position_rad[j], l.following_error_rad[j]
+                )
+            })?;
+        }
+        in_range("limits.singularity_margin_deg", &[l.singularity_margin_deg], SINGULARITY_MARGIN_DEG, "°")?;
+        in_range("limits.settle_timeout_s", &[l.settle_timeout_s], SETTLE_TIMEOUT_S, "s")
     }
 }
 
@@ -454,6 +627,147 @@ mod tests {
     fn without_the_simulator_a_sim_bus_is_refused_by_its_key() {
         let e = Config::parse(SIM, Path::new("scarad-sim.toml")).unwrap_err().to_string();
         assert!(e.contains("`bus.kind`") && e.contains("without the embedded simulated arm"), "{e}");
+    }
+
+    /// The refusal of the real-arm configuration with `key = value` in place of its line.
+    fn refusal(line_start: &str, replacement: &str) -> String {
+        let line = REAL_ARM.lines().find(|l| l.starts_with(line_start)).unwrap_or_else(|| panic!("{line_start}"));
+        let text = REAL_ARM.replace(line, replacement);
+        Config::parse(&text, Path::new("scarad.toml")).expect_err(replacement).to_string()
+    }
+
+    #[test]
+    fn every_safety_value_is_bounded_and_its_refusal_names_the_key_the_value_and_the_range() {
+        for (line, replacement, expected) in [
+            (
+                "joint_min_deg",
+                "joint_min_deg = [-inf, -150.0]",
+                "`limits.joint_min_deg`: [0] = -inf °, outside the allowed [-360.0, 360.0] °",
+            ),
+            (
+                "joint_max_deg",
+                "joint_max_deg = [170.0, 400.0]",
+                "`limits.joint_max_deg`: [1] = 400.0 °, outside the allowed [-360.0, 360.0] °",
+            ),
+            (
+                "joint_max_deg",
+                "joint_max_deg = [-175.0, 150.0]",
+                "`limits.joint_min_deg`: [0] = -170° must be below limits.joint_max_deg[0] = -175°",
+            ),
+            (
+                "following_error_rad",
+                "following_error_rad = [1e9, 0.1]",
+                "`limits.following_error_rad`: [0] = 1000000000.0 rad, outside the allowed (0, 1.5707963267948966] rad",
+            ),
+            (
+                "in_position_rad",
+                "in_position_rad = [0.2, 0.00003]",
+                "`limits.in_position_rad`: [0] = 0.2 rad must be below limits.following_error_rad[0] = 0.1 rad",
+            ),
+            (
+                "missing_tpdo_fault_cycles",
+                "missing_tpdo_fault_cycles = 4000000000",
+                "`cycle.missing_tpdo_fault_cycles`: = 4000000000 cycles, outside the allowed [1, 100] cycles",
+            ),
+            (
+                "missing_tpdo_fault_cycles",
+                "missing_tpdo_fault_cycles = 0",
+                "`cycle.missing_tpdo_fault_cycles`: = 0 cycles, outside the allowed [1, 100] cycles",
+            ),
+            (
+                "tpdo_deadline_us",
+                "tpdo_deadline_us = 1000",
+                "`cycle.tpdo_deadline_us`: = 1000 µs, outside the allowed (0, 1000) µs",
+            ),
+            (
+                "heartbeat_timeout_ms",
+                "heartbeat_timeout_ms = 100000000",
+                "`drives.heartbeat_timeout_ms`: = 100000000 ms, outside the allowed [101, 1000] ms",
+            ),
+            ("heartbeat_ms", "heartbeat_ms = 0", "`drives.heartbeat_ms`: = 0 ms, outside the allowed [1, 500] ms"),
+            (
+                "master_heartbeat_timeout_ms",
+                "master_heartbeat_timeout_ms = 2",
+                "`drives.master_heartbeat_timeout_ms`: = 2 ms, outside the allowed [3, 1000] ms",
+            ),
+            (
+                "joint_speed_rad_s",
+                "joint_speed_rad_s = [1e300, 12.0]",
+                "`limits.joint_speed_rad_s`: [0] = 1e300 rad/s, outside the allowed (0, 14.41] rad/s",
+            ),
+            (
+                "tip_speed_m_s",
+                "tip_speed_m_s = 1e300",
+                "`limits.tip_speed_m_s`: = 1e300 m/s, outside the allowed (0, 12.600000000000001] m/s",
+            ),
+            ("tip_accel_m_s2", "tip_accel_m_s2 = inf", "`limits.tip_accel_m_s2`: = inf m/s², outside the allowed"),
+            (
+                "singularity_margin_deg",
+                "singularity_margin_deg = 0.1",
+                "`limits.singularity_margin_deg`: = 0.1 °, outside the allowed [1.0, 45.0] °",
+            ),
+            (
+                "settle_timeout_s",
+                "settle_timeout_s = 0.0",
+                "`limits.settle_timeout_s`: = 0.0 s, outside the allowed [0.05, 60.0] s",
+            ),
+            (
+                "rated_torque_nm",
+                "rated_torque_nm = [nan, 15.0]",
+                "`drives.rated_torque_nm`: [0] = NaN N m, outside the allowed (0, 4294967.295] N m",
+            ),
+            ("rate_hz", "rate_hz = 10.0", "`cycle.rate_hz`: = 10.0 Hz, outside the allowed [100.0, 4000.0] Hz"),
+            (
+                "brake = ",
+                "brake = [false, true]",
+                "`drives.brake_engage_ms`: is required with a holding brake (drives.brake = [false, true])",
+            ),
+            (
+                "# brake_engage_ms",
+                "brake_engage_ms = [50, 5000]",
+                "`drives.brake_engage_ms`: [1] = 5000 ms, outside the allowed [1, 1000] ms",
+            ),
+        ] {
+            let e = refusal(line, replacement);
+            assert!(e.contains(expected), "{replacement}: {e}");
+        }
+    }
+
+    #[test]
+    fn an_acceleration_the_torque_cannot_deliver_is_refused_with_the_numbers() {
+        let e = refusal("joint_accel_rad_s2", "joint_accel_rad_s2 = [150.0, 100.0]");
+        assert!(
+            e.ends_with(
+                "`limits.joint_accel_rad_s2`: [0] = 150.0 rad/s² needs 342.0 N m on joint 1 (M̂₁₁ = 2.28 kg m²), but \
+                 controller.torque_limit_nm[0] = 115 N m allows at most 45.4 rad/s² with the controller.brake_margin \
+                 reserve of 10 %"
+            ),
+            "{e}"
+        );
+        assert!(refusal("joint_accel_rad_s2", "joint_accel_rad_s2 = [35.0, 136.0]").contains("at most 135.0 rad/s²"));
+        let config = Config::parse(REAL_ARM, Path::new("scarad.toml")).unwrap();
+        let admissible = config.admissible_decel_rad_s2();
+        assert!((admissible[0] - 0.9 * 115.0 / 2.28).abs() < 1e-12 && (admissible[1] - 135.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_new_keys_are_typed() {
+        let config = Config::parse(REAL_ARM, Path::new("scarad.toml")).unwrap();
+        assert_eq!(
+            (config.faults.drive_stop, config.faults.after_stop),
+            (DriveStopName::QuickStop, AfterStop::Disable)
+        );
+        assert_eq!(config.settle_timeout(), Duration::from_secs(1));
+        assert_eq!(config.holding_brakes(), [None, None]);
+        let text = REAL_ARM
+            .replace("brake = [false, false]", "brake = [true, false]")
+            .replace("# brake_engage_ms", "brake_engage_ms")
+            .replace("# brake_release_ms", "brake_release_ms");
+        let braked = Config::parse(&text, Path::new("scarad.toml")).unwrap();
+        let brake = HoldingBrake { engage: Duration::from_millis(50), release: Duration::from_millis(80) };
+        assert_eq!(braked.holding_brakes(), [Some(brake), None]);
+        let old = refusal("drive_stop", "reaction = \"torque-off\"");
+        assert!(old.contains("reaction"), "the old key is unknown: {old}");
     }
 
     #[cfg(feature = "sim")]

@@ -3,12 +3,13 @@
 //! telemetry go out through wait-free SPSC queues (`rtrb`); nothing here allocates, locks
 //! or logs.
 
-use crate::config::{FaultReaction, Pacing};
+use crate::config::Pacing;
 use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
+use crate::supervisor::{Effects, MotionAction, Observation, Order, Supervisor, SupervisorConfig};
 use scarad_control::{
-    Braking, BrakingReplan, Controller, JogSpace, JointVector, Mode, Modification, Motion, MotionKind, TwoLink,
-    REPLAN_LATENCY_S,
+    Braking, BrakingInstall, BrakingReplan, Controller, JointVector, Mode, Modification, Motion, MotionKind,
+    StepOutput, TwoLink, REPLAN_LATENCY_S,
 };
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
@@ -16,17 +17,25 @@ use scarad_drivers::{Feedback, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// The drives must reach Operation Enabled within this many cycles of `enable`.
-const ENABLE_TIMEOUT_CYCLES: u64 = 2000;
-/// After a stop request, how many cycles the loop keeps running to disable the drives.
-const SHUTDOWN_CYCLES: u32 = 200;
-/// Both drives must report Operation Enabled this many cycles in a row before the arm is
-/// Holding: longer than a command takes to reach a drive and its effect to come back in a
-/// TPDO (RPDO applied at the next SYNC), so an earlier disable still in flight is seen.
-const ENABLED_CONFIRM_CYCLES: u32 = 4;
 /// A motion has ended when the arm has been in position this many cycles in a row (passing
 /// through the target while still moving does not count).
 const SETTLED_CYCLES: u32 = 20;
+/// How far (rad, 0.5°) the measured position may go past a soft limit before it is a fault:
+/// motions are shaped to stop at the limits, so this is the tracking error's allowance while
+/// they brake onto it, well inside the arm's hard stops.
+pub const SOFT_LIMIT_OVERTRAVEL_RAD: f64 = 0.008_726_646_259_971_648;
+/// A shutdown's controlled stop and brake engagement may take this long; then the torque
+/// goes off whatever the arm does.
+const SHUTDOWN_STOP_LIMIT: Duration = Duration::from_millis(1000);
+/// ... and the drives have this long after that to confirm it, silent drives included.
+const SHUTDOWN_LIMIT: Duration = Duration::from_millis(1500);
+/// A stop whose speed has not fallen by [`SLOWING_FRACTION`] within this long no longer slows.
+const SLOWING_WINDOW: Duration = Duration::from_millis(100);
+/// ... by this fraction of the lowest speed seen.
+const SLOWING_FRACTION: f64 = 0.02;
+/// The main thread must take the telemetry at least this often while the arm is powered:
+/// a daemon that no longer reads it neither answers clients nor records.
+const TELEMETRY_CONSUMER_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// What the supervisor checks, in the control thread's units.
 #[derive(Debug, Clone, Copy)]
@@ -39,18 +48,12 @@ pub struct Supervision {
     pub following_error_rad: JointVector<2>,
     /// A motion has ended when every joint is this close to its final setpoint (rad).
     pub in_position_rad: JointVector<2>,
-    /// Joint deceleration for jog braking (rad/s²).
-    pub joint_accel_rad_s2: JointVector<2>,
-    /// Tip deceleration for Cartesian jog braking (m/s²).
-    pub tip_accel_m_s2: f64,
-    /// Elbow distance from a singularity (rad).
-    pub singularity_margin_rad: f64,
     /// Consecutive missing TPDO cycles that make a fault.
     pub missing_tpdo_fault_cycles: u32,
     /// Whether error-passive is a fault.
     pub error_passive_is_fault: bool,
-    /// Torque off or quick stop.
-    pub reaction: FaultReaction,
+    /// The state machine's timing and options.
+    pub supervisor: SupervisorConfig,
 }
 
 /// The queues' ends owned by the control thread.
@@ -75,21 +78,30 @@ pub struct ControlLoop<B: CanBus> {
     controller: Controller,
     kinematics: TwoLink,
     supervision: Supervision,
+    supervisor: Supervisor,
     period: Duration,
     pacing: Pacing,
     tpdo_deadline: Duration,
-    state: ArmState,
-    fault: Option<Fault>,
     cycle: u64,
-    enable_started: u64,
-    enabled_cycles: u32,
     missing_cycles: [u32; 2],
+    /// How far past its soft limits each joint may be (rad): how far it was when the drives
+    /// were enabled, shrinking as a recovery jog brings it in.
+    limit_excess_allowed: JointVector<2>,
     last_position: JointVector<2>,
     /// The controller's last velocity estimate (rad/s), to bridge a missing TPDO.
     last_velocity: JointVector<2>,
     jog_lease: Option<Instant>,
     telemetry_drops: u64,
+    /// The telemetry queue's free slots after the last push, and when the main thread was
+    /// last seen taking from it.
+    telemetry_free: usize,
+    telemetry_taken_at: Instant,
     settled_cycles: u32,
+    /// When the shutdown was asked for.
+    shutdown_at: Option<Instant>,
+    /// During a stop: the lowest speed seen (rad/s, the faster joint's) and the cycle it was
+    /// seen in.
+    stop_progress: (f64, u64),
     /// The master's traffic when the loop took over (bring-up's SDOs are not the cycle's).
     traffic_at_start: Traffic,
     /// The cycle a braking re-plan was asked for in, while its answer is outstanding.
@@ -121,21 +133,23 @@ impl<B: CanBus> ControlLoop<B> {
             master,
             controller,
             kinematics,
+            supervisor: Supervisor::new(supervision.supervisor),
             supervision,
             period,
             pacing,
             tpdo_deadline,
-            state: ArmState::Disabled,
-            fault: None,
             cycle: 0,
-            enable_started: 0,
-            enabled_cycles: 0,
             missing_cycles: [0; 2],
+            limit_excess_allowed: JointVector::zeros(),
             last_position: JointVector::zeros(),
             last_velocity: JointVector::zeros(),
             jog_lease: None,
             telemetry_drops: 0,
+            telemetry_free: usize::MAX,
+            telemetry_taken_at: Instant::now(),
             settled_cycles: 0,
+            shutdown_at: None,
+            stop_progress: (f64::INFINITY, 0),
             traffic_at_start,
             replan_asked_in: None,
             lockstep_replan_cycles: (REPLAN_LATENCY_S / period.as_secs_f64()).ceil() as u64,
@@ -147,11 +161,11 @@ impl<B: CanBus> ControlLoop<B> {
         self.controller.config()
     }
 
-    /// Runs cycles until `stop` is set, then disables the drives and returns the master (so
-    /// the caller can stop the bus cleanly).
+    /// Runs cycles until `stop` is set, then stops the motion under control, closes the
+    /// brakes, disables the drives and returns the master (so the caller can stop the bus
+    /// cleanly): within `SHUTDOWN_LIMIT`, the drives silent or not.
     pub fn run(mut self, queues: &mut Queues, stop: &AtomicBool) -> Master<B, 2> {
         let mut deadline = Instant::now() + self.period;
-        let mut shutdown_cycles = 0;
         loop {
             let woke = match self.pacing {
                 Pacing::Clock => {
@@ -165,24 +179,24 @@ impl<B: CanBus> ControlLoop<B> {
                 }
             };
             let latency = woke.saturating_duration_since(deadline);
-            let stopping = stop.load(Ordering::Relaxed);
-            if stopping {
-                // SIGTERM: stop the motion and disable the drives, then leave.
-                if self.state.is_powered() || self.state == ArmState::Enabling {
-                    self.state = ArmState::Disabled;
-                }
-                self.master.set_all_targets(DriveTarget::Disabled);
-                shutdown_cycles += 1;
-            } else {
-                self.handle_commands(queues);
+            if stop.load(Ordering::Relaxed) && self.shutdown_at.is_none() {
+                self.shutdown_at = Some(woke);
+            }
+            self.handle_commands(queues);
+            let shutting_down = self.shutdown_at.map(|at| woke.saturating_duration_since(at));
+            if shutting_down.is_some_and(|t| t > SHUTDOWN_STOP_LIMIT) && !self.supervisor.is_shut_down() {
+                // The stop takes too long: torque off now.
+                let effects = self.supervisor.power_off();
+                self.carry_out(effects, None);
             }
             let telemetry = self.cycle_once(woke, latency);
             self.exchange_replans(queues);
-            if queues.telemetry.push(telemetry).is_err() {
-                self.telemetry_drops += 1;
-            }
-            if stopping && (self.drives_disabled(&telemetry) || shutdown_cycles > SHUTDOWN_CYCLES) {
-                return self.master;
+            self.push_telemetry(queues, telemetry, woke);
+            if let Some(t) = shutting_down {
+                let off = self.supervisor.is_shut_down() && self.drives_disabled(&telemetry);
+                if off || t > SHUTDOWN_LIMIT {
+                    return self.master;
+                }
             }
             match self.pacing {
                 Pacing::Clock => {
@@ -196,6 +210,25 @@ impl<B: CanBus> ControlLoop<B> {
                 }
                 Pacing::Lockstep => {}
             }
+        }
+    }
+
+    /// Queues the cycle's telemetry, and faults (category 1) if the main thread has not taken
+    /// any for [`TELEMETRY_CONSUMER_TIMEOUT`] while the arm is powered.
+    fn push_telemetry(&mut self, queues: &mut Queues, telemetry: Telemetry, now: Instant) {
+        let free = queues.telemetry.slots();
+        if free > self.telemetry_free || free == queues.telemetry.buffer().capacity() {
+            self.telemetry_taken_at = now;
+        }
+        if queues.telemetry.push(telemetry).is_err() {
+            self.telemetry_drops += 1;
+        }
+        self.telemetry_free = queues.telemetry.slots();
+        let lost = now.saturating_duration_since(self.telemetry_taken_at) > TELEMETRY_CONSUMER_TIMEOUT;
+        // Shutting down, the main thread stops taking it on purpose while this thread stops.
+        if lost && self.supervisor.is_powered() && self.shutdown_at.is_none() {
+            let effects = self.supervisor.on_fault(Fault::TelemetryLost);
+            self.carry_out(effects, None);
         }
     }
 
@@ -222,7 +255,12 @@ impl<B: CanBus> ControlLoop<B> {
             _ => queues.brakings.pop().ok(),
         };
         if let Some(braking) = answer {
-            self.controller.install_braking(&braking);
+            if self.controller.install_braking(&braking) == BrakingInstall::Unbrakeable {
+                // The path cannot be braked on as the arm was identified: it is stopping along
+                // itself; the fault stops it at the admissible deceleration and latches.
+                let effects = self.supervisor.on_fault(Fault::Planner);
+                self.carry_out(effects, None);
+            }
             self.replan_asked_in = None;
         }
         if queues.replans.slots() > 0 {
@@ -251,109 +289,121 @@ impl<B: CanBus> ControlLoop<B> {
         }
     }
 
-    fn latched(&self) -> Result<(), Refusal> {
-        match self.state {
-            ArmState::Fault | ArmState::EStop => Err(Refusal::Latched { state: self.state }),
-            _ => Ok(()),
-        }
-    }
-
-    /// Applies one command to the state machine.
+    /// Applies one command: the supervisor decides, the loop carries it out.
     pub fn apply(&mut self, command: Command) -> Result<(), Refusal> {
-        use ArmState::*;
-        let wrong = |state, needs| Err(Refusal::WrongState { state, needs });
-        match command {
-            Command::EStop => {
-                self.react(None);
-                self.state = EStop;
-                Ok(())
-            }
-            Command::Reset => match self.state {
-                Fault | EStop => {
-                    for axis in 0..2 {
-                        self.master.request_fault_reset(axis);
-                    }
-                    self.fault = None;
-                    self.missing_cycles = [0; 2];
-                    self.master.set_all_targets(DriveTarget::Disabled);
-                    self.state = Disabled;
-                    Ok(())
-                }
-                state => wrong(state, "a fault or e-stop to reset"),
-            },
-            Command::Enable => {
-                self.latched()?;
-                match self.state {
-                    Disabled => {
-                        self.master.set_all_targets(DriveTarget::Enabled);
-                        self.enable_started = self.cycle;
-                        self.enabled_cycles = 0;
-                        self.state = Enabling;
-                        Ok(())
-                    }
-                    Enabling | Holding | Moving | Jogging | Stopping => Ok(()),
-                    state => wrong(state, "Disabled"),
-                }
-            }
-            Command::Disable => {
-                self.latched()?;
-                self.master.set_all_targets(DriveTarget::Disabled);
-                self.controller.start(Motion::Hold);
-                self.state = Disabled;
-                Ok(())
-            }
+        let order = match &command {
+            Command::Enable => Order::Enable,
+            Command::Disable => Order::Disable,
             Command::Start(motion) => {
-                self.latched()?;
-                if self.state != Holding {
-                    return wrong(self.state, "Holding (enabled and at rest)");
-                }
-                if let Motion::Path(path) = &motion {
+                if let Motion::Path(path) = motion {
                     if !path.planned_for(self.controller.config().mode) {
                         return Err(Refusal::Unsupported(
                             "the path was planned for another controller mode; send it again",
                         ));
                     }
                 }
-                self.controller.start(motion);
-                self.state = Moving;
-                Ok(())
+                let planned_s = motion.planned_duration_s().unwrap_or(0.0);
+                Order::Start { planned_cycles: (planned_s / self.period.as_secs_f64()).ceil() as u64 }
             }
-            Command::Jog { motion, lease_until } => {
-                self.latched()?;
-                let Motion::Jog(jog) = motion else { return wrong(self.state, "a jog motion") };
-                match (self.state, self.controller.jog()) {
-                    (Jogging, Some(current)) if current.space == jog.space => {
-                        self.controller.set_jog_target(jog.target);
-                    }
-                    (Holding, _) => {
-                        self.controller.start(motion);
-                        self.state = Jogging;
-                    }
-                    (state, _) => return wrong(state, "Holding, or jogging in the same space"),
-                }
-                self.jog_lease = Some(lease_until);
-                Ok(())
-            }
-            Command::Stop => match self.state {
-                Moving | Jogging => {
-                    self.controller.stop();
-                    self.state = Stopping;
-                    Ok(())
-                }
-                Holding | Stopping | Disabled => Ok(()),
-                state => wrong(state, "a motion to stop"),
+            Command::Jog { motion: Motion::Jog(jog), recover, .. } => Order::Jog {
+                renew: self.controller.jog().is_some_and(|current| current.space == jog.space),
+                recover: *recover,
             },
+            Command::Jog { .. } => return Err(Refusal::Unsupported("a jog command carries a jog")),
+            Command::Stop => Order::Stop,
+            Command::EStop => Order::EStop,
+            Command::Reset => Order::Reset,
             Command::SetMode(Mode::Topp) if self.controller.config().nominal_model.is_none() => {
-                Err(Refusal::Unsupported("topp needs a full rigid-body model of the arm, which scarad does not have"))
+                return Err(Refusal::Unsupported(
+                    "topp needs a full rigid-body model of the arm, which scarad does not have",
+                ));
             }
-            Command::SetMode(mode) => match self.state {
-                Disabled | Holding => {
-                    self.set_mode(mode);
-                    Ok(())
-                }
-                state => wrong(state, "Disabled or Holding"),
-            },
+            Command::SetMode(_) => Order::SetMode,
+        };
+        let effects = self.supervisor.on_command(order)?;
+        self.carry_out(effects, Some(&command));
+        match command {
+            Command::SetMode(mode) => self.set_mode(mode),
+            Command::Jog { lease_until, .. } => self.jog_lease = Some(lease_until),
+            _ => {}
         }
+        Ok(())
+    }
+
+    /// Does what the supervisor decided; `command` is the one it decided on, if any.
+    fn carry_out(&mut self, effects: Effects, command: Option<&Command>) {
+        if effects.reset_drives {
+            for axis in 0..2 {
+                self.master.request_fault_reset(axis);
+            }
+            self.missing_cycles = [0; 2];
+        }
+        if let Some(target) = effects.drives {
+            self.master.set_all_targets(target);
+        }
+        if let Some(engaged) = effects.brakes_engaged {
+            self.set_brakes(engaged);
+        }
+        let Some(action) = effects.motion else { return };
+        match (action, command) {
+            (MotionAction::Follow, Some(Command::Start(motion) | Command::Jog { motion, .. })) => {
+                self.controller.start(*motion);
+            }
+            (MotionAction::RenewJog, Some(Command::Jog { motion: Motion::Jog(jog), .. })) => {
+                self.controller.set_jog_target(jog.target);
+            }
+            (MotionAction::Reset, _) => {
+                self.controller.reset(self.last_position);
+                self.limit_excess_allowed = self.limit_excess(&self.last_position);
+            }
+            (MotionAction::Hold, _) => {
+                self.controller.start(Motion::Hold);
+                self.jog_lease = None;
+            }
+            (MotionAction::Stop, _) => self.controller.stop(),
+            (MotionAction::ControlledStop { along_path }, _) => {
+                self.controller.controlled_stop(along_path);
+                self.jog_lease = None;
+            }
+            // The supervisor only follows or renews what a command carries.
+            (MotionAction::Follow | MotionAction::RenewJog, _) => {}
+        }
+    }
+
+    /// Closes or opens the holding brakes (the master ignores a joint without one).
+    fn set_brakes(&mut self, engaged: bool) {
+        for axis in 0..2 {
+            self.master.set_brake(axis, engaged);
+        }
+    }
+
+    /// Whether the arm, while it stops, has slowed down lately ([`SLOWING_WINDOW`]).
+    fn slowing(&mut self, stopping: bool) -> bool {
+        if !stopping {
+            self.stop_progress = (f64::INFINITY, self.cycle);
+            return false;
+        }
+        let speed = self.last_velocity.amax();
+        let (lowest, at) = self.stop_progress;
+        if speed < lowest * (1.0 - SLOWING_FRACTION) {
+            self.stop_progress = (speed, self.cycle);
+        }
+        let window = (SLOWING_WINDOW.as_secs_f64() / self.period.as_secs_f64()).ceil() as u64;
+        self.cycle.saturating_sub(self.stop_progress.1.max(at)) <= window
+    }
+
+    /// Whether a joint is outside its soft limits where motions start from, as the requests'
+    /// validation sees it: the setpoint, or the arm before the drives are enabled (the
+    /// controller then starts from it).
+    fn outside_limits(&self, q: &JointVector<2>) -> bool {
+        let from = if self.supervisor.is_powered() { &self.controller.setpoint().position } else { q };
+        self.limit_excess(from).iter().any(|e| *e > 0.0)
+    }
+
+    /// How far each joint is past its soft limits (rad; zero inside).
+    fn limit_excess(&self, q: &JointVector<2>) -> JointVector<2> {
+        let s = &self.supervision;
+        JointVector::from_fn(|j, _| (s.joint_min_rad[j] - q[j]).max(q[j] - s.joint_max_rad[j]).max(0.0))
     }
 
     fn set_mode(&mut self, mode: Mode) {
@@ -362,30 +412,14 @@ impl<B: CanBus> ControlLoop<B> {
         let hold = self.controller.setpoint().position;
         // The configuration was accepted with another mode; the mode changes nothing it checks.
         self.controller = Controller::new(config, hold).expect("validated configuration");
-        if self.state == ArmState::Holding {
+        if self.supervisor.is_powered() {
             self.controller.reset(self.last_position);
         }
     }
 
-    /// Takes the torque off (or quick-stops) and latches `fault`.
-    fn react(&mut self, fault: Option<Fault>) {
-        let target = match self.supervision.reaction {
-            FaultReaction::TorqueOff => DriveTarget::Disabled,
-            FaultReaction::QuickStop => DriveTarget::QuickStop,
-        };
-        self.master.set_all_targets(target);
-        self.controller.start(Motion::Hold);
-        self.jog_lease = None;
-        if fault.is_some() {
-            self.fault = fault;
-            self.state = ArmState::Fault;
-        }
-    }
-
     fn raise(&mut self, fault: Fault) {
-        if !matches!(self.state, ArmState::Fault | ArmState::EStop) {
-            self.react(Some(fault));
-        }
+        let effects = self.supervisor.on_fault(fault);
+        self.carry_out(effects, None);
     }
 
     /// Faults seen in this cycle's feedback.
@@ -409,40 +443,42 @@ impl<B: CanBus> ControlLoop<B> {
                 self.raise(Fault::MissingTpdo { node, cycles: self.missing_cycles[axis] });
             }
             let in_fault = drive.sample.is_some_and(|s| s.state == Some(DriveState::Fault));
-            if in_fault && self.state != ArmState::Disabled {
+            if in_fault && self.supervisor.state() != ArmState::Disabled {
                 self.raise(Fault::DriveFault { node, code: 0 });
             }
         }
     }
 
-    /// Stops a jog whose lease lapsed or that would coast past a limit.
-    fn guard_jog(&mut self, now: Instant) {
-        let Some(&jog) = self.controller.jog() else { return };
+    /// The following error and the soft limits after a step. Motions are shaped to stay within
+    /// the limits (a jog stops on them), so a setpoint outside them is a fault, and so is an arm
+    /// more than [`SOFT_LIMIT_OVERTRAVEL_RAD`] outside them. A joint found outside its limits
+    /// when the drives were enabled may stay as far out as it was: a recovery jog brings it in,
+    /// and the allowance shrinks with it.
+    fn supervise_motion(&mut self, out: &StepOutput, q: &JointVector<2>) {
+        let commanded = self.limit_excess(&out.setpoint.position);
+        self.limit_excess_allowed = self.limit_excess_allowed.zip_map(&commanded, f64::min);
+        let measured = self.limit_excess(q);
+        // A jog ends at the edge of reach by itself; anything else was validated not to get there.
+        if out.reference_unreachable && out.motion != MotionKind::Jog {
+            self.raise(Fault::Unreachable);
+        }
+        for j in 0..2 {
+            let joint = j as u8 + 1;
+            let error = (out.setpoint.position[j] - q[j]).abs();
+            let allowed = self.limit_excess_allowed[j];
+            if error > self.supervision.following_error_rad[j] {
+                self.raise(Fault::FollowingError { joint, error_rad: error });
+            } else if commanded[j] > allowed || measured[j] > allowed + SOFT_LIMIT_OVERTRAVEL_RAD {
+                self.raise(Fault::SoftLimit { joint, position_rad: q[j] });
+            }
+        }
+    }
+
+    /// Brings a jog whose lease lapsed to rest. (The jog itself stops at the soft limits.)
+    fn expire_jog_lease(&mut self, now: Instant) {
         if self.jog_lease.is_some_and(|lease| now > lease) {
             self.controller.set_jog_target(JointVector::zeros());
             self.jog_lease = None;
-            return;
-        }
-        let s = &self.supervision;
-        let setpoint = self.controller.setpoint();
-        let ok = match jog.space {
-            JogSpace::Joint => {
-                let v = setpoint.velocity;
-                let stop = setpoint.position + v.component_mul(&v.abs()).component_div(&(s.joint_accel_rad_s2 * 2.0));
-                (0..2).all(|j| stop[j] >= s.joint_min_rad[j] && stop[j] <= s.joint_max_rad[j])
-            }
-            JogSpace::Cartesian => {
-                let tip = self.kinematics.forward(&setpoint.position);
-                let v = self.kinematics.jacobian(&setpoint.position) * setpoint.velocity;
-                let stop = tip + v * (v.norm() / (2.0 * s.tip_accel_m_s2));
-                self.kinematics
-                    .inverse(&stop, scarad_control::Elbow::of(&setpoint.position))
-                    .and_then(|q| self.kinematics.check_away_from_singularity(&q, s.singularity_margin_rad).map(|_| q))
-                    .is_ok_and(|q| (0..2).all(|j| q[j] >= s.joint_min_rad[j] && q[j] <= s.joint_max_rad[j]))
-            }
-        };
-        if !ok {
-            self.controller.set_jog_target(JointVector::zeros());
         }
     }
 
@@ -476,16 +512,7 @@ impl<B: CanBus> ControlLoop<B> {
         let q = self.last_position;
         let both_enabled = drive_state.iter().all(|s| *s == Some(DriveState::OperationEnabled));
 
-        if self.state == ArmState::Enabling {
-            self.enabled_cycles = if both_enabled { self.enabled_cycles + 1 } else { 0 };
-            if self.enabled_cycles >= ENABLED_CONFIRM_CYCLES {
-                self.controller.reset(q);
-                self.state = ArmState::Holding;
-            } else if self.cycle - self.enable_started > ENABLE_TIMEOUT_CYCLES {
-                self.raise(Fault::EnableTimeout);
-            }
-        }
-        if self.state.is_powered() {
+        if self.supervisor.is_powered() {
             // A drive that reports anything but Operation Enabled left it by itself (its own
             // safety reaction); a missing report is the missing-TPDO counter's business.
             let left = (0..2).find(|&a| drive_state[a].is_some_and(|s| s != DriveState::OperationEnabled));
@@ -497,37 +524,36 @@ impl<B: CanBus> ControlLoop<B> {
 
         let mut torque = JointVector::<2>::zeros();
         let mut step = None;
-        if self.state.is_powered() {
-            self.guard_jog(woke);
+        let mut settled = false;
+        if self.supervisor.is_powered() {
+            self.expire_jog_lease(woke);
             let out = self.controller.step(&q);
             self.last_velocity = out.velocity_rad_s;
-            let s = self.supervision;
-            for j in 0..2 {
-                let error = (out.setpoint.position[j] - q[j]).abs();
-                if error > s.following_error_rad[j] {
-                    self.raise(Fault::FollowingError { joint: j as u8 + 1, error_rad: error });
-                } else if q[j] < s.joint_min_rad[j] || q[j] > s.joint_max_rad[j] {
-                    self.raise(Fault::SoftLimit { joint: j as u8 + 1, position_rad: q[j] });
-                }
-            }
-            if self.state.is_powered() {
+            self.supervise_motion(&out, &q);
+            if self.supervisor.is_powered() {
                 torque = out.torque_nm;
                 let error = (out.setpoint.position - q).abs();
-                let in_position = (0..2).all(|j| error[j] <= s.in_position_rad[j]);
+                let in_position = (0..2).all(|j| error[j] <= self.supervision.in_position_rad[j]);
                 self.settled_cycles = if in_position { self.settled_cycles + 1 } else { 0 };
-                let in_position = self.settled_cycles >= SETTLED_CYCLES;
-                self.state = match out.motion {
-                    // A motion ends when the arm is in position, not when its setpoint stops.
-                    MotionKind::Hold if self.state != ArmState::Holding && !in_position => self.state,
-                    MotionKind::Hold => ArmState::Holding,
-                    MotionKind::Stopping => ArmState::Stopping,
-                    MotionKind::Jog if self.state == ArmState::Stopping => ArmState::Stopping,
-                    MotionKind::Jog => ArmState::Jogging,
-                    MotionKind::Path | MotionKind::Joint | MotionKind::Identify => ArmState::Moving,
-                };
+                // A motion ends when the arm is in position, not when its setpoint stops.
+                settled = out.motion == MotionKind::Hold && self.settled_cycles >= SETTLED_CYCLES;
             }
             step = Some(out);
+        } else {
+            self.settled_cycles = 0;
         }
+        let stopping = step.is_some_and(|o| o.motion == MotionKind::Stopping);
+        let seen = Observation {
+            cycle: self.cycle,
+            drives_enabled: both_enabled,
+            settled,
+            motion_stopping: stopping,
+            outside_limits: self.outside_limits(&q),
+            slowing: self.slowing(stopping),
+            shutdown: self.shutdown_at.is_some(),
+        };
+        let effects = self.supervisor.on_feedback(&seen);
+        self.carry_out(effects, None);
         if self.master.finish_cycle(&[torque[0], torque[1]]).is_err() {
             self.raise(Fault::BusSend);
         }
@@ -538,27 +564,43 @@ impl<B: CanBus> ControlLoop<B> {
         let rest = scarad_control::TaskSample::at_rest(tip);
         let correction = step.and_then(|o| o.serd_correction).map(|e| e.correction);
         let guard_stop = step.is_some_and(|o| o.guard_stop);
-        let (setpoint, reference, modified, disturbance, velocity, modification, at_limit) = match &step {
-            Some(o) => (
-                o.setpoint.position,
-                o.reference,
-                o.modified,
-                o.disturbance_nm,
-                o.velocity_rad_s,
-                o.modification,
-                o.at_limit,
-            ),
-            None => (q, rest, rest, JointVector::zeros(), JointVector::zeros(), Modification::Nominal, [false; 2]),
-        };
+        let (setpoint, reference, modified, disturbance, estimated, velocity, holding, modification, at_limit) =
+            match &step {
+                Some(o) => (
+                    o.setpoint.position,
+                    o.reference,
+                    o.modified,
+                    o.disturbance_nm,
+                    o.position_rad,
+                    o.velocity_rad_s,
+                    o.holding,
+                    o.modification,
+                    o.at_limit,
+                ),
+                None => (
+                    q,
+                    rest,
+                    rest,
+                    JointVector::zeros(),
+                    q,
+                    JointVector::zeros(),
+                    [false; 2],
+                    Modification::Nominal,
+                    [false; 2],
+                ),
+            };
         Telemetry {
             cycle: self.cycle,
             t_s: self.cycle as f64 * self.period.as_secs_f64(),
-            state: self.state,
-            fault: self.fault,
+            state: self.supervisor.state(),
+            fault: self.supervisor.fault(),
+            stop_category: self.supervisor.stop_category(),
             mode: self.controller.config().mode,
             motion: self.controller.motion_kind(),
             q_rad: pair(&q),
+            q_est_rad: pair(&estimated),
             qd_rad_s: pair(&velocity),
+            holding,
             torque_nm: pair(&torque),
             disturbance_nm: pair(&disturbance),
             setpoint_rad: pair(&setpoint),
@@ -574,6 +616,7 @@ impl<B: CanBus> ControlLoop<B> {
             guard_stop,
             drive_state,
             missing,
+            brake_engaged: [0, 1].map(|axis| self.master.brake_engaged(axis)),
             latency_us: latency.as_secs_f64() * 1e6,
             compute_us: compute.as_secs_f64() * 1e6,
             tpdo_wait_us: tpdo_wait.as_secs_f64() * 1e6,

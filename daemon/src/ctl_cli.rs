@@ -64,7 +64,8 @@ pub enum Command {
     Stop,
     /// Emergency stop: torque off at once, latched until `reset`
     Estop,
-    /// Clear a latched fault or e-stop; the arm is then disabled
+    /// Clear a latched fault or e-stop once its stop has ended; the arm is then disabled (or still
+    /// holding, after a controlled stop that holds)
     Reset,
     /// Switch the controller (while disabled or holding)
     Mode {
@@ -144,6 +145,10 @@ pub struct JogArgs {
     /// Step: return once the daemon accepted it
     #[arg(long, conflicts_with = "velocity")]
     no_wait: bool,
+    /// Bring a joint that is outside its soft limits back inside (only that joint, only
+    /// inwards); every other motion is refused until it is
+    #[arg(long, requires = "joint", requires = "velocity")]
+    recover: bool,
 }
 
 #[derive(Args)]
@@ -346,7 +351,7 @@ fn mode() -> impl TypedValueParser<Value = Mode> {
 
 /// A jog, checked against its space.
 pub enum Jog {
-    Continuous { space: JogSpaceName, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration> },
+    Continuous { space: JogSpaceName, velocity: [f64; 2], lease_ms: u64, duration: Option<Duration>, recover: bool },
     Step { space: JogSpaceName, increment: [f64; 2], wait: Wait },
 }
 
@@ -368,7 +373,13 @@ impl JogArgs {
             }
         };
         Ok(match self.amount.velocity {
-            Some(_) => Jog::Continuous { space, velocity: vector, lease_ms: self.lease_ms, duration: self.duration },
+            Some(_) => Jog::Continuous {
+                space,
+                velocity: vector,
+                lease_ms: self.lease_ms,
+                duration: self.duration,
+                recover: self.recover,
+            },
             None => Jog::Step { space, increment: vector, wait: Wait { no_wait: self.no_wait } },
         })
     }

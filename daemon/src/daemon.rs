@@ -1,17 +1,21 @@
 //! The daemon: brings the drives up, runs the control thread, serves the control socket,
-//! talks to systemd, and shuts down cleanly on SIGTERM (motion stopped, drives disabled).
+//! talks to systemd, and shuts down cleanly on SIGTERM and the other stopping signals
+//! (`STOPPING`: motion stopped, drives disabled, the recording closed).
 
 use crate::config::{BusKind, Config, Pacing};
 use crate::control_loop::{ControlLoop, Queues, Supervision};
 use crate::messages::Telemetry;
 use crate::planner::spawn_planner;
 use crate::realtime::make_current_thread_realtime;
+use crate::recording::RecordingDirectory;
 use crate::server::{self, Shared};
 use crate::status::BusBudget;
+use crate::supervisor::SupervisorConfig;
 use anyhow::{bail, Context};
 use scarad_control::{Controller, JointVector};
 use scarad_drivers::bus::{CanBus, SocketCanBus};
 use scarad_drivers::canopen::NodeId;
+use scarad_drivers::cia402::HoldingBrake;
 use scarad_drivers::{Master, MasterConfig};
 use sd_notify::NotifyState;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -20,6 +24,14 @@ use std::time::{Duration, Instant};
 
 /// The TPDO deadline under lockstep pacing.
 const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(50);
+/// Under lockstep pacing the loop starts once the drives have sent nothing for this long.
+const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
+/// The drives must reach Operation Enabled this soon after `enable`.
+const ENABLE_TIMEOUT: Duration = Duration::from_secs(2);
+/// Both drives must report Operation Enabled this many cycles in a row before the arm is
+/// Holding: longer than a command takes to reach a drive and its effect to come back in a
+/// TPDO (RPDO applied at the next SYNC), so an earlier disable still in flight is seen.
+const ENABLED_CONFIRM_CYCLES: u32 = 4;
 
 /// Runs the daemon until `stop` is set (by a signal handler or the caller). Returns the last
 /// cycle's telemetry: after a clean stop it shows the drives disabled.
@@ -64,6 +76,15 @@ pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Contro
     notify(&[NotifyState::Status("bringing up the drives")]);
     let mut master = Master::new(bus, master_config(config)?).context("master configuration")?;
     master.bring_up().context("bringing up the drives")?;
+    if config.cycle.pacing == Pacing::Lockstep {
+        // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
+        // their SYNCs late, and lockstep must start on its answer to its own SYNC.
+        let quiet =
+            master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_TPDO_DEADLINE * 20).context("bringing up the drives")?;
+        if !quiet {
+            tracing::warn!("the simulated drives did not go quiet after the bring-up");
+        }
+    }
     tracing::info!("drives {:?} up", config.drives.nodes);
 
     let controller = Controller::new(config.controller_config(), JointVector::zeros()).context("controller")?;
@@ -75,12 +96,9 @@ pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Contro
         joint_max_rad,
         following_error_rad: JointVector::from(l.following_error_rad),
         in_position_rad: JointVector::from(l.in_position_rad),
-        joint_accel_rad_s2: JointVector::from(l.joint_accel_rad_s2),
-        tip_accel_m_s2: l.tip_accel_m_s2,
-        singularity_margin_rad: l.singularity_margin_deg.to_radians(),
         missing_tpdo_fault_cycles: config.cycle.missing_tpdo_fault_cycles,
         error_passive_is_fault: config.faults.error_passive_is_fault,
-        reaction: config.faults.reaction,
+        supervisor: supervisor_config(config, &master),
     };
     // In lockstep simulated time does not follow the wall clock: a TPDO is late only when
     // the simulated drive is silent, so the deadline only bounds how long that takes to see.
@@ -91,12 +109,52 @@ pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Contro
     Ok(ControlLoop::new(master, controller, supervision, config.period(), config.cycle.pacing, tpdo_deadline))
 }
 
+/// The state machine's timing, in cycles of the configured period.
+fn supervisor_config<B: CanBus>(config: &Config, master: &Master<B, 2>) -> SupervisorConfig {
+    let cycles = |d: Duration| (d.as_secs_f64() * config.cycle.rate_hz).ceil() as u64;
+    // Both joints' brakes are worked together: the slower one sets the delays.
+    let brakes: Vec<_> = (0..2).filter_map(|axis| master.drive_config(axis).and_then(|d| d.brake)).collect();
+    let delay = |of: fn(&HoldingBrake) -> Duration| cycles(brakes.iter().map(of).max().unwrap_or_default());
+    // The longest a category-1 stop brakes for: from the speed limits at the admissible
+    // deceleration.
+    let decel = config.admissible_decel_rad_s2();
+    let braking_s = (0..2).map(|j| config.limits.joint_speed_rad_s[j] / decel[j]).fold(0.0, f64::max);
+    let settle = config.settle_timeout();
+    SupervisorConfig {
+        enable_timeout_cycles: cycles(ENABLE_TIMEOUT),
+        enabled_confirm_cycles: ENABLED_CONFIRM_CYCLES,
+        brakes: !brakes.is_empty(),
+        brake_engage_cycles: delay(|b| b.engage),
+        brake_release_cycles: delay(|b| b.release),
+        after_stop: config.faults.after_stop,
+        settle_timeout_cycles: cycles(settle),
+        stop_timeout_cycles: cycles(settle + Duration::from_secs_f64(braking_s)),
+    }
+}
+
 fn run_on<B: CanBus + Send + 'static>(
     config: Config,
     bus: B,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<Option<Telemetry>> {
+    // What the daemon needs of the file system is checked before the drives come up, so that
+    // a wrong path fails the start with its cause and never leaves drives up unserved.
+    let recordings = RecordingDirectory::open(&config.recording.directory)?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().context("tokio runtime")?;
+    let listener = {
+        let _in = runtime.enter();
+        server::bind(&config.socket.path)?
+    };
+    let _socket = SocketFile(&config.socket.path);
+    let budget =
+        BusBudget { bitrate: config.bus.bitrate, frames: master_config(&config)?.frame_set(), period: config.period() };
+
     let control = control_loop(&config, bus)?;
+    // From here on every stopping signal stops the motion and disables the drives.
+    let signals = {
+        let _in = runtime.enter();
+        Signals::new()?
+    };
     let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::new(64);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(16_384);
@@ -111,86 +169,43 @@ fn run_on<B: CanBus + Send + 'static>(
         brakings: braking_rx,
         planner: planner.thread().clone(),
     };
-    let budget =
-        BusBudget { bitrate: config.bus.bitrate, frames: master_config(&config)?.frame_set(), period: config.period() };
-    let shared = Shared::new(&config, budget, command_tx);
+    let shared = Shared::new(&config, recordings, budget, command_tx);
 
     let rt = config.realtime.clone();
     let (report_tx, report_rx) = std::sync::mpsc::channel();
     let stop_rt = Arc::clone(&stop);
-    let control_thread = std::thread::Builder::new()
-        .name("control".into())
-        .spawn(move || {
-            let report = make_current_thread_realtime(rt.priority, rt.cpu, rt.lock_memory);
-            let go = report.is_complete() || !rt.required;
-            let _ = report_tx.send(report);
-            if go {
-                drop(control.run(&mut queues, &stop_rt));
-            }
-        })
-        .context("spawning the control thread")?;
-    let report = report_rx.recv().context("the control thread died during set-up")?;
-    if !report.is_complete() {
-        let problems = report.problems().join("; ");
-        if config.realtime.required {
-            stop.store(true, Ordering::Relaxed);
-            let _ = control_thread.join();
-            bail!("real-time set-up failed and realtime.required = true: {problems}");
+    let control_thread = std::thread::Builder::new().name("control".into()).spawn(move || {
+        let report = make_current_thread_realtime(rt.priority, rt.cpu, rt.lock_memory);
+        let go = report.is_complete() || !rt.required;
+        let _ = report_tx.send(report);
+        if go {
+            drop(control.run(&mut queues, &stop_rt));
         }
-        tracing::warn!("running without full real-time guarantees: {problems}");
-    }
-
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().context("tokio runtime")?;
-    let result = runtime.block_on(async {
-        let listener = server::bind(&config.socket.path)
-            .with_context(|| format!("binding the control socket {}", config.socket.path.display()))?;
-        tracing::info!("control socket {}", config.socket.path.display());
-        tokio::spawn(server::serve(listener, Arc::clone(&shared)));
-        notify(&[NotifyState::Ready, NotifyState::Status("drives up; control thread running")]);
-        let watchdog = sd_notify::watchdog_enabled().map(|timeout| timeout / 2);
-        let mut last_watchdog = Instant::now();
-        let mut cycles_at_watchdog = 0;
-        let mut signals = Signals::new()?;
-        let mut tick = tokio::time::interval(Duration::from_millis(2));
-        let mut last_state = None;
-        while !stop.load(Ordering::Relaxed) {
-            tokio::select! {
-                _ = tick.tick() => {}
-                signal = signals.next() => {
-                    tracing::info!("{signal}: stopping motion and disabling the drives");
-                    notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
-                    stop.store(true, Ordering::Relaxed);
-                }
-            }
-            shared.pump(&mut telemetry_rx, &mut reply_rx);
-            if let Some(t) = shared.latest() {
-                if last_state != Some((t.state, t.fault)) {
-                    match t.fault {
-                        Some(f) => tracing::error!("arm {:?}: {f}", t.state),
-                        None => tracing::info!("arm {:?}", t.state),
-                    }
-                    notify(&[NotifyState::Status(&format!("{:?}", t.state))]);
-                    last_state = Some((t.state, t.fault));
-                }
-            }
-            // The watchdog is petted only while the control thread makes progress.
-            if let Some(interval) = watchdog {
-                if last_watchdog.elapsed() >= interval {
-                    let cycles = shared.cycles_seen();
-                    if cycles > cycles_at_watchdog {
-                        notify(&[NotifyState::Watchdog]);
-                    }
-                    cycles_at_watchdog = cycles;
-                    last_watchdog = Instant::now();
-                }
-            }
-        }
-        anyhow::Ok(())
     });
-    let _ = control_thread.join();
+    let result = (|| {
+        if let Err(e) = &control_thread {
+            bail!("spawning the control thread: {e}");
+        }
+        let report = report_rx.recv().context("the control thread died during set-up")?;
+        if !report.is_complete() {
+            let problems = report.problems().join("; ");
+            if config.realtime.required {
+                bail!("real-time set-up failed and realtime.required = true: {problems}");
+            }
+            tracing::warn!("running without full real-time guarantees: {problems}");
+        }
+        runtime.block_on(supervise(&config, listener, signals, &shared, &mut telemetry_rx, &mut reply_rx, &stop));
+        Ok(())
+    })();
+    // However supervision ended, the threads stop (the control thread disabling the drives)
+    // before they are joined.
+    stop.store(true, Ordering::Relaxed);
+    if let Ok(thread) = control_thread {
+        let _ = thread.join();
+    }
     let _ = planner.join();
     shared.pump(&mut telemetry_rx, &mut reply_rx);
-    let _ = std::fs::remove_file(&config.socket.path);
+    shared.finish_recording();
     let last = shared.latest();
     if let Some(t) = &last {
         tracing::info!("stopped; drives {:?}", t.drive_state);
@@ -198,25 +213,103 @@ fn run_on<B: CanBus + Send + 'static>(
     result.map(|()| last)
 }
 
-/// SIGTERM and SIGINT.
-struct Signals {
-    term: tokio::signal::unix::Signal,
-    int: tokio::signal::unix::Signal,
+/// Serves the socket and pumps the control thread's telemetry and replies until `stop` is set
+/// (by a signal or the caller); talks to systemd meanwhile.
+async fn supervise(
+    config: &Config,
+    listener: tokio::net::UnixListener,
+    mut signals: Signals,
+    shared: &Arc<Shared>,
+    telemetry_rx: &mut rtrb::Consumer<Telemetry>,
+    reply_rx: &mut rtrb::Consumer<crate::messages::Reply>,
+    stop: &AtomicBool,
+) {
+    // Served from the first telemetry on, so that every status shows the arm; clients that
+    // came earlier wait in the listen backlog.
+    let mut listener = Some(listener);
+    let watchdog = sd_notify::watchdog_enabled().map(|timeout| timeout / 2);
+    let mut last_watchdog = Instant::now();
+    let mut cycles_at_watchdog = 0;
+    let mut tick = tokio::time::interval(Duration::from_millis(2));
+    let mut last_state = None;
+    while !stop.load(Ordering::Relaxed) {
+        tokio::select! {
+            _ = tick.tick() => {}
+            Some(signal) = signals.next() => {
+                tracing::info!("{signal}: stopping motion and disabling the drives");
+                notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+        shared.pump(telemetry_rx, reply_rx);
+        if let Some(listener) = listener.take_if(|_| shared.latest().is_some()) {
+            tokio::spawn(server::serve(listener, Arc::clone(shared), server::Limits::default()));
+            tracing::info!("control socket {}", config.socket.path.display());
+            notify(&[NotifyState::Ready, NotifyState::Status("drives up; control thread running")]);
+        }
+        if let Some(t) = shared.latest() {
+            if last_state != Some((t.state, t.fault)) {
+                match t.fault {
+                    Some(f) => tracing::error!("arm {}: {f}", t.state),
+                    None => tracing::info!("arm {}", t.state),
+                }
+                notify(&[NotifyState::Status(&format!("arm {}", t.state))]);
+                last_state = Some((t.state, t.fault));
+            }
+        }
+        // The watchdog is petted only while the control thread makes progress.
+        if let Some(interval) = watchdog {
+            if last_watchdog.elapsed() >= interval {
+                let cycles = shared.cycles_seen();
+                if cycles > cycles_at_watchdog {
+                    notify(&[NotifyState::Watchdog]);
+                }
+                cycles_at_watchdog = cycles;
+                last_watchdog = Instant::now();
+            }
+        }
+    }
 }
 
+/// The control socket's file, removed when the daemon stops (or fails to start after binding).
+struct SocketFile<'a>(&'a std::path::Path);
+
+impl Drop for SocketFile<'_> {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(self.0);
+    }
+}
+
+/// The signals that stop the daemon as SIGTERM does. Each would otherwise kill it at once,
+/// the drives enabled and a recording cut mid-row; SIGKILL cannot be caught, and SIGABRT (the
+/// systemd watchdog's) is left to kill: the drives' bus timeouts are for that case.
+const STOPPING: [(i32, &str); 6] = [
+    (libc::SIGTERM, "SIGTERM"),
+    (libc::SIGINT, "SIGINT"),
+    (libc::SIGHUP, "SIGHUP"),
+    (libc::SIGQUIT, "SIGQUIT"),
+    (libc::SIGUSR1, "SIGUSR1"),
+    (libc::SIGUSR2, "SIGUSR2"),
+];
+
+/// The [`STOPPING`] signals as they arrive, by name.
+struct Signals(tokio::sync::mpsc::Receiver<&'static str>);
+
 impl Signals {
+    /// Installs the handlers (within the runtime).
     fn new() -> anyhow::Result<Self> {
         use tokio::signal::unix::{signal, SignalKind};
-        Ok(Signals {
-            term: signal(SignalKind::terminate()).context("SIGTERM handler")?,
-            int: signal(SignalKind::interrupt()).context("SIGINT handler")?,
-        })
+        // A signal already waiting is enough: the senders wait rather than queue more.
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        for (number, name) in STOPPING {
+            let mut stream = signal(SignalKind::from_raw(number)).with_context(|| format!("{name} handler"))?;
+            let tx = tx.clone();
+            tokio::spawn(async move { while stream.recv().await.is_some() && tx.send(name).await.is_ok() {} });
+        }
+        Ok(Signals(rx))
     }
 
-    async fn next(&mut self) -> &'static str {
-        tokio::select! {
-            _ = self.term.recv() => "SIGTERM",
-            _ = self.int.recv() => "SIGINT",
-        }
+    async fn next(&mut self) -> Option<&'static str> {
+        self.0.recv().await
     }
 }

@@ -1,24 +1,34 @@
 //! `scarad demo`: the README's main job. The daemon runs in-process on the embedded
-//! simulated arm (lockstep, 1 kHz, synchronous RPDOs); paper-line is driven through the
-//! control socket exactly as `scaractl path` does, once per controller mode; the telemetry
-//! recordings give the metrics table, and the CSV files and SVG plots land in `--out`.
+//! simulated arm (lockstep, 1 kHz, synchronous RPDOs); paper-line, or the scenario given with
+//! `--scenario` on the arm it describes, is driven through the control socket exactly as
+//! `scaractl path` does, once per controller mode; the telemetry recordings give the metrics
+//! table, and the CSV files and SVG plots land in `--out`.
 
 use crate::client::Client;
 use crate::inprocess::{self, paper_line, t_s, wait_for, InProcess};
-use crate::protocol::{Disable, GetStatus, LatencySummary, PathParams, RecordAction, RecordParams, Status};
+use crate::protocol::{GetStatus, LatencySummary, PathParams, RecordAction, RecordParams, Status};
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
 use scarad_config::Scenario;
 use scarad_record::Run;
 use std::path::Path;
 
-/// Runs the demo, writing into `out`.
-pub fn run(out: &Path) -> anyhow::Result<()> {
+/// Runs the demo on paper-line, or on the scenario in `scenario_file` and the arm it
+/// describes, writing into `out`.
+pub fn run(out: &Path, scenario_file: Option<&Path>) -> anyhow::Result<()> {
+    let mut config = inprocess::sim_config()?;
+    let scenario = match scenario_file {
+        None => paper_line()?,
+        Some(file) => {
+            let scenario = Scenario::load(file)?;
+            inprocess::embed_scenario(&mut config, &scenario)
+                .with_context(|| format!("{}: scarad cannot run it on the embedded arm", file.display()))?;
+            scenario
+        }
+    };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let out = out.canonicalize()?;
-    let mut config = inprocess::sim_config()?;
     config.recording.directory = out.clone();
-    let scenario = paper_line()?;
     let mut daemon = InProcess::start(&config)?;
     let result = drive_modes(&mut daemon.client, &scenario, &out, config.period().as_secs_f64());
     let daemon_result = daemon.stop();
@@ -53,7 +63,7 @@ fn drive_modes(client: &mut Client, scenario: &Scenario, out: &Path, period_s: f
         client.request(&path)?;
         wait_for(client, "the run to end", |s| t_s(s) >= started + scenario.run.duration_s + 0.01)?;
         client.request(&RecordParams { action: RecordAction::Stop, name: None })?;
-        client.request(&Disable {})?;
+        inprocess::disable(client)?;
         let motion = LineMotion::read(&out.join(&file), Span::Seconds(scenario.run.duration_s))?;
         runs.push(Run { t_opt_s: Some(t_opt_s), ..motion.run(&geometry, &kinematics, period_s) });
     }

@@ -23,7 +23,6 @@ pub const PAPER_LINE: &str = include_str!("../../examples/paper-line.toml");
 pub fn sim_config() -> anyhow::Result<Config> {
     let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml"))?;
     config.socket.path = std::env::temp_dir().join(format!("scarad-inprocess-{}.sock", std::process::id()));
-    config.recording.directory = std::env::temp_dir();
     Ok(config)
 }
 
@@ -36,6 +35,37 @@ pub fn clock_config(period: Duration, priority: i32) -> anyhow::Result<Config> {
     config.cycle.tpdo_deadline_us = (period.as_micros() * 8 / 10) as u64;
     config.realtime.priority = priority;
     Ok(config)
+}
+
+/// `config` with the arm `scenario` describes embedded (its `[arm]`, `[encoder]` and
+/// `[amplifier]`) and its `[controller]` tuning for scarad's controller (the mode and the soft limits stay
+/// `config`'s); refused, naming the key, where the daemon's checks refuse the result, and
+/// then `config` is left as it was.
+pub fn embed_scenario(config: &mut Config, scenario: &Scenario) -> anyhow::Result<()> {
+    use scarad_config::Validated;
+    let mut embedded = config.clone();
+    let mut sim = embedded.bus.sim.clone().unwrap_or_default();
+    sim.arm = scenario.arm.clone();
+    sim.encoder = scenario.encoder.clone();
+    sim.amplifier = scenario.amplifier.clone();
+    embedded.bus.sim = Some(sim);
+    let lengths = scenario.arm_model().kinematics();
+    embedded.controller = scarad_config::ControllerSection {
+        mode: config.controller.mode,
+        link_lengths_m: Some([lengths.l1, lengths.l2]),
+        // The controller's inertias as the scenario has them wrong; the friction error is
+        // `topp`'s, which the daemon does not run.
+        nominal_inertia_kgm2: scenario
+            .controller
+            .nominal_inertia_kgm2
+            .map(|m| m * (1.0 + scenario.controller.inertia_error())),
+        model_inertia_error: None,
+        model_friction_error: None,
+        ..scenario.controller.clone()
+    };
+    embedded.validate().map_err(|(key, message)| anyhow::anyhow!("{key} {message}"))?;
+    *config = embedded;
+    Ok(())
 }
 
 /// paper-line, the scenario the demo moves follow.
@@ -105,6 +135,13 @@ pub fn wait_for(client: &mut Client, what: &str, done: impl Fn(&Status) -> bool)
     }
 }
 
+/// Disables the arm and waits until it is: a moving arm first stops under control (DESIGN.md
+/// §5.4), and the next mode may only be set once it is disabled.
+pub fn disable(client: &mut Client) -> anyhow::Result<Status> {
+    client.request(&Disable {})?;
+    wait_for(client, "the arm to disable", |s| state(s) == Some(ArmState::Disabled))
+}
+
 /// The arm's state in a status (none before the first cycle).
 pub fn state(status: &Status) -> Option<ArmState> {
     status.telemetry.as_ref().map(|t| t.state)
@@ -171,7 +208,7 @@ pub fn demo_moves(
             // path's end point (DESIGN.md §1): `pd` would stay Moving, `proposed` settle short.
             let end = started + scenario.run.duration_s;
             let done = wait_for(client, "the path's end", |s| t_s(s) >= end || over())?;
-            client.request(&Disable {})?;
+            disable(client)?;
             Ok(Some(done))
         };
         match one(client) {
@@ -192,4 +229,48 @@ pub fn demo_moves(
         }
     }
     Ok(rounds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario(name: &str) -> Scenario {
+        Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples").join(name)).unwrap()
+    }
+
+    #[test]
+    fn a_scenario_brings_its_arm_and_its_tuning_to_the_embedded_arm() {
+        let mut config = sim_config().unwrap();
+        let real = scenario("paper-line-real.toml");
+        embed_scenario(&mut config, &real).unwrap();
+        let sim = config.bus.sim.as_ref().unwrap();
+        assert_eq!((sim.encoder.noise_counts, sim.encoder.latch_jitter_us), (0.5, 20.0));
+        assert_eq!(sim.arm.stiction_nm, [8.6, 2.08]);
+        assert_eq!(sim.amplifier.current_bandwidth_hz, 1500.0);
+        assert_eq!(config.controller.dob_bandwidth_rad_s, real.controller.dob_bandwidth_rad_s);
+        assert_eq!(config.controller.mode(), Mode::Lookahead, "the daemon's mode stays");
+        assert_eq!(config.controller.link_lengths_m, Some([0.45, 0.45]));
+        // A scenario whose controller's inertias are wrong brings them wrong.
+        let mut wrong = real.clone();
+        wrong.controller.model_inertia_error = Some(0.1);
+        embed_scenario(&mut config, &wrong).unwrap();
+        assert_eq!(config.controller.nominal_inertia_kgm2, [2.28 * 1.1, 0.1 * 1.1]);
+        // Too wrong for the daemon's joint accelerations: refused with the numbers.
+        wrong.controller.model_inertia_error = Some(0.5);
+        let e = embed_scenario(&mut config, &wrong).unwrap_err().to_string();
+        assert!(e.contains("limits.joint_accel_rad_s2") && e.contains("3.42 kg m²"), "{e}");
+    }
+
+    #[test]
+    fn a_scenario_the_daemon_cannot_run_is_refused_naming_the_key() {
+        let mut config = sim_config().unwrap();
+        let mut strong = scenario("paper-line.toml");
+        strong.controller.torque_limit_nm = [200.0, 15.0];
+        let e = embed_scenario(&mut config, &strong).unwrap_err().to_string();
+        assert!(e.contains("controller.torque_limit_nm"), "{e}");
+        // Nothing changed.
+        assert!(config.bus.sim.is_none());
+        assert_eq!(config.controller.torque_limit_nm, [115.0, 15.0]);
+    }
 }

@@ -33,3 +33,5 @@ pub mod recording;
 pub mod requests;
 pub mod server;
 pub mod status;
+pub mod supervisor;
+pub mod user;

@@ -1,6 +1,6 @@
 //! `scarad`: the real-time daemon that owns the arm.
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::Parser;
 use scarad::cli::Cli;
 use scarad::config::Config;
@@ -40,6 +40,12 @@ fn main() -> anyhow::Result<()> {
             init_logging("info");
             let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
             let config = Config::load(&file)?;
+            if scarad::user::is_root() && !cli.allow_root {
+                bail!(
+                    "refusing to run as root: every client of the control socket would command a root process; \
+                     run it as its own user (the systemd unit uses user scarad), or pass --allow-root"
+                );
+            }
             scarad::daemon::run(config, Arc::new(AtomicBool::new(false))).map(drop)
         }
     }
@@ -50,7 +56,14 @@ fn main() -> anyhow::Result<()> {
 fn on_the_simulated_arm(command: scarad::cli::Command) -> anyhow::Result<()> {
     use scarad::cli::Command;
     match command {
-        Command::Demo { out } => scarad::demo::run(&out),
+        Command::Demo { out, scenario } => {
+            // Allowed as root (CI runs everything as root): the demo's daemon drives only its
+            // own in-process simulated arm.
+            if scarad::user::is_root() {
+                eprintln!("scarad demo: warning: running as root (it needs no privileges)");
+            }
+            scarad::demo::run(&out, scenario.as_deref())
+        }
         Command::Latency { period, duration, priority, cpu, json } => {
             // Warnings only (the one-time word on missing real-time privileges); not the
             // simulated arm's about its bus, which a measurement does not need.

@@ -4,7 +4,7 @@
 
 // What the control thread reports is what the status document carries, so its records are
 // the protocol's types; they cross the queues as they are.
-pub use crate::protocol::{ArmState, Fault, Telemetry};
+pub use crate::protocol::{ArmState, Fault, StopCategory, Telemetry};
 use scarad_control::{JointVector, Mode, Motion};
 use serde::Serialize;
 use std::fmt;
@@ -25,6 +25,8 @@ pub enum Command {
         motion: Motion,
         /// When the lease lapses.
         lease_until: Instant,
+        /// A recovery jog: the only motion allowed while a joint is outside its soft limits.
+        recover: bool,
     },
     /// A controlled stop.
     Stop,
@@ -59,8 +61,8 @@ pub enum Refusal {
 impl fmt::Display for Refusal {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Refusal::WrongState { state, needs } => write!(f, "the arm is {state:?}; this needs {needs}"),
-            Refusal::Latched { state } => write!(f, "the arm is in {state:?}, latched: `reset` first"),
+            Refusal::WrongState { state, needs } => write!(f, "the arm is {state}; this needs {needs}"),
+            Refusal::Latched { state } => write!(f, "the arm is in {state}, latched: `reset` first"),
             Refusal::Unsupported(why) => f.write_str(why),
         }
     }

@@ -22,7 +22,7 @@ pub use methods::{
     PathParams, RecordAction, RecordParams, Recording, Reset, SetModeParams, Stop, SubscribeParams,
 };
 pub use status::{BusStatus, LatencySummary, Status};
-pub use telemetry::{ArmState, Fault, Telemetry};
+pub use telemetry::{ArmState, Fault, StopCategory, Telemetry};
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;

@@ -1,6 +1,10 @@
 //! Telemetry recordings: one CSV row per control cycle, written by the non-real-time side, and
 //! read back as a [`Run`] for the metrics and plots of `scarad demo`
 //! and `scaractl plot`.
+//!
+//! Recordings go into `recording.directory`, checked when the daemon starts, and are always
+//! new files: a client names them over the socket, so no name may reach an existing file, a
+//! symbolic link or another directory.
 
 use crate::messages::Telemetry;
 use anyhow::{bail, Context};
@@ -8,12 +12,13 @@ use scarad_control::Path as GeometricPath;
 use scarad_control::{Cartesian, JointVector, Mode, MotionKind, TwoLink};
 use scarad_record::{Record, Run};
 use std::collections::HashMap;
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io::BufWriter;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 
 /// The CSV columns, in order.
-pub const COLUMNS: [&str; 32] = [
+pub const COLUMNS: [&str; 36] = [
     "cycle",
     "t_s",
     "state",
@@ -46,10 +51,106 @@ pub const COLUMNS: [&str; 32] = [
     "overrun",
     "identified_tip_mass_kg",
     "identified_coupling_kgm2",
+    "q_est1_rad",
+    "q_est2_rad",
+    "holding1",
+    "holding2",
 ];
 
 /// The columns a recording may lack: they came later (a recording without them still reads).
-const LATER_COLUMNS: [&str; 2] = ["identified_tip_mass_kg", "identified_coupling_kgm2"];
+const LATER_COLUMNS: [&str; 6] =
+    ["identified_tip_mass_kg", "identified_coupling_kgm2", "q_est1_rad", "q_est2_rad", "holding1", "holding2"];
+
+/// The longest recording name (bytes): Linux's NAME_MAX.
+pub const MAX_NAME_BYTES: usize = 255;
+
+/// `recording.directory`, checked: a directory itself (not a symbolic link), owned by the
+/// user the daemon runs as and not writable by every user, so that nobody else can plant a
+/// file or a link under a name a client will record to.
+#[derive(Debug, Clone)]
+pub struct RecordingDirectory(PathBuf);
+
+impl RecordingDirectory {
+    /// Checks the directory at `path`, first creating it (mode 0750) if it is missing; its
+    /// parent must exist. Every refusal names `recording.directory`.
+    pub fn open(path: &Path) -> anyhow::Result<RecordingDirectory> {
+        let refuse = |why: String| anyhow::anyhow!("recording.directory {}: {why}", path.display());
+        match std::fs::DirBuilder::new().mode(0o750).create(path) {
+            Ok(()) => tracing::info!("created the recording directory {}", path.display()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(refuse(format!("cannot create it: {e}"))),
+        }
+        let meta = std::fs::symlink_metadata(path).map_err(|e| refuse(e.to_string()))?;
+        let mode = meta.mode() & 0o7777;
+        if meta.file_type().is_symlink() {
+            return Err(refuse("is a symbolic link; name the directory it points to".into()));
+        }
+        if !meta.is_dir() {
+            return Err(refuse("is not a directory".into()));
+        }
+        if mode & 0o002 != 0 {
+            return Err(refuse(format!(
+                "is writable by every user (mode {mode:04o}); use a directory of the daemon's own, e.g. mode 0750"
+            )));
+        }
+        let euid = crate::user::effective_uid();
+        if meta.uid() != euid {
+            return Err(refuse(format!(
+                "is owned by uid {}, not by the user the daemon runs as (uid {euid})",
+                meta.uid()
+            )));
+        }
+        Ok(RecordingDirectory(path.into()))
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// Starts a recording in a new file `name`: a plain file name, which must not exist yet
+    /// (nothing is overwritten, no link followed).
+    pub fn create(&self, name: &str) -> Result<Recorder, CreateError> {
+        if name.is_empty()
+            || name.len() > MAX_NAME_BYTES
+            || name.starts_with('.')
+            || name.contains('/')
+            || name.chars().any(char::is_control)
+        {
+            return Err(CreateError::Name(name.into()));
+        }
+        let path = self.0.join(name);
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .custom_flags(libc::O_NOFOLLOW)
+            .mode(0o640)
+            .open(&path)
+            .map_err(|e| match e.kind() {
+                std::io::ErrorKind::AlreadyExists => CreateError::Exists(path.clone()),
+                _ => CreateError::Io(path.clone(), e),
+            })?;
+        let mut writer = csv::Writer::from_writer(BufWriter::new(file));
+        writer.write_record(COLUMNS).map_err(|e| CreateError::Io(path.clone(), e.into()))?;
+        Ok(Recorder { path, writer, rows: 0 })
+    }
+}
+
+/// Why a recording could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum CreateError {
+    /// The name is not a plain file name.
+    #[error(
+        "`{0}` is not a plain file name (1 to {MAX_NAME_BYTES} bytes, no `/`, no control characters, not starting with `.`)"
+    )]
+    Name(String),
+    /// Something is there already (a file, a directory, a link).
+    #[error("{} exists; a recording never replaces a file: choose another name", .0.display())]
+    Exists(PathBuf),
+    /// The file could not be created or written.
+    #[error("{}: {}", .0.display(), .1)]
+    Io(PathBuf, std::io::Error),
+}
 
 /// A recording in progress.
 pub struct Recorder {
@@ -59,13 +160,6 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates the file and writes the header.
-    pub fn create(path: &Path) -> std::io::Result<Recorder> {
-        let mut writer = csv::Writer::from_writer(BufWriter::new(File::create(path)?));
-        writer.write_record(COLUMNS)?;
-        Ok(Recorder { path: path.into(), writer, rows: 0 })
-    }
-
     /// Where it writes.
     pub fn path(&self) -> &Path {
         &self.path
@@ -113,6 +207,10 @@ impl Recorder {
             b(t.overrun),
             t.identified_tip_mass_kg.map_or(String::new(), n),
             t.identified_coupling_kgm2.map_or(String::new(), n),
+            n(t.q_est_rad[0]),
+            n(t.q_est_rad[1]),
+            b(t.holding[0]),
+            b(t.holding[1]),
         ];
         self.writer.write_record(&row)?;
         self.rows += 1;
@@ -154,6 +252,9 @@ struct Row {
     at_limit: [bool; 2],
     /// The tip mass `lookahead` had identified on the path by this cycle (kg).
     identified_tip_mass_kg: Option<f64>,
+    /// The estimated joint positions (rad), where the recording has them.
+    q_est: Option<[f64; 2]>,
+    holding: [bool; 2],
 }
 
 impl Row {
@@ -165,6 +266,10 @@ impl Row {
             t_s: self.t_s,
             q_rad: self.q,
             qd_rad_s: self.qd,
+            q_encoder_rad: self.q,
+            q_estimated_rad: self.q_est.unwrap_or(self.q),
+            qd_estimated_rad_s: self.qd,
+            holding: self.holding,
             tau_cmd_nm: self.tau,
             tau_applied_nm: self.tau,
             disturbance_nm: self.dhat,
@@ -232,6 +337,14 @@ impl Header {
             saturated: n("saturated")? != 0.0,
             at_limit: [n("at_limit1")? != 0.0, n("at_limit2")? != 0.0],
             identified_tip_mass_kg: self.optional(row, "identified_tip_mass_kg")?,
+            q_est: match (self.optional(row, "q_est1_rad")?, self.optional(row, "q_est2_rad")?) {
+                (Some(a), Some(b)) => Some([a, b]),
+                _ => None,
+            },
+            holding: [
+                self.optional(row, "holding1")?.is_some_and(|v| v != 0.0),
+                self.optional(row, "holding2")?.is_some_and(|v| v != 0.0),
+            ],
         })
     }
 }
@@ -405,6 +518,8 @@ mod tests {
             ("motion", motion.to_string()),
             ("q1_rad", q[0].to_string()),
             ("q2_rad", q[1].to_string()),
+            ("q_est1_rad", q[0].to_string()),
+            ("q_est2_rad", q[1].to_string()),
             ("tip_x_m", tip.x.to_string()),
             ("tip_y_m", tip.y.to_string()),
             ("ref_x_m", reference.x.to_string()),
@@ -431,24 +546,99 @@ mod tests {
         file
     }
 
+    /// A checked recording directory in a new temporary one.
+    fn directory() -> (tempfile::TempDir, RecordingDirectory) {
+        let dir = tempfile::tempdir().unwrap();
+        let recordings = RecordingDirectory::open(dir.path()).unwrap();
+        (dir, recordings)
+    }
+
     #[test]
-    fn the_identified_tip_mass_reads_back_and_a_recording_from_before_it_was_recorded_still_reads() {
+    fn a_recording_is_a_new_plain_file_and_nothing_is_replaced() {
+        let (dir, recordings) = directory();
+        let mut r = recordings.create("run.csv").unwrap();
+        r.flush().unwrap();
+        let header = std::fs::read_to_string(dir.path().join("run.csv")).unwrap();
+        let e = recordings.create("run.csv").err().unwrap();
+        assert!(matches!(e, CreateError::Exists(_)) && e.to_string().contains("run.csv exists"), "{e}");
+        assert_eq!(std::fs::read_to_string(dir.path().join("run.csv")).unwrap(), header);
+        // A link to elsewhere is not followed: its target stays as it was.
+        let target = dir.path().join("precious");
+        std::fs::write(&target, "keep").unwrap();
+        std::os::unix::fs::symlink(&target, dir.path().join("link.csv")).unwrap();
+        assert!(matches!(recordings.create("link.csv"), Err(CreateError::Exists(_))));
+        assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep");
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        assert!(matches!(recordings.create("sub"), Err(CreateError::Exists(_))));
+        let long = "x".repeat(MAX_NAME_BYTES + 1);
+        for name in ["", ".", "..", ".hidden", "a/b", "../up.csv", "line\nbreak", &long] {
+            assert!(matches!(recordings.create(name), Err(CreateError::Name(_))), "{name:?}");
+        }
+        assert!(recordings.create(&"x".repeat(MAX_NAME_BYTES)).is_ok());
+    }
+
+    #[test]
+    fn the_directory_is_made_if_missing_and_refused_if_others_could_plant_files_in_it() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let made = dir.path().join("recordings");
+        RecordingDirectory::open(&made).unwrap();
+        assert_eq!(std::fs::metadata(&made).unwrap().mode() & 0o7777 & !0o750, 0, "at most 0750");
+        RecordingDirectory::open(&made).unwrap();
+        let refused = |path: &Path| RecordingDirectory::open(path).unwrap_err().to_string();
+
+        std::fs::set_permissions(&made, std::fs::Permissions::from_mode(0o1777)).unwrap();
+        let e = refused(&made);
+        assert!(e.contains("recording.directory") && e.contains("writable by every user (mode 1777)"), "{e}");
+        std::fs::set_permissions(&made, std::fs::Permissions::from_mode(0o770)).unwrap();
+        RecordingDirectory::open(&made).unwrap();
+
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&made, &link).unwrap();
+        assert!(refused(&link).contains("is a symbolic link"));
+        let file = dir.path().join("file");
+        std::fs::write(&file, "").unwrap();
+        assert!(refused(&file).contains("is not a directory"));
+        let e = refused(&dir.path().join("missing/recordings"));
+        assert!(e.contains("recording.directory") && e.contains("cannot create it"), "{e}");
+        // Another user's directory (as a non-root user, /: root's).
+        if !crate::user::is_root() {
+            assert!(refused(Path::new("/")).contains("is owned by uid 0"));
+        }
+    }
+
+    #[test]
+    fn the_later_columns_read_back_and_a_recording_from_before_them_still_reads() {
         let dir = tempfile::tempdir().unwrap();
         let (from, to) = (Cartesian::new(0.4, 0.3), Cartesian::new(0.5, 0.1));
         let file = recording(dir.path(), from, to);
-        // Every identification column of `recording` is 0: the mass it had by the end.
-        assert_eq!(LineMotion::read(&file, Span::Motion).unwrap().identified_tip_mass_kg(), Some(0.0));
-        // The same rows with the identification columns left empty, then without them.
+        // Every identification column of `recording` is 0: the mass it had by the end; the
+        // estimated positions are the readings, and nothing held.
+        let motion = LineMotion::read(&file, Span::Motion).unwrap();
+        assert_eq!(motion.identified_tip_mass_kg(), Some(0.0));
+        assert!(motion.rows.iter().all(|r| r.q_est == Some(r.q) && r.holding == [false; 2]));
+        // The same rows with the later columns left empty, then without them.
         let text = std::fs::read_to_string(&file).unwrap();
+        let later = LATER_COLUMNS.len();
         let cut = |line: &str, keep: usize| line.split(',').take(keep).collect::<Vec<_>>().join(",");
-        let empty: String = text.lines().map(|l| format!("{},,\n", cut(l, COLUMNS.len() - 2))).collect();
-        let header_kept = empty.replacen(",,\n", ",identified_tip_mass_kg,identified_coupling_kgm2\n", 1);
+        let empty: String =
+            text.lines().map(|l| format!("{}{}\n", cut(l, COLUMNS.len() - later), ",".repeat(later))).collect();
+        let header =
+            format!("{},{}", cut(text.lines().next().unwrap(), COLUMNS.len() - later), LATER_COLUMNS.join(","));
+        let header_kept = format!("{header}\n{}", empty.split_once('\n').unwrap().1);
         std::fs::write(&file, header_kept).unwrap();
-        assert_eq!(LineMotion::read(&file, Span::Motion).unwrap().identified_tip_mass_kg(), None);
-        let old: String = text.lines().map(|l| format!("{}\n", cut(l, COLUMNS.len() - 2))).collect();
+        let motion = LineMotion::read(&file, Span::Motion).unwrap();
+        assert_eq!(motion.identified_tip_mass_kg(), None);
+        assert!(motion.rows.iter().all(|r| r.q_est.is_none() && r.holding == [false; 2]));
+        let old: String = text.lines().map(|l| format!("{}\n", cut(l, COLUMNS.len() - later))).collect();
         std::fs::write(&file, old).unwrap();
         let motion = LineMotion::read(&file, Span::Motion).unwrap();
         assert_eq!((motion.identified_tip_mass_kg(), motion.rows.len()), (None, 101));
+        // A cell that is not a number names its column.
+        let bad = text.replace(",0,0\n", ",0,x\n");
+        std::fs::write(&file, bad).unwrap();
+        let e = format!("{:#}", LineMotion::read(&file, Span::Motion).unwrap_err());
+        assert!(e.contains("holding2") && e.contains("not a number"), "{e}");
     }
 
     #[test]

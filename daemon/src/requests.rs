@@ -1,15 +1,20 @@
 //! Motion requests from clients, validated before anything moves: inside the workspace, away
 //! from singularities by the margin, inside the joint soft limits, speeds and accelerations
 //! within the limits. A rejected request says why and changes nothing.
+//!
+//! A joint outside its soft limits (pushed there unpowered, or after the limits changed) may
+//! only be moved back inside, by a recovery jog (LinuxCNC's limit override): no path, move or
+//! identification starts from there.
 
 use crate::config::Config;
 use crate::messages::Command;
 use crate::protocol::{IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams, PathParams};
 use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
 use scarad_control::{
-    Cartesian, ControllerConfig, Elbow, Jog, JogSpace, JointMove, JointVector, Mode, Motion, PathMotion, PathSpec,
-    TwoLink,
+    Cartesian, ControllerConfig, Elbow, Jog, JogLimits, JogSpace, JointMove, JointVector, Mode, Motion, PathMotion,
+    PathSpec, TwoLink,
 };
+use std::f64::consts::PI;
 use std::time::{Duration, Instant};
 
 /// The speed scale of a move that gives none: the full limits.
@@ -82,23 +87,65 @@ impl Validator {
         (self.joint_min, self.joint_max)
     }
 
+    /// Whether joint `j` at `angle` (rad) is outside its soft limits, and which way: the sign
+    /// of the way back in (−1 above the upper limit, +1 below the lower one).
+    fn way_back_in(&self, j: usize, angle: f64) -> Option<f64> {
+        if angle > self.joint_max[j] {
+            Some(-1.0)
+        } else if angle < self.joint_min[j] {
+            Some(1.0)
+        } else {
+            None
+        }
+    }
+
+    fn outside_limits(&self, j: usize, angle: f64) -> String {
+        format!(
+            "joint {} at {:.2}° is outside its soft limits [{:.1}°, {:.1}°]",
+            j + 1,
+            angle.to_degrees(),
+            self.joint_min[j].to_degrees(),
+            self.joint_max[j].to_degrees()
+        )
+    }
+
     fn check_configuration(&self, q: &JointVector<2>, what: &str) -> Result<(), String> {
-        for j in 0..2 {
-            if q[j] < self.joint_min[j] || q[j] > self.joint_max[j] {
-                return Err(format!(
-                    "{what}: joint {} at {:.2}° is outside its soft limits [{:.1}°, {:.1}°]",
-                    j + 1,
-                    q[j].to_degrees(),
-                    self.joint_min[j].to_degrees(),
-                    self.joint_max[j].to_degrees()
-                ));
-            }
+        if let Some(j) = (0..2).find(|&j| self.way_back_in(j, q[j]).is_some()) {
+            return Err(format!("{what}: {}", self.outside_limits(j, q[j])));
         }
         self.kinematics.check_away_from_singularity(q, self.singularity_margin_rad).map_err(|e| format!("{what}: {e}"))
     }
 
+    /// Refuses any motion but a recovery jog from `from` (rad) with a joint outside its soft
+    /// limits, saying how to bring it back.
+    fn check_inside(&self, from: &JointVector<2>) -> Result<(), String> {
+        match (0..2).find_map(|j| self.way_back_in(j, from[j]).map(|sign| (j, sign))) {
+            None => Ok(()),
+            Some((j, sign)) => Err(format!(
+                "{}: only a recovery jog back inside may move it: `scaractl jog --joint {} --velocity {}V --recover`",
+                self.outside_limits(j, from[j]),
+                j + 1,
+                if sign < 0.0 { "-" } else { "" }
+            )),
+        }
+    }
+
+    /// The joint range a jog from `from` (rad) keeps to in `space`: the soft limits, widened to
+    /// take in a joint outside them (which may then only move back in); in Cartesian space the
+    /// elbow also stays the singularity margin away from 0 and ±π, in the half-turn it is in.
+    fn jog_limits(&self, space: JogSpace, from: &JointVector<2>) -> JogLimits {
+        let mut limits = JogLimits { min_rad: self.joint_min, max_rad: self.joint_max, decel_rad_s2: self.joint_accel };
+        if space == JogSpace::Cartesian {
+            let (half_turn, margin) = ((from[1] / PI).floor() * PI, self.singularity_margin_rad);
+            limits.min_rad[1] = limits.min_rad[1].max(half_turn + margin);
+            limits.max_rad[1] = limits.max_rad[1].min(half_turn + PI - margin);
+        }
+        limits.containing(from)
+    }
+
     /// A joint-space move from `from` (the current setpoint, rad).
     pub fn move_to(&self, p: &MoveParams, from: &JointVector<2>) -> Result<Command, String> {
+        self.check_inside(from)?;
         let scale = p.speed_scale.unwrap_or(DEFAULT_SPEED_SCALE);
         if !(scale > 0.0 && scale <= 1.0) {
             return Err(format!("speed_scale {scale} must be in (0, 1]"));
@@ -138,6 +185,7 @@ impl Validator {
 
     /// A path starting where the tip is, planned for the controller in `mode`.
     pub fn path(&self, p: &PathParams, from: &JointVector<2>, mode: Mode) -> Result<Command, String> {
+        self.check_inside(from)?;
         let path = p.path.build().map_err(|e| e.to_string())?;
         let elbow = p.path.elbow;
         let tip = self.kinematics.forward(from);
@@ -198,6 +246,7 @@ impl Validator {
     /// excursion (on the configured nominal inertia) inside the soft limits and the
     /// following-error limit.
     pub fn identify(&self, p: &IdentifyParams, from: &JointVector<2>) -> Result<Identification, String> {
+        self.check_inside(from)?;
         let j = match p.joint {
             1 | 2 => usize::from(p.joint - 1),
             other => return Err(format!("joint {other}: there are joints 1 and 2")),
@@ -240,8 +289,14 @@ impl Validator {
         result.map_err(|e| format!("identify joint {}: {e}", j + 1))
     }
 
-    /// A jog: continuous or incremental.
+    /// A jog: continuous or incremental; or, with a joint outside its soft limits, a
+    /// recovery jog that brings it back inside.
     pub fn jog(&self, p: &JogParams, from: &JointVector<2>, now: Instant) -> Result<Command, String> {
+        if p.recover == Some(true) {
+            self.check_recovery(p, from)?;
+        } else {
+            self.check_inside(from)?;
+        }
         match (p.velocity, p.increment) {
             (Some(v), None) => {
                 let v = JointVector::from(v);
@@ -260,9 +315,11 @@ impl Validator {
                 if lease_ms == 0 || lease_ms > 5000 {
                     return Err(format!("lease_ms {lease_ms} must be in 1..=5000"));
                 }
+                let limits = self.jog_limits(space, from);
                 Ok(Command::Jog {
-                    motion: Motion::Jog(Jog { space, target: v, accel }),
+                    motion: Motion::Jog(Jog { space, target: v, accel, limits }),
                     lease_until: now + Duration::from_millis(lease_ms),
+                    recover: p.recover == Some(true),
                 })
             }
             // An increment is a short point-to-point move, joint-interpolated, in either space.
@@ -277,5 +334,111 @@ impl Validator {
             }
             _ => Err("give exactly one of `velocity` (continuous) or `increment`".into()),
         }
+    }
+
+    /// A recovery jog is a continuous joint jog, from a configuration with a joint outside its
+    /// soft limits, that moves only the joints outside and each only back inwards.
+    fn check_recovery(&self, p: &JogParams, from: &JointVector<2>) -> Result<(), String> {
+        let (JogSpaceName::Joint, Some(v), None) = (p.space, p.velocity, p.increment) else {
+            return Err("a recovery jog is a continuous joint jog: `space` joint with a `velocity`".into());
+        };
+        if (0..2).all(|j| self.way_back_in(j, from[j]).is_none()) {
+            return Err("recover: every joint is inside its soft limits; jog without `recover`".into());
+        }
+        for j in 0..2 {
+            match self.way_back_in(j, from[j]) {
+                Some(sign) if v[j] * sign < 0.0 => {
+                    return Err(format!(
+                        "recover: {}; it may only move back in ({} velocity), not {} rad/s",
+                        self.outside_limits(j, from[j]),
+                        if sign < 0.0 { "a negative" } else { "a positive" },
+                        v[j]
+                    ))
+                }
+                None if v[j] != 0.0 => {
+                    return Err(format!(
+                        "recover: joint {} is inside its soft limits and must keep still (velocity 0, not {} rad/s)",
+                        j + 1,
+                        v[j]
+                    ))
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn validator() -> Validator {
+        let text = include_str!("../../systemd/scarad.toml");
+        Validator::new(&Config::parse(text, Path::new("scarad.toml")).unwrap())
+    }
+
+    fn jog(velocity: [f64; 2], recover: Option<bool>) -> JogParams {
+        JogParams { space: JogSpaceName::Joint, velocity: Some(velocity), lease_ms: None, increment: None, recover }
+    }
+
+    /// Joint 1 at 175°, past its upper soft limit of 170°.
+    fn outside() -> JointVector<2> {
+        JointVector::<2>::new(175f64.to_radians(), 90f64.to_radians())
+    }
+
+    #[test]
+    fn a_joint_outside_its_limits_refuses_every_motion_but_a_recovery_jog_inwards() {
+        let (v, from, now) = (validator(), outside(), Instant::now());
+        let hint = "joint 1 at 175.00° is outside its soft limits [-170.0°, 170.0°]: only a recovery jog back inside \
+                    may move it: `scaractl jog --joint 1 --velocity -V --recover`";
+        let to = MoveParams { joint_deg: Some([0.0, 90.0]), ..MoveParams::default() };
+        assert_eq!(v.move_to(&to, &from).unwrap_err(), hint);
+        let line = LineParams { to: [0.4, 0.0], speed_m_s: None, accel_m_s2: None };
+        assert_eq!(v.line(&line, &from, Mode::Lookahead).unwrap_err(), hint);
+        let identify = IdentifyParams { joint: 2, amplitude_nm: None, band_hz: None, duration_s: None };
+        assert_eq!(v.identify(&identify, &from).unwrap_err(), hint);
+        assert_eq!(v.jog(&jog([-0.1, 0.0], None), &from, now).unwrap_err(), hint);
+
+        let Ok(Command::Jog { motion: Motion::Jog(recovery), .. }) = v.jog(&jog([-0.1, 0.0], Some(true)), &from, now)
+        else {
+            panic!("a recovery jog inwards is accepted")
+        };
+        // Back in as far as the lower limit; out no further than where it is.
+        let limits = recovery.limits;
+        assert_eq!((limits.min_rad[0], limits.max_rad[0]), (-170f64.to_radians(), from[0]));
+        assert_eq!(limits.decel_rad_s2, JointVector::<2>::new(35.0, 100.0));
+        for (velocity, refusal) in [
+            ([0.1, 0.0], "it may only move back in (a negative velocity), not 0.1 rad/s"),
+            ([-0.1, 0.1], "joint 2 is inside its soft limits and must keep still (velocity 0, not 0.1 rad/s)"),
+        ] {
+            let e = v.jog(&jog(velocity, Some(true)), &from, now).unwrap_err();
+            assert!(e.ends_with(refusal), "{e}");
+        }
+        let cartesian = JogParams { space: JogSpaceName::Cartesian, ..jog([-0.1, 0.0], Some(true)) };
+        assert!(v.jog(&cartesian, &from, now).unwrap_err().starts_with("a recovery jog is a continuous joint jog"));
+        let inside = JointVector::<2>::new(0.0, 1.0);
+        let e = v.jog(&jog([-0.1, 0.0], Some(true)), &inside, now).unwrap_err();
+        assert_eq!(e, "recover: every joint is inside its soft limits; jog without `recover`");
+    }
+
+    #[test]
+    fn a_cartesian_jog_keeps_the_elbow_the_singularity_margin_from_0_and_180_degrees() {
+        let v = validator();
+        let from = JointVector::<2>::new(0.0, 90f64.to_radians());
+        let cartesian = JogParams { space: JogSpaceName::Cartesian, ..jog([0.1, 0.0], None) };
+        let Ok(Command::Jog { motion: Motion::Jog(j), .. }) = v.jog(&cartesian, &from, Instant::now()) else {
+            panic!("accepted")
+        };
+        assert!((j.limits.min_rad[1] - 5f64.to_radians()).abs() < 1e-12, "{:?}", j.limits);
+        assert!((j.limits.max_rad[1] - 150f64.to_radians()).abs() < 1e-12, "the soft limit is inside the margin");
+        let down = v.jog_limits(JogSpace::Cartesian, &JointVector::<2>::new(0.0, -90f64.to_radians()));
+        assert!(
+            (down.min_rad[1] + 150f64.to_radians()).abs() < 1e-12
+                && (down.max_rad[1] + 5f64.to_radians()).abs() < 1e-12
+        );
+        let joint = v.jog_limits(JogSpace::Joint, &from);
+        assert_eq!((joint.min_rad[1], joint.max_rad[1]), (-150f64.to_radians(), 150f64.to_radians()));
     }
 }

@@ -10,22 +10,25 @@ use crate::protocol::{
     MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SetModeParams, Status,
     Stop, SubscribeParams,
 };
-use crate::recording::Recorder;
+use crate::recording::{CreateError, Recorder, RecordingDirectory};
 use crate::requests::Validator;
 use crate::status::{BusBudget, Tracker};
+use anyhow::Context;
 use scarad_control::identify::MeasurementChain;
 use scarad_control::{JointVector, Mode, Motion};
 use serde_json::{json, Value};
 use std::collections::HashMap;
 use std::future::Future;
-use std::os::unix::fs::PermissionsExt;
+use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::unix::OwnedReadHalf;
 use tokio::net::{UnixListener, UnixStream};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot, OwnedSemaphorePermit, Semaphore};
+use tokio::task::JoinHandle;
 
 /// How long a command waits for the control thread.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
@@ -33,7 +36,7 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 /// State shared by the socket's connections and the telemetry pump.
 pub struct Shared {
     validator: Validator,
-    recording_dir: std::path::PathBuf,
+    recordings: RecordingDirectory,
     tracker: Mutex<Tracker>,
     commands: Mutex<rtrb::Producer<RtRequest>>,
     pending: Mutex<HashMap<u64, oneshot::Sender<Reply>>>,
@@ -45,10 +48,15 @@ pub struct Shared {
 
 impl Shared {
     /// The shared state over the command queue's producer end.
-    pub fn new(config: &Config, bus: BusBudget, commands: rtrb::Producer<RtRequest>) -> Arc<Shared> {
+    pub fn new(
+        config: &Config,
+        recordings: RecordingDirectory,
+        bus: BusBudget,
+        commands: rtrb::Producer<RtRequest>,
+    ) -> Arc<Shared> {
         Arc::new(Shared {
             validator: Validator::new(config),
-            recording_dir: config.recording.directory.clone(),
+            recordings,
             tracker: Mutex::new(Tracker::new(bus)),
             commands: Mutex::new(commands),
             pending: Mutex::new(HashMap::new()),
@@ -143,7 +151,7 @@ impl Shared {
             return Err(ErrorObject::new(
                 ErrorCode::WrongState,
                 format!(
-                    "the arm is {:?}; motions start from Holding (`enable`, and wait for the motion to end)",
+                    "the arm is {}; motions start from holding (`enable`, and wait for the motion to end)",
                     t.state
                 ),
             ));
@@ -254,7 +262,7 @@ impl Shared {
                 ))
             }
             Ending::Stopped(state) => {
-                return refused(format!("identify joint {joint}: stopped {ran}; the arm is {state:?}"))
+                return refused(format!("identify joint {joint}: stopped {ran}; the arm is {state}"))
             }
             Ending::Gap => {
                 return Err(ErrorObject::new(
@@ -281,32 +289,46 @@ impl Shared {
                         format!("already recording to {}", r.path().display()),
                     ));
                 }
-                let name = match p.name {
-                    Some(n) if n.is_empty() || n.contains('/') || n.starts_with('.') => {
-                        return Err(ErrorObject::new(
-                            ErrorCode::InvalidParams,
-                            format!("`{n}` is not a plain file name"),
-                        ))
-                    }
-                    Some(n) => n,
-                    None => format!(
-                        "scarad-{}.csv",
-                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
-                    ),
-                };
-                let path = self.recording_dir.join(name);
-                let r = Recorder::create(&path)
-                    .map_err(|e| ErrorObject::new(ErrorCode::Internal, format!("{}: {e}", path.display())))?;
+                let name = p.name.unwrap_or_else(|| {
+                    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH);
+                    format!("scarad-{}.csv", now.map_or(0, |d| d.as_secs()))
+                });
+                let r = self.recordings.create(&name).map_err(|e| {
+                    let code = match e {
+                        CreateError::Name(_) => ErrorCode::InvalidParams,
+                        CreateError::Exists(_) => ErrorCode::Rejected,
+                        CreateError::Io(..) => ErrorCode::Internal,
+                    };
+                    ErrorObject::new(code, e.to_string())
+                })?;
+                let file = r.path().into();
                 *recorder = Some(r);
-                Ok(Recording { file: path, rows: None })
+                Ok(Recording { file, rows: None })
             }
             RecordAction::Stop => {
-                let mut r = recorder.take().ok_or_else(|| ErrorObject::new(ErrorCode::WrongState, "not recording"))?;
-                r.flush().map_err(|e| ErrorObject::new(ErrorCode::Internal, e.to_string()))?;
-                Ok(Recording { file: r.path().into(), rows: Some(r.rows()) })
+                let r = recorder.take().ok_or_else(|| ErrorObject::new(ErrorCode::WrongState, "not recording"))?;
+                finish(r).map_err(|e| ErrorObject::new(ErrorCode::Internal, e))
             }
         }
     }
+
+    /// Flushes and closes the recording in progress, if any (the daemon is stopping).
+    pub fn finish_recording(&self) {
+        if let Some(r) = self.recorder.lock().expect("recorder lock").take() {
+            match finish(r) {
+                Ok(Recording { file, rows }) => {
+                    tracing::info!("recording {} closed, {} rows", file.display(), rows.unwrap_or(0));
+                }
+                Err(e) => tracing::error!("{e}"),
+            }
+        }
+    }
+}
+
+/// Flushes a recording to its file: whole rows only.
+fn finish(mut r: Recorder) -> Result<Recording, String> {
+    r.flush().map_err(|e| format!("recording {}: {e}", r.path().display()))?;
+    Ok(Recording { file: r.path().into(), rows: Some(r.rows()) })
 }
 
 /// Reads a request's params as method `M`'s, answers them with `handle`, and writes its reply
@@ -337,29 +359,96 @@ fn refusal_error(refusal: &Refusal) -> ErrorObject {
     ErrorObject::new(ErrorCode::WrongState, refusal.to_string())
 }
 
-/// Binds the control socket with mode 0660 (a stale socket file is replaced). The socket is
-/// bound and made listening under a temporary name and renamed into place, so that it appears
-/// ready: a client that sees the file between `bind` and `listen` would be refused.
-pub fn bind(path: &Path) -> std::io::Result<UnixListener> {
+/// The connections served at once. Beyond them a connection gets an e-stop window.
+pub const MAX_CONNECTIONS: usize = 32;
+/// A connection that completes no line and takes no reply for this long is closed (a
+/// `subscribe` stream only needs its replies taken).
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(60);
+/// Over [`MAX_CONNECTIONS`], a new connection is served one `estop` if it sends it within this
+/// long, and then closed; any other request is refused.
+pub const ESTOP_WINDOW: Duration = Duration::from_secs(1);
+/// E-stop windows open at once. The newest connections get them: a new one closes the oldest
+/// still waiting for its line, so a flood of connections cannot keep the next
+/// `scaractl estop` out.
+pub const ESTOP_WINDOWS: usize = 16;
+
+/// How many connections the server serves, and for how long (the constants above; tests
+/// shorten them).
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// [`MAX_CONNECTIONS`].
+    pub connections: usize,
+    /// [`IDLE_TIMEOUT`].
+    pub idle: Duration,
+    /// [`ESTOP_WINDOW`].
+    pub estop_window: Duration,
+    /// [`ESTOP_WINDOWS`].
+    pub estop_windows: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            connections: MAX_CONNECTIONS,
+            idle: IDLE_TIMEOUT,
+            estop_window: ESTOP_WINDOW,
+            estop_windows: ESTOP_WINDOWS,
+        }
+    }
+}
+
+/// Binds the control socket with mode 0660 (a stale socket file is replaced; anything else
+/// at the path, or a daemon answering there, is refused). The socket is bound and made
+/// listening under a temporary name and renamed into place, so that it appears ready: a
+/// client that sees the file between `bind` and `listen` would be refused. Call it within
+/// the runtime.
+pub fn bind(path: &Path) -> anyhow::Result<UnixListener> {
+    let context = || format!("binding the control socket {} (socket.path)", path.display());
+    if std::os::unix::net::UnixStream::connect(path).is_ok() {
+        return Err(anyhow::anyhow!("a daemon is serving there already")).with_context(context);
+    }
     let mut binding = path.as_os_str().to_owned();
     binding.push(".binding");
     let binding = std::path::PathBuf::from(binding);
-    if binding.exists() {
-        std::fs::remove_file(&binding)?;
+    for stale in [path, &binding] {
+        remove_stale_socket(stale).with_context(context)?;
     }
-    let listener = UnixListener::bind(&binding)?;
-    std::fs::set_permissions(&binding, std::fs::Permissions::from_mode(0o660))?;
-    std::fs::rename(&binding, path)?;
+    let listener = UnixListener::bind(&binding).with_context(context)?;
+    std::fs::set_permissions(&binding, std::fs::Permissions::from_mode(0o660)).with_context(context)?;
+    std::fs::rename(&binding, path).with_context(context)?;
     Ok(listener)
 }
 
-/// Serves connections until the listener fails.
-pub async fn serve(listener: UnixListener, shared: Arc<Shared>) {
+/// Removes a socket file nobody serves; refuses to remove anything else.
+fn remove_stale_socket(path: &Path) -> anyhow::Result<()> {
+    match std::fs::symlink_metadata(path) {
+        Ok(meta) if meta.file_type().is_socket() => Ok(std::fs::remove_file(path)?),
+        Ok(_) => anyhow::bail!("{} exists and is not a socket; not replaced", path.display()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Serves connections until the listener fails: up to `limits.connections` in full, and
+/// beyond them e-stop windows.
+pub async fn serve(listener: UnixListener, shared: Arc<Shared>, limits: Limits) {
+    let slots = Arc::new(Semaphore::new(limits.connections));
+    let windows = Arc::new(Windows::new(limits.estop_windows));
     loop {
         match listener.accept().await {
-            Ok((stream, _)) => {
-                tokio::spawn(connection(stream, Arc::clone(&shared)));
-            }
+            Ok((stream, _)) => match Arc::clone(&slots).try_acquire_owned() {
+                Ok(slot) => {
+                    let shared = Arc::clone(&shared);
+                    tokio::spawn(async move {
+                        connection(stream, shared, limits).await;
+                        drop(slot);
+                    });
+                }
+                Err(_) => {
+                    let window = windows.open().await;
+                    tokio::spawn(estop_window(stream, window, Arc::clone(&shared), Arc::clone(&windows), limits));
+                }
+            },
             Err(e) => {
                 tracing::error!("control socket accept failed: {e}");
                 tokio::time::sleep(Duration::from_millis(100)).await;
@@ -368,31 +457,89 @@ pub async fn serve(listener: UnixListener, shared: Arc<Shared>) {
     }
 }
 
-async fn connection(stream: UnixStream, shared: Arc<Shared>) {
+/// A line read from a connection.
+enum Line {
+    /// A complete line, without its newline (the last line may lack one).
+    Complete,
+    /// More than [`Request::MAX_LINE_BYTES`] without a newline; not read further.
+    TooLong,
+    /// The client has closed its end.
+    End,
+}
+
+/// Reads the next line into `buf`, buffering at most [`Request::MAX_LINE_BYTES`] and its
+/// newline.
+async fn read_line(reader: &mut BufReader<OwnedReadHalf>, buf: &mut Vec<u8>) -> std::io::Result<Line> {
+    buf.clear();
+    let n = (&mut *reader).take(Request::MAX_LINE_BYTES as u64 + 1).read_until(b'\n', buf).await?;
+    Ok(if buf.last() == Some(&b'\n') {
+        buf.pop();
+        Line::Complete
+    } else if n > Request::MAX_LINE_BYTES {
+        Line::TooLong
+    } else if n == 0 {
+        Line::End
+    } else {
+        Line::Complete
+    })
+}
+
+fn too_long() -> Response {
+    let error = ErrorObject::new(
+        ErrorCode::InvalidRequest,
+        format!("the line is longer than {} bytes; closing the connection", Request::MAX_LINE_BYTES),
+    );
+    Response::err(Value::Null, error)
+}
+
+fn line_of(response: &Response) -> String {
+    serde_json::to_string(response).expect("responses serialise")
+}
+
+/// One connection: its requests in turn, the replies and any `subscribe` stream through one
+/// writer task, which gives up on a client that takes no reply for `limits.idle`.
+async fn connection(stream: UnixStream, shared: Arc<Shared>, limits: Limits) {
     let (read, mut write) = stream.into_split();
     let (tx, mut rx) = mpsc::channel::<String>(64);
     let writer = tokio::spawn(async move {
         while let Some(line) = rx.recv().await {
-            if write.write_all(line.as_bytes()).await.is_err() || write.write_all(b"\n").await.is_err() {
+            let sent = async { write.write_all(line.as_bytes()).await.and(write.write_all(b"\n").await) };
+            if !matches!(tokio::time::timeout(limits.idle, sent).await, Ok(Ok(()))) {
                 break;
             }
         }
     });
-    let mut lines = BufReader::new(read).lines();
-    while let Ok(Some(line)) = lines.next_line().await {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let response = match serde_json::from_str::<Value>(&line) {
-            Err(e) => Response::err(Value::Null, ErrorObject::new(ErrorCode::ParseError, format!("not JSON: {e}"))),
-            Ok(value) => match serde_json::from_value::<Request>(value) {
-                Err(e) => Response::err(
-                    Value::Null,
-                    ErrorObject::new(ErrorCode::InvalidRequest, format!("not a request: {e}")),
-                ),
+    let mut reader = BufReader::new(read);
+    let mut buf = Vec::new();
+    // A stream of `subscribe` replies; ended with the connection.
+    let mut subscription: Option<JoinHandle<()>> = None;
+    loop {
+        let subscribed = subscription.is_some();
+        let next = async {
+            if subscribed {
+                Ok(read_line(&mut reader, &mut buf).await)
+            } else {
+                tokio::time::timeout(limits.idle, read_line(&mut reader, &mut buf)).await
+            }
+        };
+        let line = tokio::select! {
+            line = next => line,
+            // The writer gave up: nobody takes the replies.
+            () = tx.closed() => break,
+        };
+        let response = match line {
+            Ok(Ok(Line::Complete)) if buf.trim_ascii().is_empty() => continue,
+            Ok(Ok(Line::Complete)) => match Request::from_line(&buf) {
+                Err(e) => Response::err(Value::Null, e),
+                Ok(request) if request.method == SubscribeParams::NAME && subscribed => {
+                    Response::err(request.id, ErrorObject::new(ErrorCode::WrongState, "already subscribed"))
+                }
                 Ok(request) if request.method == SubscribeParams::NAME => {
                     match subscribe(&shared, &request, tx.clone()) {
-                        Ok(()) => continue,
+                        Ok(stream) => {
+                            subscription = Some(stream);
+                            continue;
+                        }
                         Err(e) => Response::err(request.id, e),
                     }
                 }
@@ -404,33 +551,211 @@ async fn connection(stream: UnixStream, shared: Arc<Shared>) {
                     }
                 }
             },
+            Ok(Ok(Line::TooLong)) => {
+                let _ = tx.send(line_of(&too_long())).await;
+                break;
+            }
+            // The client went, the socket failed, or it sent no line for `limits.idle`.
+            Ok(Ok(Line::End) | Err(_)) | Err(_) => break,
         };
-        if tx.send(serde_json::to_string(&response).expect("responses serialise")).await.is_err() {
+        if tx.send(line_of(&response)).await.is_err() {
             break;
         }
+    }
+    if let Some(stream) = subscription {
+        stream.abort();
     }
     drop(tx);
     let _ = writer.await;
 }
 
-/// `subscribe {"rate_hz": N}`: status lines at N Hz (1..=100) until the client goes.
-fn subscribe(shared: &Arc<Shared>, request: &Request, tx: mpsc::Sender<String>) -> Result<(), ErrorObject> {
+/// The e-stop windows: at most `max` connections (and so file descriptors) at once, those
+/// still waiting for their line oldest first, each with the sender that keeps it waiting.
+struct Windows {
+    slots: Arc<Semaphore>,
+    waiting: Mutex<std::collections::VecDeque<(u64, oneshot::Sender<()>)>>,
+    next: AtomicU64,
+}
+
+/// An open e-stop window.
+struct Window {
+    id: u64,
+    _slot: OwnedSemaphorePermit,
+    /// Fails when a newer connection takes the window.
+    taken: oneshot::Receiver<()>,
+}
+
+impl Windows {
+    fn new(max: usize) -> Windows {
+        Windows {
+            slots: Arc::new(Semaphore::new(max)),
+            waiting: Mutex::new(std::collections::VecDeque::new()),
+            next: AtomicU64::new(0),
+        }
+    }
+
+    /// A window for a new connection. If all are open, the oldest still waiting for its line
+    /// is closed, and this waits until it is gone (if every window is serving its `estop`,
+    /// until one is done).
+    async fn open(&self) -> Window {
+        let slot = match Arc::clone(&self.slots).try_acquire_owned() {
+            Ok(slot) => slot,
+            Err(_) => {
+                drop(self.waiting.lock().expect("windows lock").pop_front());
+                Arc::clone(&self.slots).acquire_owned().await.expect("the semaphore is never closed")
+            }
+        };
+        let id = self.next.fetch_add(1, Ordering::Relaxed);
+        let (keep, taken) = oneshot::channel();
+        self.waiting.lock().expect("windows lock").push_back((id, keep));
+        Window { id, _slot: slot, taken }
+    }
+
+    /// The window's line is in: it is no longer taken by a newer connection.
+    fn read(&self, id: u64) {
+        self.waiting.lock().expect("windows lock").retain(|(i, _)| *i != id);
+    }
+}
+
+/// A connection over [`MAX_CONNECTIONS`]: its first line, if it comes within the window and is
+/// an `estop`, is served; anything else is refused, and the connection closed.
+async fn estop_window(
+    stream: UnixStream,
+    mut window: Window,
+    shared: Arc<Shared>,
+    windows: Arc<Windows>,
+    limits: Limits,
+) {
+    let (read, mut write) = stream.into_split();
+    let mut reader = BufReader::new(read);
+    let mut buf = Vec::new();
+    let line = tokio::select! {
+        line = tokio::time::timeout(limits.estop_window, read_line(&mut reader, &mut buf)) => line.ok(),
+        _ = &mut window.taken => None,
+    };
+    windows.read(window.id);
+    let busy = |id: Value| {
+        let error = ErrorObject::new(
+            ErrorCode::WrongState,
+            format!(
+                "the daemon serves {} connections at once; over that only `estop` is served, sent within {:?} of \
+                 connecting",
+                limits.connections, limits.estop_window
+            ),
+        );
+        Response::err(id, error)
+    };
+    let response = match line {
+        Some(Ok(Line::Complete)) => match Request::from_line(&buf) {
+            Ok(request) if request.method == EStop::NAME => {
+                let id = request.id.clone();
+                match shared.dispatch(&request.method, request.params).await {
+                    Ok(result) => Response::ok(id, result),
+                    Err(error) => Response::err(id, error),
+                }
+            }
+            Ok(request) => busy(request.id),
+            Err(e) => Response::err(Value::Null, e),
+        },
+        Some(Ok(Line::TooLong)) => too_long(),
+        _ => busy(Value::Null),
+    };
+    let reply = format!("{}\n", line_of(&response));
+    let _ = tokio::time::timeout(limits.estop_window, write.write_all(reply.as_bytes())).await;
+}
+
+/// `subscribe {"rate_hz": N}`: status lines at N Hz (1..=100) until the connection ends.
+fn subscribe(shared: &Arc<Shared>, request: &Request, tx: mpsc::Sender<String>) -> Result<JoinHandle<()>, ErrorObject> {
     let p: SubscribeParams = parse(request.params.clone())?;
     if !(1.0..=100.0).contains(&p.rate_hz) {
         return Err(ErrorObject::new(ErrorCode::InvalidParams, format!("rate_hz {} must be in 1..=100", p.rate_hz)));
     }
     let shared = Arc::clone(shared);
     let id = request.id.clone();
-    tokio::spawn(async move {
+    Ok(tokio::spawn(async move {
         let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / p.rate_hz));
         loop {
             tick.tick().await;
             let status = result::<SubscribeParams>(shared.status());
-            let line = serde_json::to_string(&Response::ok(id.clone(), status)).expect("serialises");
-            if tx.send(line).await.is_err() {
+            if tx.send(line_of(&Response::ok(id.clone(), status))).await.is_err() {
                 break;
             }
         }
-    });
-    Ok(())
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scarad_drivers::FrameSet;
+    use tokio::io::AsyncReadExt;
+
+    /// A server with `limits` on a socket in `dir`, no control thread behind it.
+    fn server(dir: &Path, limits: Limits) -> std::path::PathBuf {
+        let config = Config::parse(include_str!("../../systemd/scarad.toml"), Path::new("scarad.toml")).unwrap();
+        let recordings = RecordingDirectory::open(dir).unwrap();
+        let budget = BusBudget { bitrate: 500_000, frames: FrameSet::default(), period: Duration::from_millis(1) };
+        let (commands, _) = rtrb::RingBuffer::new(1);
+        let socket = dir.join("scarad.sock");
+        tokio::spawn(serve(bind(&socket).unwrap(), Shared::new(&config, recordings, budget, commands), limits));
+        socket
+    }
+
+    /// All the daemon writes until it closes the connection, and when it closed it.
+    async fn until_closed(mut stream: UnixStream) -> (String, Instant) {
+        let mut text = String::new();
+        stream.read_to_string(&mut text).await.unwrap();
+        (text, Instant::now())
+    }
+
+    #[tokio::test]
+    async fn a_quiet_connection_is_closed_after_the_idle_time_and_a_subscribed_one_is_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let idle = Duration::from_millis(200);
+        let socket = server(dir.path(), Limits { idle, ..Limits::default() });
+        let started = Instant::now();
+        let quiet = UnixStream::connect(&socket).await.unwrap();
+        let mut subscribed = UnixStream::connect(&socket).await.unwrap();
+        subscribed.write_all(b"{\"method\":\"subscribe\",\"params\":{\"rate_hz\":20}}\n").await.unwrap();
+        let (said, closed) = until_closed(quiet).await;
+        let after = closed - started;
+        assert!(said.is_empty() && after >= idle && after < 5 * idle, "closed after {after:?}: {said}");
+        let mut lines = BufReader::new(subscribed).lines();
+        while started.elapsed() < 4 * idle {
+            let line = tokio::time::timeout(idle, lines.next_line()).await.expect("the stream goes on");
+            assert!(line.unwrap().unwrap().contains("\"result\""));
+        }
+    }
+
+    #[tokio::test]
+    async fn over_the_bound_a_connection_may_only_estop_and_the_newest_windows_stay_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let window = Duration::from_millis(300);
+        let limits = Limits { connections: 1, estop_window: window, estop_windows: 2, ..Limits::default() };
+        let socket = server(dir.path(), limits);
+        let _served = UnixStream::connect(&socket).await.unwrap();
+        let mut asks = UnixStream::connect(&socket).await.unwrap();
+        asks.write_all(b"{\"id\":5,\"method\":\"status\"}\n").await.unwrap();
+        let (said, _) = until_closed(asks).await;
+        assert!(said.contains("\"id\":5") && said.contains("serves 1 connections at once"), "{said}");
+
+        // Three quiet ones over the bound: the third closes the first's window at once.
+        let started = Instant::now();
+        let mut quiet = Vec::new();
+        for _ in 0..3 {
+            quiet.push(UnixStream::connect(&socket).await.unwrap());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let closed: Vec<Duration> = {
+            let mut closed = Vec::new();
+            for stream in quiet {
+                let (said, at) = until_closed(stream).await;
+                assert!(said.contains("only `estop` is served"), "{said}");
+                closed.push(at - started);
+            }
+            closed
+        };
+        assert!(closed[0] < window / 2, "the oldest window closed after {:?}", closed[0]);
+        assert!(closed[1] >= window && closed[2] >= window, "{closed:?}");
+    }
 }

@@ -2,7 +2,7 @@
 //! histogram and overrun count, the bus accounting, and the status document `status` returns.
 
 use crate::messages::Telemetry;
-use crate::protocol::{BusStatus, LatencySummary, Status};
+use crate::protocol::{BusStatus, Fault, LatencySummary, Status, StopCategory};
 use scarad_drivers::FrameSet;
 use std::time::Duration;
 
@@ -146,7 +146,7 @@ impl Tracker {
     pub fn status(&self, recording: Option<String>) -> Status {
         Status {
             telemetry: self.latest,
-            fault_text: self.latest.and_then(|t| t.fault).map(|f| f.to_string()),
+            fault_text: self.latest.and_then(|t| Some(fault_text(&t.fault?, t.stop_category))),
             overruns: self.overruns,
             latency: self.latency.summary(),
             compute: self.compute.summary(),
@@ -154,6 +154,15 @@ impl Tracker {
             bus: self.bus.status(self.latest.as_ref()),
             recording,
         }
+    }
+}
+
+/// A fault as the status shows it: what happened and how it stops the arm.
+fn fault_text(fault: &Fault, category: Option<StopCategory>) -> String {
+    match category {
+        Some(StopCategory::Zero) => format!("{fault} (stop category 0: torque off, brakes closed)"),
+        Some(StopCategory::One) => format!("{fault} (stop category 1: controlled stop)"),
+        None => fault.to_string(),
     }
 }
 

@@ -3,121 +3,23 @@
 #![cfg(feature = "sim")]
 
 use scarad::client::{Client, ClientError};
-use scarad::config::Config;
+use scarad::config::{AfterStop, Config};
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
     ArmState, Disable, EStop, Enable, ErrorCode, ErrorObject, Fault, GetStatus, IdentifyParams, JogParams,
-    JogSpaceName, LineParams, MoveParams, PathParams, RecordAction, RecordParams, Reset, SetModeParams, Status, Stop,
-    Telemetry,
+    JogSpaceName, LineParams, MoveParams, PathParams, RecordAction, RecordParams, Reset, SetModeParams, Stop,
+    StopCategory,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, TwoLink};
 use scarad_control::{Path as GeometricPath, PathKind, PathSpec};
 use scarad_drivers::cia402::DriveState;
-use serde_json::{json, Value};
-use std::io::{BufRead, BufReader, Write};
-use std::os::unix::net::UnixStream;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::thread::JoinHandle;
+use serde_json::json;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-const SIM_CONFIG: &str = include_str!("../../examples/scarad-sim.toml");
-
-/// A daemon on its own thread, stopped (as SIGTERM stops it) when dropped.
-struct Daemon {
-    _dir: tempfile::TempDir,
-    socket: PathBuf,
-    sim_socket: PathBuf,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<Option<Telemetry>>>>,
-}
-
-impl Daemon {
-    fn start_with(edit: impl FnOnce(&mut Config)) -> Daemon {
-        let dir = tempfile::tempdir().unwrap();
-        let mut config = Config::parse(SIM_CONFIG, Path::new("scarad-sim.toml")).unwrap();
-        config.socket.path = dir.path().join("scarad.sock");
-        config.recording.directory = dir.path().into();
-        config.bus.sim_control_socket = Some(dir.path().join("sim.sock"));
-        edit(&mut config);
-        let stop = Arc::new(AtomicBool::new(false));
-        let (socket, sim_socket) = (config.socket.path.clone(), dir.path().join("sim.sock"));
-        let stop_thread = Arc::clone(&stop);
-        let thread = std::thread::spawn(move || scarad::daemon::run(config, stop_thread));
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while !socket.exists() {
-            assert!(Instant::now() < deadline, "the daemon did not open its socket");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        Daemon { _dir: dir, socket, sim_socket, stop, thread: Some(thread) }
-    }
-
-    fn start() -> Daemon {
-        Daemon::start_with(|_| {})
-    }
-
-    fn client(&self) -> Client {
-        Client::connect(&self.socket).unwrap()
-    }
-
-    fn inject(&self, fault: Value) {
-        let stream = UnixStream::connect(&self.sim_socket).unwrap();
-        let mut writer = stream.try_clone().unwrap();
-        writeln!(writer, "{fault}").unwrap();
-        let mut reply = String::new();
-        BufReader::new(stream).read_line(&mut reply).unwrap();
-        assert!(reply.contains("\"ok\""), "{reply}");
-    }
-
-    /// Stops as SIGTERM does and returns the last telemetry.
-    fn shut_down(mut self) -> Telemetry {
-        self.stop.store(true, Ordering::Relaxed);
-        self.thread.take().unwrap().join().unwrap().unwrap().expect("telemetry")
-    }
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// The latest telemetry (the control thread has run by the time a test asks).
-fn telemetry(c: &mut Client) -> Telemetry {
-    c.request(&GetStatus {}).unwrap().telemetry.expect("telemetry")
-}
-
-fn state(c: &mut Client) -> ArmState {
-    telemetry(c).state
-}
-
-fn wait_for(c: &mut Client, what: &str, done: impl Fn(&Status) -> bool) -> Status {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let s = c.request(&GetStatus {}).unwrap();
-        if done(&s) {
-            return s;
-        }
-        assert!(Instant::now() < deadline, "timed out waiting for {what}: {s:?}");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-/// Waits for the arm to be in `want`; its telemetry then.
-fn wait_state(c: &mut Client, want: ArmState) -> Telemetry {
-    let s = wait_for(c, want.name(), |s| s.telemetry.is_some_and(|t| t.state == want));
-    s.telemetry.expect("telemetry")
-}
-
-fn enable(c: &mut Client) {
-    c.request(&Enable {}).unwrap();
-    wait_state(c, ArmState::Holding);
-}
+mod common;
+use common::*;
 
 fn move_to(c: &mut Client, target: MoveParams) {
     c.request(&target).unwrap();
@@ -133,12 +35,6 @@ fn joint_deg(q: [f64; 2]) -> MoveParams {
 
 fn line(to: [f64; 2], speed_m_s: f64, accel_m_s2: f64) -> LineParams {
     LineParams { to, speed_m_s: Some(speed_m_s), accel_m_s2: Some(accel_m_s2) }
-}
-
-/// A line path from `start_m` on the upper elbow.
-fn line_path(start_m: [f64; 2], direction: [f64; 2], length_m: f64, speed_m_s: f64, accel_m_s2: f64) -> PathParams {
-    let path = PathSpec::line(Cartesian::from(start_m), Cartesian::from(direction), length_m, Elbow::Up);
-    PathParams { path, speed_m_s, accel_m_s2 }
 }
 
 fn identify(joint: u8) -> IdentifyParams {
@@ -268,7 +164,7 @@ fn jogs_continuous_with_lease_and_incremental() {
     let mut c = daemon.client();
     enable(&mut c);
     let q0 = telemetry(&mut c).q_rad;
-    let jog = |space, velocity, lease_ms, increment| JogParams { space, velocity, lease_ms, increment };
+    let jog = |space, velocity, lease_ms, increment| JogParams { space, velocity, lease_ms, increment, recover: None };
     // Continuous: the lease lapses and the jog ramps down to Holding by itself.
     c.request(&jog(JogSpaceName::Joint, Some([0.05, 0.0]), Some(50), None)).unwrap();
     wait_state(&mut c, ArmState::Jogging);
@@ -384,20 +280,36 @@ fn a_silenced_drive_faults_within_three_cycles_with_zero_torque() {
 
 #[test]
 fn a_drive_fault_and_a_following_error_trip_and_latch() {
-    let daemon = Daemon::start_with(|c| c.limits.following_error_rad = [0.05, 0.05]);
-    let mut c = daemon.client();
-    enable(&mut c);
-    daemon.inject(json!({ "fault": "drive_fault", "node": 1, "code": 0x2310 }));
-    let t = wait_state(&mut c, ArmState::Fault);
-    assert!(matches!(t.fault, Some(Fault::DriveFault { code: 0x2310, .. })), "{t:?}");
-    c.request(&Reset {}).unwrap();
-    wait_state(&mut c, ArmState::Disabled);
-    enable(&mut c);
-    // A jump of 0.1 rad in joint 1's encoder is a following error over 0.05 rad.
-    daemon.inject(json!({ "fault": "encoder_jump", "node": 1, "counts": 16688 }));
-    let t = wait_state(&mut c, ArmState::Fault);
-    assert!(matches!(t.fault, Some(Fault::FollowingError { joint: 1, .. })), "{t:?}");
-    assert_eq!(t.torque_nm, [0.0, 0.0]);
+    for after_stop in [AfterStop::Disable, AfterStop::Hold] {
+        let daemon = Daemon::start_with(|c| {
+            c.limits.following_error_rad = [0.05, 0.05];
+            c.faults.after_stop = after_stop;
+        });
+        let mut c = daemon.client();
+        enable(&mut c);
+        daemon.inject(json!({ "fault": "drive_fault", "node": 1, "code": 0x2310 }));
+        let t = wait_state(&mut c, ArmState::Fault);
+        assert!(matches!(t.fault, Some(Fault::DriveFault { code: 0x2310, .. })), "{t:?}");
+        // The drive no longer takes torque: category 0.
+        assert_eq!((t.stop_category, t.torque_nm), (Some(StopCategory::Zero), [0.0, 0.0]));
+        c.request(&Reset {}).unwrap();
+        wait_state(&mut c, ArmState::Disabled);
+        enable(&mut c);
+        // A jump of 0.1 rad in joint 1's encoder is a following error over 0.05 rad.
+        daemon.inject(json!({ "fault": "encoder_jump", "node": 1, "counts": 16688 }));
+        let t = wait_state(&mut c, ArmState::Fault);
+        assert!(matches!(t.fault, Some(Fault::FollowingError { joint: 1, .. })), "{t:?}");
+        // The drives still take torque: a category-1 stop, then the arm holds where it stopped
+        // or the torque goes off, as configured. Reset clears the latch once the stop has ended.
+        assert_eq!(t.stop_category, Some(StopCategory::One));
+        reset_after_the_stop(&mut c);
+        let (state, drives) = match after_stop {
+            AfterStop::Hold => (ArmState::Holding, DriveState::OperationEnabled),
+            AfterStop::Disable => (ArmState::Disabled, DriveState::SwitchOnDisabled),
+        };
+        let t = wait_state(&mut c, state);
+        assert_eq!(t.drive_state, [Some(drives); 2], "{t:?}");
+    }
 }
 
 #[test]

@@ -5,16 +5,15 @@
 //! simulated arm's thread allocates freely. Also: a bus-off reported by the bus is a fault.
 #![cfg(feature = "sim")]
 
-use scarad::config::Config;
-use scarad::control_loop::{ControlLoop, Queues};
-use scarad::daemon::control_loop;
-use scarad::embedded_sim::EmbeddedSim;
+mod common;
+
+use common::{control_bench, test_queues, TestQueues};
+use scarad::control_loop::ControlLoop;
 use scarad::messages::{ArmState, Command, Fault};
 use scarad_control::identify::{Identification, IdentifySpec};
 use scarad_control::Path as GeometricPath;
 use scarad_control::{Cartesian, Elbow, Jog, JogSpace, JointMove, JointVector, Motion, MotionKind, PathMotion};
-use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryBus, MemoryEndpoint};
-use std::path::Path;
+use scarad_drivers::bus::{BusEvent, BusFault, BusFaults, MemoryEndpoint};
 use std::time::{Duration, Instant};
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
@@ -29,15 +28,6 @@ fn count_allocations(f: impl FnOnce()) -> u32 {
     violation_count()
 }
 
-fn bench() -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {
-    let config =
-        Config::parse(include_str!("../../examples/scarad-sim.toml"), Path::new("examples/scarad-sim.toml")).unwrap();
-    let bus = MemoryBus::new();
-    let sim = EmbeddedSim::start(&config, &bus).unwrap();
-    let control = control_loop(&config, bus.endpoint()).unwrap();
-    (config, bus, sim, control)
-}
-
 fn cycle(
     control: &mut ControlLoop<MemoryEndpoint>,
     telemetry: &mut rtrb::Producer<scarad::messages::Telemetry>,
@@ -49,7 +39,7 @@ fn cycle(
 
 #[test]
 fn the_control_cycle_does_not_allocate() {
-    let (_config, _bus, sim, mut control) = bench();
+    let (_config, _bus, sim, mut control) = control_bench();
     let (mut telemetry, _consumer) = rtrb::RingBuffer::new(100_000);
     control.apply(Command::Enable).unwrap();
     for _ in 0..100 {
@@ -66,17 +56,20 @@ fn the_control_cycle_does_not_allocate() {
         &JointVector::repeat(20.0),
     )
     .unwrap();
-    let jog = Jog { space: JogSpace::Joint, target: JointVector::<2>::new(0.1, 0.0), accel: JointVector::repeat(5.0) };
+    let jog = Jog {
+        space: JogSpace::Joint,
+        target: JointVector::<2>::new(0.1, 0.0),
+        accel: JointVector::repeat(5.0),
+        limits: scarad_control::JogLimits {
+            min_rad: JointVector::repeat(-3.0),
+            max_rad: JointVector::repeat(3.0),
+            decel_rad_s2: JointVector::repeat(5.0),
+        },
+    };
     // paper-line from the simulated arm's start, planned (which allocates) before the count.
     let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
-    let (_commands_in, commands) = rtrb::RingBuffer::new(1);
-    let (replies, _replies_out) = rtrb::RingBuffer::new(1);
-    let (telemetry_in, _telemetry_out) = rtrb::RingBuffer::new(1);
-    let (replans, mut requests) = rtrb::RingBuffer::new(1);
-    let (_answers, brakings) = rtrb::RingBuffer::new(1);
-    let mut queues =
-        Queues { commands, replies, telemetry: telemetry_in, replans, brakings, planner: std::thread::current() };
+    let TestQueues { mut queues, mut replans, .. } = test_queues(1, 1);
     let identify = |start: JointVector<2>| {
         Identification::new(&IdentifySpec {
             joint: 1,
@@ -103,6 +96,7 @@ fn the_control_cycle_does_not_allocate() {
                 1200 => Some(Command::Jog {
                     motion: Motion::Jog(jog),
                     lease_until: Instant::now() + Duration::from_millis(50),
+                    recover: false,
                 }),
                 2000 => Some(Command::Stop),
                 2500 => Some(Command::EStop),
@@ -113,6 +107,8 @@ fn the_control_cycle_does_not_allocate() {
                 3000 | 4500 => identification.map(|id| Command::Start(Motion::Identify(id))),
                 4800 => Some(Command::Stop),
                 5000 => Some(Command::Start(Motion::Path(path))),
+                // A disable of the moving arm: a controlled stop, then the torque off.
+                5300 => Some(Command::Disable),
                 _ => None,
             };
             if let Some(c) = command {
@@ -135,9 +131,16 @@ fn the_control_cycle_does_not_allocate() {
         [MotionKind::Hold, MotionKind::Identify, MotionKind::Hold]
     );
     // lookahead on the simulated arm identifies the joints' coupling and asks for a re-plan.
-    assert!(requests.pop().is_ok(), "a braking re-plan went to the planner");
+    assert!(replans.pop().is_ok(), "a braking re-plan went to the planner");
     assert!(count_allocations(|| drop(std::hint::black_box(vec![0u8; 64]))) > 0, "the counter counts");
-    for state in [ArmState::Moving, ArmState::Stopping, ArmState::Jogging, ArmState::EStop, ArmState::Holding] {
+    for state in [
+        ArmState::Moving,
+        ArmState::Stopping,
+        ArmState::Jogging,
+        ArmState::EStop,
+        ArmState::Holding,
+        ArmState::Disabled,
+    ] {
         assert!(states.contains(&state), "the run went through {state:?}");
     }
     drop(control);
@@ -146,7 +149,7 @@ fn the_control_cycle_does_not_allocate() {
 
 #[test]
 fn a_bus_off_is_a_fault_that_takes_the_torque_off() {
-    let (_config, bus, sim, mut control) = bench();
+    let (_config, bus, sim, mut control) = control_bench();
     let (mut telemetry, _consumer) = rtrb::RingBuffer::new(1000);
     control.apply(Command::Enable).unwrap();
     while cycle(&mut control, &mut telemetry) != ArmState::Holding {}

@@ -9,7 +9,7 @@ use scarad::identify::{IdentifyReport, RawSamples, ResponsePoint};
 use scarad::protocol::{
     ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorCode, ErrorObject, Fault, GetStatus, IdentifyParams,
     JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordAction, RecordParams,
-    Recording, Request, Reset, Response, SetModeParams, Status, Stop, SubscribeParams, Telemetry,
+    Recording, Request, Reset, Response, SetModeParams, Status, Stop, StopCategory, SubscribeParams, Telemetry,
 };
 use scarad_control::identify::JointFit;
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, PathSpec};
@@ -51,10 +51,13 @@ fn status() -> (Status, Value) {
         t_s: 1.2,
         state: ArmState::Fault,
         fault: Some(Fault::MissingTpdo { node: 2, cycles: 3 }),
+        stop_category: Some(StopCategory::Zero),
         mode: Mode::PdDob,
         motion: MotionKind::Joint,
         q_rad: [0.5, 1.5],
+        q_est_rad: [0.5, 1.5],
         qd_rad_s: [0.25, -0.25],
+        holding: [false, true],
         torque_nm: [0.0, 0.0],
         disturbance_nm: [1.25, -0.5],
         setpoint_rad: [0.5, 1.25],
@@ -70,6 +73,7 @@ fn status() -> (Status, Value) {
         guard_stop: false,
         drive_state: [Some(DriveState::OperationEnabled), None],
         missing: [false, true],
+        brake_engaged: [Some(true), None],
         latency_us: 4.5,
         compute_us: 120.25,
         tpdo_wait_us: 100.0,
@@ -102,10 +106,13 @@ fn status() -> (Status, Value) {
             "t_s": 1.2,
             "state": "fault",
             "fault": { "kind": "missing-tpdo", "node": 2, "cycles": 3 },
+            "stop_category": "0",
             "mode": "pd-dob",
             "motion": "joint move",
             "q_rad": [0.5, 1.5],
+            "q_est_rad": [0.5, 1.5],
             "qd_rad_s": [0.25, -0.25],
+            "holding": [false, true],
             "torque_nm": [0.0, 0.0],
             "disturbance_nm": [1.25, -0.5],
             "setpoint_rad": [0.5, 1.25],
@@ -121,6 +128,7 @@ fn status() -> (Status, Value) {
             "guard_stop": false,
             "drive_state": ["operation-enabled", null],
             "missing": [false, true],
+            "brake_engaged": [true, null],
             "latency_us": 4.5,
             "compute_us": 120.25,
             "tpdo_wait_us": 100.0,
@@ -246,10 +254,24 @@ fn every_method_round_trips_with_its_json() {
         "accel_m_s2": 82.0,
     });
     method("path", paper_line(), path_json, Done {}, json!({}));
-    let jog =
-        JogParams { space: JogSpaceName::Cartesian, velocity: Some([0.02, 0.0]), lease_ms: Some(300), increment: None };
+    let jog = JogParams {
+        space: JogSpaceName::Cartesian,
+        velocity: Some([0.02, 0.0]),
+        lease_ms: Some(300),
+        increment: None,
+        recover: None,
+    };
     method("jog", jog, json!({ "space": "cartesian", "velocity": [0.02, 0.0], "lease_ms": 300 }), Done {}, json!({}));
-    let step = JogParams { space: JogSpaceName::Joint, velocity: None, lease_ms: None, increment: Some([0.0, -0.1]) };
+    let recover = JogParams { velocity: Some([-0.1, 0.0]), space: JogSpaceName::Joint, recover: Some(true), ..jog };
+    let recover_json = json!({ "space": "joint", "velocity": [-0.1, 0.0], "lease_ms": 300, "recover": true });
+    method("jog", recover, recover_json, Done {}, json!({}));
+    let step = JogParams {
+        space: JogSpaceName::Joint,
+        velocity: None,
+        lease_ms: None,
+        increment: Some([0.0, -0.1]),
+        recover: None,
+    };
     method("jog", step, json!({ "space": "joint", "increment": [0.0, -0.1] }), Done {}, json!({}));
     let identify =
         IdentifyParams { joint: 2, amplitude_nm: Some(6.0), band_hz: Some([2.0, 40.0]), duration_s: Some(5.0) };
@@ -385,6 +407,7 @@ fn params_refuse_unknown_keys_and_null_where_a_default_stands() {
     for refused in [
         read::<MoveParams>(json!({ "xy": [0.4, 0.3], "speed_scale": null })),
         read::<JogParams>(json!({ "space": "joint", "velocity": [0.1, 0.0], "lease_ms": null })),
+        read::<JogParams>(json!({ "space": "joint", "velocity": [0.1, 0.0], "recover": null })),
         read::<SubscribeParams>(json!({ "rate_hz": null })),
     ] {
         assert!(refused.is_err());

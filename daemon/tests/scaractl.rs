@@ -85,14 +85,12 @@ impl Daemon {
         let file = dir.path().join("scarad.toml");
         std::fs::write(&file, toml::to_string(&config).expect("TOML")).expect("writing the config");
         let log = std::fs::File::create(dir.path().join("scarad.log")).expect("the log file");
-        let child = Command::new(SCARAD)
-            .arg("--config")
-            .arg(&file)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("scarad starts");
+        let mut command = Command::new(SCARAD);
+        command.arg("--config").arg(&file);
+        if scarad::user::is_root() {
+            command.arg("--allow-root");
+        }
+        let child = command.stdin(Stdio::null()).stdout(Stdio::null()).stderr(log).spawn().expect("scarad starts");
         let mut daemon = Daemon { child, dir, _turn: turn };
         daemon.wait_for_socket();
         daemon

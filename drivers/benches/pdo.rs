@@ -9,7 +9,7 @@ use std::hint::black_box;
 fn pdo(c: &mut Criterion) {
     let node = NodeId::new(1).unwrap();
     let tpdo = Tpdo1 { statusword: 0x1237, position: -123_456, torque: -850 };
-    let rpdo = Rpdo1 { controlword: 0x000F, target_torque: 1234 };
+    let rpdo = Rpdo1 { controlword: 0x000F, target_torque: 1234, digital_outputs: None };
     let (tpdo_frame, rpdo_frame) = (tpdo.encode(node), rpdo.encode(node));
     let mut group = c.benchmark_group("pdo");
     group.bench_function("tpdo1_encode", |b| b.iter(|| black_box(black_box(tpdo).encode(black_box(node)))));

@@ -12,7 +12,7 @@ use crate::canopen::emcy::Emergency;
 use crate::canopen::heartbeat::NodeHealth;
 use crate::canopen::pdo::{Rpdo1, Tpdo1};
 use crate::canopen::NodeId;
-use crate::cia402::{DriveState, DriveTarget, ScaleError, Statusword};
+use crate::cia402::{DriveState, DriveTarget, ScaleError, Statusword, DIGITAL_OUTPUT_BRAKE};
 use crate::master::{Drive, Master};
 
 // Bounds the drain of frames queued between cycles, so a babbling node cannot hold the
@@ -177,8 +177,9 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         })
     }
 
-    /// Ends a cycle: sends each drive its RPDO1 with the controlword of its state machine and
-    /// the target torque in N m (zero unless the drive is enabled and targeted so). Every
+    /// Ends a cycle: sends each drive its RPDO1 with the controlword of its state machine, the
+    /// target torque in N m (zero unless the drive is enabled and targeted so) and, with a
+    /// holding brake, the brake command of [`Master::set_brake`]. Every
     /// torque is checked first; on an error nothing is sent. Does not allocate.
     pub fn finish_cycle(&mut self, torque_nm: &[f64; N]) -> Result<(), CycleError> {
         let mut permille = [0i16; N];
@@ -199,7 +200,9 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         for (axis, target_torque) in permille.into_iter().enumerate() {
             let d = &mut self.drives[axis];
             let controlword = d.sm.next(d.status.unwrap_or_default());
-            let frame = Rpdo1 { controlword, target_torque }.encode(d.config.node);
+            let brake = if d.brake_engaged { DIGITAL_OUTPUT_BRAKE } else { 0 };
+            let digital_outputs = d.config.brake.map(|_| brake);
+            let frame = Rpdo1 { controlword, target_torque, digital_outputs }.encode(d.config.node);
             self.send(&frame)?;
         }
         Ok(())

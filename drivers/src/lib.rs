@@ -17,8 +17,8 @@
 //! # Bring-up and the cycle
 //!
 //! The master waits for both drives' boot-up messages, configures them by SDO in
-//! pre-operational (PDO mapping, transmission types, heartbeats, rated and max torque, CST
-//! verified through 0x6061), starts them and walks the CiA 402 state machine to Operation
+//! pre-operational (PDO mapping, transmission types, heartbeats, rated and max torque, how they
+//! stop by themselves, a holding brake's output, CST verified through 0x6061), starts them and walks the CiA 402 state machine to Operation
 //! enabled. Then each cycle sends SYNC, collects the TPDOs against a deadline and sends the
 //! RPDOs:
 //!

@@ -65,7 +65,7 @@ impl<const N: usize> MasterConfig<N> {
     pub fn frame_set(&self) -> FrameSet {
         let set = FrameSet::default().per_cycle(self.sync.data_bytes()).every(1, self.heartbeat_period);
         self.drives.iter().fold(set, |set, d| {
-            let set = set.per_cycle(4).per_cycle(8).every(1, d.heartbeat_period);
+            let set = set.per_cycle(d.rpdo1_bytes()).per_cycle(8).every(1, d.heartbeat_period);
             if d.velocity_tpdo {
                 set.per_cycle(4)
             } else {
@@ -146,6 +146,8 @@ pub(crate) struct Drive {
     pub(crate) sm: StateMachine,
     pub(crate) status: Option<Statusword>,
     pub(crate) last_emcy: Option<Emergency>,
+    // The "set brake" output RPDO1 carries (with a brake configured).
+    pub(crate) brake_engaged: bool,
     // Filled while a cycle collects its TPDOs.
     pub(crate) tpdo1: Option<Tpdo1>,
     pub(crate) tpdo2: Option<Tpdo2>,
@@ -191,6 +193,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
                 sm: StateMachine::new(),
                 status: None,
                 last_emcy: None,
+                brake_engaged: true,
                 tpdo1: None,
                 tpdo2: None,
                 new_emcy: None,
@@ -263,6 +266,22 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         for d in &mut self.drives {
             d.sm.set_target(target);
         }
+    }
+
+    /// Commands axis `axis`'s holding brake (sent with the next RPDO1); ignored for an axis
+    /// without a [`HoldingBrake`](crate::cia402::HoldingBrake). The master engages every brake
+    /// at bring-up and does not time anything: the caller engages the brake while the drive
+    /// still holds torque and disables it only after the brake's `engage` delay, and moves
+    /// only the `release` delay after releasing it, the drive enabled.
+    pub fn set_brake(&mut self, axis: usize, engaged: bool) {
+        if let Some(d) = self.drives.get_mut(axis) {
+            d.brake_engaged = engaged;
+        }
+    }
+
+    /// What axis `axis`'s brake was last commanded (`true`: engaged); `None` without a brake.
+    pub fn brake_engaged(&self, axis: usize) -> Option<bool> {
+        self.drives.get(axis).filter(|d| d.config.brake.is_some()).map(|d| d.brake_engaged)
     }
 
     /// Asks for one fault reset of axis `axis`, sent as a rising edge of controlword bit 7.
@@ -352,6 +371,33 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         Ok(())
     }
 
+    /// Takes what the drives still send, keeping the master's heartbeat going, until nothing has
+    /// come for `quiet` or `limit` has passed; returns whether the bus went quiet. Drives that
+    /// answered the SYNCs of the bring-up late have answered them all then: without this, under
+    /// lockstep pacing (the next SYNC when the cycle's TPDOs are in), every later cycle would
+    /// take the answer to an older SYNC for its own.
+    pub fn await_quiet(&mut self, quiet: Duration, limit: Duration) -> Result<bool, BusError> {
+        let give_up = Instant::now() + limit;
+        let mut last_frame = Instant::now();
+        loop {
+            let now = Instant::now();
+            if now >= last_frame + quiet {
+                return Ok(true);
+            }
+            if now >= give_up {
+                return Ok(false);
+            }
+            self.service_heartbeat(now)?;
+            let deadline = (last_frame + quiet).min(give_up).min(now + SERVICE_INTERVAL);
+            if let Some(event) = self.recv_until(deadline)? {
+                if matches!(event, BusEvent::Frame(_)) {
+                    last_frame = Instant::now();
+                }
+                self.dispatch(event, Instant::now());
+            }
+        }
+    }
+
     // One receive step: keeps the master's heartbeat going, dispatches what arrives until
     // `deadline` (waking at least every SERVICE_INTERVAL) and hands back an SDO response.
     fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {
@@ -389,8 +435,12 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// 4. NMT start, then run cycles with zero torque until every drive is enabled,
     ///    resetting a fault once (rising edge of bit 7) if a drive starts in Fault.
     ///
+    /// Every holding brake is engaged throughout and stays so: releasing it is the caller's.
     /// Blocks for up to the configured boot, SDO and enable timeouts; allocates.
     pub fn bring_up(&mut self) -> Result<(), BringUpError> {
+        for d in &mut self.drives {
+            d.brake_engaged = true;
+        }
         for axis in 0..N {
             self.await_boot(axis)?;
         }

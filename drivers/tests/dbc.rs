@@ -42,14 +42,13 @@ fn every_dbc_message_matches_the_encoders() {
                 (&format!("TPDO1_{n}_TorqueActual"), -1500),
             ],
         );
-        let r = Rpdo1 { controlword: 0x008F, target_torque: i16::MIN + i16::from(n) };
-        check(
-            r.encode(node),
-            &[
-                (&format!("RPDO1_{n}_Controlword"), 0x8F),
-                (&format!("RPDO1_{n}_TargetTorque"), i128::from(r.target_torque)),
-            ],
-        );
+        let r = Rpdo1 { controlword: 0x008F, target_torque: i16::MIN + i16::from(n), digital_outputs: None };
+        let [cw, torque, outputs] = ["Controlword", "TargetTorque", "DigitalOutputs"].map(|s| format!("RPDO1_{n}_{s}"));
+        let torque_value = i128::from(r.target_torque);
+        check(r.encode(node), &[(&cw, 0x8F), (&torque, torque_value)]);
+        // With a brake: 8 bytes, the digital outputs last.
+        let braked = Rpdo1 { digital_outputs: Some(0x8000_0001), ..r };
+        check(braked.encode(node), &[(&cw, 0x8F), (&torque, torque_value), (&outputs, 0x8000_0001)]);
         check(
             Tpdo2 { velocity: i32::MAX - i32::from(n) }.encode(node),
             &[(&format!("TPDO2_{n}_VelocityActual"), i128::from(i32::MAX - i32::from(n)))],
@@ -80,5 +79,6 @@ fn every_dbc_message_matches_the_encoders() {
     let mut in_dbc: Vec<u16> = dbc.messages().iter().map(|m| m.id().raw() as u16).collect();
     in_dbc.sort_unstable();
     covered.sort_unstable();
+    covered.dedup();
     assert_eq!(in_dbc, covered, "the DBC and the encoders describe the same frames");
 }

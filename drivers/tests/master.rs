@@ -9,8 +9,9 @@ use common::{deadline, master_config, node, spawn_drive, DriveHandle};
 use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint};
 use scarad_drivers::canopen::heartbeat::NodeHealth;
 use scarad_drivers::canopen::nmt::NmtState;
-use scarad_drivers::cia402::{DriveState, DriveTarget};
-use scarad_drivers::{Feedback, Frame, FrameCounters, Master};
+use scarad_drivers::cia402::{DriveState, DriveTarget, HoldingBrake, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2};
+use scarad_drivers::frame_bits;
+use scarad_drivers::{Feedback, Frame, FrameCounters, Master, MasterConfig};
 
 struct Rig {
     bus: MemoryBus,
@@ -19,8 +20,12 @@ struct Rig {
 }
 
 fn enabled_rig() -> Rig {
+    rig_with(master_config())
+}
+
+fn rig_with(config: MasterConfig<2>) -> Rig {
     let bus = MemoryBus::new();
-    let master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let master = Master::new(bus.endpoint(), config).unwrap();
     let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
     let mut rig = Rig { bus, master, drives };
     rig.master.bring_up().unwrap();
@@ -53,6 +58,18 @@ fn bring_up_from_power_on_to_operation_enabled() {
         assert_eq!(d.od(0x1016, 1), Some(vec![200, 0, 127, 0]));
         assert_eq!(d.od(0x6076, 0), Some(10_000u32.to_le_bytes().to_vec()));
         assert_eq!(d.od(0x6072, 0), Some(1500u16.to_le_bytes().to_vec()));
+        // The drive stops by itself if the master goes: quick stop, on the ramp, to Switch on
+        // disabled (0x6007 = 3, 0x605A = 2), and ramps down before a Fault (0x605E = 2).
+        assert_eq!(
+            (d.od(0x6007, 0), d.od(0x605A, 0), d.od(0x605E, 0)),
+            (Some(vec![3, 0]), Some(vec![2, 0]), Some(vec![2, 0]))
+        );
+        let counts_s2 =
+            (DEFAULT_QUICK_STOP_DECELERATION_RAD_S2 * f64::from(1u32 << 20) / std::f64::consts::TAU).round();
+        assert_eq!(d.od(0x6085, 0), Some((counts_s2 as u32).to_le_bytes().to_vec()));
+        // No brake: RPDO1 stays controlword and target torque, the outputs the drive's own.
+        assert_eq!(d.od(0x1600, 0), Some(vec![2]));
+        assert_eq!(d.od(0x60FE, 2), None);
         // The CiA 402 walk: shutdown, switch on, enable operation, in that order.
         let cws = d.controlwords();
         let first = |w: u16| cws.iter().position(|&c| c == w).unwrap();
@@ -326,4 +343,78 @@ fn the_cycle_traffic_is_the_configured_frame_set() {
     assert!(received_extra <= 2 * heartbeats(Duration::from_millis(20)), "{received_extra} extra frames received");
     assert_eq!(t.sent.bits, cycles * (55 + 2 * 95) + sent_extra * 65);
     assert_eq!(t.received.bits, cycles * 2 * 135 + received_extra * 65);
+}
+
+#[test]
+fn a_holding_brake_rides_in_rpdo1_engaged_from_bring_up() {
+    let mut config = master_config();
+    config.drives[0].brake =
+        Some(HoldingBrake { engage: Duration::from_millis(30), release: Duration::from_millis(60) });
+    let mut rig = rig_with(config);
+    let braked = &rig.drives[0];
+    assert_eq!(braked.od(0x1600, 0), Some(vec![3]));
+    assert_eq!(braked.od(0x1600, 3), Some(0x60FE_0120u32.to_le_bytes().to_vec()), "digital outputs 0x60FE:01, 32 bit");
+    assert_eq!(braked.od(0x60FE, 1), Some(vec![1, 0, 0, 0]), "set brake");
+    assert_eq!(braked.od(0x60FE, 2), Some(vec![1, 0, 0, 0]), "bit 0 is the master's");
+    let outputs = |d: &DriveHandle| d.observed.lock().unwrap().digital_outputs.clone();
+    // Engaged in every RPDO1 of bring-up, enabling included (the first SYNC comes before any).
+    let during_bring_up: Vec<_> = outputs(braked).into_iter().skip_while(Option::is_none).collect();
+    assert!(during_bring_up.len() >= 3 && during_bring_up.iter().all(|&o| o == Some(1)), "{during_bring_up:?}");
+    assert_eq!(braked.last_state(), Some(DriveState::OperationEnabled));
+    assert_eq!(rig.master.brake_engaged(0), Some(true));
+    assert_eq!(rig.master.brake_engaged(1), None, "axis 2 has no brake");
+    assert!(outputs(&rig.drives[1]).iter().all(Option::is_none), "axis 2's RPDO1 is 4 bytes");
+
+    rig.master.set_brake(0, false);
+    rig.master.set_brake(1, true); // no brake: ignored
+    assert_eq!((rig.master.brake_engaged(0), rig.master.brake_engaged(1)), (Some(false), None));
+    for _ in 0..3 {
+        rig.cycle([0.5, 0.0]);
+    }
+    assert_eq!(outputs(&rig.drives[0]).last(), Some(&Some(0)), "released");
+    rig.master.set_brake(0, true);
+    for _ in 0..3 {
+        rig.cycle([0.5, 0.0]);
+    }
+    assert_eq!(outputs(&rig.drives[0]).last(), Some(&Some(1)), "engaged again, torque still commanded");
+    // The longer RPDO1 is in the bus budget: 8 data bytes instead of 4.
+    let config = rig.master.drive_config(0).copied();
+    assert_eq!(config.map(|c| c.rpdo1_bytes()), Some(8));
+    let mut budget = master_config();
+    let plain = budget.frame_set().cycle_bits;
+    budget.drives[0].brake = config.and_then(|c| c.brake);
+    assert_eq!(budget.frame_set().cycle_bits, plain + frame_bits(8) - frame_bits(4));
+}
+
+#[test]
+fn await_quiet_takes_the_late_answers_to_earlier_syncs_and_gives_up_on_a_busy_bus() {
+    let mut rig = enabled_rig();
+    // Node 2 answers every SYNC 30 ms late, past three cycles' 5 ms deadlines: three answers
+    // are on their way when the cycles stop.
+    rig.drives[1].controls.tpdo_delay_ms.store(30, SeqCst);
+    for _ in 0..3 {
+        let fb = rig.master.begin_cycle(Instant::now() + Duration::from_millis(5)).unwrap();
+        assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
+        rig.master.finish_cycle(&[0.0, 0.0]).unwrap();
+    }
+    rig.drives[1].controls.tpdo_delay_ms.store(0, SeqCst);
+    // With the heartbeats silenced, the bus goes quiet once the late answers are in.
+    for d in &rig.drives {
+        d.controls.mute_heartbeat.store(true, SeqCst);
+    }
+    let (before, start) = (rig.master.counters().late_tpdo, Instant::now());
+    assert!(rig.master.await_quiet(Duration::from_millis(50), Duration::from_secs(2)).unwrap());
+    assert!(start.elapsed() >= Duration::from_millis(50));
+    assert!(rig.master.counters().late_tpdo > before, "the late answers were taken");
+    // The next cycle's answer is to its own SYNC: on time, none left over.
+    let fb = rig.master.begin_cycle(deadline()).unwrap();
+    assert!(!fb.drives[1].missing && !fb.drives[1].late, "{fb:?}");
+    rig.master.finish_cycle(&[0.0, 0.0]).unwrap();
+    // Heartbeats every 20 ms: the bus is never quiet for 100 ms, and it gives up at the limit.
+    for d in &rig.drives {
+        d.controls.mute_heartbeat.store(false, SeqCst);
+    }
+    let start = Instant::now();
+    assert!(!rig.master.await_quiet(Duration::from_millis(100), Duration::from_millis(300)).unwrap());
+    assert!(start.elapsed() >= Duration::from_millis(300));
 }

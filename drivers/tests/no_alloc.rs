@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use common::{deadline, master_config, spawn_drive};
 use scarad_drivers::bus::{BusEvent, BusFault, MemoryBus};
+use scarad_drivers::cia402::HoldingBrake;
 use scarad_drivers::Master;
 
 use assert_no_alloc::{assert_no_alloc, reset_violation_count, violation_count, AllocDisabler};
@@ -33,7 +34,11 @@ fn the_counter_sees_allocations() {
 #[test]
 fn cycles_do_not_allocate() {
     let bus = MemoryBus::new();
-    let mut master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let mut config = master_config();
+    // A brake on axis 1 only: both RPDO1 layouts are on the path.
+    config.drives[0].brake =
+        Some(HoldingBrake { engage: Duration::from_millis(30), release: Duration::from_millis(60) });
+    let mut master = Master::new(bus.endpoint(), config).unwrap();
     let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
     master.bring_up().unwrap();
     let mut complete = 0;
@@ -47,6 +52,10 @@ fn cycles_do_not_allocate() {
             if i == 200 {
                 drives[0].controls.inject_fault.store(true, SeqCst);
             }
+            for axis in 0..2 {
+                master.set_brake(axis, i % 50 < 25);
+                std::hint::black_box(master.brake_engaged(axis));
+            }
             let fb = master.begin_cycle(deadline_or_short(i)).unwrap();
             complete += usize::from(fb.missing().next().is_none());
             master.finish_cycle(&[0.5, -0.5]).unwrap();
@@ -54,6 +63,8 @@ fn cycles_do_not_allocate() {
     });
     assert_eq!(n, 0, "allocations on the cycle path");
     assert!(complete > 250, "the drives answered ({complete} complete cycles)");
+    let outputs = drives[0].observed.lock().unwrap().digital_outputs.clone();
+    assert!(outputs.contains(&Some(0)) && outputs.contains(&Some(1)), "the brake commands went out");
 }
 
 fn deadline_or_short(i: i32) -> std::time::Instant {

@@ -80,8 +80,13 @@ proptest! {
     }
 
     #[test]
-    fn rpdo1_encode_decode_is_identity(n in node(), controlword in any::<u16>(), target_torque in any::<i16>()) {
-        let r = Rpdo1 { controlword, target_torque };
+    fn rpdo1_encode_decode_is_identity(
+        n in node(),
+        controlword in any::<u16>(),
+        target_torque in any::<i16>(),
+        digital_outputs in any::<Option<u32>>(),
+    ) {
+        let r = Rpdo1 { controlword, target_torque, digital_outputs };
         prop_assert_eq!(Rpdo1::decode(&r.encode(n)), Ok((n, r)));
     }
 

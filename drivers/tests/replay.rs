@@ -54,6 +54,8 @@ fn daemon_master_config() -> MasterConfig<2> {
         c.heartbeat_period = Duration::from_millis(100);
         c.heartbeat_timeout = timeout;
         c.master_heartbeat = Some(MasterHeartbeat { master: node(MASTER), timeout });
+        // Recorded before the master configured the stop reactions: the drives kept theirs.
+        c.stop = None;
         c
     };
     let mut m = MasterConfig::new(node(MASTER), [drive(0), drive(1)]);

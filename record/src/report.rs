@@ -101,7 +101,7 @@ pub fn metrics_json(runs: &[Run]) -> serde_json::Result<String> {
     serde_json::to_string_pretty(&rows)
 }
 
-const CSV_HEADER: [&str; 28] = [
+const CSV_HEADER: [&str; 36] = [
     "t_s",
     "q1_rad",
     "q2_rad",
@@ -130,9 +130,17 @@ const CSV_HEADER: [&str; 28] = [
     "at_limit1",
     "at_limit2",
     "tip_speed_m_s",
+    "q_enc1_rad",
+    "q_enc2_rad",
+    "q_est1_rad",
+    "q_est2_rad",
+    "qd_est1_rad_s",
+    "qd_est2_rad_s",
+    "holding1",
+    "holding2",
 ];
 
-fn csv_row(r: &Record) -> [String; 28] {
+fn csv_row(r: &Record) -> [String; 36] {
     let speed = r.tip_velocity_m_s[0].hypot(r.tip_velocity_m_s[1]);
     let values = [
         r.t_s,
@@ -163,6 +171,14 @@ fn csv_row(r: &Record) -> [String; 28] {
         f64::from(u8::from(r.at_limit[0])),
         f64::from(u8::from(r.at_limit[1])),
         speed,
+        r.q_encoder_rad[0],
+        r.q_encoder_rad[1],
+        r.q_estimated_rad[0],
+        r.q_estimated_rad[1],
+        r.qd_estimated_rad_s[0],
+        r.qd_estimated_rad_s[1],
+        f64::from(u8::from(r.holding[0])),
+        f64::from(u8::from(r.holding[1])),
     ];
     values.map(|v| v.to_string())
 }

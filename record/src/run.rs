@@ -13,6 +13,14 @@ pub struct Record {
     pub q_rad: [f64; 2],
     /// Joint velocities (rad/s).
     pub qd_rad_s: [f64; 2],
+    /// Joint positions as the encoders read them (rad).
+    pub q_encoder_rad: [f64; 2],
+    /// The controller's estimate of the joint positions (rad).
+    pub q_estimated_rad: [f64; 2],
+    /// The controller's estimate of the joint velocities (rad/s).
+    pub qd_estimated_rad_s: [f64; 2],
+    /// Joints holding still inside their window.
+    pub holding: [bool; 2],
     /// Torque commanded by the controller (N m).
     pub tau_cmd_nm: [f64; 2],
     /// Torque the amplifiers applied (N m).
@@ -94,6 +102,10 @@ pub(crate) mod tests {
             t_s,
             q_rad: [0.0; 2],
             qd_rad_s: [0.0; 2],
+            q_encoder_rad: [0.0; 2],
+            q_estimated_rad: [0.0; 2],
+            qd_estimated_rad_s: [0.0; 2],
+            holding: [false; 2],
             tau_cmd_nm: [0.0; 2],
             tau_applied_nm: [0.0; 2],
             disturbance_nm: [0.0; 2],

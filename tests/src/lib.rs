@@ -144,7 +144,7 @@ pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf
     let text = text
         .replace("kind = \"sim\"", &format!("kind = \"socketcan\"\ninterface = \"{IFACE}\""))
         .replace("path = \"/tmp/scarad-sim.sock\"", &format!("path = \"{}\"", dir.join("scarad.sock").display()))
-        .replace("directory = \"/tmp\"", &format!("directory = \"{}\"", dir.display()));
+        .replace("directory = \"/tmp/scarad-sim-recordings\"", &format!("directory = \"{}\"", dir.display()));
     let file = dir.join("scarad.toml");
     std::fs::write(&file, edit(text)).expect("config");
     file
@@ -165,6 +165,14 @@ pub fn start_sim(dir: &Path) -> Process {
     sim
 }
 
+/// Starts scarad with `config`; as root (the suite inside User-Mode Linux) with
+/// `--allow-root`, which the daemon wants there.
+pub fn spawn_daemon(dir: &Path, config: &Path) -> Process {
+    let root = scarad::user::is_root();
+    let args: &[&str] = if root { &["--config", path(config), "--allow-root"] } else { &["--config", path(config)] };
+    Process::spawn(dir, "scarad", &bin("scarad"), args)
+}
+
 /// The simulator and the daemon on vcan0, for one test.
 pub struct Bench {
     /// The test's directory.
@@ -182,7 +190,7 @@ impl Bench {
         let dir = test_dir(test);
         let sim = start_sim(&dir);
         let config = daemon_config(&dir, edit);
-        let daemon = Process::spawn(&dir, "scarad", &bin("scarad"), &["--config", path(&config)]);
+        let daemon = spawn_daemon(&dir, &config);
         let bench = Bench { dir, daemon, sim };
         wait_for_file(&bench.socket(), Duration::from_secs(60));
         bench.wait_state(ArmState::Disabled, Duration::from_secs(30));

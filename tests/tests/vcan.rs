@@ -191,7 +191,7 @@ fn a_silenced_drive_faults_the_daemon_with_zero_torque() {
 
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
-fn killing_the_daemon_mid_move_takes_the_torque_off() {
+fn killing_the_daemon_mid_move_makes_the_drives_stop_by_themselves() {
     let mut b = Bench::start("kill_9", |c| c);
     enable(&b);
     b.ctl_ok(&["line", "0.5,0.0", "--speed", "0.1", "--accel", "1", "--no-wait"]);
@@ -199,20 +199,23 @@ fn killing_the_daemon_mid_move_takes_the_torque_off() {
     b.daemon.signal(9); // SIGKILL: no orderly shutdown
     let killed = Instant::now();
     assert_eq!(b.daemon.wait(Duration::from_secs(10)), Some(-1), "killed by a signal");
+    // faults.drive_stop = "quick-stop": each drive left on its own brakes its joint with its
+    // own velocity loop (0x6007 = 3) instead of following the last torque or coasting. (In
+    // lockstep the simulated time stops with the master's SYNCs, so the quick stop itself
+    // does not play out here; the drives' own tests run it: vcan-sim/tests/drives.rs.)
     let off = loop {
         let drives = b.sim_request(json!({ "query": "drives" }));
-        let all_off =
-            drives["drives"].as_array().unwrap().iter().all(|d| d["torque_nm"] == 0.0 && d["state"] == "Fault");
-        if all_off {
+        let stopping = drives["drives"].as_array().unwrap().iter().all(|d| d["state"] == "QuickStopActive");
+        if stopping {
             break killed.elapsed();
         }
-        assert!(killed.elapsed() < Duration::from_secs(5), "drives still powered: {drives}");
+        assert!(killed.elapsed() < Duration::from_secs(5), "drives not stopping: {drives}");
         std::thread::sleep(Duration::from_millis(5));
     };
     // The drives consume the master's heartbeat (150 ms here) and its RPDOs (100 ms); the
     // slack covers User-Mode Linux's scheduling.
-    assert!(off < Duration::from_millis(150 + 250), "torque off after {off:?}");
-    eprintln!("kill -9: both drives torque-off and in Fault {off:?} after the kill");
+    assert!(off < Duration::from_millis(150 + 250), "quick stop after {off:?}");
+    eprintln!("kill -9: both drives in Quick Stop Active {off:?} after the kill");
 }
 
 #[test]

@@ -78,7 +78,7 @@ fn parse_delay(s: &str) -> Result<Injection, String> {
 pub enum Command {
     /// Run controllers on the simulated arm without any bus and report DESIGN.md §3's metrics.
     Offline(OfflineArgs),
-    /// Run controllers offline over a grid of model mismatch, DOB bandwidth and encoder noise.
+    /// Run controllers offline over a grid of model mismatch, DOB bandwidth, encoder noise, latch jitter, current-loop bandwidth and torque ripple.
     Sweep(SweepArgs),
 }
 
@@ -161,6 +161,15 @@ pub struct SweepArgs {
     /// Standard deviations of the encoder noise (counts) [default: the scenario's].
     #[arg(long, value_name = "COUNTS", value_delimiter = ',', allow_hyphen_values = true)]
     pub encoder_noise: Vec<f64>,
+    /// Half-widths of the encoders' latch jitter around the SYNC (µs) [default: the scenario's].
+    #[arg(long, value_name = "US", value_delimiter = ',', allow_hyphen_values = true)]
+    pub latch_jitter: Vec<f64>,
+    /// Current-loop bandwidths of the amplifiers (Hz; 0 ideal) [default: the scenario's].
+    #[arg(long, value_name = "HZ", value_delimiter = ',', allow_hyphen_values = true)]
+    pub current_bandwidth: Vec<f64>,
+    /// Torque ripple amplitudes, both joints (‰ of their amplifier limits) [default: the scenario's].
+    #[arg(long, value_name = "PERMILLE", value_delimiter = ',', allow_hyphen_values = true)]
+    pub ripple: Vec<f64>,
     /// Run every combination of the values instead of one axis at a time.
     #[arg(long)]
     pub full: bool,

@@ -120,6 +120,9 @@ fn run_sweep(args: SweepArgs) -> anyhow::Result<()> {
             (Axis::FrictionError, args.friction_error),
             (Axis::DobBandwidth, args.dob_bandwidth),
             (Axis::EncoderNoise, args.encoder_noise),
+            (Axis::LatchJitter, args.latch_jitter),
+            (Axis::CurrentBandwidth, args.current_bandwidth),
+            (Axis::Ripple, args.ripple),
         ],
         args.full,
     );

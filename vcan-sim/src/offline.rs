@@ -1,7 +1,7 @@
 //! Offline experiments: a controller on the simulated arm with no bus in between, one PD
 //! period at a time, measured on the true plant state.
 
-use crate::plant::{Encoder, Plant};
+use crate::plant::{Encoder, Plant, Realism};
 use scarad_config::Scenario;
 use scarad_control::{Controller, JointVector, Mode, Modification, Motion, REPLAN_LATENCY_S};
 use scarad_record::{Record, Run};
@@ -27,7 +27,8 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         Encoder::of(&scenario.encoder, NOISE_SEED),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
-    );
+    )
+    .with_realism(Realism::of(&scenario.arm, &scenario.amplifier));
     let config = scenario.controller_config(mode);
     let mut controller = Controller::new(config, plant.measured_position()).expect("scenario validated when loaded");
     controller.start(Motion::Path(motion));
@@ -42,7 +43,8 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     for k in 0..steps {
         let t_s = k as f64 * period;
         let truth = *plant.state();
-        let out = controller.step(&plant.measured_position());
+        let reading = plant.measured_position();
+        let out = controller.step(&reading);
         identified = out.serd_correction.map(|e| e.correction).or(identified);
         if let Some(request) = controller.take_braking_replan() {
             replan = Some((t_s + REPLAN_LATENCY_S, request.plan(&config)));
@@ -63,6 +65,10 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
             t_s,
             q_rad: pair(&truth.position),
             qd_rad_s: pair(&truth.velocity),
+            q_encoder_rad: pair(&reading),
+            q_estimated_rad: pair(&out.position_rad),
+            qd_estimated_rad_s: pair(&out.velocity_rad_s),
+            holding: out.holding,
             tau_cmd_nm: pair(&out.torque_nm),
             tau_applied_nm: pair(&applied),
             disturbance_nm: pair(&out.disturbance_nm),
@@ -84,5 +90,62 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
         t_opt_s: Some(scenario.t_opt_s()),
         identified,
         ..Run::measured(mode, records, &path, period)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn example(name: &str) -> String {
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples").join(name)).unwrap()
+    }
+
+    fn short(text: &str) -> Scenario {
+        let text = text.replace("duration_s = 1.0", "duration_s = 0.03");
+        Scenario::parse(&text, Path::new("test.toml")).unwrap()
+    }
+
+    #[test]
+    fn with_every_realism_option_explicitly_off_a_run_is_the_default_run() {
+        let explicit = example("paper-line.toml");
+        assert!(explicit.contains("latch_jitter_us = 0.0") && explicit.contains("[amplifier]"));
+        // The same file without the new keys: everything at its default.
+        let new_keys = [
+            "ripple_nm",
+            "ripple_periods_per_rev",
+            "stiction_nm",
+            "stribeck_velocity_rad_s",
+            "noise_counts",
+            "latch_jitter_us",
+            "current_bandwidth_hz",
+            "torque_quantum_permille",
+            "[amplifier]",
+        ];
+        let default: String =
+            explicit.lines().filter(|l| !new_keys.iter().any(|k| l.starts_with(k))).map(|l| format!("{l}\n")).collect();
+        assert!(!default.contains("latch_jitter_us"));
+        for mode in [Mode::Pd, Mode::Proposed] {
+            let (a, b) = (run(&short(&explicit), mode), run(&short(&default), mode));
+            assert_eq!(a.records.len(), 300);
+            assert_eq!(a.records, b.records, "{mode}");
+        }
+    }
+
+    #[test]
+    fn the_real_plant_moves_the_run_and_repeats_it() {
+        let real = example("paper-line-real.toml");
+        let (a, b) = (run(&short(&real), Mode::Pd), run(&short(&real), Mode::Pd));
+        assert_eq!(a.records, b.records, "seeded: the same run twice");
+        // Off, at the same rates, the records differ: the options do something.
+        let off = ["latch_jitter_us", "current_bandwidth_hz", "torque_quantum_permille", "noise_counts"].iter().fold(
+            real.clone(),
+            |t, k| {
+                t.lines().map(|l| if l.starts_with(k) { format!("{k} = 0.0\n") } else { format!("{l}\n") }).collect()
+            },
+        );
+        let ideal = run(&short(&off), Mode::Pd);
+        assert_ne!(a.records, ideal.records);
     }
 }

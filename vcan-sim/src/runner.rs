@@ -17,7 +17,8 @@ const MAX_WAIT: Duration = Duration::from_millis(5);
 pub enum ControlRequest {
     /// Inject a fault.
     Inject(Injection),
-    /// Report each drive's CiA 402 state, latched fault and applied torque.
+    /// Report each drive's CiA 402 state, latched fault, applied torque and whether its
+    /// joint's brake grips (null without one).
     Drives,
 }
 
@@ -78,6 +79,7 @@ fn drives_report(sim: &Sim) -> serde_json::Value {
                 "state": format!("{:?}", d.state()),
                 "fault": d.fault().map(|f| f.code),
                 "torque_nm": d.torque_nm(),
+                "brake_holds": sim.brake_holds(axis),
             })
         })
         .collect();

@@ -8,7 +8,7 @@
 //! the wall clock, as on real drives.
 
 use crate::drive::{Actuals, Drive, DriveParams};
-use crate::plant::{Encoder, Plant};
+use crate::plant::{Encoder, HoldingBrake, Plant, Realism};
 use crate::sim_config::SimConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +19,10 @@ use scarad_drivers::Frame;
 use serde::Deserialize;
 use std::f64::consts::TAU;
 use std::time::{Duration, Instant};
+
+/// The shortest wall-clock RPDO timeout of a drive in lockstep (ms): longer than a few of the
+/// master's waits for a dropped TPDO in a row, within the 400 ms a dead master must be noticed in.
+pub const LOCKSTEP_MIN_RPDO_TIMEOUT_MS: u64 = 250;
 
 /// How simulated time relates to the wall clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -166,23 +170,46 @@ impl Sim {
             .expect("validated start position");
         let encoder = Encoder::of(&config.encoder, config.seed);
         let limit = config.arm.amplifier_limit_nm;
+        let counts_per_rev = encoder.counts_per_rev();
+        let d = &config.drives;
         let mut scratch = Vec::new();
         let drives = std::array::from_fn(|j| {
             let params = DriveParams {
                 rated_torque_mnm: (limit[j] * 1e3).round() as u32,
                 max_torque_permille: 1000,
-                rpdo_timeout: Duration::from_millis(config.drives.rpdo_timeout_ms),
-                rpdo_timeout_syncs: config.drives.rpdo_timeout_syncs,
-                quick_stop_damping_nms: config.drives.quick_stop_damping_nms[j],
+                // In lockstep a master's cycle waits out a dropped TPDO on the wall clock (scarad:
+                // 50 ms); the drives judge it by the SYNCs, and by the wall clock only as a
+                // backstop for a master that has died.
+                rpdo_timeout: match mode {
+                    TimeMode::Lockstep => Duration::from_millis(d.rpdo_timeout_ms.max(LOCKSTEP_MIN_RPDO_TIMEOUT_MS)),
+                    TimeMode::RealTime => Duration::from_millis(d.rpdo_timeout_ms),
+                },
+                rpdo_timeout_syncs: d.rpdo_timeout_syncs,
+                quick_stop_deceleration_counts_s2: (d.quick_stop_deceleration_rad_s2[j] * f64::from(counts_per_rev)
+                    / TAU)
+                    .round()
+                    .clamp(1.0, f64::from(u32::MAX)) as u32,
+                counts_per_rev,
+                quick_stop_damping_nms: d.quick_stop_damping_nms[j],
                 quick_stop_done_rad_s: 0.01,
             };
             let node = NodeId::new(config.drives.nodes[j]).expect("validated node id");
             Drive::power_on(node, params, now, &mut scratch)
         });
         out.append(&mut scratch);
+        let brakes = std::array::from_fn(|j| {
+            (d.brake_torque_nm[j] > 0.0).then(|| HoldingBrake {
+                torque_nm: d.brake_torque_nm[j],
+                engage_s: d.brake_engage_ms[j] as f64 * 1e-3,
+                release_s: d.brake_release_ms[j] as f64 * 1e-3,
+            })
+        });
+        let plant = Plant::new(model, JointVector::<2>::from(limit), encoder.clone(), config.time.plant_substep_s, q0)
+            .with_brakes(brakes)
+            .with_realism(Realism::of(&config.arm, &config.amplifier));
         Sim {
             drives,
-            plant: Plant::new(model, JointVector::<2>::from(limit), encoder.clone(), config.time.plant_substep_s, q0),
+            plant,
             encoder,
             mode,
             cycle_s: 1.0 / config.time.cycle_hz,
@@ -199,6 +226,11 @@ impl Sim {
     /// The arm.
     pub fn plant(&self) -> &Plant {
         &self.plant
+    }
+
+    /// Whether joint `axis`'s brake grips now; `None` without a brake.
+    pub fn brake_holds(&self, axis: usize) -> Option<bool> {
+        self.plant.brake_holds(axis)
     }
 
     /// Drive of joint `axis` (0 or 1).
@@ -236,6 +268,7 @@ impl Sim {
             Injection::DriveFault { node, code } => {
                 let axis = self.axis_of(node)?;
                 self.drives[axis].raise(code, 0, &mut self.scratch);
+                self.update_brakes();
                 self.emit(out, None);
             }
             Injection::EncoderJump { node, counts } => self.faults[self.axis_of(node)?].encoder_offset += counts,
@@ -266,6 +299,7 @@ impl Sim {
             }
             None
         };
+        self.update_brakes();
         self.emit(out, Some(now));
         sample
     }
@@ -281,6 +315,7 @@ impl Sim {
                 next = Some(next.map_or(t, |n| n.min(t)));
             }
         }
+        self.update_brakes();
         self.emit(out, Some(now));
         let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _)| *t <= now);
         self.delayed = later;
@@ -291,25 +326,42 @@ impl Sim {
         next
     }
 
-    fn torque(&self) -> JointVector<2> {
-        JointVector::<2>::new(self.drives[0].torque_nm(), self.drives[1].torque_nm())
+    // Each drive's brake output to its joint's brake.
+    fn update_brakes(&mut self) {
+        for (j, drive) in self.drives.iter().enumerate() {
+            self.plant.set_brake(j, drive.brake_engaged());
+        }
     }
 
     fn advance_to(&mut self, now: Instant) {
         let dt = now.saturating_duration_since(self.last_advance).as_secs_f64();
         self.last_advance = now;
         if dt > 0.0 {
-            self.last_torque = self.plant.advance(&self.torque(), dt).into();
-            self.time_s += dt;
+            self.advance(dt);
         }
+    }
+
+    // The plant under the drives' torques, recomputed at every sub-step as the drives' own
+    // loops run; then the drives see where the joints have come to.
+    fn advance(&mut self, dt_s: f64) {
+        let drives = &mut self.drives;
+        let torque = self.plant.advance_with(dt_s, |state, h| {
+            JointVector::<2>::from_fn(|j, _| drives[j].motor_torque(state.velocity[j], h))
+        });
+        self.last_torque = torque.into();
+        self.time_s += dt_s;
+        let velocity = self.plant.state().velocity;
+        for (j, drive) in self.drives.iter_mut().enumerate() {
+            drive.settle(velocity[j]);
+        }
+        self.update_brakes();
     }
 
     /// A SYNC: (lockstep) advance one cycle, then every drive samples its encoder at this
     /// instant and sends its TPDOs.
     fn sync(&mut self) -> PlantSample {
         if self.mode == TimeMode::Lockstep {
-            self.last_torque = self.plant.advance(&self.torque(), self.cycle_s).into();
-            self.time_s += self.cycle_s;
+            self.advance(self.cycle_s);
         }
         let counts = self.plant.encoder_counts();
         let state = *self.plant.state();
@@ -319,7 +371,6 @@ impl Sim {
             let actuals = Actuals {
                 position_counts: position as i32,
                 velocity_counts_s: (state.velocity[j] * scale).round() as i32,
-                velocity_rad_s: state.velocity[j],
             };
             drive.sync(actuals, &mut self.scratch);
         }

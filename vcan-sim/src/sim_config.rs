@@ -2,7 +2,7 @@
 //! (DESIGN.md §2's arm at paper-line's start, drives 1 and 2); unknown keys and unusable values
 //! are errors naming the file and the key.
 
-use scarad_config::{ArmSection, BadKey, EncoderSection, FileError, Validated};
+use scarad_config::{AmplifierSection, ArmSection, BadKey, EncoderSection, FileError, Validated};
 use scarad_control::Elbow;
 use serde::Deserialize;
 use std::path::Path;
@@ -13,8 +13,11 @@ use std::path::Path;
 pub struct SimConfig {
     /// The true arm and its amplifiers' hardware clip.
     pub arm: ArmSection,
-    /// The joint encoders.
+    /// The joint encoders (with `latch_jitter_us`, each drive latches its position off the SYNC).
     pub encoder: EncoderSection,
+    /// The amplifiers' current loop and torque resolution (ideal by default; the RPDO's 1 ‰
+    /// target torque applies in any case).
+    pub amplifier: AmplifierSection,
     /// The two drives.
     pub drives: DrivesSection,
     /// Where the arm stands at power-on.
@@ -30,6 +33,7 @@ impl Default for SimConfig {
         SimConfig {
             arm: ArmSection::default(),
             encoder: EncoderSection::default(),
+            amplifier: AmplifierSection::default(),
             drives: DrivesSection::default(),
             start: StartSection::default(),
             time: TimeSection::default(),
@@ -44,12 +48,23 @@ impl Default for SimConfig {
 pub struct DrivesSection {
     /// Node ids of the joint 1 and joint 2 drives.
     pub nodes: [u8; 2],
-    /// Fault if no RPDO for this long while enabled (ms, wall clock).
+    /// Fault if no RPDO for this long while enabled (ms, wall clock; in lockstep at least
+    /// `sim::LOCKSTEP_MIN_RPDO_TIMEOUT_MS`, a backstop beside the SYNC count).
     pub rpdo_timeout_ms: u64,
     /// Fault if this many SYNCs pass without an RPDO while enabled.
     pub rpdo_timeout_syncs: u32,
-    /// Velocity damping of each drive's quick-stop brake (N m s/rad).
+    /// Gain of each drive's velocity loop, which stops the joint on a quick stop or a fault
+    /// reaction (N m s/rad).
     pub quick_stop_damping_nms: [f64; 2],
+    /// Each drive's quick stop deceleration 0x6085 at power-on (rad/s²; the master may write
+    /// another).
+    pub quick_stop_deceleration_rad_s2: [f64; 2],
+    /// Holding torque of each joint's brake (N m); 0: no brake.
+    pub brake_torque_nm: [f64; 2],
+    /// Each brake's mechanical delay from the command to engage until it grips (ms).
+    pub brake_engage_ms: [u64; 2],
+    /// Each brake's mechanical delay from the command to release until the joint is free (ms).
+    pub brake_release_ms: [u64; 2],
 }
 
 impl Default for DrivesSection {
@@ -59,6 +74,10 @@ impl Default for DrivesSection {
             rpdo_timeout_ms: 100,
             rpdo_timeout_syncs: 10,
             quick_stop_damping_nms: [60.0, 4.0],
+            quick_stop_deceleration_rad_s2: [200.0, 200.0],
+            brake_torque_nm: [0.0, 0.0],
+            brake_engage_ms: [25, 25],
+            brake_release_ms: [50, 50],
         }
     }
 }
@@ -116,6 +135,12 @@ impl Validated for SimConfig {
         if !self.drives.quick_stop_damping_nms.iter().all(|d| d.is_finite() && *d > 0.0) {
             return Err(("drives.quick_stop_damping_nms", "must be positive".into()));
         }
+        if !self.drives.quick_stop_deceleration_rad_s2.iter().all(|a| a.is_finite() && *a > 0.0) {
+            return Err(("drives.quick_stop_deceleration_rad_s2", "must be positive".into()));
+        }
+        if !self.drives.brake_torque_nm.iter().all(|t| t.is_finite() && *t >= 0.0) {
+            return Err(("drives.brake_torque_nm", "must be zero (no brake) or positive".into()));
+        }
         if !(self.time.cycle_hz.is_finite() && self.time.cycle_hz > 0.0) {
             return Err(("time.cycle_hz", format!("must be positive, got {}", self.time.cycle_hz)));
         }
@@ -124,11 +149,54 @@ impl Validated for SimConfig {
         }
         self.arm.validate()?;
         self.encoder.validate()?;
+        let half_cycle_us = 0.5e6 / self.time.cycle_hz;
+        if self.encoder.latch_jitter_us > half_cycle_us {
+            return Err((
+                "encoder.latch_jitter_us",
+                format!(
+                    "= {} µs, outside the allowed [0, {half_cycle_us}] µs (half the cycle)",
+                    self.encoder.latch_jitter_us
+                ),
+            ));
+        }
+        self.amplifier.validate()?;
         self.arm
             .model()
             .kinematics()
             .inverse(&scarad_control::Cartesian::from(self.start.position_m), self.start.elbow)
             .map_err(|e| ("start.position_m", e.to_string()))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<SimConfig, FileError> {
+        scarad_config::parse(text, Path::new("sim.toml"))
+    }
+
+    #[test]
+    fn the_plant_options_are_off_by_default_and_checked() {
+        let c = parse("").unwrap();
+        assert_eq!(c.encoder.latch_jitter_us, 0.0);
+        assert_eq!(c.amplifier.current_bandwidth_rad_s(), None);
+        assert_eq!(c.arm.stiction_nm, [0.0; 2]);
+        let c = parse("[encoder]\nlatch_jitter_us = 20.0\n[amplifier]\ncurrent_bandwidth_hz = 1500.0\ntorque_quantum_permille = 1.0\n[arm]\nripple_nm = [0.3, 0.04]\nstiction_nm = [8.6, 2.08]\n").unwrap();
+        assert_eq!(c.amplifier.torque_quantum_permille, 1.0);
+        for (text, key) in [
+            ("[encoder]\nlatch_jitter_us = 600.0", "encoder.latch_jitter_us"),
+            (
+                "[time]\ncycle_hz = 10000.0\nplant_substep_s = 1e-5\n[encoder]\nlatch_jitter_us = 60.0",
+                "encoder.latch_jitter_us",
+            ),
+            ("[amplifier]\ncurrent_bandwidth_hz = 1.0", "amplifier.current_bandwidth_hz"),
+            ("[amplifier]\ntorque_quantum_permille = -1.0", "amplifier.torque_quantum_permille"),
+            ("[arm]\nstiction_nm = [1.0, 0.0]", "arm.stiction_nm"),
+        ] {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{key}`")) && e.contains("outside the allowed"), "{text}: {e}");
+        }
     }
 }

@@ -24,6 +24,12 @@ pub enum Axis {
     DobBandwidth,
     /// `encoder.noise_counts`.
     EncoderNoise,
+    /// `encoder.latch_jitter_us`.
+    LatchJitter,
+    /// `amplifier.current_bandwidth_hz` (0: ideal).
+    CurrentBandwidth,
+    /// `arm.ripple_nm`, both joints as ‰ of their amplifier limits.
+    Ripple,
 }
 
 impl Axis {
@@ -35,6 +41,9 @@ impl Axis {
             Axis::FrictionError => "--friction-error",
             Axis::DobBandwidth => "--dob-bandwidth",
             Axis::EncoderNoise => "--encoder-noise",
+            Axis::LatchJitter => "--latch-jitter",
+            Axis::CurrentBandwidth => "--current-bandwidth",
+            Axis::Ripple => "--ripple",
         }
     }
 
@@ -46,6 +55,9 @@ impl Axis {
             Axis::FrictionError => "error of the nominal friction (relative: 0.3 is 30 % high)",
             Axis::DobBandwidth => "DOB bandwidth, both joints (rad/s)",
             Axis::EncoderNoise => "encoder noise σ (counts)",
+            Axis::LatchJitter => "latch jitter half-width (µs)",
+            Axis::CurrentBandwidth => "current-loop bandwidth (Hz; 0 ideal)",
+            Axis::Ripple => "torque ripple amplitude (‰ of the amplifier limits)",
         }
     }
 
@@ -57,6 +69,9 @@ impl Axis {
             Axis::FrictionError => s.controller.friction_error(),
             Axis::DobBandwidth => s.controller.dob_bandwidth_rad_s[0],
             Axis::EncoderNoise => s.encoder.noise_counts,
+            Axis::LatchJitter => s.encoder.latch_jitter_us,
+            Axis::CurrentBandwidth => s.amplifier.current_bandwidth_hz,
+            Axis::Ripple => ripple_permille(s),
         }
     }
 
@@ -67,8 +82,21 @@ impl Axis {
             Axis::FrictionError => s.controller.model_friction_error = Some(value),
             Axis::DobBandwidth => s.controller.dob_bandwidth_rad_s = [value; 2],
             Axis::EncoderNoise => s.encoder.noise_counts = value,
+            Axis::LatchJitter => s.encoder.latch_jitter_us = value,
+            Axis::CurrentBandwidth => s.amplifier.current_bandwidth_hz = value,
+            Axis::Ripple => s.arm.ripple_nm = s.arm.amplifier_limit_nm.map(|l| l * value * 1e-3),
         }
     }
+}
+
+/// Joint 1's ripple amplitude in ‰ of its amplifier limit, to 1e-9 ‰ (so that the value a
+/// scenario file writes in N m is found in a list of ‰).
+fn ripple_permille(s: &Scenario) -> f64 {
+    (s.arm.ripple_nm[0] / s.arm.amplifier_limit_nm[0] * 1e12).round() / 1e9
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// A grid point: a value for each axis of its grid, in the grid's order.
@@ -170,6 +198,15 @@ pub struct Settings {
     pub dob_bandwidth_rad_s: [f64; 2],
     /// Standard deviation of the encoder noise (counts).
     pub encoder_noise_counts: f64,
+    /// Half-width of the encoder latch jitter (µs); left out of the JSON when 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub latch_jitter_us: f64,
+    /// Current-loop bandwidth (Hz; 0 ideal, left out of the JSON).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub current_bandwidth_hz: f64,
+    /// Joint 1's torque ripple (‰ of its amplifier limit; left out of the JSON when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub ripple_permille: f64,
 }
 
 impl From<&Scenario> for Settings {
@@ -180,6 +217,9 @@ impl From<&Scenario> for Settings {
             model_friction_error: s.controller.friction_error(),
             dob_bandwidth_rad_s: s.controller.dob_bandwidth_rad_s,
             encoder_noise_counts: s.encoder.noise_counts,
+            latch_jitter_us: s.encoder.latch_jitter_us,
+            current_bandwidth_hz: s.amplifier.current_bandwidth_hz,
+            ripple_permille: ripple_permille(s),
         }
     }
 }
@@ -321,9 +361,24 @@ fn bandwidth(b: [f64; 2]) -> String {
     }
 }
 
-/// The rows as a text table.
+/// Whether any row has a plant option on: then the table and the CSV show them.
+fn any_plant_option(rows: &[SweepRow]) -> bool {
+    rows.iter().any(|r| r.settings.plant().iter().any(|v| *v != 0.0))
+}
+
+impl Settings {
+    fn plant(&self) -> [f64; 3] {
+        [self.latch_jitter_us, self.current_bandwidth_hz, self.ripple_permille]
+    }
+}
+
+/// The rows as a text table (with columns for the latch jitter, the current loop and the
+/// ripple where any row has one).
 pub fn table(rows: &[SweepRow]) -> String {
-    let mut out = format!(
+    let plant = any_plant_option(rows);
+    let mut out =
+        if plant { format!("{:>9} {:>10} {:>10} ", "jitter_us", "current_hz", "ripple_pm") } else { String::new() };
+    out += &format!(
         "{:>10} {:>11} {:>12} {:>11} {:>9}  {:<10} {:>10} {:>10} {:>12} {:>10} {:>7}\n",
         "payload_kg",
         "inertia_err",
@@ -339,6 +394,10 @@ pub fn table(rows: &[SweepRow]) -> String {
     );
     for r in rows {
         let (s, m) = (&r.settings, &r.report.metrics);
+        if plant {
+            let [j, c, p] = s.plant();
+            out.push_str(&format!("{j:>9} {c:>10} {p:>10} "));
+        }
         out.push_str(&format!(
             "{:>10} {:>11} {:>12} {:>11} {:>9}  {:<10} {:>10.3} {:>10.3} {:>12.3} {:>10} {:>7}\n",
             s.payload_kg,
@@ -379,7 +438,10 @@ const CSV_HEADER: [&str; 16] = [
 /// Writes the rows as CSV, the JSON's keys as columns (an absent value is empty).
 pub fn write_csv(rows: &[SweepRow], file: &Path) -> anyhow::Result<()> {
     let mut w = csv::Writer::from_writer(std::io::BufWriter::new(std::fs::File::create(file)?));
-    w.write_record(CSV_HEADER)?;
+    let plant = any_plant_option(rows);
+    let plant_header = ["latch_jitter_us", "current_bandwidth_hz", "ripple_permille"];
+    let extra: &[&str] = if plant { &plant_header } else { &[] };
+    w.write_record(CSV_HEADER.iter().chain(extra))?;
     for r in rows {
         let (s, m) = (&r.settings, &r.report.metrics);
         let optional = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
@@ -399,6 +461,9 @@ pub fn write_csv(rows: &[SweepRow], file: &Path) -> anyhow::Result<()> {
         record.extend(m.sat_s.iter().map(f64::to_string));
         record.push(optional(r.report.t_opt_s));
         record.push(optional(r.report.arrival_over_t_opt));
+        if plant {
+            record.extend(s.plant().iter().map(f64::to_string));
+        }
         w.write_record(record)?;
     }
     w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?.flush()?;
@@ -450,6 +515,31 @@ mod tests {
         let g = Grid::new([(Axis::PayloadKg, vec![0.0, 1.0]), (Axis::InertiaError, vec![0.0, -1.0])], false);
         let e = Sweep::new(&paper_line(), g, vec![Mode::Pd]).unwrap_err().to_string();
         assert!(e.starts_with("--inertia-error -1: `controller.model_inertia_error`"), "{e}");
+    }
+
+    #[test]
+    fn the_plant_axes_land_in_their_keys_and_read_back() {
+        let mut s = paper_line();
+        for axis in [Axis::LatchJitter, Axis::CurrentBandwidth, Axis::Ripple] {
+            assert_eq!(axis.value(&s), 0.0, "{}: off in paper-line", axis.flag());
+        }
+        Axis::LatchJitter.set(&mut s, 20.0);
+        Axis::CurrentBandwidth.set(&mut s, 1500.0);
+        Axis::Ripple.set(&mut s, 3.0);
+        assert_eq!((s.encoder.latch_jitter_us, s.amplifier.current_bandwidth_hz), (20.0, 1500.0));
+        assert!((s.arm.ripple_nm[0] - 0.345).abs() < 1e-12 && (s.arm.ripple_nm[1] - 0.045).abs() < 1e-12);
+        assert_eq!(Axis::Ripple.value(&s), 3.0);
+        let real =
+            Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-line-real.toml")).unwrap();
+        assert_eq!(Axis::Ripple.value(&real), 3.0, "0.345 N m of 115 is found as 3 ‰");
+        // Off, the JSON is as before (the golden sweep's keys); on, the values are in it.
+        let off = serde_json::to_value(Settings::from(&paper_line())).unwrap();
+        assert!(off.get("latch_jitter_us").is_none() && off.get("ripple_permille").is_none());
+        let on = serde_json::to_value(Settings::from(&s)).unwrap();
+        assert_eq!(on["current_bandwidth_hz"], 1500.0);
+        let g = Grid::new([(Axis::CurrentBandwidth, vec![0.0, 5.0])], false);
+        let e = Sweep::new(&paper_line(), g, vec![Mode::Pd]).unwrap_err().to_string();
+        assert!(e.starts_with("--current-bandwidth 5: `amplifier.current_bandwidth_hz`"), "{e}");
     }
 
     #[test]

@@ -28,9 +28,13 @@ struct Bench {
 
 impl Bench {
     fn new(mode: TimeMode) -> (Bench, Vec<Frame>) {
+        Bench::with(&SimConfig::default(), mode)
+    }
+
+    fn with(config: &SimConfig, mode: TimeMode) -> (Bench, Vec<Frame>) {
         let now = Instant::now();
         let mut boot = Vec::new();
-        let sim = Sim::new(&SimConfig::default(), mode, now, &mut boot);
+        let sim = Sim::new(config, mode, now, &mut boot);
         (Bench { sim, t0: now, now, samples: Vec::new() }, boot)
     }
 
@@ -260,13 +264,19 @@ fn lost_rpdo_stream_takes_the_torque_off() {
     assert_eq!(faulted_at, Some(11));
     assert_eq!(b.sim.drive(0).torque_nm(), 0.0);
     assert_eq!(b.sim.drive(1).state(), DriveState::OperationEnabled);
-    // ...and by wall-clock time (100 ms by default) when no SYNC comes either.
-    let (mut b, _) = Bench::new(TimeMode::Lockstep);
-    b.enable();
-    b.at_ms(1);
-    b.controlword(1, 0x0F, 500);
-    assert!(emcy(&b.at_ms(90), 1).is_none());
-    assert_eq!(emcy(&b.at_ms(110), 1), Some(0x8250));
+    // ...and by wall-clock time when no SYNC comes either: 100 ms by default in real time, in
+    // lockstep at least LOCKSTEP_MIN_RPDO_TIMEOUT_MS (a master's cycle waits out dropped TPDOs
+    // on the wall clock there).
+    for (mode, timeout_ms) in
+        [(TimeMode::RealTime, 100), (TimeMode::Lockstep, vcan_sim::sim::LOCKSTEP_MIN_RPDO_TIMEOUT_MS)]
+    {
+        let (mut b, _) = Bench::new(mode);
+        b.enable();
+        b.at_ms(1);
+        b.controlword(1, 0x0F, 500);
+        assert!(emcy(&b.at_ms(timeout_ms - 10), 1).is_none(), "{mode:?}");
+        assert_eq!(emcy(&b.at_ms(timeout_ms + 10), 1), Some(0x8250), "{mode:?}");
+    }
 }
 
 #[test]
@@ -304,6 +314,7 @@ fn quick_stop_brakes_then_disables() {
     assert!(speed > 1.0, "{speed}");
     b.controlword(2, 0x02, 0);
     assert_eq!(b.sim.drive(1).state(), DriveState::QuickStopActive);
+    b.sync();
     assert!(b.sim.drive(1).torque_nm() < 0.0, "brakes against the motion");
     for k in 0..2000 {
         b.sync();
@@ -452,4 +463,282 @@ fn through_the_in_memory_bus_with_the_runner() {
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     runner.join().unwrap();
+}
+
+/// The arm without friction and with joint 1 locked by a brake its drive never releases: joint
+/// 2 is then a rigid inertia `M₂₂` (constant for this arm) with no coupling, so the closed
+/// forms below hold exactly. Joint 2 gets a brake of `brake_nm` (0: none).
+fn joint_2_alone(brake_nm: f64) -> (Bench, f64) {
+    let mut config = SimConfig::default();
+    for link in [&mut config.arm.link1, &mut config.arm.link2] {
+        link.viscous_nms_per_rad = 0.0;
+        link.coulomb_nm = 0.0;
+    }
+    config.drives.brake_torque_nm = [1000.0, brake_nm];
+    config.drives.brake_engage_ms = [25, 25];
+    config.drives.brake_release_ms = [50, 50];
+    let (mut b, _) = Bench::with(&config, TimeMode::Lockstep);
+    let inertia = config.arm.model().mass_matrix(&b.sim.plant().state().position)[(1, 1)];
+    assert_eq!(b.write(2, 0x6060, 0, &[10])[0], 0x60);
+    b.send(frame(0x000, &[0x01, 0x00]));
+    (b, inertia)
+}
+
+impl Bench {
+    /// Drive 2 to Operation Enabled, one command per cycle.
+    fn enable_2(&mut self) {
+        for cw in [0x06, 0x07, 0x0F] {
+            self.controlword(2, cw, 0);
+            self.sync();
+        }
+        assert_eq!(self.sim.drive(1).state(), DriveState::OperationEnabled);
+    }
+
+    fn q2(&self) -> f64 {
+        self.sim.plant().state().position[1]
+    }
+
+    fn qd2(&self) -> f64 {
+        self.sim.plant().state().velocity[1]
+    }
+}
+
+/// 0x6085 in counts/s² for `rad_s2` (2^20 counts per revolution, the default encoder).
+fn counts_s2(rad_s2: f64) -> [u8; 4] {
+    ((rad_s2 * f64::from(1u32 << 20) / std::f64::consts::TAU).round() as u32).to_le_bytes()
+}
+
+/// Joint 2 brought to `V0` with drive 2 consuming the master's heartbeat (50 ms) and reacting
+/// to its loss with abort connection option code `abort`; then the heartbeat stops. Returns the
+/// bench at the moment the drive reacted, with joint 2 still at `V0`.
+const V0: f64 = 2.0;
+fn lose_the_master_at_speed(abort: i16, deceleration_rad_s2: f64) -> (Bench, f64, u64) {
+    let (mut b, inertia) = joint_2_alone(0.0);
+    let consumer = u32::from(MASTER) << 16 | 50;
+    assert_eq!(b.write(2, 0x1016, 1, &consumer.to_le_bytes())[0], 0x60);
+    for (index, value) in [(0x6007, abort), (0x605A, 2), (0x605E, 2)] {
+        assert_eq!(b.write(2, index, 0, &value.to_le_bytes())[0], 0x60, "{index:#06x}");
+    }
+    assert_eq!(b.write(2, 0x6085, 0, &counts_s2(deceleration_rad_s2))[0], 0x60);
+    b.enable_2();
+    // Accelerate to V0 (100 ‰ of 15 N m), then coast at it: no friction, nothing couples.
+    // One cycle of simulated time per ms of the drives' wall clock, as the master keeps it.
+    let mut ms = 0;
+    let mut cycle = |b: &mut Bench, permille: i16| {
+        ms += 1;
+        b.at_ms(ms);
+        b.controlword(2, 0x0F, permille);
+        b.sync();
+    };
+    while b.qd2() < V0 {
+        cycle(&mut b, 100);
+    }
+    // Take back the overshoot of the last cycle.
+    let overshoot = b.qd2() - V0;
+    cycle(&mut b, -((overshoot * inertia / 1e-3 / 15.0 * 1000.0).round() as i16));
+    cycle(&mut b, 0);
+    assert!((b.qd2() - V0).abs() < 0.01, "{}", b.qd2());
+    // The master's last heartbeat; its SYNCs (simulated time) and RPDOs go on.
+    b.send(frame(0x700 + u16::from(MASTER), &[0x05]));
+    loop {
+        ms += 1;
+        let frames = b.at_ms(ms);
+        if let Some(code) = emcy(&frames, 2) {
+            assert_eq!(code, 0x8130, "heartbeat lost");
+            return (b, inertia, ms);
+        }
+        assert_eq!(b.sim.drive(1).state(), DriveState::OperationEnabled);
+        b.controlword(2, 0x0F, 0);
+        b.sync();
+    }
+}
+
+#[test]
+fn losing_the_master_quick_stops_the_joint_on_the_drive_s_ramp() {
+    let a = 20.0;
+    let (mut b, inertia, mut ms) = lose_the_master_at_speed(3, a);
+    assert_eq!(b.sim.drive(1).state(), DriveState::QuickStopActive, "0x6007 = 3: quick stop");
+    let (q0, v0) = (b.q2(), b.qd2());
+    let mut peak_torque: f64 = 0.0;
+    let mut cycles = 0;
+    while b.sim.drive(1).state() == DriveState::QuickStopActive {
+        ms += 1;
+        b.at_ms(ms);
+        b.sync();
+        cycles += 1;
+        // On the ramp the loop's torque rises towards what decelerates the inertia at the
+        // ramp's rate, −J a (1 − exp(−t D / J)): it brakes, it does not just let go.
+        if cycles == (500.0 * v0 / a) as u32 {
+            let torque = b.sim.drive(1).torque_nm();
+            let t = f64::from(cycles) * 1e-3;
+            let expected = -inertia * a * (1.0 - (-t * 4.0 / inertia).exp());
+            assert!((torque - expected).abs() < 0.02 * expected.abs(), "{torque} N m at {t} s, expected {expected}");
+        }
+        peak_torque = peak_torque.max(b.sim.drive(1).torque_nm().abs());
+        assert!(cycles < 2000, "never came to rest");
+    }
+    assert_eq!(b.sim.drive(1).state(), DriveState::SwitchOnDisabled, "0x605A = 2: then disabled");
+    let distance = b.q2() - q0;
+    // A velocity loop of gain D following a ramp to zero at a, from v0 with no initial error:
+    // the ramp's v0²/2a plus the loop's lag, J v0 / D.
+    let expected = v0 * v0 / (2.0 * a) + inertia * v0 / 4.0;
+    assert!((distance - expected).abs() < 0.005 * expected, "stopped in {distance} rad, expected {expected} rad");
+    assert!(b.qd2().abs() < 0.01);
+    assert!(peak_torque > 0.9 * inertia * a && peak_torque < 15.0, "peak {peak_torque} N m");
+    eprintln!("quick stop: {distance:.4} rad (closed form {expected:.4}), {cycles} ms, peak {peak_torque:.3} N m");
+}
+
+#[test]
+fn losing_the_master_with_torque_off_lets_the_joint_coast() {
+    let (mut b, _, mut ms) = lose_the_master_at_speed(2, 20.0);
+    assert_eq!(b.sim.drive(1).state(), DriveState::SwitchOnDisabled, "0x6007 = 2: disable voltage");
+    let (q0, v0) = (b.q2(), b.qd2());
+    for _ in 0..300 {
+        ms += 1;
+        b.at_ms(ms);
+        b.sync();
+        assert_eq!(b.sim.drive(1).torque_nm(), 0.0);
+    }
+    // Nothing stops a frictionless joint without its drive: 0.3 s at v0.
+    assert!((b.qd2() - v0).abs() < 1e-9, "{}", b.qd2());
+    assert!((b.q2() - q0 - 0.3 * v0).abs() < 1e-6, "coasted {} rad", b.q2() - q0);
+}
+
+#[test]
+fn a_fault_reaction_on_the_ramp_stops_the_joint_before_fault() {
+    // 0x6007 = 1 (fault signal), 0x605E = 2: Fault Reaction Active ramps down first.
+    let (mut b, _, mut ms) = lose_the_master_at_speed(1, 20.0);
+    assert_eq!(b.sim.drive(1).state(), DriveState::FaultReactionActive);
+    let q0 = b.q2();
+    while b.sim.drive(1).state() == DriveState::FaultReactionActive {
+        ms += 1;
+        b.at_ms(ms);
+        let (status, _, _) = tpdo(&b.sync(), 2).unwrap();
+        assert!(status & 0x4F == 0x0F || status & 0x4F == 0x08, "{status:#06x}");
+        assert!(ms < 5000);
+    }
+    assert_eq!(b.sim.drive(1).state(), DriveState::Fault);
+    assert_eq!(b.sim.drive(1).fault().map(|f| f.code), Some(0x8130));
+    assert!(b.qd2().abs() < 0.01 && b.q2() - q0 < 0.2, "stopped in {} rad", b.q2() - q0);
+}
+
+/// Drive 2 with RPDO1 = controlword, target torque, digital outputs 0x60FE:01, bit 0 the master's.
+fn brake_by_rpdo(b: &mut Bench) {
+    let writes: [(u16, u8, &[u8]); 6] = [
+        (0x1400, 1, &0x8000_0202u32.to_le_bytes()),
+        (0x1600, 0, &[0]),
+        (0x1600, 3, &0x60FE_0120u32.to_le_bytes()),
+        (0x1600, 0, &[3]),
+        (0x1400, 1, &0x202u32.to_le_bytes()),
+        (0x60FE, 2, &1u32.to_le_bytes()),
+    ];
+    for (index, sub, value) in writes {
+        assert_eq!(b.write(2, index, sub, value)[0], 0x60, "{index:#06x}:{sub}");
+    }
+}
+
+impl Bench {
+    fn rpdo_with_brake(&mut self, cw: u16, torque_permille: i16, engaged: bool) -> Vec<Frame> {
+        let [c0, c1] = cw.to_le_bytes();
+        let [t0, t1] = torque_permille.to_le_bytes();
+        self.send(frame(0x202, &[c0, c1, t0, t1, u8::from(engaged), 0, 0, 0]))
+    }
+
+    fn cycles_with_brake(&mut self, n: usize, torque_permille: i16, engaged: bool) {
+        for _ in 0..n {
+            self.rpdo_with_brake(0x0F, torque_permille, engaged);
+            self.sync();
+        }
+    }
+}
+
+#[test]
+fn a_closed_brake_holds_below_its_torque_and_slips_above_it() {
+    let (mut b, inertia) = joint_2_alone(5.0);
+    brake_by_rpdo(&mut b);
+    for cw in [0x06, 0x07, 0x0F] {
+        b.rpdo_with_brake(cw, 0, true);
+        b.sync();
+    }
+    assert_eq!(b.sim.drive(1).state(), DriveState::OperationEnabled);
+    assert_eq!(b.sim.brake_holds(1), Some(true));
+    let q0 = b.q2();
+    // 300 ‰ of 15 N m = 4.5 N m < 5 N m: not a count of motion in 0.2 s.
+    b.cycles_with_brake(200, 300, true);
+    assert_eq!((b.q2(), b.qd2()), (q0, 0.0), "held");
+    // 400 ‰ = 6 N m > 5 N m: it slips, accelerated by the difference.
+    b.cycles_with_brake(100, 400, true);
+    let expected = (6.0 - 5.0) / inertia * 0.1;
+    assert!((b.qd2() - expected).abs() < 0.02 * expected, "{} rad/s after 0.1 s, expected {expected}", b.qd2());
+}
+
+#[test]
+fn brake_delays_are_honoured_and_a_released_brake_does_not_hold() {
+    let (mut b, inertia) = joint_2_alone(5.0);
+    brake_by_rpdo(&mut b);
+    for cw in [0x06, 0x07, 0x0F] {
+        b.rpdo_with_brake(cw, 0, true);
+        b.sync();
+    }
+    let q0 = b.q2();
+    // Release with 4.5 N m applied: held for the 50 ms release delay, then free.
+    b.cycles_with_brake(49, 300, false);
+    assert_eq!((b.q2(), b.sim.brake_holds(1)), (q0, Some(true)), "still gripping 49 ms after the release");
+    b.cycles_with_brake(51, 300, false);
+    assert_eq!(b.sim.brake_holds(1), Some(false));
+    let accel = 4.5 / inertia;
+    assert!((b.qd2() - accel * 0.050).abs() < 0.03 * accel * 0.050, "{} rad/s, free for 50 ms", b.qd2());
+    // Engage while moving with no torque: free (coasting) for the 25 ms engage delay...
+    let v = b.qd2();
+    b.cycles_with_brake(24, 0, true);
+    assert!((b.qd2() - v).abs() < 1e-9, "the brake gripped early: {} rad/s", b.qd2());
+    // ...then braked at 5 N m / J to rest, and held there.
+    b.cycles_with_brake(2, 0, true);
+    let t_stop = b.qd2() / (5.0 / inertia);
+    b.cycles_with_brake((t_stop * 1e3) as usize + 2, 0, true);
+    assert_eq!(b.qd2(), 0.0, "at rest after v / (T / J) = {t_stop} s");
+    let q_stop = b.q2();
+    b.cycles_with_brake(100, 300, true);
+    assert_eq!(b.q2(), q_stop, "held again");
+    // The power stage off closes the brake whatever the output says.
+    b.cycles_with_brake(60, 0, false);
+    assert_eq!(b.sim.brake_holds(1), Some(false));
+    b.rpdo_with_brake(0x00, 0, false);
+    assert_eq!(b.sim.drive(1).state(), DriveState::SwitchOnDisabled);
+    assert!(b.sim.drive(1).brake_engaged(), "disable voltage closes the brake");
+    b.cycles_with_brake(26, 0, false);
+    assert_eq!(b.sim.brake_holds(1), Some(true));
+}
+
+#[test]
+fn the_drives_run_the_real_plant_the_current_loop_lag_and_the_jittered_latch() {
+    let text = "[encoder]\nlatch_jitter_us = 50.0\n[amplifier]\ncurrent_bandwidth_hz = 1000.0\ntorque_quantum_permille = 1.0\n\
+                [arm]\nripple_nm = [0.345, 0.045]\nripple_periods_per_rev = [72, 72]\nstiction_nm = [8.6, 2.08]\n";
+    let config: SimConfig = scarad_config::parse(text, std::path::Path::new("real.toml")).unwrap();
+    let (mut b, _) = Bench::with(&config, TimeMode::Lockstep);
+    b.enable();
+    // A 200 ‰ step (23 N m) from no torque through a 1 kHz current loop: over the 1 ms cycle
+    // the mean of 23 (1 − e^(−ω t)) is 23 (1 − (1 − e^(−ω T)) / (ω T)), ω T = 2π.
+    b.controlword(1, 0x0F, 200);
+    b.controlword(2, 0x0F, 0);
+    b.sync();
+    let wt = std::f64::consts::TAU;
+    let expected = 23.0 * (1.0 - (1.0 - (-wt).exp()) / wt);
+    let torque = b.samples.last().unwrap().torque_nm[0];
+    assert!((torque - expected).abs() < 1e-9, "{torque} N m, not {expected}");
+    // The TPDOs carry the jittered latch: what the plant reads, and while joint 1 moves, not
+    // always the count of where it is at the SYNC.
+    let mut off_the_sync = 0;
+    for _ in 0..100 {
+        b.controlword(1, 0x0F, 200);
+        b.controlword(2, 0x0F, 0);
+        let frames = b.sync();
+        let counts = b.sim.plant().encoder_counts();
+        let at_sync =
+            (b.sim.plant().state().position[0] * f64::from(1u32 << 20) / std::f64::consts::TAU).floor() as i64;
+        assert_eq!(i64::from(tpdo(&frames, 1).unwrap().1), counts[0]);
+        off_the_sync += usize::from(counts[0] != at_sync);
+    }
+    assert!(b.samples.last().unwrap().qd_rad_s[0] > 0.5, "23 N m breaks the 8.6 N m stiction away");
+    assert!(off_the_sync > 50, "{off_the_sync} of 100 readings off the SYNC's count");
 }

@@ -44,7 +44,7 @@ fn json_has_a_row_per_point_and_controller_with_the_axis_values() {
     for row in &rows {
         assert_eq!(row["model_inertia_error"], 0.0, "{row}");
         assert_eq!(row["model_friction_error"], 0.0, "{row}");
-        assert_eq!(row["dob_bandwidth_rad_s"], serde_json::json!([1000.0, 1000.0]), "the scenario's, {row}");
+        assert_eq!(row["dob_bandwidth_rad_s"], serde_json::json!([1200.0, 1200.0]), "the scenario's, {row}");
         assert_eq!(row["encoder_noise_counts"], 2.0, "{row}");
         for key in ["max_dev_mm", "rms_dev_mm", "end_err_mm", "overshoot_mm", "t_opt_s"] {
             assert!(row[key].as_f64().is_some(), "{key} in {row}");

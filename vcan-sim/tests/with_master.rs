@@ -4,7 +4,8 @@
 use scarad_drivers::bus::MemoryBus;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
-    Direction, DriveConfig, DriveState, DriveTarget, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale,
+    Direction, DriveConfig, DriveState, DriveStop, DriveTarget, MasterHeartbeat, PositionScale, RpdoTransmission,
+    TorqueScale,
 };
 use scarad_drivers::{Master, MasterConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,12 +25,16 @@ impl Drives {
     /// The simulated drives on their own endpoint and thread; returns the sim and the
     /// recorded joint-1 positions when stopped.
     fn start(bus: &MemoryBus) -> Drives {
+        Drives::start_in(bus, TimeMode::Lockstep)
+    }
+
+    fn start_in(bus: &MemoryBus, mode: TimeMode) -> Drives {
         let mut endpoint = bus.endpoint();
         let stop = Arc::new(AtomicBool::new(false));
         let stop_thread = Arc::clone(&stop);
         let thread = std::thread::spawn(move || {
             let mut boot = Vec::new();
-            let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
+            let mut sim = Sim::new(&SimConfig::default(), mode, Instant::now(), &mut boot);
             let (_tx, injections) = std::sync::mpsc::channel();
             let mut record = Vec::new();
             {
@@ -62,9 +67,17 @@ fn drive_config(node: u8, rated_mnm: u32, rpdo: RpdoTransmission) -> DriveConfig
 }
 
 fn master(bus: &MemoryBus, rpdo: RpdoTransmission) -> Master<scarad_drivers::bus::MemoryEndpoint, 2> {
-    let config =
-        MasterConfig::new(NodeId::new(127).unwrap(), [drive_config(1, 115_000, rpdo), drive_config(2, 15_000, rpdo)]);
-    Master::new(bus.endpoint(), config).unwrap()
+    master_with(bus, rpdo, |_| {})
+}
+
+fn master_with(
+    bus: &MemoryBus,
+    rpdo: RpdoTransmission,
+    adjust: impl Fn(&mut DriveConfig),
+) -> Master<scarad_drivers::bus::MemoryEndpoint, 2> {
+    let mut drives = [drive_config(1, 115_000, rpdo), drive_config(2, 15_000, rpdo)];
+    drives.iter_mut().for_each(adjust);
+    Master::new(bus.endpoint(), MasterConfig::new(NodeId::new(127).unwrap(), drives)).unwrap()
 }
 
 #[test]
@@ -74,6 +87,9 @@ fn the_master_brings_the_simulated_drives_up_and_drives_the_arm() {
         let mut master = master(&bus, rpdo);
         let drives = Drives::start(&bus);
         master.bring_up().expect("bring-up against the simulated drives");
+        // As scarad does before its first lockstep cycle: the bring-up's cycles run on the
+        // wall clock, and on a loaded machine the simulated drives answer some of them late.
+        assert!(master.await_quiet(Duration::from_millis(20), Duration::from_secs(2)).unwrap());
         master.set_all_targets(DriveTarget::Enabled);
         let mut first = None;
         let mut last = None;
@@ -98,20 +114,37 @@ fn the_master_brings_the_simulated_drives_up_and_drives_the_arm() {
     }
 }
 
-#[test]
-fn the_drives_take_the_torque_off_when_the_master_stops() {
+/// The arm moving under the master, then the master gone (no more heartbeat, SYNC or RPDO),
+/// on the wall clock so that the drives' own reactions play out; the drives as they end.
+fn lose_the_master(stop: Option<DriveStop>) -> Sim {
     let bus = MemoryBus::new();
-    let mut master = master(&bus, RpdoTransmission::Synchronous);
-    let drives = Drives::start(&bus);
+    let mut master = master_with(&bus, RpdoTransmission::Synchronous, |d| d.stop = stop);
+    let drives = Drives::start_in(&bus, TimeMode::RealTime);
     master.bring_up().unwrap();
     master.set_all_targets(DriveTarget::Enabled);
-    for _ in 0..20 {
+    for _ in 0..100 {
         master.begin_cycle(Instant::now() + Duration::from_millis(50)).unwrap();
-        master.finish_cycle(&[5.0, 1.0]).unwrap();
+        master.finish_cycle(&[30.0, 3.0]).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
     }
-    drop(master); // no more heartbeat, SYNC or RPDO
+    drop(master);
     std::thread::sleep(Duration::from_millis(400));
-    let (sim, _) = drives.stop();
+    drives.stop().0
+}
+
+#[test]
+fn the_drives_stop_the_arm_when_the_master_stops() {
+    // As the master configures them by default: a quick stop, then Switch on disabled.
+    let sim = lose_the_master(Some(DriveStop::QuickStop { deceleration_rad_s2: 100.0 }));
+    for axis in 0..2 {
+        assert_eq!(sim.drive(axis).state(), DriveState::SwitchOnDisabled, "axis {axis}");
+        assert_eq!(sim.drive(axis).torque_nm(), 0.0);
+        let speed = sim.plant().state().velocity[axis];
+        assert!(speed.abs() < 0.01, "axis {axis} still at {speed} rad/s");
+    }
+    // Left as commissioned (the simulated drives' power-on 0x6007 = 1, 0x605E = 0): a fault,
+    // torque off at once.
+    let sim = lose_the_master(None);
     for axis in 0..2 {
         assert_eq!(sim.drive(axis).state(), DriveState::Fault, "axis {axis}");
         assert_eq!(sim.drive(axis).torque_nm(), 0.0);

@@ -10,10 +10,12 @@ mod path;
 mod replan;
 mod sample;
 mod scaled;
+mod stop;
 
 pub use jog::JogReference;
 pub use path::{PathReference, PathStop};
 pub use sample::{Clock, Followed, Sample};
+pub use stop::JointStop;
 
 use crate::identify::Identification;
 use crate::motion::{Brake, JointMove, MotionKind};
@@ -42,6 +44,8 @@ pub enum Reference {
     Path(PathReference),
     /// A controlled stop along a path.
     PathStop(PathStop),
+    /// A category-1 stop in joint space, from where the arm is.
+    JointStop(JointStop),
 }
 
 impl Reference {
@@ -50,7 +54,7 @@ impl Reference {
         match self {
             Reference::Hold => MotionKind::Hold,
             Reference::Joint(_) => MotionKind::Joint,
-            Reference::JointBrake(_) | Reference::PathStop(_) => MotionKind::Stopping,
+            Reference::JointBrake(_) | Reference::PathStop(_) | Reference::JointStop(_) => MotionKind::Stopping,
             Reference::Jog(_) => MotionKind::Jog,
             Reference::Identify(_) => MotionKind::Identify,
             Reference::Path(_) => MotionKind::Path,
@@ -85,6 +89,7 @@ impl Reference {
             Reference::Jog(jog) => jog.follow(kinematics, sample.servo.setpoint(), sample.period_s),
             Reference::Path(path) => path.follow(sample),
             Reference::PathStop(stop) => stop.follow(sample),
+            Reference::JointStop(stop) => stop.follow(sample),
         }
     }
 
@@ -98,7 +103,8 @@ impl Reference {
             | Reference::Joint(_)
             | Reference::JointBrake(_)
             | Reference::Jog(_)
-            | Reference::Identify(_) => {}
+            | Reference::Identify(_)
+            | Reference::JointStop(_) => {}
         }
     }
 
@@ -114,6 +120,7 @@ impl Reference {
             Reference::Identify(_) => false,
             Reference::Path(path) => path.is_done(time_s, modified),
             Reference::PathStop(stop) => stop.is_done(),
+            Reference::JointStop(stop) => stop.is_done(),
         }
     }
 

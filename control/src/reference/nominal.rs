@@ -61,9 +61,11 @@ impl NominalTiming {
     }
 
     /// Past the profile's end `time_s` after the start, with the last reference `modified` at
-    /// rest.
+    /// rest: neither moving nor accelerating.
     pub fn is_done(route: &Route, time_s: f64, modified: &TaskSample<2>) -> bool {
-        time_s >= route.profile.duration_s() && modified.velocity.norm() < 1e-5
+        // At rest, not at a turning point: a recovery of lost position passes through zero
+        // speed as it turns back.
+        time_s >= route.profile.duration_s() && modified.velocity.norm() < 1e-5 && modified.acceleration.norm() < 1e-3
     }
 
     /// Where along `route` the reference is `time_s` after the start, for a stop to brake

@@ -3,6 +3,7 @@
 
 use scarad_control::{
     ArmModel, ControllerConfig, DobConfig, JointVector, LookaheadConfig, Mode, PdGains, RecoveryGains, TwoLink,
+    VelocitySensing,
 };
 
 pub fn reference_config(mode: Mode) -> ControllerConfig {
@@ -16,7 +17,7 @@ pub fn reference_config(mode: Mode) -> ControllerConfig {
             order: 2,
         },
         gains: PdGains::critically_damped(JointVector::<2>::new(60.0, 60.0)),
-        velocity_filter_rad_s: JointVector::<2>::new(2000.0, 2000.0),
+        velocity: VelocitySensing::LowPass { cutoff_rad_s: JointVector::<2>::new(2000.0, 2000.0) },
         recovery: RecoveryGains { kv_per_s: 40.0, kp_per_s2: 400.0 },
         lookahead: LookaheadConfig::default(),
         nominal_model: Some(ArmModel::cicese()),

@@ -8,8 +8,8 @@ use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, Re
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
     self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, IdentifyParams, JogParams,
-    JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SetModeParams,
-    Status, Stop, SubscribeParams, Telemetry,
+    LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SetModeParams, Status, Stop,
+    SubscribeParams, Telemetry,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_config::{ArmSection, Scenario};
@@ -251,7 +251,13 @@ const ENABLE: Simple<Enable> = Simple {
 };
 const DISABLE: Simple<Disable> = Simple {
     request: Disable {},
-    settle: Settle { done: &[ArmState::Disabled], pending: &[], limit: Some(Duration::from_secs(5)) },
+    // A moving arm stops under control first; the brakes close before the torque goes off. A
+    // latched fault stays latched.
+    settle: Settle {
+        done: &[ArmState::Disabled, ArmState::Fault, ArmState::EStop],
+        pending: &[ArmState::Moving, ArmState::Jogging, ArmState::Stopping, ArmState::Disabling],
+        limit: Some(Duration::from_secs(5)),
+    },
     done: "disabled: torque off",
 };
 const STOP: Simple<Stop> = Simple {
@@ -270,8 +276,13 @@ const ESTOP: Simple<EStop> = Simple {
 };
 const RESET: Simple<Reset> = Simple {
     request: Reset {},
-    settle: Settle { done: &[ArmState::Disabled], pending: &[], limit: Some(Duration::from_secs(5)) },
-    done: "reset: the arm is disabled; `scaractl enable` to hold again",
+    // Disabled after a category-0 stop; still holding after a category-1 stop that holds.
+    settle: Settle {
+        done: &[ArmState::Disabled, ArmState::Holding],
+        pending: &[],
+        limit: Some(Duration::from_secs(5)),
+    },
+    done: "reset: the fault is cleared (`scaractl enable` if the arm is disabled)",
 };
 
 /// A connection to the daemon.
@@ -386,11 +397,16 @@ impl Session {
 
     fn jog(&mut self, jog: Jog) -> Result<(), Failure> {
         match jog {
-            Jog::Continuous { space, velocity, lease_ms, duration } => {
-                self.jog_continuously(space, velocity, lease_ms, duration)
+            Jog::Continuous { space, velocity, lease_ms, duration, recover } => {
+                let recover = recover.then_some(true);
+                let params =
+                    JogParams { space, velocity: Some(velocity), lease_ms: Some(lease_ms), increment: None, recover };
+                self.jog_continuously(&params, lease_ms, duration)
             }
             Jog::Step { space, increment, wait } => {
-                self.motion(&JogParams { space, velocity: None, lease_ms: None, increment: Some(increment) }, &wait)
+                let params =
+                    JogParams { space, velocity: None, lease_ms: None, increment: Some(increment), recover: None };
+                self.motion(&params, &wait)
             }
         }
     }
@@ -398,20 +414,18 @@ impl Session {
     /// Renews the jog's lease every third of it until `duration` or Ctrl-C, then stops.
     fn jog_continuously(
         &mut self,
-        space: JogSpaceName,
-        velocity: [f64; 2],
+        params: &JogParams,
         lease_ms: u64,
         duration: Option<Duration>,
     ) -> Result<(), Failure> {
         interrupt::catch();
-        let params = JogParams { space, velocity: Some(velocity), lease_ms: Some(lease_ms), increment: None };
         let end = duration.and_then(|d| Instant::now().checked_add(d));
         let renew = Duration::from_millis(lease_ms) / 3;
         let mut renew_at = Instant::now();
         // Ctrl-C is the normal end of an open-ended jog: taken here, not by `settle`.
         while !interrupt::take() && end.is_none_or(|end| Instant::now() < end) {
             if Instant::now() >= renew_at {
-                self.request(&params)?;
+                self.request(params)?;
                 renew_at = Instant::now() + renew;
             }
             std::thread::sleep(POLL);

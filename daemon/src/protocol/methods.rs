@@ -169,6 +169,10 @@ pub struct JogParams {
     /// Incremental: a relative move (rad per joint, or m in x and y).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub increment: Option<[f64; 2]>,
+    /// A recovery jog (continuous, joint space): moves a joint that is outside its soft
+    /// limits back inside, and nothing else; refused when every joint is inside.
+    #[serde(default, deserialize_with = "given", skip_serializing_if = "Option::is_none")]
+    pub recover: Option<bool>,
 }
 
 /// `identify`: an identification of one joint's inertia, from where the arm holds; the reply

@@ -23,7 +23,9 @@ pub enum ArmState {
     Jogging,
     /// A controlled stop.
     Stopping,
-    /// A fault: torque off, latched until `reset`.
+    /// The holding brakes closing with the torque on; the torque goes off next.
+    Disabling,
+    /// A fault, latched until `reset`: its reaction ([`Fault::category`]) stops the arm.
     Fault,
     /// Emergency stop: torque off, latched until `reset`.
     EStop,
@@ -39,14 +41,10 @@ impl ArmState {
             ArmState::Moving => "moving",
             ArmState::Jogging => "jogging",
             ArmState::Stopping => "stopping",
+            ArmState::Disabling => "disabling",
             ArmState::Fault => "fault",
             ArmState::EStop => "e-stop",
         }
-    }
-
-    /// Whether the controller is applying torque in this state.
-    pub fn is_powered(self) -> bool {
-        matches!(self, ArmState::Holding | ArmState::Moving | ArmState::Jogging | ArmState::Stopping)
     }
 }
 
@@ -101,6 +99,56 @@ pub enum Fault {
     },
     /// The drives did not reach Operation Enabled in time.
     EnableTimeout,
+    /// A motion was not in position `limits.settle_timeout_s` after its planned end.
+    NotSettled,
+    /// The daemon's main thread stopped taking the telemetry (it hangs, or is starved).
+    TelemetryLost,
+    /// The path's braking could not be re-planned for the arm as identified.
+    Planner,
+    /// A motion's reference left the reachable, non-singular region (its validation missed
+    /// it): the setpoint stopped dead.
+    Unreachable,
+}
+
+/// A stop category of IEC 60204-1 §9.2.2: how a fault stops the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopCategory {
+    /// Stopping by removing power at once: torque off, brakes closed.
+    #[serde(rename = "0")]
+    Zero,
+    /// A controlled stop with power available to the drives, then power removed (or held).
+    #[serde(rename = "1")]
+    One,
+}
+
+impl Fault {
+    /// The stop this fault calls for: category 0 where the drives may no longer take the
+    /// controller's torque (or their feedback is gone), category 1 where they still do.
+    pub fn category(&self) -> StopCategory {
+        match self {
+            Fault::DriveFault { .. }
+            | Fault::DriveLost { .. }
+            | Fault::MissingTpdo { .. }
+            | Fault::BusOff
+            | Fault::ErrorPassive
+            | Fault::BusSend
+            | Fault::EnableTimeout => StopCategory::Zero,
+            Fault::FollowingError { .. }
+            | Fault::SoftLimit { .. }
+            | Fault::NotSettled
+            | Fault::TelemetryLost
+            | Fault::Planner
+            | Fault::Unreachable => StopCategory::One,
+        }
+    }
+
+    /// Whether a path's controlled stop brakes along the path: where the arm still follows it.
+    /// Off it (a following error, a motion that does not settle) each joint brakes from where
+    /// it is.
+    pub fn stops_along_path(&self) -> bool {
+        !matches!(self, Fault::FollowingError { .. } | Fault::NotSettled | Fault::Unreachable)
+    }
 }
 
 impl fmt::Display for Fault {
@@ -119,6 +167,10 @@ impl fmt::Display for Fault {
                 write!(f, "joint {joint} at its soft limit ({:.2}°)", position_rad.to_degrees())
             }
             Fault::EnableTimeout => write!(f, "the drives did not enable in time"),
+            Fault::NotSettled => write!(f, "the motion did not settle in time after its planned end"),
+            Fault::TelemetryLost => write!(f, "the daemon stopped taking the control thread's telemetry"),
+            Fault::Planner => write!(f, "the path's braking could not be re-planned"),
+            Fault::Unreachable => write!(f, "the motion's reference left the reachable workspace"),
         }
     }
 }
@@ -135,14 +187,22 @@ pub struct Telemetry {
     pub state: ArmState,
     /// The latched fault.
     pub fault: Option<Fault>,
+    /// The stop category of the reaction in force, from a fault or an e-stop until `reset`.
+    pub stop_category: Option<StopCategory>,
     /// Controller mode.
     pub mode: Mode,
     /// What the controller follows.
     pub motion: MotionKind,
-    /// Measured joint positions (rad).
+    /// Measured joint positions: the encoders' readings (rad).
     pub q_rad: [f64; 2],
-    /// Estimated joint velocities (rad/s).
+    /// The controller's estimate of the joint positions (rad).
+    #[serde(default)]
+    pub q_est_rad: [f64; 2],
+    /// The controller's estimate of the joint velocities (rad/s).
     pub qd_rad_s: [f64; 2],
+    /// Joints holding still inside their window around a setpoint at rest.
+    #[serde(default)]
+    pub holding: [bool; 2],
     /// Commanded torque (N m).
     pub torque_nm: [f64; 2],
     /// DOB estimate (N m).
@@ -173,6 +233,8 @@ pub struct Telemetry {
     pub drive_state: [Option<DriveState>; 2],
     /// TPDO missing this cycle.
     pub missing: [bool; 2],
+    /// Each joint's holding brake as commanded: closed (`true`), open, or none (`None`).
+    pub brake_engaged: [Option<bool>; 2],
     /// Wake-up latency: how late the cycle started after its deadline (µs).
     pub latency_us: f64,
     /// Time from the wake-up to the RPDOs sent (µs), the wait for the TPDOs included.
@@ -196,13 +258,14 @@ pub struct Telemetry {
 mod tests {
     use super::*;
 
-    const STATES: [ArmState; 8] = [
+    const STATES: [ArmState; 9] = [
         ArmState::Disabled,
         ArmState::Enabling,
         ArmState::Holding,
         ArmState::Moving,
         ArmState::Jogging,
         ArmState::Stopping,
+        ArmState::Disabling,
         ArmState::Fault,
         ArmState::EStop,
     ];
@@ -219,8 +282,26 @@ mod tests {
     }
 
     #[test]
-    fn torque_is_applied_in_the_controlled_states_only() {
-        let powered: Vec<ArmState> = STATES.into_iter().filter(|s| s.is_powered()).collect();
-        assert_eq!(powered, [ArmState::Holding, ArmState::Moving, ArmState::Jogging, ArmState::Stopping]);
+    fn every_fault_names_its_stop_category() {
+        use Fault::*;
+        let faults = [
+            (DriveFault { node: 1, code: 0x2310 }, StopCategory::Zero),
+            (DriveLost { node: 1 }, StopCategory::Zero),
+            (MissingTpdo { node: 2, cycles: 3 }, StopCategory::Zero),
+            (BusOff, StopCategory::Zero),
+            (ErrorPassive, StopCategory::Zero),
+            (BusSend, StopCategory::Zero),
+            (EnableTimeout, StopCategory::Zero),
+            (FollowingError { joint: 1, error_rad: 0.6 }, StopCategory::One),
+            (SoftLimit { joint: 2, position_rad: 2.7 }, StopCategory::One),
+            (NotSettled, StopCategory::One),
+            (TelemetryLost, StopCategory::One),
+            (Planner, StopCategory::One),
+            (Unreachable, StopCategory::One),
+        ];
+        for (fault, category) in faults {
+            assert_eq!(fault.category(), category, "{fault}");
+        }
+        assert_eq!(serde_json::to_value(StopCategory::One).unwrap(), serde_json::json!("1"));
     }
 }

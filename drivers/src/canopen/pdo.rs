@@ -3,7 +3,7 @@
 //! | PDO | COB-ID | bytes |
 //! |---|---|---|
 //! | TPDO1 | 0x180 + node | statusword 0x6041 u16, position actual 0x6064 i32, torque actual 0x6077 i16 |
-//! | RPDO1 | 0x200 + node | controlword 0x6040 u16, target torque 0x6071 i16 |
+//! | RPDO1 | 0x200 + node | controlword 0x6040 u16, target torque 0x6071 i16, with a holding brake also digital outputs 0x60FE:01 u32 |
 //! | TPDO2 | 0x280 + node | velocity actual 0x606C i32 |
 
 use super::{exact, Cob, DecodeError, NodeId};
@@ -20,13 +20,15 @@ pub struct Tpdo1 {
     pub torque: i16,
 }
 
-/// RPDO1, master → drive.
+/// RPDO1, master → drive: 4 bytes, or 8 where the digital outputs are mapped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub struct Rpdo1 {
     /// Controlword 0x6040.
     pub controlword: u16,
     /// Target torque 0x6071, ‰ of rated torque.
     pub target_torque: i16,
+    /// Digital outputs 0x60FE:01 (bit 0: set brake), mapped for a drive with a holding brake.
+    pub digital_outputs: Option<u32>,
 }
 
 /// TPDO2 (optional), drive → master.
@@ -76,19 +78,32 @@ impl Rpdo1 {
     pub fn encode(&self, node: NodeId) -> Frame {
         let [c0, c1] = self.controlword.to_le_bytes();
         let [t0, t1] = self.target_torque.to_le_bytes();
-        Frame::with_payload(Cob::Rpdo1(node).id(), [c0, c1, t0, t1])
+        let id = Cob::Rpdo1(node).id();
+        match self.digital_outputs {
+            None => Frame::with_payload(id, [c0, c1, t0, t1]),
+            Some(outputs) => {
+                let [o0, o1, o2, o3] = outputs.to_le_bytes();
+                Frame::with_payload(id, [c0, c1, t0, t1, o0, o1, o2, o3])
+            }
+        }
     }
 
-    /// Decodes an RPDO1 frame (exactly 4 bytes).
+    /// Decodes an RPDO1 frame: exactly 4 bytes, or 8 with the digital outputs.
     pub fn decode(frame: &Frame) -> Result<(NodeId, Self), DecodeError> {
-        let (node, d) = payload::<4>(frame, |c| match c {
+        let rpdo1 = |c| match c {
             Cob::Rpdo1(n) => Some(n),
             _ => None,
-        })?;
-        Ok((
-            node,
-            Self { controlword: u16::from_le_bytes([d[0], d[1]]), target_torque: i16::from_le_bytes([d[2], d[3]]) },
-        ))
+        };
+        let (node, digital_outputs) = if frame.len() > 4 {
+            let (node, d) = payload::<8>(frame, rpdo1)?;
+            (node, Some(u32::from_le_bytes([d[4], d[5], d[6], d[7]])))
+        } else {
+            (payload::<4>(frame, rpdo1)?.0, None)
+        };
+        // Both layouts begin with the controlword and the target torque.
+        let d = frame.data();
+        let controlword = u16::from_le_bytes([d[0], d[1]]);
+        Ok((node, Self { controlword, target_torque: i16::from_le_bytes([d[2], d[3]]), digital_outputs }))
     }
 }
 
@@ -123,8 +138,23 @@ mod tests {
     }
 
     #[test]
+    fn rpdo1_carries_the_digital_outputs_only_when_mapped() {
+        let n2 = NodeId::new(2).unwrap();
+        let r = Rpdo1 { controlword: 0x0F, target_torque: -100, digital_outputs: Some(0x0100_0001) };
+        let f = r.encode(n2);
+        assert_eq!(f.data(), &[0x0F, 0x00, 0x9C, 0xFF, 0x01, 0x00, 0x00, 0x01]);
+        assert_eq!(Rpdo1::decode(&f), Ok((n2, r)));
+        let short = Rpdo1 { digital_outputs: None, ..r };
+        assert_eq!(Rpdo1::decode(&short.encode(n2)), Ok((n2, short)));
+        for len in [2, 5, 7] {
+            let f = Frame::from_raw(0x202, &[0; 8][..len]).unwrap();
+            assert!(matches!(Rpdo1::decode(&f), Err(DecodeError::WrongLength { .. })), "{len} bytes");
+        }
+    }
+
+    #[test]
     fn rejects_wrong_cob_and_length() {
-        let r = Rpdo1 { controlword: 0x0F, target_torque: -100 }.encode(NodeId::new(2).unwrap());
+        let r = Rpdo1 { controlword: 0x0F, target_torque: -100, digital_outputs: None }.encode(NodeId::new(2).unwrap());
         assert_eq!(r.data(), &[0x0F, 0x00, 0x9C, 0xFF]);
         assert_eq!(Tpdo1::decode(&r), Err(DecodeError::UnexpectedCobId(0x202)));
         let short = Frame::from_raw(0x181, &[0; 6]).unwrap();

@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use super::scaling::{PositionScale, TorqueScale};
+use super::scaling::{PositionScale, ScaleError, TorqueScale};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::{Cob, NodeId};
 
@@ -43,6 +43,64 @@ pub struct MasterHeartbeat {
     pub timeout: Duration,
 }
 
+/// How a drive stops by itself: when it loses the master (abort connection option code
+/// 0x6007: heartbeat consumer 0x1016 or RPDO timeout), on its own faults (fault reaction option
+/// code 0x605E), and on the master's quick stop command (quick stop option code 0x605A).
+///
+/// A CST drive has no target velocity to ramp: it stops with its own velocity loop, following a
+/// velocity ramp to zero at the quick stop deceleration 0x6085, its torque limited by max torque
+/// 0x6072. (Torque slope 0x6087 belongs to profile torque mode: it ramps the torque demand, and
+/// a torque ramped to zero does not stop a moving joint.)
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum DriveStop {
+    /// Brake to rest, then switch the power stage off: 0x6007 = 3 (execute the quick stop
+    /// command), 0x605A = 2 (slow down on the quick stop ramp, then Switch on disabled),
+    /// 0x605E = 2 (slow down on the quick stop ramp, then Fault), 0x6085 = the deceleration.
+    QuickStop {
+        /// The quick stop ramp (rad/s², > 0), written to 0x6085 in counts/s². Beyond what max
+        /// torque allows for the joint's inertia, the drive brakes at max torque.
+        deceleration_rad_s2: f64,
+    },
+    /// Take the torque off at once; the joint coasts (onto its holding brake, if any):
+    /// 0x6007 = 2 (execute the disable voltage command), 0x605A = 0 and 0x605E = 0 (disable
+    /// the drive function). A quick stop command then coasts too.
+    TorqueOff,
+}
+
+/// The quick stop ramp of [`DriveConfig::new`]: above what max torque allows for either joint
+/// of the reference arm (about 50 and 150 rad/s²), so its drives brake as hard as they can.
+pub const DEFAULT_QUICK_STOP_DECELERATION_RAD_S2: f64 = 200.0;
+
+impl DriveStop {
+    // (0x6007, 0x605A, 0x605E) as CiA 402 numbers them.
+    const fn option_codes(self) -> [i16; 3] {
+        match self {
+            DriveStop::QuickStop { .. } => [3, 2, 2],
+            DriveStop::TorqueOff => [2, 0, 0],
+        }
+    }
+}
+
+/// A spring-applied holding brake on the joint, switched by the drive's digital output
+/// "set brake" (0x60FE:01 bit 0), which the master carries in RPDO1 and so commands with the
+/// torque of the same cycle ([`Master::set_brake`](crate::Master::set_brake)).
+///
+/// The master only passes the command on. Its user sequences the delays, which are the
+/// brake's: to stop, engage the brake while the drive still holds torque, wait `engage`, then
+/// disable; to move, enable with the brake engaged, release it, wait `release`, then move. The
+/// drive also closes the brake by itself whenever its power stage is off (Switch on disabled,
+/// Fault, the master lost), and the master engages it at bring-up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HoldingBrake {
+    /// From the command to engage until the brake holds.
+    pub engage: Duration,
+    /// From the command to release until the joint is free.
+    pub release: Duration,
+}
+
+/// Digital outputs 0x60FE:01 (and the enable mask 0x60FE:02) bit 0: set brake (CiA 402).
+pub const DIGITAL_OUTPUT_BRAKE: u32 = 1;
+
 /// Everything the master configures on one drive, plus its scaling.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DriveConfig {
@@ -62,10 +120,15 @@ pub struct DriveConfig {
     pub heartbeat_timeout: Duration,
     /// The drive's consumer of the master's heartbeat, if any.
     pub master_heartbeat: Option<MasterHeartbeat>,
+    /// How the drive stops by itself; `None` leaves 0x6007, 0x605A, 0x605E and 0x6085 as
+    /// commissioned in the drive.
+    pub stop: Option<DriveStop>,
+    /// The joint's holding brake, if the drive switches one: RPDO1 then also carries 0x60FE:01.
+    pub brake: Option<HoldingBrake>,
 }
 
 /// A configuration that cannot be written to a drive.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+#[derive(Clone, Copy, Debug, PartialEq, Error)]
 #[non_exhaustive]
 pub enum ConfigError {
     /// A time does not fit the object's 16-bit milliseconds.
@@ -77,6 +140,14 @@ pub enum ConfigError {
         what: &'static str,
         /// The value.
         ms: u128,
+    },
+    /// The quick stop deceleration cannot be written to 0x6085.
+    #[error("{node}: quick stop deceleration: {source}")]
+    QuickStopDeceleration {
+        /// The drive.
+        node: NodeId,
+        /// Why.
+        source: ScaleError,
     },
     /// Two drives share a node id.
     #[error("{0} is configured twice")]
@@ -107,6 +178,10 @@ impl SdoWrite {
         let [a, b] = v.to_le_bytes();
         Self { addr: ObjectAddr::new(index, sub), bytes: [a, b, 0, 0], len: 2 }
     }
+    fn i16(index: u16, sub: u8, v: i16) -> Self {
+        let [a, b] = v.to_le_bytes();
+        Self { addr: ObjectAddr::new(index, sub), bytes: [a, b, 0, 0], len: 2 }
+    }
     fn u32(index: u16, sub: u8, v: u32) -> Self {
         Self { addr: ObjectAddr::new(index, sub), bytes: v.to_le_bytes(), len: 4 }
     }
@@ -125,6 +200,8 @@ const fn map(index: u16, sub: u8, bits: u8) -> u32 {
 }
 const TPDO1_MAP: [u32; 3] = [map(0x6041, 0, 16), map(0x6064, 0, 32), map(0x6077, 0, 16)];
 const RPDO1_MAP: [u32; 2] = [map(0x6040, 0, 16), map(0x6071, 0, 16)];
+// With a brake, the digital outputs fill the frame: 2 + 2 + 4 bytes.
+const RPDO1_BRAKE_MAP: [u32; 3] = [map(0x6040, 0, 16), map(0x6071, 0, 16), map(0x60FE, 1, 32)];
 const TPDO2_MAP: [u32; 1] = [map(0x606C, 0, 32)];
 // TPDO transmission type 1: sent on every SYNC.
 const TPDO_ON_EVERY_SYNC: u8 = 1;
@@ -136,7 +213,8 @@ fn ms16(node: NodeId, what: &'static str, d: Duration) -> Result<u16, ConfigErro
 
 impl DriveConfig {
     /// A configuration with the defaults of DESIGN.md §4: synchronous RPDO, no TPDO2, 100 ms
-    /// heartbeat, 300 ms master-side timeout, no master heartbeat consumer.
+    /// heartbeat, 300 ms master-side timeout, no master heartbeat consumer; a quick stop at
+    /// [`DEFAULT_QUICK_STOP_DECELERATION_RAD_S2`], no holding brake.
     pub fn new(node: NodeId, position: PositionScale, torque: TorqueScale) -> Self {
         Self {
             node,
@@ -147,7 +225,21 @@ impl DriveConfig {
             heartbeat_period: Duration::from_millis(100),
             heartbeat_timeout: Duration::from_millis(300),
             master_heartbeat: None,
+            stop: Some(DriveStop::QuickStop { deceleration_rad_s2: DEFAULT_QUICK_STOP_DECELERATION_RAD_S2 }),
+            brake: None,
         }
+    }
+
+    fn rpdo1_map(&self) -> &'static [u32] {
+        match self.brake {
+            Some(_) => &RPDO1_BRAKE_MAP,
+            None => &RPDO1_MAP,
+        }
+    }
+
+    /// RPDO1's length in bytes: 4, or 8 with the digital outputs of a brake.
+    pub fn rpdo1_bytes(&self) -> usize {
+        self.rpdo1_map().iter().map(|e| (e & 0xFF) as usize / 8).sum()
     }
 
     /// The SDO writes that configure the drive, in order. PDOs are disabled (COB-ID bit 31)
@@ -171,7 +263,7 @@ impl DriveConfig {
             w.push(SdoWrite::u32(comm, 1, cob_id));
         };
         pdo(0x1800, 0x1A00, Cob::Tpdo1(n), &TPDO1_MAP, TPDO_ON_EVERY_SYNC);
-        pdo(0x1400, 0x1600, Cob::Rpdo1(n), &RPDO1_MAP, self.rpdo_transmission.type_code());
+        pdo(0x1400, 0x1600, Cob::Rpdo1(n), self.rpdo1_map(), self.rpdo_transmission.type_code());
         if self.velocity_tpdo {
             pdo(0x1801, 0x1A01, Cob::Tpdo2(n), &TPDO2_MAP, TPDO_ON_EVERY_SYNC);
         } else {
@@ -184,6 +276,24 @@ impl DriveConfig {
         }
         w.push(SdoWrite::u32(0x6076, 0, self.torque.rated_mnm()));
         w.push(SdoWrite::u16(0x6072, 0, self.torque.max_permille()));
+        if let Some(stop) = self.stop {
+            let [abort_connection, quick_stop, fault_reaction] = stop.option_codes();
+            w.push(SdoWrite::i16(0x6007, 0, abort_connection));
+            w.push(SdoWrite::i16(0x605A, 0, quick_stop));
+            w.push(SdoWrite::i16(0x605E, 0, fault_reaction));
+            if let DriveStop::QuickStop { deceleration_rad_s2 } = stop {
+                let counts = self
+                    .position
+                    .acceleration_to_counts(deceleration_rad_s2)
+                    .map_err(|source| ConfigError::QuickStopDeceleration { node: n, source })?;
+                w.push(SdoWrite::u32(0x6085, 0, counts));
+            }
+        }
+        if self.brake.is_some() {
+            // Engaged before the master takes the output over, so it never opens on the way.
+            w.push(SdoWrite::u32(0x60FE, 1, DIGITAL_OUTPUT_BRAKE));
+            w.push(SdoWrite::u32(0x60FE, 2, DIGITAL_OUTPUT_BRAKE));
+        }
         w.push(SdoWrite::u8(MODES_OF_OPERATION.index, MODES_OF_OPERATION.sub, MODE_CST as u8));
         Ok(w)
     }
@@ -225,6 +335,52 @@ mod tests {
         };
         assert!(pos(0x1800, 1, &[0x82, 1, 0, 0x80]) < pos(0x1A00, 1, &0x6041_0010u32.to_le_bytes()));
         assert!(pos(0x1A00, 0, &[3]) < pos(0x1800, 1, &[0x82, 1, 0, 0]));
+    }
+
+    #[test]
+    fn stop_option_codes_and_deceleration() {
+        let mut c = config();
+        // 20π rad/s² is ten revolutions per s²: 10 · 2^20 counts/s².
+        c.stop = Some(DriveStop::QuickStop { deceleration_rad_s2: 20.0 * std::f64::consts::PI });
+        let w = c.sdo_writes().unwrap();
+        assert_eq!(find(&w, 0x6007, 0), [vec![3, 0]], "abort connection: quick stop");
+        assert_eq!(find(&w, 0x605A, 0), [vec![2, 0]], "quick stop ramp, then switch on disabled");
+        assert_eq!(find(&w, 0x605E, 0), [vec![2, 0]], "fault reaction on the quick stop ramp");
+        assert_eq!(find(&w, 0x6085, 0), [(10u32 << 20).to_le_bytes().to_vec()]);
+        c.stop = Some(DriveStop::TorqueOff);
+        let w = c.sdo_writes().unwrap();
+        assert_eq!(find(&w, 0x6007, 0), [vec![2, 0]], "abort connection: disable voltage");
+        assert_eq!(find(&w, 0x605A, 0), [vec![0, 0]]);
+        assert_eq!(find(&w, 0x605E, 0), [vec![0, 0]]);
+        assert!(find(&w, 0x6085, 0).is_empty(), "no ramp to configure");
+        c.stop = None;
+        let w = c.sdo_writes().unwrap();
+        assert!([0x6007, 0x605A, 0x605E, 0x6085].iter().all(|&i| find(&w, i, 0).is_empty()), "as commissioned");
+        c.stop = Some(DriveStop::QuickStop { deceleration_rad_s2: -1.0 });
+        assert!(matches!(c.sdo_writes(), Err(ConfigError::QuickStopDeceleration { .. })));
+        // The default brakes.
+        let w = config().sdo_writes().unwrap();
+        let default = PositionScale::new(1 << 20, 0, Direction::Normal)
+            .unwrap()
+            .acceleration_to_counts(DEFAULT_QUICK_STOP_DECELERATION_RAD_S2)
+            .unwrap();
+        assert_eq!(find(&w, 0x6007, 0), [vec![3, 0]]);
+        assert_eq!(find(&w, 0x6085, 0), [default.to_le_bytes().to_vec()]);
+    }
+
+    #[test]
+    fn a_brake_maps_the_digital_outputs_into_rpdo1() {
+        let mut c = config();
+        assert_eq!(c.rpdo1_bytes(), 4);
+        assert!(find(&c.sdo_writes().unwrap(), 0x60FE, 1).is_empty());
+        c.brake = Some(HoldingBrake { engage: Duration::from_millis(30), release: Duration::from_millis(60) });
+        assert_eq!(c.rpdo1_bytes(), 8);
+        let w = c.sdo_writes().unwrap();
+        assert_eq!(find(&w, 0x1600, 3), [0x60FE_0120u32.to_le_bytes().to_vec()]);
+        assert_eq!(find(&w, 0x1600, 0), [vec![0], vec![3]]);
+        let brake = |sub| w.iter().position(|x| x.addr == ObjectAddr::new(0x60FE, sub) && x.value() == [1, 0, 0, 0]);
+        // Engaged first, then handed to the master (mask bit 0).
+        assert!(brake(1).unwrap() < brake(2).unwrap());
     }
 
     #[test]

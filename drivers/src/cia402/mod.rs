@@ -6,8 +6,9 @@ mod scaling;
 mod state;
 
 pub use config::{
-    ConfigError, DriveConfig, MasterHeartbeat, RpdoTransmission, SdoWrite, MODES_OF_OPERATION,
-    MODES_OF_OPERATION_DISPLAY, MODE_CST,
+    ConfigError, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, RpdoTransmission, SdoWrite,
+    DEFAULT_QUICK_STOP_DECELERATION_RAD_S2, DIGITAL_OUTPUT_BRAKE, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
+    MODE_CST,
 };
 pub use controlword::{Command, DriveTarget, StateMachine};
 pub use scaling::{Direction, PositionScale, ScaleError, TorqueScale};

@@ -121,6 +121,23 @@ impl PositionScale {
             ScaleError::OutOfRange { quantity: "velocity", value: rad_s, min: -lim, max: lim, unit: "rad/s" }
         })
     }
+
+    /// An acceleration magnitude in counts/s² (e.g. quick stop deceleration 0x6085, UNSIGNED32),
+    /// rounded; it must be positive and fit.
+    pub fn acceleration_to_counts(&self, rad_s2: f64) -> Result<u32, ScaleError> {
+        let a = to_units("acceleration", rad_s2, self.rad_per_count())?;
+        if a >= 1.0 && a <= f64::from(u32::MAX) {
+            return Ok(a as u32);
+        }
+        let per_count = self.rad_per_count();
+        Err(ScaleError::OutOfRange {
+            quantity: "acceleration",
+            value: rad_s2,
+            min: 0.5 * per_count,
+            max: f64::from(u32::MAX) * per_count,
+            unit: "rad/s²",
+        })
+    }
 }
 
 /// Torque in ‰ of rated torque (0x6071, 0x6077) ↔ N m, limited by max torque 0x6072.
@@ -220,6 +237,18 @@ mod tests {
         assert!(matches!(s.to_counts(f64::NAN), Err(ScaleError::NotFinite { .. })));
         assert!(matches!(s.to_counts(1e9), Err(ScaleError::OutOfRange { .. })));
         assert!(PositionScale::new(0, 0, Direction::Normal).is_err());
+    }
+
+    #[test]
+    fn acceleration_is_a_positive_magnitude_in_counts() {
+        let s = PositionScale::new(4096, 1000, Direction::Reversed).unwrap();
+        // 2π rad/s² is one revolution per s², whichever way the encoder counts.
+        assert_eq!(s.acceleration_to_counts(TAU), Ok(4096));
+        assert_eq!(s.acceleration_to_counts(0.6 * TAU / 4096.0), Ok(1));
+        for bad in [0.0, -1.0, 0.4 * TAU / 4096.0, 1e12] {
+            assert!(matches!(s.acceleration_to_counts(bad), Err(ScaleError::OutOfRange { .. })), "{bad}");
+        }
+        assert!(matches!(s.acceleration_to_counts(f64::INFINITY), Err(ScaleError::NotFinite { .. })));
     }
 
     #[test]

@@ -10,12 +10,14 @@ pub fn dbc() -> Dbc {
     Dbc::try_from(text.as_str()).expect("scarad.dbc parses")
 }
 
-/// Decodes one signal from the frame using only the DBC's definition.
+/// Decodes one signal from the frame using only the DBC's definition. A frame may be shorter
+/// than its message (RPDO1 without a brake's digital outputs), but the signal must lie in it.
 pub fn signal(dbc: &Dbc, frame: &Frame, name: &str) -> i128 {
     let id = MessageId::Standard(frame.id().raw());
     let msg = dbc.messages().iter().find(|m| *m.id() == id).unwrap_or_else(|| panic!("no message {id:?}"));
-    assert_eq!(*msg.size() as usize, frame.len(), "{}: DLC", msg.name());
+    assert!(frame.len() <= *msg.size() as usize, "{}: DLC {} beyond the message", msg.name(), frame.len());
     let sig = msg.signals().iter().find(|s| s.name() == name).unwrap_or_else(|| panic!("no signal {name}"));
+    assert!(sig.start_bit + sig.size <= 8 * frame.len() as u64, "{name} lies beyond the frame's {} bytes", frame.len());
     assert_eq!(*sig.byte_order(), ByteOrder::LittleEndian, "{name}: CANopen is little-endian");
     assert_eq!((sig.factor, sig.offset), (1.0, 0.0), "{name}: raw units");
     let mut bytes = [0u8; 8];

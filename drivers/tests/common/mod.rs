@@ -44,6 +44,8 @@ pub struct Controls {
 pub struct Observed {
     /// Every controlword applied at a SYNC.
     pub controlwords: Vec<u16>,
+    /// The digital outputs 0x60FE:01 applied with each controlword, where RPDO1 maps them.
+    pub digital_outputs: Vec<Option<u32>>,
     /// The drive's state after each SYNC.
     pub states: Vec<DriveState>,
     pub od: BTreeMap<(u16, u8), Vec<u8>>,
@@ -105,6 +107,7 @@ struct Drive<B> {
     operational: bool,
     state: DriveState,
     latched_cw: u16,
+    latched_outputs: Option<u32>,
     applied_cw: u16,
     target_torque: i16,
     position: i32,
@@ -138,6 +141,7 @@ pub fn spawn_drive_on<B: CanBus + Send + 'static>(ep: B, node_id: u8) -> DriveHa
         operational: false,
         state: DriveState::SwitchOnDisabled,
         latched_cw: 0,
+        latched_outputs: None,
         applied_cw: 0,
         target_torque: 0,
         position: 1000 * i32::from(node_id),
@@ -192,9 +196,11 @@ impl<B: CanBus> Drive<B> {
                 }
             }
             0x080 => self.on_sync(),
-            _ if id == 0x200 + me && d.len() == 4 && self.operational => {
+            _ if id == 0x200 + me && d.len() == self.rpdo1_len() && self.operational => {
                 self.latched_cw = u16::from_le_bytes([d[0], d[1]]);
                 self.target_torque = i16::from_le_bytes([d[2], d[3]]);
+                // Mapped third, as the master maps 0x60FE:01.
+                self.latched_outputs = (d.len() == 8).then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]));
             }
             _ if id == 0x600 + me && d.len() == 8 && !self.controls.mute_sdo.load(SeqCst) => {
                 // A client's abort gets no answer (CiA 301).
@@ -297,6 +303,13 @@ impl<B: CanBus> Drive<B> {
         self.observed.lock().unwrap().od = self.od.clone();
     }
 
+    // RPDO1's length by its mapping (CiA 301: a PDO of another length is not processed); the
+    // power-on mapping is controlword and target torque.
+    fn rpdo1_len(&self) -> usize {
+        let Some(&[count]) = self.od.get(&(0x1600, 0)).map(Vec::as_slice) else { return 4 };
+        (1..=count).filter_map(|sub| self.od.get(&(0x1600, sub))).map(|e| usize::from(e[0]) / 8).sum()
+    }
+
     fn pdo_valid(&self, comm: u16) -> bool {
         self.od.get(&(comm, 1)).is_some_and(|v| v.len() == 4 && v[3] & 0x80 == 0)
     }
@@ -331,6 +344,7 @@ impl<B: CanBus> Drive<B> {
         {
             let mut o = self.observed.lock().unwrap();
             o.controlwords.push(cw);
+            o.digital_outputs.push(self.latched_outputs);
             o.states.push(self.state);
         }
         let me = u16::from(self.node);

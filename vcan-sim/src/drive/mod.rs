@@ -1,8 +1,11 @@
 //! One emulated CiA 402 servo drive in cyclic synchronous torque mode: NMT, heartbeat
 //! producer and consumer, the SDO server over its object dictionary, the device state
 //! machine driven by the controlword, PDOs per their mapping and transmission type, the
-//! torque clip, and the amplifier's own safety reactions (torque off and Fault on loss of the
-//! master's heartbeat or of the RPDO stream while Operation Enabled).
+//! torque clip, the amplifier's own reactions (on losing the master's heartbeat or RPDO
+//! stream, or Operational, while its power stage is on: abort connection option code 0x6007;
+//! on a fault: fault reaction option code 0x605E; on quick stop: quick stop option code
+//! 0x605A), its own velocity loop for stopping on the quick stop ramp 0x6085, and the holding
+//! brake output 0x60FE.
 
 pub mod od;
 pub mod sdo_server;
@@ -12,9 +15,10 @@ use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
 use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
 use scarad_drivers::canopen::{Cob, NodeId};
-use scarad_drivers::cia402::{DriveState, Statusword};
+use scarad_drivers::cia402::{DriveState, Statusword, DIGITAL_OUTPUT_BRAKE};
 use scarad_drivers::Frame;
 use sdo_server::SdoServer;
+use std::f64::consts::TAU;
 use std::time::{Duration, Instant};
 
 /// EMCY: heartbeat (life guard) error — the master's heartbeat stopped.
@@ -32,6 +36,16 @@ const STATUS_WARNING: u16 = 1 << 7;
 const STATUS_INTERNAL_LIMIT: u16 = 1 << 11;
 /// Mode of operation: cyclic synchronous torque.
 const MODE_CST: i64 = 10;
+/// Abort connection option codes 0x6007 (CiA 402).
+const ABORT_FAULT: i64 = 1;
+const ABORT_DISABLE_VOLTAGE: i64 = 2;
+const ABORT_QUICK_STOP: i64 = 3;
+/// Quick stop option code 0x605A 0: disable the drive function (the joint coasts); 2: ramp,
+/// then Switch On Disabled (6, ramp and stay in Quick Stop Active, is the third supported).
+const QUICK_STOP_DISABLE: i64 = 0;
+const QUICK_STOP_THEN_DISABLE: i64 = 2;
+/// Fault reaction option code 0x605E 2: ramp down before Fault (0: disable at once).
+const FAULT_REACTION_RAMP: i64 = 2;
 
 /// The drive's own parameters (what a commissioning engineer sets in the amplifier).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,9 +58,13 @@ pub struct DriveParams {
     pub rpdo_timeout: Duration,
     /// Fault if this many SYNCs pass without an RPDO while Operation Enabled.
     pub rpdo_timeout_syncs: u32,
-    /// Velocity damping of the quick-stop brake (N m s/rad).
+    /// Quick stop deceleration 0x6085 at power-on (counts/s²).
+    pub quick_stop_deceleration_counts_s2: u32,
+    /// Encoder counts per joint revolution (the unit of 0x6085).
+    pub counts_per_rev: u32,
+    /// Gain of the velocity loop that stops the joint (N m s/rad).
     pub quick_stop_damping_nms: f64,
-    /// Below this speed a quick stop has finished (rad/s).
+    /// Below this speed, with the ramp at zero, a stop has finished (rad/s).
     pub quick_stop_done_rad_s: f64,
 }
 
@@ -57,8 +75,6 @@ pub struct Actuals {
     pub position_counts: i32,
     /// Velocity (counts/s).
     pub velocity_counts_s: i32,
-    /// Velocity (rad/s), for the quick-stop brake.
-    pub velocity_rad_s: f64,
 }
 
 /// A drive fault, latched until a fault reset.
@@ -86,7 +102,10 @@ pub struct Drive {
     syncs: u32,
     master_last_seen: Option<Instant>,
     next_heartbeat: Option<Instant>,
-    velocity_rad_s: f64,
+    /// While stopping: the velocity loop's reference on its ramp to zero (rad/s).
+    stop_ramp: Option<f64>,
+    /// While stopping: the velocity loop's last torque (N m).
+    stop_torque_nm: f64,
 }
 
 impl Drive {
@@ -95,7 +114,7 @@ impl Drive {
         let mut drive = Drive {
             node,
             params,
-            od: ObjectDictionary::power_on(node.raw(), params.rated_torque_mnm, params.max_torque_permille),
+            od: ObjectDictionary::power_on(node.raw(), &params),
             sdo: SdoServer::new(node),
             nmt: NmtState::PreOperational,
             state: DriveState::SwitchOnDisabled,
@@ -107,7 +126,8 @@ impl Drive {
             syncs: 0,
             master_last_seen: None,
             next_heartbeat: None,
-            velocity_rad_s: 0.0,
+            stop_ramp: None,
+            stop_torque_nm: 0.0,
         };
         drive.boot(now, out);
         drive
@@ -147,16 +167,58 @@ impl Drive {
     }
 
     /// The torque the amplifier puts on the motor now (N m): the clipped target in Operation
-    /// Enabled, the quick-stop brake in Quick Stop Active, zero otherwise.
+    /// Enabled, the velocity loop's while stopping (Quick Stop Active, Fault Reaction Active),
+    /// zero otherwise.
     pub fn torque_nm(&self) -> f64 {
         match self.state {
             DriveState::OperationEnabled => self.permille_to_nm(self.clipped_target_permille()),
-            DriveState::QuickStopActive => {
-                let limit = self.permille_to_nm(self.od.int(0x6072, 0));
-                (-self.params.quick_stop_damping_nms * self.velocity_rad_s).clamp(-limit, limit)
-            }
+            DriveState::QuickStopActive | DriveState::FaultReactionActive => self.stop_torque_nm,
             _ => 0.0,
         }
+    }
+
+    /// The amplifier's torque command over the next `dt_s` with the joint at `velocity_rad_s`:
+    /// while stopping, its velocity loop follows a reference ramping from the speed the stop
+    /// began at to zero at the quick stop deceleration 0x6085, within max torque 0x6072.
+    pub fn motor_torque(&mut self, velocity_rad_s: f64, dt_s: f64) -> f64 {
+        if !matches!(self.state, DriveState::QuickStopActive | DriveState::FaultReactionActive) {
+            (self.stop_ramp, self.stop_torque_nm) = (None, 0.0);
+            return self.torque_nm();
+        }
+        let step = self.od.int(0x6085, 0) as f64 * TAU / f64::from(self.params.counts_per_rev) * dt_s;
+        let limit = self.permille_to_nm(self.od.int(0x6072, 0));
+        let reference = self.stop_ramp.get_or_insert(velocity_rad_s);
+        self.stop_torque_nm = (self.params.quick_stop_damping_nms * (*reference - velocity_rad_s)).clamp(-limit, limit);
+        *reference = if *reference > 0.0 { (*reference - step).max(0.0) } else { (*reference + step).min(0.0) };
+        self.stop_torque_nm
+    }
+
+    /// After the joint moved: a stop that has brought it to rest ends, in Switch On Disabled
+    /// (quick stop option code 2) or Fault (a fault reaction); option code 6 keeps holding it
+    /// in Quick Stop Active.
+    pub fn settle(&mut self, velocity_rad_s: f64) {
+        let at_rest = self.stop_ramp == Some(0.0) && velocity_rad_s.abs() < self.params.quick_stop_done_rad_s;
+        self.state = match self.state {
+            DriveState::QuickStopActive if at_rest && self.od.int(0x605A, 0) == QUICK_STOP_THEN_DISABLE => {
+                DriveState::SwitchOnDisabled
+            }
+            DriveState::FaultReactionActive if at_rest => DriveState::Fault,
+            state => state,
+        };
+        self.update_status();
+    }
+
+    /// Whether the holding brake output is set: by the master where 0x60FE:02 hands it bit 0,
+    /// and always while the power stage is off (as drives close the brake when they stop
+    /// holding the joint).
+    pub fn brake_engaged(&self) -> bool {
+        let commanded = self.od.int(0x60FE, 1) & self.od.int(0x60FE, 2) & i64::from(DIGITAL_OUTPUT_BRAKE) != 0;
+        commanded || !self.powered()
+    }
+
+    fn powered(&self) -> bool {
+        use DriveState::*;
+        matches!(self.state, OperationEnabled | QuickStopActive | FaultReactionActive)
     }
 
     fn clipped_target_permille(&self) -> i64 {
@@ -199,7 +261,7 @@ impl Drive {
     fn nmt_command(&mut self, command: NmtCommand, now: Instant, out: &mut Vec<Frame>) {
         let leaving_operational = self.nmt == NmtState::Operational && command != NmtCommand::Start;
         if leaving_operational && self.state == DriveState::OperationEnabled {
-            self.raise(EMCY_COMMUNICATION, REGISTER_COMMUNICATION, out);
+            self.abort_connection(EMCY_COMMUNICATION, out);
         }
         match command {
             NmtCommand::Start => self.nmt = NmtState::Operational,
@@ -210,11 +272,7 @@ impl Drive {
             }
             NmtCommand::ResetCommunication => {
                 let application = self.od.clone();
-                let fresh = ObjectDictionary::power_on(
-                    self.node.raw(),
-                    self.params.rated_torque_mnm,
-                    self.params.max_torque_permille,
-                );
+                let fresh = ObjectDictionary::power_on(self.node.raw(), &self.params);
                 self.od = fresh.with_application_of(&application);
                 self.boot(now, out);
             }
@@ -249,10 +307,9 @@ impl Drive {
         if self.state == DriveState::OperationEnabled {
             self.syncs_without_rpdo += 1;
             if self.syncs_without_rpdo > self.params.rpdo_timeout_syncs {
-                self.raise(EMCY_RPDO_TIMEOUT, REGISTER_COMMUNICATION, out);
+                self.abort_connection(EMCY_RPDO_TIMEOUT, out);
             }
         }
-        self.velocity_rad_s = actuals.velocity_rad_s;
         self.od.set(0x6064, 0, Value::I32(actuals.position_counts));
         self.od.set(0x606C, 0, Value::I32(actuals.velocity_counts_s));
         let rated = self.od.int(0x6076, 0).max(1) as f64;
@@ -273,8 +330,8 @@ impl Drive {
         }
     }
 
-    /// Time-driven duties: the heartbeat, the master-heartbeat and RPDO watchdogs, and the end
-    /// of a quick stop. Returns when it next needs to run.
+    /// Time-driven duties: the heartbeat, and the master-heartbeat and RPDO watchdogs. Returns
+    /// when it next needs to run.
     pub fn poll(&mut self, now: Instant, out: &mut Vec<Frame>) -> Option<Instant> {
         let period_ms = self.od.int(0x1017, 0) as u64;
         if let Some(due) = self.next_heartbeat.filter(|due| period_ms > 0 && *due <= now) {
@@ -289,29 +346,13 @@ impl Drive {
             if now.duration_since(seen) > consumer_time {
                 // Reported once per loss; monitoring restarts with the next heartbeat.
                 self.master_last_seen = None;
-                if self.state == DriveState::OperationEnabled {
-                    self.raise(EMCY_HEARTBEAT, REGISTER_COMMUNICATION, out);
-                } else {
-                    out.push(
-                        Emergency {
-                            node: self.node,
-                            code: EMCY_HEARTBEAT,
-                            register: REGISTER_COMMUNICATION,
-                            vendor: [0; 5],
-                        }
-                        .encode(),
-                    );
-                }
+                self.abort_connection(EMCY_HEARTBEAT, out);
             }
         }
         if self.state == DriveState::OperationEnabled
             && self.last_rpdo.is_some_and(|last| now.duration_since(last) > self.params.rpdo_timeout)
         {
-            self.raise(EMCY_RPDO_TIMEOUT, REGISTER_COMMUNICATION, out);
-        }
-        if self.state == DriveState::QuickStopActive && self.velocity_rad_s.abs() < self.params.quick_stop_done_rad_s {
-            self.state = DriveState::SwitchOnDisabled;
-            self.update_status();
+            self.abort_connection(EMCY_RPDO_TIMEOUT, out);
         }
         let mut next = self.next_heartbeat.filter(|_| period_ms > 0);
         if let Some(seen) = self.master_last_seen.filter(|_| consumer & 0xFFFF != 0) {
@@ -325,11 +366,45 @@ impl Drive {
         next
     }
 
-    /// Raises a drive fault: torque off at once, EMCY, Fault until a fault reset.
+    /// The master is lost (`code` says how): EMCY, and in Operation Enabled or Quick Stop Active
+    /// the abort connection option code 0x6007's reaction: a fault (1), disable voltage (2:
+    /// torque off), quick stop (3), or nothing (0).
+    fn abort_connection(&mut self, code: u16, out: &mut Vec<Frame>) {
+        // A fault reaction already under way is not the master's to change.
+        let holding = matches!(self.state, DriveState::OperationEnabled | DriveState::QuickStopActive);
+        let reaction = if holding { self.od.int(0x6007, 0) } else { 0 };
+        if reaction == ABORT_FAULT {
+            return self.raise(code, REGISTER_COMMUNICATION, out);
+        }
+        if let ABORT_DISABLE_VOLTAGE | ABORT_QUICK_STOP = reaction {
+            let disable = reaction == ABORT_DISABLE_VOLTAGE;
+            self.state = if disable { DriveState::SwitchOnDisabled } else { self.quick_stop() };
+            // A set-point latched from the lost master is not applied.
+            self.latched_rpdo = None;
+            self.update_status();
+        }
+        out.push(Emergency { node: self.node, code, register: REGISTER_COMMUNICATION, vendor: [0; 5] }.encode());
+    }
+
+    /// The state a quick stop command leads to from Operation Enabled (or keeps).
+    fn quick_stop(&self) -> DriveState {
+        match self.state {
+            DriveState::OperationEnabled if self.od.int(0x605A, 0) == QUICK_STOP_DISABLE => {
+                DriveState::SwitchOnDisabled
+            }
+            DriveState::OperationEnabled | DriveState::QuickStopActive => DriveState::QuickStopActive,
+            _ => DriveState::SwitchOnDisabled,
+        }
+    }
+
+    /// Raises a drive fault: EMCY, the fault reaction (0x605E: with the power stage on, 2 stops
+    /// the joint on the quick stop ramp first, 0 takes the torque off at once), then Fault
+    /// until a fault reset.
     pub fn raise(&mut self, code: u16, register: u8, out: &mut Vec<Frame>) {
         let register = register | REGISTER_GENERIC;
         self.fault = Some(DriveFault { code });
-        self.state = DriveState::Fault;
+        let ramp = self.powered() && self.od.int(0x605E, 0) == FAULT_REACTION_RAMP;
+        self.state = if ramp { DriveState::FaultReactionActive } else { DriveState::Fault };
         self.latched_rpdo = None;
         self.od.set(0x1001, 0, Value::U8(register));
         self.od.set(0x603F, 0, Value::U16(code));
@@ -359,8 +434,7 @@ impl Drive {
             }
             SwitchOnDisabled if shutdown => ReadyToSwitchOn,
             ReadyToSwitchOn | SwitchedOn | OperationEnabled if disable_voltage => SwitchOnDisabled,
-            ReadyToSwitchOn | SwitchedOn if quick_stop => SwitchOnDisabled,
-            OperationEnabled if quick_stop => QuickStopActive,
+            ReadyToSwitchOn | SwitchedOn | OperationEnabled if quick_stop => self.quick_stop(),
             SwitchedOn | OperationEnabled if shutdown => ReadyToSwitchOn,
             ReadyToSwitchOn if switch_on => SwitchedOn,
             ReadyToSwitchOn | SwitchedOn if enable => {

@@ -2,6 +2,7 @@
 //! (CiA 301 communication area, CiA 402 drive profile), with their types, access rights and
 //! the SDO abort codes a real drive returns for everything else.
 
+use super::DriveParams;
 use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr};
 use std::collections::BTreeMap;
 
@@ -105,6 +106,23 @@ struct Entry {
     mappable: bool,
 }
 
+/// Whether this drive implements value `v` of object `index` (the option codes and modes it
+/// has, a quick stop ramp that ends).
+fn supported(index: u16, v: i64) -> bool {
+    match index {
+        // Cyclic synchronous torque only.
+        0x6060 => matches!(v, 0 | 10),
+        // No action, fault, disable voltage, quick stop.
+        0x6007 => (0..=3).contains(&v),
+        // Disable drive function; quick stop ramp, then Switch On Disabled or stay.
+        0x605A => matches!(v, 0 | 2 | 6),
+        // Disable drive function; quick stop ramp.
+        0x605E => matches!(v, 0 | 2),
+        0x6085 => v > 0,
+        _ => true,
+    }
+}
+
 /// PDO communication and mapping objects: (communication index, mapping index, is a TPDO).
 pub const PDOS: [(u16, u16, bool); 3] = [(0x1400, 0x1600, false), (0x1800, 0x1A00, true), (0x1801, 0x1A01, true)];
 /// COB-ID bit 31: the PDO does not exist / is not valid.
@@ -118,8 +136,9 @@ pub struct ObjectDictionary {
 
 impl ObjectDictionary {
     /// The power-on contents for node `node`: PDOs at the predefined connection set's COB-IDs
-    /// with DESIGN.md §4's mapping, heartbeat off, no mode of operation selected.
-    pub fn power_on(node: u8, rated_torque_mnm: u32, max_torque_permille: u16) -> Self {
+    /// with DESIGN.md §4's mapping, heartbeat off, no mode of operation selected; on losing the
+    /// master a fault that takes the torque off at once, the brake output the drive's own.
+    pub fn power_on(node: u8, params: &DriveParams) -> Self {
         let mut od = ObjectDictionary { entries: BTreeMap::new() };
         let node = u32::from(node);
         let ro = |v| Entry { value: v, access: Access::Ro, mappable: false };
@@ -154,18 +173,27 @@ impl ObjectDictionary {
                 od.insert(*mapping, sub, rw(Value::U32(entry)));
             }
         }
+        // Abort connection option code: 1, a fault (whose reaction 0x605E 0 disables at once).
+        od.insert(0x6007, 0, rw(Value::I16(1)));
         od.insert(0x603F, 0, ro(Value::U16(0)));
         od.insert(0x6040, 0, mapped_rw(Value::U16(0)));
         od.insert(0x6041, 0, mapped_ro(Value::U16(0)));
         od.insert(0x605A, 0, rw(Value::I16(2)));
+        od.insert(0x605E, 0, rw(Value::I16(0)));
         od.insert(0x6060, 0, rw(Value::I8(0)));
         od.insert(0x6061, 0, ro(Value::I8(0)));
         od.insert(0x6064, 0, mapped_ro(Value::I32(0)));
         od.insert(0x606C, 0, mapped_ro(Value::I32(0)));
         od.insert(0x6071, 0, mapped_rw(Value::I16(0)));
-        od.insert(0x6072, 0, rw(Value::U16(max_torque_permille)));
-        od.insert(0x6076, 0, rw(Value::U32(rated_torque_mnm)));
+        od.insert(0x6072, 0, rw(Value::U16(params.max_torque_permille)));
+        od.insert(0x6076, 0, rw(Value::U32(params.rated_torque_mnm)));
         od.insert(0x6077, 0, mapped_ro(Value::I16(0)));
+        od.insert(0x6085, 0, rw(Value::U32(params.quick_stop_deceleration_counts_s2)));
+        // Digital outputs: physical outputs (bit 0 set brake) and the mask of those the master
+        // sets; none at power-on.
+        od.insert(0x60FE, 0, ro(Value::U8(2)));
+        od.insert(0x60FE, 1, mapped_rw(Value::U32(0)));
+        od.insert(0x60FE, 2, rw(Value::U32(0)));
         od
     }
 
@@ -229,8 +257,7 @@ impl ObjectDictionary {
         if let Some(&(comm, _, _)) = PDOS.iter().find(|(_, mapping, _)| *mapping == addr.index) {
             self.check_mapping_write(comm, addr, &value)?;
         }
-        if addr.index == 0x6060 && !matches!(value, Value::I8(0) | Value::I8(10)) {
-            // Only cyclic synchronous torque (10) is implemented.
+        if !supported(addr.index, value.as_i64()) {
             return Err(ABORT_INVALID_VALUE);
         }
         self.entries.get_mut(&(addr.index, addr.sub)).expect("checked above").value = value;
@@ -314,7 +341,17 @@ mod tests {
     use super::*;
 
     fn od() -> ObjectDictionary {
-        ObjectDictionary::power_on(1, 115_000, 1000)
+        let params = DriveParams {
+            rated_torque_mnm: 115_000,
+            max_torque_permille: 1000,
+            rpdo_timeout: std::time::Duration::from_millis(100),
+            rpdo_timeout_syncs: 10,
+            quick_stop_deceleration_counts_s2: 1 << 20,
+            counts_per_rev: 1 << 20,
+            quick_stop_damping_nms: 60.0,
+            quick_stop_done_rad_s: 0.01,
+        };
+        ObjectDictionary::power_on(1, &params)
     }
 
     #[test]
@@ -333,6 +370,30 @@ mod tests {
         assert_eq!(od.write(ObjectAddr::new(0x6060, 0), &[8]), Err(ABORT_INVALID_VALUE));
         od.write(ObjectAddr::new(0x6060, 0), &[10]).unwrap();
         assert_eq!(od.int(0x6060, 0), 10);
+    }
+
+    #[test]
+    fn stop_objects_take_only_the_option_codes_the_drive_has() {
+        let mut od = od();
+        let write = |od: &mut ObjectDictionary, index, v: i16| od.write(ObjectAddr::new(index, 0), &v.to_le_bytes());
+        for (index, good, bad) in [(0x6007, [0, 3], [-1, 4]), (0x605A, [0, 6], [1, 3]), (0x605E, [0, 2], [1, 3])] {
+            for v in good {
+                assert_eq!(write(&mut od, index, v), Ok(()), "{index:#06x} = {v}");
+                assert_eq!(od.int(index, 0), i64::from(v));
+            }
+            for v in bad {
+                assert_eq!(write(&mut od, index, v), Err(ABORT_INVALID_VALUE), "{index:#06x} = {v}");
+            }
+            assert_eq!(od.write(ObjectAddr::new(index, 0), &[1]), Err(AbortCode::LENGTH_MISMATCH), "INTEGER16");
+        }
+        assert_eq!(od.write(ObjectAddr::new(0x6085, 0), &0u32.to_le_bytes()), Err(ABORT_INVALID_VALUE));
+        od.write(ObjectAddr::new(0x6085, 0), &5000u32.to_le_bytes()).unwrap();
+        // The brake output can be mapped (UNSIGNED32), its mask cannot, its count is read-only.
+        od.write(ObjectAddr::new(0x1400, 1), &(PDO_INVALID | 0x201).to_le_bytes()).unwrap();
+        od.write(ObjectAddr::new(0x1600, 0), &[0]).unwrap();
+        assert_eq!(od.write(ObjectAddr::new(0x1600, 3), &(0x60FE_0120u32).to_le_bytes()), Ok(()));
+        assert_eq!(od.write(ObjectAddr::new(0x1600, 4), &(0x60FE_0220u32).to_le_bytes()), Err(ABORT_NOT_MAPPABLE));
+        assert_eq!(od.write(ObjectAddr::new(0x60FE, 0), &[3]), Err(ABORT_READ_ONLY));
     }
 
     #[test]
@@ -365,5 +426,13 @@ mod tests {
         assert_eq!(od.int(0x6040, 0), 0x0F);
         assert_eq!(od.int(0x6071, 0), -1000);
         assert_eq!(od.unpack(0x1600, &[0x0F, 0x00]), Err(AbortCode::LENGTH_MISMATCH));
+        // With the brake output mapped third: 8 bytes.
+        od.write(ObjectAddr::new(0x1400, 1), &(PDO_INVALID | 0x201).to_le_bytes()).unwrap();
+        od.write(ObjectAddr::new(0x1600, 0), &[0]).unwrap();
+        od.write(ObjectAddr::new(0x1600, 3), &(0x60FE_0120u32).to_le_bytes()).unwrap();
+        od.write(ObjectAddr::new(0x1600, 0), &[3]).unwrap();
+        assert_eq!(od.unpack(0x1600, &[0x0F, 0x00, 0x18, 0xFC]), Err(AbortCode::LENGTH_MISMATCH));
+        od.unpack(0x1600, &[0x0F, 0x00, 0x18, 0xFC, 0x01, 0, 0, 0]).unwrap();
+        assert_eq!(od.int(0x60FE, 1), 1);
     }
 }

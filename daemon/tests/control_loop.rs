@@ -1,0 +1,62 @@
+//! The control thread's own watch on the rest of the daemon: a main thread that stops taking
+//! the telemetry (it hangs, or is starved) makes the arm stop under control, and so does a path
+//! whose braking the planner thread cannot re-plan.
+#![cfg(feature = "sim")]
+
+mod common;
+
+use common::{control_bench, test_queues, TestQueues};
+use scarad::messages::{ArmState, Command, Fault, Request, StopCategory, Telemetry};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[test]
+fn a_main_thread_that_stops_taking_the_telemetry_is_a_category_1_fault() {
+    let (_config, _bus, sim, control) = control_bench();
+    let TestQueues { mut queues, mut commands, mut telemetry, .. } = test_queues(4, 1 << 20);
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_loop = Arc::clone(&stop);
+    let thread = std::thread::spawn(move || drop(control.run(&mut queues, &stop_loop)));
+    commands.push(Request { id: 1, command: Command::Enable }).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut last = None;
+    while last.is_none_or(|t: Telemetry| t.state != ArmState::Holding) {
+        assert!(Instant::now() < deadline, "never holding: {last:?}");
+        last = telemetry.pop().ok().or(last);
+    }
+    // The main thread goes silent: nothing takes the telemetry.
+    std::thread::sleep(Duration::from_millis(1500));
+    let records: Vec<Telemetry> = std::iter::from_fn(|| telemetry.pop().ok()).collect();
+    let lost = records.iter().find(|t| t.fault.is_some()).expect("a fault");
+    assert_eq!((lost.fault, lost.stop_category), (Some(Fault::TelemetryLost), Some(StopCategory::One)));
+    assert_eq!(lost.state, ArmState::Fault);
+    stop.store(true, Ordering::Relaxed);
+    thread.join().unwrap();
+    sim.stop();
+}
+
+#[test]
+fn a_path_its_braking_cannot_be_replanned_for_is_a_category_1_fault() {
+    use scarad_control::{Braking, Cartesian, Elbow, Motion, Path as GeometricPath, PathMotion, PlanError};
+    let (_config, _bus, sim, mut control) = control_bench();
+    let TestQueues { mut queues, brakings: mut answers, .. } = test_queues(1, 1);
+    let cycle = |control: &mut scarad::control_loop::ControlLoop<_>| control.cycle_once(Instant::now(), Duration::ZERO);
+    control.apply(Command::Enable).unwrap();
+    while cycle(&mut control).state != ArmState::Holding {}
+    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
+    control.apply(Command::Start(Motion::Path(path))).unwrap();
+    for _ in 0..100 {
+        assert_eq!(cycle(&mut control).state, ArmState::Moving);
+    }
+    // The first motion since the drives were enabled is the controller's motion 1.
+    let unbrakeable =
+        Braking { motion_serial: 1, correction: Default::default(), limit: Err(PlanError::SpeedCap(0.0)) };
+    answers.push(unbrakeable).unwrap();
+    control.exchange_replans(&mut queues);
+    let t = cycle(&mut control);
+    assert_eq!((t.state, t.fault, t.stop_category), (ArmState::Fault, Some(Fault::Planner), Some(StopCategory::One)));
+    drop(control);
+    sim.stop();
+}
