@@ -245,7 +245,7 @@ impl<B: CanBus> ControlLoop<B> {
         let answer = match (self.pacing, self.replan_asked_in) {
             (Pacing::Lockstep, Some(asked)) if self.cycle < asked + self.lockstep_replan_cycles => None,
             (Pacing::Lockstep, Some(_)) => {
-                let waited = wait_for_answer(&mut queues.brakings, LOCKSTEP_REPLAN_WAIT);
+                let waited = wait_for_answer(&mut queues.brakings, &mut self.master, LOCKSTEP_REPLAN_WAIT);
                 if waited.is_none() {
                     tracing::warn!("the planner did not answer a braking re-plan within {LOCKSTEP_REPLAN_WAIT:?}");
                     self.replan_asked_in = None;
@@ -630,16 +630,26 @@ impl<B: CanBus> ControlLoop<B> {
 }
 
 /// The planner's next answer, waiting for it up to `limit` (lockstep only: yields the CPU to
-/// the planner and the simulated drives meanwhile, allocates nothing).
-fn wait_for_answer(brakings: &mut rtrb::Consumer<Braking>, limit: Duration) -> Option<Braking> {
+/// the planner and the simulated drives meanwhile, allocates nothing). The master's heartbeat
+/// goes on, so the drives do not take a master that is waiting for its planner for lost.
+fn wait_for_answer<B: CanBus>(
+    brakings: &mut rtrb::Consumer<Braking>,
+    master: &mut Master<B, 2>,
+    limit: Duration,
+) -> Option<Braking> {
+    const SLICE: Duration = Duration::from_millis(1);
     let until = Instant::now() + limit;
     loop {
         if let Ok(braking) = brakings.pop() {
             return Some(braking);
         }
-        if Instant::now() >= until {
+        let now = Instant::now();
+        if now >= until {
             return None;
         }
-        std::thread::sleep(Duration::from_micros(50));
+        // A bus error here is the next cycle's to meet and report.
+        if master.idle(now + SLICE).is_err() {
+            std::thread::sleep(SLICE);
+        }
     }
 }

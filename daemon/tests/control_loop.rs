@@ -1,6 +1,7 @@
 //! The control thread's own watch on the rest of the daemon: a main thread that stops taking
 //! the telemetry (it hangs, or is starved) makes the arm stop under control, and so does a path
-//! whose braking the planner thread cannot re-plan.
+//! whose braking the planner thread cannot re-plan; in lockstep, a planner slower than the
+//! drives' watchdogs does not lose them.
 #![cfg(feature = "sim")]
 
 mod common;
@@ -57,6 +58,54 @@ fn a_path_its_braking_cannot_be_replanned_for_is_a_category_1_fault() {
     control.exchange_replans(&mut queues);
     let t = cycle(&mut control);
     assert_eq!((t.state, t.fault, t.stop_category), (ArmState::Fault, Some(Fault::Planner), Some(StopCategory::One)));
+    drop(control);
+    sim.stop();
+}
+
+/// In lockstep the cycle waits for a braking re-plan due ([`scarad_control::REPLAN_LATENCY_S`]
+/// of simulated time after its request). A planner that takes 600 ms of wall-clock time, past
+/// the drives' 300 ms consumer time of the master's heartbeat and their 250 ms RPDO backstop,
+/// does not lose them: the master heartbeats while it waits, and the path runs to its end.
+#[test]
+fn in_lockstep_a_planner_slower_than_the_drives_watchdogs_does_not_lose_them() {
+    use scarad_control::{Cartesian, Elbow, Motion, Path as GeometricPath, PathMotion};
+    let (_config, _bus, sim, mut control) = control_bench();
+    let TestQueues { mut queues, mut replans, brakings: mut answers, .. } = test_queues(1, 1);
+    let cycle = |control: &mut scarad::control_loop::ControlLoop<_>| control.cycle_once(Instant::now(), Duration::ZERO);
+    control.apply(Command::Enable).unwrap();
+    while cycle(&mut control).state != ArmState::Holding {}
+    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
+    control.apply(Command::Start(Motion::Path(path))).unwrap();
+    let config = control.controller_config().clone();
+    let planner = std::thread::spawn(move || {
+        let give_up = Instant::now() + Duration::from_secs(30);
+        while Instant::now() < give_up {
+            if let Ok(request) = replans.pop() {
+                std::thread::sleep(Duration::from_millis(600));
+                answers.push(request.plan(&config)).unwrap();
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        false
+    });
+    let mut longest_cycle = Duration::ZERO;
+    let mut state = ArmState::Moving;
+    for _ in 0..5000 {
+        let started = Instant::now();
+        let t = cycle(&mut control);
+        control.exchange_replans(&mut queues);
+        longest_cycle = longest_cycle.max(started.elapsed());
+        assert_eq!(t.fault, None, "{t:?}");
+        state = t.state;
+        if state != ArmState::Moving {
+            break;
+        }
+    }
+    assert!(planner.join().unwrap(), "the path asked for a braking re-plan");
+    assert!(longest_cycle >= Duration::from_millis(550), "the cycle waited for the planner: {longest_cycle:?}");
+    assert_eq!(state, ArmState::Holding, "the path ran to its end");
     drop(control);
     sim.stop();
 }

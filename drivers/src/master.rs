@@ -398,6 +398,22 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         }
     }
 
+    /// Between cycles: keeps the master's heartbeat going and takes what the drives send (their
+    /// heartbeats and EMCYs) until `until`. For a cycle that must wait on something else (in
+    /// lockstep, the planner) without the drives taking the master for lost.
+    pub fn idle(&mut self, until: Instant) -> Result<(), BusError> {
+        loop {
+            let now = Instant::now();
+            if now >= until {
+                return Ok(());
+            }
+            self.service_heartbeat(now)?;
+            if let Some(event) = self.recv_until(until.min(now + SERVICE_INTERVAL))? {
+                self.dispatch(event, Instant::now());
+            }
+        }
+    }
+
     // One receive step: keeps the master's heartbeat going, dispatches what arrives until
     // `deadline` (waking at least every SERVICE_INTERVAL) and hands back an SDO response.
     fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {

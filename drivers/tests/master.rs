@@ -418,3 +418,27 @@ fn await_quiet_takes_the_late_answers_to_earlier_syncs_and_gives_up_on_a_busy_bu
     assert!(!rig.master.await_quiet(Duration::from_millis(100), Duration::from_millis(300)).unwrap());
     assert!(start.elapsed() >= Duration::from_millis(300));
 }
+
+#[test]
+fn idle_keeps_the_master_heartbeat_going_and_takes_the_drives_heartbeats() {
+    let mut rig = enabled_rig();
+    rig.cycle([0.0, 0.0]);
+    let before = rig.master.traffic();
+    let start = Instant::now();
+    rig.master.idle(start + Duration::from_millis(350)).unwrap();
+    let elapsed = start.elapsed();
+    assert!(elapsed >= Duration::from_millis(350));
+    let t = rig.master.traffic().since(&before);
+    // Only the master's heartbeat (65 bit) goes out, once per 100 ms period (one more for
+    // the phase); the drives' (every 20 ms) come in.
+    let periods = (elapsed.as_secs_f64() / master_config().heartbeat_period.as_secs_f64()).floor() as u64;
+    assert!((periods..=periods + 1).contains(&t.sent.frames), "{} sent in {elapsed:?}", t.sent.frames);
+    assert_eq!(t.sent.bits, t.sent.frames * 65);
+    assert!(t.received.frames >= 2 * 15, "{} received", t.received.frames);
+    // The next cycle finds both drives heard and answering.
+    let fb = rig.cycle([0.0, 0.0]);
+    assert_eq!(fb.missing().count(), 0, "{fb:?}");
+    for axis in 0..2 {
+        assert!(matches!(rig.master.health(axis), Some(NodeHealth::Alive(_))), "{:?}", rig.master.health(axis));
+    }
+}

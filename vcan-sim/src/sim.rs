@@ -178,12 +178,14 @@ impl Sim {
                 rated_torque_mnm: (limit[j] * 1e3).round() as u32,
                 max_torque_permille: 1000,
                 // In lockstep a master's cycle waits out a dropped TPDO on the wall clock (scarad:
-                // 50 ms); the drives judge it by the SYNCs, and by the wall clock only as a
-                // backstop for a master that has died.
+                // 50 ms), or a braking re-plan (up to 2 s); the drives judge it by the SYNCs, and
+                // by the wall clock only as a backstop for a master that has died: one that has
+                // stopped heartbeating too.
                 rpdo_timeout: match mode {
                     TimeMode::Lockstep => Duration::from_millis(d.rpdo_timeout_ms.max(LOCKSTEP_MIN_RPDO_TIMEOUT_MS)),
                     TimeMode::RealTime => Duration::from_millis(d.rpdo_timeout_ms),
                 },
+                heartbeat_feeds_rpdo_timeout: mode == TimeMode::Lockstep,
                 rpdo_timeout_syncs: d.rpdo_timeout_syncs,
                 quick_stop_deceleration_counts_s2: (d.quick_stop_deceleration_rad_s2[j] * f64::from(counts_per_rev)
                     / TAU)

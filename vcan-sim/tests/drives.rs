@@ -279,6 +279,34 @@ fn lost_rpdo_stream_takes_the_torque_off() {
     }
 }
 
+/// In lockstep a master that stops between SYNCs (to plan, say) but still heartbeats is
+/// alive: simulated time stands still, and only the heartbeat's loss ends the wait. In real
+/// time the heartbeat does not stand in for the RPDOs.
+#[test]
+fn in_lockstep_a_heartbeating_master_may_pause_between_syncs() {
+    // The last heartbeat at 2 s; the RPDO backstop (250 ms in lockstep, 100 ms in real time)
+    // fires before the 300 ms heartbeat consumer.
+    for (mode, faults_at_ms) in [(TimeMode::Lockstep, 2_260), (TimeMode::RealTime, 110)] {
+        let (mut b, _) = Bench::new(mode);
+        let consumer = u32::from(MASTER) << 16 | 300;
+        b.write(1, 0x1016, 1, &consumer.to_le_bytes());
+        b.enable();
+        b.at_ms(1);
+        b.controlword(1, 0x0F, 500);
+        let mut faulted = None;
+        for ms in (10..=2_400).step_by(10) {
+            if let Some(code) = emcy(&b.at_ms(ms), 1) {
+                faulted = Some((ms, code));
+                break;
+            }
+            if ms <= 2_000 && ms % 100 == 0 {
+                b.send(frame(0x700 + u16::from(MASTER), &[0x05]));
+            }
+        }
+        assert_eq!(faulted, Some((faults_at_ms, 0x8250)), "{mode:?}");
+    }
+}
+
 #[test]
 fn fault_reset_needs_a_rising_edge_of_bit_7() {
     let (mut b, _) = Bench::new(TimeMode::Lockstep);

@@ -56,6 +56,10 @@ pub struct DriveParams {
     pub max_torque_permille: u16,
     /// Fault if no RPDO arrives for this long while Operation Enabled (wall clock).
     pub rpdo_timeout: Duration,
+    /// The consumed master's heartbeat restarts that wall-clock watchdog too. For lockstep
+    /// time, where simulated time stands still between SYNCs however long the master takes:
+    /// a master that still heartbeats is alive, and the SYNC count judges its RPDOs.
+    pub heartbeat_feeds_rpdo_timeout: bool,
     /// Fault if this many SYNCs pass without an RPDO while Operation Enabled.
     pub rpdo_timeout_syncs: u32,
     /// Quick stop deceleration 0x6085 at power-on (counts/s²).
@@ -97,6 +101,8 @@ pub struct Drive {
     previous_controlword: u16,
     /// A synchronous RPDO's payload, applied at the next SYNC.
     latched_rpdo: Option<Frame>,
+    /// When the wall-clock RPDO watchdog was last fed (an RPDO, or see
+    /// [`DriveParams::heartbeat_feeds_rpdo_timeout`]).
     last_rpdo: Option<Instant>,
     syncs_without_rpdo: u32,
     syncs: u32,
@@ -252,6 +258,9 @@ impl Drive {
                 let consumer = self.od.int(0x1016, 1) as u32;
                 if (consumer >> 16) as u8 == master.raw() && decode_heartbeat(frame).is_ok() {
                     self.master_last_seen = Some(now);
+                    if self.params.heartbeat_feeds_rpdo_timeout {
+                        self.last_rpdo = self.last_rpdo.map(|_| now);
+                    }
                 }
             }
             _ => {}

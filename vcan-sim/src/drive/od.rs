@@ -345,6 +345,7 @@ mod tests {
             rated_torque_mnm: 115_000,
             max_torque_permille: 1000,
             rpdo_timeout: std::time::Duration::from_millis(100),
+            heartbeat_feeds_rpdo_timeout: false,
             rpdo_timeout_syncs: 10,
             quick_stop_deceleration_counts_s2: 1 << 20,
             counts_per_rev: 1 << 20,
