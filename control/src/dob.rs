@@ -187,6 +187,17 @@ impl<const N: usize> DisturbanceObserver<N> {
         }
     }
 
+    /// Restarts joint `j`'s filters at rest with the estimate `disturbance_nm` (N m), as if it
+    /// had been still under that torque for ever. For a joint that held a disturbance and goes
+    /// back to observing: its estimate goes on from the value it held, not from the filters'
+    /// state of when it began to hold (a settling transient's).
+    pub fn restart_at_rest(&mut self, j: usize, disturbance_nm: f64) {
+        for stage in 0..MAX_ORDER {
+            self.torque_chain[stage][j] = disturbance_nm;
+            self.velocity_chain[stage][j] = 0.0;
+        }
+    }
+
     /// Forgets the estimate (a new start from rest).
     pub fn reset(&mut self) {
         self.torque_chain = [JointVector::zeros(); MAX_ORDER];

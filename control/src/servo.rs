@@ -392,7 +392,12 @@ impl JointServo {
             if let Some(adaptation) = &mut e.adaptation {
                 adaptation.meter.observe(&measured.encoder_position, &acceleration);
             }
-            e.update_holding(&estimated, measured, &self.setpoint, open_loop.map(|o| o.joint));
+            let released = e.update_holding(&estimated, measured, &self.setpoint, open_loop.map(|o| o.joint));
+            if let Law::Serd { observer: Some(dob) } = &mut self.law {
+                for j in (0..2).filter(|&j| released[j]) {
+                    dob.restart_at_rest(j, e.held_disturbance[j]);
+                }
+            }
         }
         Actuation {
             torque_nm: torque,
@@ -407,14 +412,16 @@ impl Estimating {
     /// Whether each joint holds from the next sample on: its setpoint at rest, and the joint
     /// inside its window and slower than its holding speed to start holding, inside twice the
     /// window to go on. A joint that starts to hold holds the running mean of `δ̂` at rest
-    /// ([`RESTING_DISTURBANCE_BANDWIDTH_RAD_S`]). An open-loop joint does not hold.
+    /// ([`RESTING_DISTURBANCE_BANDWIDTH_RAD_S`]). An open-loop joint does not hold. Returns the
+    /// joints that stop holding, whose DOB goes on from the value they held.
     fn update_holding(
         &mut self,
         estimated: &JointState<2>,
         measured: &Measurement,
         setpoint: &JointSetpoint<2>,
         open_loop: Option<usize>,
-    ) {
+    ) -> [bool; 2] {
+        let held_before = self.holding;
         for j in 0..2 {
             let at_rest = setpoint.velocity[j] == 0.0 && setpoint.acceleration[j] == 0.0 && open_loop != Some(j);
             let error = (estimated.position[j] - setpoint.position[j]).abs();
@@ -434,6 +441,7 @@ impl Estimating {
             }
             self.holding[j] = holds;
         }
+        std::array::from_fn(|j| held_before[j] && !self.holding[j])
     }
 }
 
@@ -696,6 +704,36 @@ mod tests {
             }
             assert_eq!(measured.holding, [holds, true], "{counts} counts");
         }
+    }
+
+    #[test]
+    fn a_joint_that_stops_holding_observes_on_from_the_value_it_held() {
+        let mut servo = estimating(Mode::PdDob, 0, 3000.0);
+        let away = JointSetpoint::hold(Q0 + JointVector::<2>::new(-0.01, 0.01));
+        for _ in 0..500 {
+            blocked(&mut servo, away);
+        }
+        // The setpoint jumps to the arm: the sample before the holding starts the DOB's filters
+        // take the PD's new torque, a transient the held value (the mean at rest) is free of.
+        let there = JointSetpoint::hold(Q0);
+        blocked(&mut servo, there);
+        let (first, _) = blocked(&mut servo, there);
+        assert_eq!(first.holding, [true; 2]);
+        for _ in 0..50 {
+            blocked(&mut servo, there);
+        }
+        // The setpoint starts to move: the next sample observes again, from the held value.
+        let moving = JointSetpoint { velocity: JointVector::<2>::new(1e-3, -1e-3), ..there };
+        let (last_held, _) = blocked(&mut servo, moving);
+        assert_eq!(last_held.holding, [true; 2]);
+        let measured = servo.sense(&Q0);
+        assert_eq!(measured.holding, [false; 2]);
+        assert!(
+            (measured.disturbance_nm - first.disturbance_nm).norm() < 1e-9,
+            "{} after holding {}",
+            measured.disturbance_nm,
+            first.disturbance_nm
+        );
     }
 
     #[test]
