@@ -10,6 +10,7 @@ use crate::protocol::{GetStatus, LatencySummary, PathParams, RecordAction, Recor
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
 use scarad_config::Scenario;
+use scarad_control::Mode;
 use scarad_record::Run;
 use std::path::Path;
 
@@ -30,7 +31,8 @@ pub fn run(out: &Path, scenario_file: Option<&Path>) -> anyhow::Result<()> {
     let out = out.canonicalize()?;
     config.recording.directory = out.clone();
     let mut daemon = InProcess::start(&config)?;
-    let result = drive_modes(&mut daemon.client, &scenario, &out, config.period().as_secs_f64());
+    let result =
+        drive_modes(&mut daemon.client, &scenario, &out, config.period().as_secs_f64(), inprocess::daemon_modes());
     let daemon_result = daemon.stop();
     let runs = result?;
     daemon_result?;
@@ -46,13 +48,19 @@ pub fn run(out: &Path, scenario_file: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn drive_modes(client: &mut Client, scenario: &Scenario, out: &Path, period_s: f64) -> anyhow::Result<Vec<Run>> {
+fn drive_modes(
+    client: &mut Client,
+    scenario: &Scenario,
+    out: &Path,
+    period_s: f64,
+    modes: impl Iterator<Item = Mode>,
+) -> anyhow::Result<Vec<Run>> {
     let geometry = scenario.path();
     let path = PathParams::from(scenario);
     let kinematics = scenario.arm_model().kinematics();
     let t_opt_s = scenario.t_opt_s();
     let mut runs = Vec::new();
-    for mode in inprocess::daemon_modes() {
+    for mode in modes {
         inprocess::to_start(client, scenario, mode, None)?;
         // Let the arm settle at the start, as the offline runs start from rest.
         let settle = t_s(&client.request(&GetStatus {})?) + 0.5;
@@ -90,4 +98,37 @@ fn print_timing(status: &Status) {
         summary(&status.compute),
         summary(&status.work)
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A scenario's plant on the embedded arm, driven through the control socket, leaves the
+    /// line as far as `vcan-sim offline` on the same scenario (within 10 %) and arrives as soon
+    /// (the arm holds at the start before the path, as the offline run does not: 0.526 mm
+    /// against 0.421 mm before a joint leaving its holding restarted its DOB).
+    #[test]
+    fn paper_line_real_through_scarad_matches_its_offline_run() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-line-real.toml");
+        let scenario = Scenario::load(&file).unwrap();
+        let mut config = inprocess::sim_config().unwrap();
+        inprocess::embed_scenario(&mut config, &scenario).unwrap();
+        let out = tempfile::tempdir().unwrap();
+        config.recording.directory = out.path().canonicalize().unwrap();
+        let mut daemon = InProcess::start(&config).unwrap();
+        let period_s = config.period().as_secs_f64();
+        let runs = drive_modes(&mut daemon.client, &scenario, out.path(), period_s, [Mode::Lookahead].into_iter());
+        daemon.stop().unwrap();
+        let through = runs.unwrap()[0].metrics;
+        let offline = vcan_sim::offline::run(&scenario, Mode::Lookahead).metrics;
+        let ratio = through.max_dev_mm / offline.max_dev_mm;
+        assert!((0.9..=1.1).contains(&ratio), "through scarad {through:?}, offline {offline:?}");
+        let (arrived, offline_arrived) = (through.arrival_s.unwrap(), offline.arrival_s.unwrap());
+        assert!((arrived - offline_arrived).abs() <= 0.005, "arrival {arrived} s, offline {offline_arrived} s");
+        // The overshoot is not compared: the path starts at a cycle the wall clock picks, so
+        // the latch jitter's realisation differs from run to run, and with it the overshoot
+        // (0.09–0.29 mm; DESIGN.md §1.3.1).
+        assert!(through.end_err_mm <= 0.05, "{through:?}");
+    }
 }
