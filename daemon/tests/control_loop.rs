@@ -7,7 +7,10 @@
 mod common;
 
 use common::{control_bench, test_queues, TestQueues};
+use scarad::control_loop::ControlLoop;
 use scarad::messages::{ArmState, Command, Fault, Request, StopCategory, Telemetry};
+use scarad_control::{Cartesian, Elbow, Motion, Path as GeometricPath, PathMotion};
+use scarad_drivers::bus::MemoryEndpoint;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -37,26 +40,31 @@ fn a_main_thread_that_stops_taking_the_telemetry_is_a_category_1_fault() {
     sim.stop();
 }
 
-#[test]
-fn a_path_its_braking_cannot_be_replanned_for_is_a_category_1_fault() {
-    use scarad_control::{Braking, Cartesian, Elbow, Motion, Path as GeometricPath, PathMotion, PlanError};
-    let (_config, _bus, sim, mut control) = control_bench();
-    let TestQueues { mut queues, brakings: mut answers, .. } = test_queues(1, 1);
-    let cycle = |control: &mut scarad::control_loop::ControlLoop<_>| control.cycle_once(Instant::now(), Duration::ZERO);
+/// Enables the drives, cycling until the arm holds, and starts paper-line (the simulated arm
+/// is at its start).
+fn start_paper_line(control: &mut ControlLoop<MemoryEndpoint>) {
     control.apply(Command::Enable).unwrap();
-    while cycle(&mut control).state != ArmState::Holding {}
+    while control.cycle_once(Instant::now(), Duration::ZERO).state != ArmState::Holding {}
     let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
     control.apply(Command::Start(Motion::Path(path))).unwrap();
+}
+
+#[test]
+fn a_path_its_braking_cannot_be_replanned_for_is_a_category_1_fault() {
+    use scarad_control::{Braking, PlanError};
+    let (_config, _bus, sim, mut control) = control_bench();
+    let TestQueues { mut queues, brakings: mut answers, .. } = test_queues(1, 1);
+    start_paper_line(&mut control);
     for _ in 0..100 {
-        assert_eq!(cycle(&mut control).state, ArmState::Moving);
+        assert_eq!(control.cycle_once(Instant::now(), Duration::ZERO).state, ArmState::Moving);
     }
     // The first motion since the drives were enabled is the controller's motion 1.
     let unbrakeable =
         Braking { motion_serial: 1, correction: Default::default(), limit: Err(PlanError::SpeedCap(0.0)) };
     answers.push(unbrakeable).unwrap();
     control.exchange_replans(&mut queues);
-    let t = cycle(&mut control);
+    let t = control.cycle_once(Instant::now(), Duration::ZERO);
     assert_eq!((t.state, t.fault, t.stop_category), (ArmState::Fault, Some(Fault::Planner), Some(StopCategory::One)));
     drop(control);
     sim.stop();
@@ -68,16 +76,10 @@ fn a_path_its_braking_cannot_be_replanned_for_is_a_category_1_fault() {
 /// does not lose them: the master heartbeats while it waits, and the path runs to its end.
 #[test]
 fn in_lockstep_a_planner_slower_than_the_drives_watchdogs_does_not_lose_them() {
-    use scarad_control::{Cartesian, Elbow, Motion, Path as GeometricPath, PathMotion};
     let (_config, _bus, sim, mut control) = control_bench();
     let TestQueues { mut queues, mut replans, brakings: mut answers, .. } = test_queues(1, 1);
-    let cycle = |control: &mut scarad::control_loop::ControlLoop<_>| control.cycle_once(Instant::now(), Duration::ZERO);
-    control.apply(Command::Enable).unwrap();
-    while cycle(&mut control).state != ArmState::Holding {}
-    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
-    let path = PathMotion::plan(control.controller_config(), line, Elbow::Up, 2.0, 82.0).unwrap();
-    control.apply(Command::Start(Motion::Path(path))).unwrap();
-    let config = control.controller_config().clone();
+    start_paper_line(&mut control);
+    let config = *control.controller_config();
     let planner = std::thread::spawn(move || {
         let give_up = Instant::now() + Duration::from_secs(30);
         while Instant::now() < give_up {
@@ -94,7 +96,7 @@ fn in_lockstep_a_planner_slower_than_the_drives_watchdogs_does_not_lose_them() {
     let mut state = ArmState::Moving;
     for _ in 0..5000 {
         let started = Instant::now();
-        let t = cycle(&mut control);
+        let t = control.cycle_once(Instant::now(), Duration::ZERO);
         control.exchange_replans(&mut queues);
         longest_cycle = longest_cycle.max(started.elapsed());
         assert_eq!(t.fault, None, "{t:?}");
