@@ -251,8 +251,9 @@ mod tests {
         assert_eq!(config.controller.dob_bandwidth_rad_s, real.controller.dob_bandwidth_rad_s);
         assert_eq!(config.controller.mode(), Mode::Lookahead, "the daemon's mode stays");
         assert_eq!(config.controller.link_lengths_m, Some([0.45, 0.45]));
-        // A scenario whose controller's inertias are wrong brings them wrong.
-        let mut wrong = real.clone();
+        // A scenario whose controller's inertias are wrong brings them wrong (paper-line's
+        // braking reserve leaves the daemon's limits room for it; paper-line-real's does not).
+        let mut wrong = scenario("paper-line.toml");
         wrong.controller.model_inertia_error = Some(0.1);
         embed_scenario(&mut config, &wrong).unwrap();
         assert_eq!(config.controller.nominal_inertia_kgm2, [2.28 * 1.1, 0.1 * 1.1]);
