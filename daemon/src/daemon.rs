@@ -22,8 +22,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The TPDO deadline under lockstep pacing.
-const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(50);
+/// The TPDO deadline under lockstep pacing: only a silent simulated drive misses it, so it is
+/// long enough that a simulator stalled by its machine (a one-CPU User-Mode Linux under load
+/// stalled 150 ms, three 50 ms cycles, and faulted a disabled arm) is not taken for one.
+const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(200);
 /// Under lockstep pacing the loop starts once the drives have sent nothing for this long.
 const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
 /// The drives must reach Operation Enabled this soon after `enable`.
@@ -79,8 +81,7 @@ pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Contro
     if config.cycle.pacing == Pacing::Lockstep {
         // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
         // their SYNCs late, and lockstep must start on its answer to its own SYNC.
-        let quiet =
-            master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_TPDO_DEADLINE * 20).context("bringing up the drives")?;
+        let quiet = master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_TPDO_DEADLINE * 5).context("bringing up the drives")?;
         if !quiet {
             tracing::warn!("the simulated drives did not go quiet after the bring-up");
         }

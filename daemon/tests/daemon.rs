@@ -260,7 +260,9 @@ fn malformed_lines_get_errors_while_a_move_continues() {
 
 #[test]
 fn a_silenced_drive_faults_within_three_cycles_with_zero_torque() {
-    let daemon = Daemon::start();
+    // Three missing TPDOs take three 200 ms lockstep waits: with the drives' heartbeat timeout
+    // (300 ms) the master would see the drive lost first, a fault as good but not this one.
+    let daemon = Daemon::start_with(|c| c.drives.heartbeat_timeout_ms = 2000);
     let mut c = daemon.client();
     enable(&mut c);
     daemon.inject(json!({ "fault": "silence", "node": 2, "silenced": true }));

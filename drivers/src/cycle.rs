@@ -13,7 +13,7 @@ use crate::canopen::heartbeat::NodeHealth;
 use crate::canopen::pdo::{Rpdo1, Tpdo1};
 use crate::canopen::NodeId;
 use crate::cia402::{DriveState, DriveTarget, ScaleError, Statusword, DIGITAL_OUTPUT_BRAKE};
-use crate::master::{Drive, Master};
+use crate::master::{Drive, Master, SERVICE_INTERVAL};
 
 // Bounds the drain of frames queued between cycles, so a babbling node cannot hold the
 // cycle (the rest is read in the next cycle).
@@ -151,13 +151,23 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         self.send(&sync)?;
         let synced = Instant::now();
         self.collecting = true;
+        // A long deadline (lockstep's) is waited out with the master's heartbeat going, so
+        // that the drives do not take the master for lost while it waits for them; a drive
+        // whose heartbeat is lost is not waited for.
         let collected = loop {
-            if self.drives.iter().all(Drive::collected) {
+            let heartbeats = &self.heartbeats;
+            let lost = |d: &Drive| heartbeats.health(d.config.node) == Some(NodeHealth::Lost);
+            if self.drives.iter().all(|d| d.collected() || lost(d)) {
                 break Ok(());
             }
-            match self.recv_until(deadline) {
+            let now = Instant::now();
+            if let Err(e) = self.service_heartbeat(now) {
+                break Err(e);
+            }
+            match self.recv_until(deadline.min(now + SERVICE_INTERVAL)) {
                 Ok(Some(event)) => self.dispatch(event, Instant::now()),
-                Ok(None) => break Ok(()),
+                Ok(None) if Instant::now() >= deadline => break Ok(()),
+                Ok(None) => {}
                 Err(e) => break Err(e),
             }
         };

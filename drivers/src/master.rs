@@ -21,7 +21,7 @@ use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::frame::Frame;
 
 // How often a waiting master wakes to produce its heartbeat.
-const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
+pub(crate) const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
 
 /// Master-wide settings.
 #[derive(Clone, Copy, Debug)]

@@ -442,3 +442,41 @@ fn idle_keeps_the_master_heartbeat_going_and_takes_the_drives_heartbeats() {
         assert!(matches!(rig.master.health(axis), Some(NodeHealth::Alive(_))), "{:?}", rig.master.health(axis));
     }
 }
+
+#[test]
+fn a_long_wait_for_the_tpdos_keeps_the_master_heartbeat_going() {
+    let mut rig = enabled_rig();
+    rig.cycle([0.0, 0.0]);
+    // Node 2 answers a second late: the cycle waits out its whole 350 ms deadline.
+    rig.drives[1].controls.tpdo_delay_ms.store(1000, SeqCst);
+    let before = rig.master.traffic();
+    let start = Instant::now();
+    let fb = rig.master.begin_cycle(start + Duration::from_millis(350)).unwrap();
+    let waited = start.elapsed();
+    assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
+    assert!(waited >= Duration::from_millis(350), "{waited:?}");
+    // The SYNC, and the master's heartbeat once per 100 ms period meanwhile.
+    let periods = (waited.as_secs_f64() / master_config().heartbeat_period.as_secs_f64()).floor() as u64;
+    let sent = rig.master.traffic().since(&before).sent.frames;
+    assert!(sent > periods, "{sent} frames sent in {waited:?}");
+}
+
+#[test]
+fn a_drive_whose_heartbeat_is_lost_is_not_waited_for() {
+    let mut rig = enabled_rig();
+    rig.cycle([0.0, 0.0]);
+    // Node 2 goes silent: no heartbeat, its TPDOs a second late.
+    rig.drives[1].controls.mute_heartbeat.store(true, SeqCst);
+    rig.drives[1].controls.tpdo_delay_ms.store(1_000, SeqCst);
+    let lost = Instant::now() + Duration::from_secs(2);
+    while rig.master.health(1) != Some(NodeHealth::Lost) {
+        assert!(Instant::now() < lost, "node 2 never lost");
+        rig.master.begin_cycle(Instant::now() + Duration::from_millis(5)).unwrap();
+        rig.master.finish_cycle(&[0.0, 0.0]).unwrap();
+    }
+    // A lost drive is not waited for: the cycle ends with node 1's TPDO, not at the deadline.
+    let start = Instant::now();
+    let fb = rig.master.begin_cycle(start + Duration::from_millis(350)).unwrap();
+    assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
+    assert!(start.elapsed() < Duration::from_millis(100), "{:?}", start.elapsed());
+}

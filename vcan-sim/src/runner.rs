@@ -11,6 +11,10 @@ use std::time::{Duration, Instant};
 
 /// The longest the loop blocks, so that stop requests and injections are seen promptly.
 const MAX_WAIT: Duration = Duration::from_millis(5);
+/// Longer than this between two polls, the simulator itself has stalled.
+const STALL: Duration = Duration::from_millis(20);
+/// After a stall at most this many queued events are taken before the watchdogs run.
+const MAX_BACKLOG: usize = 32;
 
 /// What the control socket asks of the running simulation.
 #[derive(Debug, Clone, PartialEq)]
@@ -105,7 +109,8 @@ pub fn run<B: CanBus, W: Write>(
     mut recorder: Option<&mut Recorder<W>>,
 ) -> Result<(), BusError> {
     let mut faults_seen = 0u64;
-    while !stop.load(Ordering::Relaxed) {
+    let mut last_poll = None;
+    'run: while !stop.load(Ordering::Relaxed) {
         while let Ok((request, reply)) = injections.try_recv() {
             let result = match request {
                 ControlRequest::Inject(Injection::ErrorFrame { error }) => {
@@ -126,31 +131,34 @@ pub fn run<B: CanBus, W: Write>(
             };
             let _ = reply.send(result);
         }
+        // At the start and after a stall of its own (a loaded machine, a slow disk under the
+        // recording), what is queued is taken before the watchdogs judge the master on it: a heartbeat
+        // waiting in the queue is a master alive, not one lost. (Only then: in lockstep the
+        // master answers at once, and a queue taken to the end would starve the watchdogs and
+        // the drives' own heartbeats.)
+        if last_poll.is_none_or(|at: Instant| at.elapsed() > STALL) {
+            for _ in 0..MAX_BACKLOG {
+                match bus.recv_until(Instant::now()) {
+                    Ok(Some(event)) => take(sim, bus, event, &mut out, &mut recorder, &mut faults_seen),
+                    Ok(None) => break,
+                    Err(BusError::Disconnected) => break 'run,
+                    Err(e) => return Err(e),
+                }
+            }
+        }
         let now = Instant::now();
+        last_poll = Some(now);
         let next = sim.poll(now, &mut out).map_or(now + MAX_WAIT, |t| t.min(now + MAX_WAIT));
         send_all(bus, &mut out);
         match bus.recv_until(next) {
-            Ok(Some(BusEvent::Frame(frame))) => {
-                if let Some(sample) = sim.handle(&frame, Instant::now(), &mut out) {
-                    if let Some(r) = recorder.as_deref_mut() {
-                        if let Err(e) = r.write(&sample) {
-                            tracing::error!("recording failed: {e}");
-                        }
-                    }
-                }
-            }
-            Ok(Some(BusEvent::Fault(faults))) => {
-                faults_seen += 1;
-                tracing::warn!("bus error frame: {faults:?}");
-            }
+            Ok(Some(event)) => take(sim, bus, event, &mut out, &mut recorder, &mut faults_seen),
             Ok(None) => {}
-            Err(BusError::Disconnected) => {
-                tracing::info!("the bus has no other endpoint left; stopping");
-                break;
-            }
+            Err(BusError::Disconnected) => break 'run,
             Err(e) => return Err(e),
         }
-        send_all(bus, &mut out);
+    }
+    if !stop.load(Ordering::Relaxed) {
+        tracing::info!("the bus has no other endpoint left; stopping");
     }
     if let Some(r) = recorder {
         if let Err(e) = r.flush() {
@@ -159,4 +167,32 @@ pub fn run<B: CanBus, W: Write>(
     }
     tracing::info!("stopped after {:.3} s of simulated time ({faults_seen} bus error frames)", sim.time_s());
     Ok(())
+}
+
+/// Hands one received event to the simulator, records the sample a SYNC gives and sends the
+/// simulator's answers.
+fn take<B: CanBus, W: Write>(
+    sim: &mut Sim,
+    bus: &mut B,
+    event: BusEvent,
+    out: &mut Vec<Frame>,
+    recorder: &mut Option<&mut Recorder<W>>,
+    faults_seen: &mut u64,
+) {
+    match event {
+        BusEvent::Frame(frame) => {
+            if let Some(sample) = sim.handle(&frame, Instant::now(), out) {
+                if let Some(r) = recorder.as_deref_mut() {
+                    if let Err(e) = r.write(&sample) {
+                        tracing::error!("recording failed: {e}");
+                    }
+                }
+            }
+        }
+        BusEvent::Fault(faults) => {
+            *faults_seen += 1;
+            tracing::warn!("bus error frame: {faults:?}");
+        }
+    }
+    send_all(bus, out);
 }

@@ -21,8 +21,10 @@ use std::f64::consts::TAU;
 use std::time::{Duration, Instant};
 
 /// The shortest wall-clock RPDO timeout of a drive in lockstep (ms): longer than a few of the
-/// master's waits for a dropped TPDO in a row, within the 400 ms a dead master must be noticed in.
-pub const LOCKSTEP_MIN_RPDO_TIMEOUT_MS: u64 = 250;
+/// master's 200 ms waits for a dropped TPDO in a row. It catches a dead master whose heartbeat
+/// the drive does not consume; one it consumes is caught by its consumer time, and restarts
+/// this timeout while it lives.
+pub const LOCKSTEP_MIN_RPDO_TIMEOUT_MS: u64 = 1000;
 
 /// How simulated time relates to the wall clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -178,7 +180,7 @@ impl Sim {
                 rated_torque_mnm: (limit[j] * 1e3).round() as u32,
                 max_torque_permille: 1000,
                 // In lockstep a master's cycle waits out a dropped TPDO on the wall clock (scarad:
-                // 50 ms), or a braking re-plan (up to 2 s); the drives judge it by the SYNCs, and
+                // 200 ms), or a braking re-plan (up to 2 s); the drives judge it by the SYNCs, and
                 // by the wall clock only as a backstop for a master that has died: one that has
                 // stopped heartbeating too.
                 rpdo_timeout: match mode {

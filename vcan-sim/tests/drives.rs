@@ -2,7 +2,7 @@
 //! below is written out byte by byte from CiA 301 / CiA 402, not produced by the project's
 //! own master, and time is passed explicitly so each test is deterministic.
 
-use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
+use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus, MemoryEndpoint};
 use scarad_drivers::cia402::DriveState;
 use scarad_drivers::Frame;
 use std::sync::atomic::AtomicBool;
@@ -284,9 +284,9 @@ fn lost_rpdo_stream_takes_the_torque_off() {
 /// time the heartbeat does not stand in for the RPDOs.
 #[test]
 fn in_lockstep_a_heartbeating_master_may_pause_between_syncs() {
-    // The last heartbeat at 2 s; the RPDO backstop (250 ms in lockstep, 100 ms in real time)
-    // fires before the 300 ms heartbeat consumer.
-    for (mode, faults_at_ms) in [(TimeMode::Lockstep, 2_260), (TimeMode::RealTime, 110)] {
+    // The last heartbeat at 2 s: in lockstep its 300 ms consumer time runs out first (the RPDO
+    // backstop is a second); in real time the RPDO watchdog's 100 ms after the last RPDO.
+    for (mode, faults_at) in [(TimeMode::Lockstep, (2_310, 0x8130)), (TimeMode::RealTime, (110, 0x8250))] {
         let (mut b, _) = Bench::new(mode);
         let consumer = u32::from(MASTER) << 16 | 300;
         b.write(1, 0x1016, 1, &consumer.to_le_bytes());
@@ -303,7 +303,7 @@ fn in_lockstep_a_heartbeating_master_may_pause_between_syncs() {
                 b.send(frame(0x700 + u16::from(MASTER), &[0x05]));
             }
         }
-        assert_eq!(faulted, Some((faults_at_ms, 0x8250)), "{mode:?}");
+        assert_eq!(faulted, Some(faults_at), "{mode:?}");
     }
 }
 
@@ -491,6 +491,69 @@ fn through_the_in_memory_bus_with_the_runner() {
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     runner.join().unwrap();
+}
+
+/// A simulator that stalls (here its recording's disk, 250 ms) takes what queued meanwhile
+/// before its watchdogs judge the master: a heartbeat in the queue is a master alive.
+#[test]
+fn after_a_stall_of_its_own_the_runner_takes_the_queued_heartbeats_before_judging_the_master() {
+    /// A sink whose first write blocks for 250 ms.
+    struct SlowDisk(bool);
+    impl std::io::Write for SlowDisk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if !std::mem::replace(&mut self.0, true) {
+                std::thread::sleep(Duration::from_millis(250));
+            }
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let bus = MemoryBus::new();
+    let mut master = bus.endpoint();
+    let mut drives_end = bus.endpoint();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_runner = Arc::clone(&stop);
+    let (_requests, injections) = std::sync::mpsc::channel();
+    let runner = std::thread::spawn(move || {
+        let mut boot = Vec::new();
+        let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
+        let mut recorder = runner::Recorder::new(SlowDisk(false)).unwrap();
+        runner::run(&mut sim, &mut drives_end, boot, &stop_runner, &injections, Some(&mut recorder)).unwrap();
+        sim
+    });
+    // Node 1 consumes the master's heartbeat with a 100 ms consumer time; the master sends it
+    // every 20 ms, and SYNCs until the recording's buffer goes to the disk.
+    let consumer = (u32::from(MASTER) << 16 | 100).to_le_bytes();
+    master.send(&frame(0x601, &[0x23, 0x16, 0x10, 0x01, consumer[0], consumer[1], consumer[2], consumer[3]])).unwrap();
+    master.send(&frame(0x000, &[0x01, 0x00])).unwrap();
+    let heartbeat = frame(0x700 + u16::from(MASTER), &[0x05]);
+    let mut emcys = Vec::new();
+    let mut take = |master: &mut MemoryEndpoint| {
+        while let Some(event) = master.recv_until(Instant::now()).unwrap() {
+            if let BusEvent::Frame(f) = event {
+                emcys.extend(emcy(&[f], 1));
+            }
+        }
+    };
+    let start = Instant::now();
+    for k in 0.. {
+        if start.elapsed() > Duration::from_millis(800) {
+            break;
+        }
+        master.send(&heartbeat).unwrap();
+        for _ in 0..(if k < 10 { 50 } else { 0 }) {
+            master.send(&frame(0x080, &[])).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        take(&mut master);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sim = runner.join().unwrap();
+    take(&mut master);
+    assert!(sim.time_s() > 0.2, "the SYNCs filled the recording's buffer: {} s", sim.time_s());
+    assert_eq!(emcys, Vec::<u16>::new(), "node 1 took the master for lost");
 }
 
 /// The arm without friction and with joint 1 locked by a brake its drive never releases: joint
