@@ -26,8 +26,10 @@ use std::time::{Duration, Instant};
 /// long enough that a simulator stalled by its machine (a one-CPU User-Mode Linux under load
 /// stalled 150 ms, three 50 ms cycles, and faulted a disabled arm) is not taken for one.
 const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(200);
-/// Under lockstep pacing the loop starts once the drives have sent nothing for this long.
+/// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
 const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
+/// ... or this long after the bring-up, whichever comes first.
+const LOCKSTEP_QUIET_LIMIT: Duration = Duration::from_secs(1);
 /// The drives must reach Operation Enabled this soon after `enable`.
 const ENABLE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Both drives must report Operation Enabled this many cycles in a row before the arm is
@@ -81,7 +83,7 @@ pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Contro
     if config.cycle.pacing == Pacing::Lockstep {
         // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
         // their SYNCs late, and lockstep must start on its answer to its own SYNC.
-        let quiet = master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_TPDO_DEADLINE * 5).context("bringing up the drives")?;
+        let quiet = master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_QUIET_LIMIT).context("bringing up the drives")?;
         if !quiet {
             tracing::warn!("the simulated drives did not go quiet after the bring-up");
         }

@@ -13,7 +13,7 @@ use crate::canopen::heartbeat::NodeHealth;
 use crate::canopen::pdo::{Rpdo1, Tpdo1};
 use crate::canopen::NodeId;
 use crate::cia402::{DriveState, DriveTarget, ScaleError, Statusword, DIGITAL_OUTPUT_BRAKE};
-use crate::master::{Drive, Master, SERVICE_INTERVAL};
+use crate::master::{Drive, Master};
 
 // Bounds the drain of frames queued between cycles, so a babbling node cannot hold the
 // cycle (the rest is read in the next cycle).
@@ -160,11 +160,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             if self.drives.iter().all(|d| d.collected() || lost(d)) {
                 break Ok(());
             }
-            let now = Instant::now();
-            if let Err(e) = self.service_heartbeat(now) {
-                break Err(e);
-            }
-            match self.recv_until(deadline.min(now + SERVICE_INTERVAL)) {
+            match self.receive_serviced(deadline) {
                 Ok(Some(event)) => self.dispatch(event, Instant::now()),
                 Ok(None) if Instant::now() >= deadline => break Ok(()),
                 Ok(None) => {}

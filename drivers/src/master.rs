@@ -21,7 +21,7 @@ use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::frame::Frame;
 
 // How often a waiting master wakes to produce its heartbeat.
-pub(crate) const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
+const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
 
 /// Master-wide settings.
 #[derive(Clone, Copy, Debug)]
@@ -387,9 +387,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             if now >= give_up {
                 return Ok(false);
             }
-            self.service_heartbeat(now)?;
-            let deadline = (last_frame + quiet).min(give_up).min(now + SERVICE_INTERVAL);
-            if let Some(event) = self.recv_until(deadline)? {
+            if let Some(event) = self.receive_serviced((last_frame + quiet).min(give_up))? {
                 if matches!(event, BusEvent::Frame(_)) {
                     last_frame = Instant::now();
                 }
@@ -402,24 +400,26 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// heartbeats and EMCYs) until `until`. For a cycle that must wait on something else (in
     /// lockstep, the planner) without the drives taking the master for lost.
     pub fn idle(&mut self, until: Instant) -> Result<(), BusError> {
-        loop {
-            let now = Instant::now();
-            if now >= until {
-                return Ok(());
-            }
-            self.service_heartbeat(now)?;
-            if let Some(event) = self.recv_until(until.min(now + SERVICE_INTERVAL))? {
+        while Instant::now() < until {
+            if let Some(event) = self.receive_serviced(until)? {
                 self.dispatch(event, Instant::now());
             }
         }
+        Ok(())
     }
 
-    // One receive step: keeps the master's heartbeat going, dispatches what arrives until
-    // `deadline` (waking at least every SERVICE_INTERVAL) and hands back an SDO response.
-    fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {
+    /// One wait for what the drives send with the master's heartbeat going: the next event
+    /// before `deadline`, waking at least every [`SERVICE_INTERVAL`] (`None` if nothing came).
+    pub(crate) fn receive_serviced(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
         let now = Instant::now();
         self.service_heartbeat(now)?;
-        match self.recv_until(deadline.min(now + SERVICE_INTERVAL))? {
+        self.recv_until(deadline.min(now + SERVICE_INTERVAL))
+    }
+
+    // One receive step: dispatches what arrives until `deadline` and hands back an SDO
+    // response.
+    fn step(&mut self, deadline: Instant) -> Result<Option<Frame>, BusError> {
+        match self.receive_serviced(deadline)? {
             Some(BusEvent::Frame(f)) if matches!(Cob::classify(f.id()), Some(Cob::SdoResponse(_))) => Ok(Some(f)),
             Some(event) => {
                 self.dispatch(event, Instant::now());
