@@ -156,8 +156,10 @@ impl AmplifierSection {
 }
 
 impl EncoderSection {
-    /// Checks the values; on failure, the dotted key and what is wrong.
-    pub fn validate(&self) -> Result<(), BadKey> {
+    /// Checks the values for positions sampled at `sample_hz` (`sample` names that period in
+    /// the message): the latch jitter stays within half of it. On failure, the dotted key and
+    /// what is wrong.
+    pub fn validate(&self, sample_hz: f64, sample: &str) -> Result<(), BadKey> {
         if self.counts_per_rev == 0 {
             return Err(("encoder.counts_per_rev", "must be at least 1".into()));
         }
@@ -165,6 +167,13 @@ impl EncoderSection {
         let j = self.latch_jitter_us;
         if !(0.0..=500.0).contains(&j) {
             return Err(("encoder.latch_jitter_us", format!("= {j} µs, outside the allowed [0, 500] µs")));
+        }
+        let half_period_us = 0.5e6 / sample_hz;
+        if j > half_period_us {
+            return Err((
+                "encoder.latch_jitter_us",
+                format!("= {j} µs, outside the allowed [0, {half_period_us}] µs (half the {sample})"),
+            ));
         }
         Ok(())
     }
@@ -388,17 +397,7 @@ impl Scenario {
 impl Validated for Scenario {
     fn validate(&self) -> Result<(), BadKey> {
         self.arm.validate()?;
-        self.encoder.validate()?;
-        let half_period_us = 0.5e6 / self.rates.pd_hz;
-        if self.encoder.latch_jitter_us > half_period_us {
-            return Err((
-                "encoder.latch_jitter_us",
-                format!(
-                    "= {} µs, outside the allowed [0, {half_period_us}] µs (half the PD period)",
-                    self.encoder.latch_jitter_us
-                ),
-            ));
-        }
+        self.encoder.validate(self.rates.pd_hz, "PD period")?;
         self.amplifier.validate()?;
         let c = &self.controller;
         c.validate_for_scenario()?;

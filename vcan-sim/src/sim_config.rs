@@ -148,17 +148,7 @@ impl Validated for SimConfig {
             return Err(("time.plant_substep_s", "must be positive and at most a tenth of the cycle".into()));
         }
         self.arm.validate()?;
-        self.encoder.validate()?;
-        let half_cycle_us = 0.5e6 / self.time.cycle_hz;
-        if self.encoder.latch_jitter_us > half_cycle_us {
-            return Err((
-                "encoder.latch_jitter_us",
-                format!(
-                    "= {} µs, outside the allowed [0, {half_cycle_us}] µs (half the cycle)",
-                    self.encoder.latch_jitter_us
-                ),
-            ));
-        }
+        self.encoder.validate(self.time.cycle_hz, "cycle")?;
         self.amplifier.validate()?;
         self.arm
             .model()
