@@ -444,19 +444,47 @@ fn lockstep_runs_are_bit_identical() {
     assert!(fa.iter().filter(|f| f.id().raw() == 0x181).count() < 400, "drops happened");
 }
 
+/// The runner in a thread on an in-memory bus, with the default simulator in lockstep,
+/// recording into `sink` if one is given.
+struct RunnerThread {
+    /// The master's end of the bus.
+    master: MemoryEndpoint,
+    /// Stops the runner.
+    stop: Arc<AtomicBool>,
+    /// The control requests' sender.
+    requests: std::sync::mpsc::Sender<runner::InjectionRequest>,
+    /// The thread, which hands the simulator back.
+    thread: std::thread::JoinHandle<Sim>,
+}
+
+impl RunnerThread {
+    fn spawn<W: std::io::Write + Send + 'static>(sink: Option<W>) -> RunnerThread {
+        let bus = MemoryBus::new();
+        let master = bus.endpoint();
+        let mut drives_end = bus.endpoint();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_runner = Arc::clone(&stop);
+        let (requests, injections) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let mut boot = Vec::new();
+            let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
+            let mut recorder = sink.map(|s| runner::Recorder::new(s).unwrap());
+            runner::run(&mut sim, &mut drives_end, boot, &stop_runner, &injections, recorder.as_mut()).unwrap();
+            sim
+        });
+        RunnerThread { master, stop, requests, thread }
+    }
+
+    fn stop(self) -> Sim {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
+}
+
 #[test]
 fn through_the_in_memory_bus_with_the_runner() {
-    let bus = MemoryBus::new();
-    let mut master = bus.endpoint();
-    let mut drives_end = bus.endpoint();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop_runner = Arc::clone(&stop);
-    let (requests, injections) = std::sync::mpsc::channel();
-    let runner = std::thread::spawn(move || {
-        let mut boot = Vec::new();
-        let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
-        runner::run::<_, std::io::Sink>(&mut sim, &mut drives_end, boot, &stop_runner, &injections, None).unwrap();
-    });
+    let mut runner = RunnerThread::spawn(None::<std::io::Sink>);
+    let master = &mut runner.master;
     fn receive(master: &mut impl CanBus, want: u16) -> Frame {
         let deadline = Instant::now() + Duration::from_secs(2);
         loop {
@@ -467,16 +495,16 @@ fn through_the_in_memory_bus_with_the_runner() {
             }
         }
     }
-    assert_eq!(receive(&mut master, 0x701).data(), [0x00]);
+    assert_eq!(receive(master, 0x701).data(), [0x00]);
     master.send(&frame(0x602, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0])).unwrap();
-    assert_eq!(receive(&mut master, 0x582).data()[0], 0x43);
+    assert_eq!(receive(master, 0x582).data()[0], 0x43);
     master.send(&frame(0x000, &[0x01, 0x00])).unwrap();
     master.send(&frame(0x080, &[])).unwrap();
-    assert_eq!(receive(&mut master, 0x182).len(), 8);
+    assert_eq!(receive(master, 0x182).len(), 8);
     // An injected error frame reaches the other nodes as a bus fault report.
     let (tx, rx) = std::sync::mpsc::channel();
     let error_frame = Injection::ErrorFrame { error: vcan_sim::sim::ErrorFrameKind::BusOff };
-    requests.send((runner::ControlRequest::Inject(error_frame), tx)).unwrap();
+    runner.requests.send((runner::ControlRequest::Inject(error_frame), tx)).unwrap();
     assert!(rx.recv_timeout(Duration::from_secs(2)).unwrap().is_ok());
     let deadline = Instant::now() + Duration::from_secs(2);
     loop {
@@ -489,8 +517,7 @@ fn through_the_in_memory_bus_with_the_runner() {
             None => panic!("no error report"),
         }
     }
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    runner.join().unwrap();
+    runner.stop();
 }
 
 /// A simulator that stalls (here its recording's disk, 250 ms) takes what queued meanwhile
@@ -510,19 +537,8 @@ fn after_a_stall_of_its_own_the_runner_takes_the_queued_heartbeats_before_judgin
             Ok(())
         }
     }
-    let bus = MemoryBus::new();
-    let mut master = bus.endpoint();
-    let mut drives_end = bus.endpoint();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop_runner = Arc::clone(&stop);
-    let (_requests, injections) = std::sync::mpsc::channel();
-    let runner = std::thread::spawn(move || {
-        let mut boot = Vec::new();
-        let mut sim = Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut boot);
-        let mut recorder = runner::Recorder::new(SlowDisk(false)).unwrap();
-        runner::run(&mut sim, &mut drives_end, boot, &stop_runner, &injections, Some(&mut recorder)).unwrap();
-        sim
-    });
+    let mut runner = RunnerThread::spawn(Some(SlowDisk(false)));
+    let master = &mut runner.master;
     // Node 1 consumes the master's heartbeat with a 100 ms consumer time; the master sends it
     // every 20 ms, and SYNCs until the recording's buffer goes to the disk.
     let consumer = (u32::from(MASTER) << 16 | 100).to_le_bytes();
@@ -537,21 +553,18 @@ fn after_a_stall_of_its_own_the_runner_takes_the_queued_heartbeats_before_judgin
             }
         }
     };
-    let start = Instant::now();
-    for k in 0.. {
-        if start.elapsed() > Duration::from_millis(800) {
-            break;
-        }
+    for k in 0..40 {
         master.send(&heartbeat).unwrap();
-        for _ in 0..(if k < 10 { 50 } else { 0 }) {
-            master.send(&frame(0x080, &[])).unwrap();
+        if k < 10 {
+            for _ in 0..50 {
+                master.send(&frame(0x080, &[])).unwrap();
+            }
         }
         std::thread::sleep(Duration::from_millis(20));
-        take(&mut master);
+        take(master);
     }
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let sim = runner.join().unwrap();
-    take(&mut master);
+    take(master);
+    let sim = runner.stop();
     assert!(sim.time_s() > 0.2, "the SYNCs filled the recording's buffer: {} s", sim.time_s());
     assert_eq!(emcys, Vec::<u16>::new(), "node 1 took the master for lost");
 }
