@@ -227,8 +227,7 @@ impl<B: CanBus> ControlLoop<B> {
         let lost = now.saturating_duration_since(self.telemetry_taken_at) > TELEMETRY_CONSUMER_TIMEOUT;
         // Shutting down, the main thread stops taking it on purpose while this thread stops.
         if lost && self.supervisor.is_powered() && self.shutdown_at.is_none() {
-            let effects = self.supervisor.on_fault(Fault::TelemetryLost);
-            self.carry_out(effects, None);
+            self.raise(Fault::TelemetryLost);
         }
     }
 
@@ -258,8 +257,7 @@ impl<B: CanBus> ControlLoop<B> {
             if self.controller.install_braking(&braking) == BrakingInstall::Unbrakeable {
                 // The path cannot be braked on as the arm was identified: it is stopping along
                 // itself; the fault stops it at the admissible deceleration and latches.
-                let effects = self.supervisor.on_fault(Fault::Planner);
-                self.carry_out(effects, None);
+                self.raise(Fault::Planner);
             }
             self.replan_asked_in = None;
         }
@@ -384,12 +382,11 @@ impl<B: CanBus> ControlLoop<B> {
             return false;
         }
         let speed = self.last_velocity.amax();
-        let (lowest, at) = self.stop_progress;
-        if speed < lowest * (1.0 - SLOWING_FRACTION) {
+        if speed < self.stop_progress.0 * (1.0 - SLOWING_FRACTION) {
             self.stop_progress = (speed, self.cycle);
         }
         let window = (SLOWING_WINDOW.as_secs_f64() / self.period.as_secs_f64()).ceil() as u64;
-        self.cycle.saturating_sub(self.stop_progress.1.max(at)) <= window
+        self.cycle.saturating_sub(self.stop_progress.1) <= window
     }
 
     /// Whether a joint is outside its soft limits where motions start from, as the requests'
