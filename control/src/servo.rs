@@ -11,7 +11,7 @@ use crate::bounds::TorqueBounds;
 use crate::config::{ConfigError, ControllerConfig, Mode, VelocitySensing};
 use crate::dob::{DisturbanceObserver, FilteredMotion};
 use crate::dynamics::ArmModel;
-use crate::estimator::{JointState, NoiseMeter, StateEstimator, DEFAULT_SPEED_RATIO, MAX_BANDWIDTH_PERIODS};
+use crate::estimator::{JointState, NoiseMeter, StateEstimator, DEFAULT_SPEED_RATIO};
 use crate::lowpass;
 use crate::pd::{pd_torque, JointSetpoint, PdGains};
 use crate::JointVector;
@@ -267,7 +267,8 @@ impl JointServo {
             Sensing::Estimator(e) => {
                 if let Some(adaptation) = &e.adaptation {
                     let (dob, estimator) = adaptation.bandwidths();
-                    e.estimator.set_bandwidth(&estimator.map(|w| w.min(MAX_BANDWIDTH_PERIODS / self.period_s)));
+                    // Both at most as configured, which the estimator and the DOB checked.
+                    e.estimator.set_bandwidth(&estimator);
                     if let Law::Serd { observer: Some(observer) } = &mut self.law {
                         observer.set_bandwidth(&dob, self.period_s);
                     }
