@@ -6,7 +6,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, Uniform};
 use scarad_config::{AmplifierSection, ArmSection, EncoderSection};
-use scarad_control::{ArmModel, JointVector};
+use scarad_control::{ArmModel, JointVector, TorqueBounds};
 use std::f64::consts::TAU;
 
 /// Joint positions and velocities (rad, rad/s).
@@ -256,9 +256,8 @@ impl Realism {
     pub fn quantise(&self, command_nm: &JointVector<2>, limit_nm: &JointVector<2>) -> JointVector<2> {
         match self.torque_quantum_nm {
             None => *command_nm,
-            Some(step) => {
-                clip(&JointVector::<2>::from_fn(|j, _| (command_nm[j] / step[j]).round() * step[j]), limit_nm)
-            }
+            Some(step) => TorqueBounds::symmetric(limit_nm)
+                .clip(&JointVector::<2>::from_fn(|j, _| (command_nm[j] / step[j]).round() * step[j])),
         }
     }
 }
@@ -443,7 +442,7 @@ impl Plant {
 
     /// The torque the amplifiers deliver for a command: clipped at their limit (N m).
     pub fn applied_torque(&self, command_nm: &JointVector<2>) -> JointVector<2> {
-        clip(command_nm, &self.amplifier_limit_nm)
+        TorqueBounds::symmetric(&self.amplifier_limit_nm).clip(command_nm)
     }
 
     /// Holds the command for `dt_s` and integrates; returns the torque actually applied. The
@@ -468,8 +467,8 @@ impl Plant {
         dt_s: f64,
         mut command_nm: impl FnMut(&JointState, f64) -> JointVector<2>,
     ) -> JointVector<2> {
-        let limit = self.amplifier_limit_nm;
-        let (steps, sum) = self.integrate(dt_s, |state, h| clip(&command_nm(state, h), &limit));
+        let limit = TorqueBounds::symmetric(&self.amplifier_limit_nm);
+        let (steps, sum) = self.integrate(dt_s, |state, h| limit.clip(&command_nm(state, h)));
         sum / steps as f64
     }
 
@@ -606,10 +605,6 @@ impl Plant {
             }
         }
     }
-}
-
-fn clip(command_nm: &JointVector<2>, limit_nm: &JointVector<2>) -> JointVector<2> {
-    JointVector::<2>::from_fn(|j, _| command_nm[j].clamp(-limit_nm[j], limit_nm[j]))
 }
 
 /// One classical Runge–Kutta step of `(q̇, q̈) = (q̇, M⁻¹(τ − C q̇ − f))` at constant torque.
