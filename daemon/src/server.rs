@@ -165,6 +165,14 @@ impl Shared {
         Ok(t.mode)
     }
 
+    /// The response to one request.
+    async fn respond(&self, request: Request) -> Response {
+        match self.dispatch(&request.method, request.params).await {
+            Ok(result) => Response::ok(request.id, result),
+            Err(error) => Response::err(request.id, error),
+        }
+    }
+
     /// Answers one request.
     pub async fn dispatch(&self, method: &str, params: Value) -> Result<Value, ErrorObject> {
         match method {
@@ -543,13 +551,7 @@ async fn connection(stream: UnixStream, shared: Arc<Shared>, limits: Limits) {
                         Err(e) => Response::err(request.id, e),
                     }
                 }
-                Ok(request) => {
-                    let id = request.id.clone();
-                    match shared.dispatch(&request.method, request.params).await {
-                        Ok(result) => Response::ok(id, result),
-                        Err(error) => Response::err(id, error),
-                    }
-                }
+                Ok(request) => shared.respond(request).await,
             },
             Ok(Ok(Line::TooLong)) => {
                 let _ = tx.send(line_of(&too_long())).await;
@@ -647,13 +649,7 @@ async fn estop_window(
     };
     let response = match line {
         Some(Ok(Line::Complete)) => match Request::from_line(&buf) {
-            Ok(request) if request.method == EStop::NAME => {
-                let id = request.id.clone();
-                match shared.dispatch(&request.method, request.params).await {
-                    Ok(result) => Response::ok(id, result),
-                    Err(error) => Response::err(id, error),
-                }
-            }
+            Ok(request) if request.method == EStop::NAME => shared.respond(request).await,
             Ok(request) => busy(request.id),
             Err(e) => Response::err(Value::Null, e),
         },
