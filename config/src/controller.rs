@@ -44,9 +44,13 @@ pub struct ControllerSection {
     #[serde(default)]
     pub estimator_bandwidth_rad_s: Option<[f64; 2]>,
     /// The state estimator's bandwidth while a joint holds still (rad/s); by default
-    /// 5 times the PD's natural frequency `√kp` (`HOLDING_BANDWIDTH_PER_PD_POLE`).
+    /// 3 times the PD's natural frequency `√kp` (`HOLDING_BANDWIDTH_PER_PD_POLE`).
     #[serde(default)]
     pub estimator_holding_bandwidth_rad_s: Option<[f64; 2]>,
+    /// The bandwidth of the PD's own estimate while moving (rad/s), at most the estimator's;
+    /// by default 15 times `√kp` (`FEEDBACK_BANDWIDTH_PER_PD_POLE`), at most the estimator's.
+    #[serde(default)]
+    pub estimator_feedback_bandwidth_rad_s: Option<[f64; 2]>,
     /// Half-width of the window around a setpoint at rest in which a stopped joint holds
     /// still (encoder counts).
     #[serde(default)]
@@ -92,7 +96,12 @@ pub const DEFAULT_REFERENCE_NOISE_COUNTS: f64 = 1.0;
 /// The estimator's holding bandwidth by default, per unit of the PD's natural frequency: fast
 /// enough not to slow the PD, slow enough that a count's flip moves the torque by hundredths
 /// of a N m.
-pub const HOLDING_BANDWIDTH_PER_PD_POLE: f64 = 5.0;
+pub const HOLDING_BANDWIDTH_PER_PD_POLE: f64 = 3.0;
+
+/// The bandwidth of the PD's own estimate by default, per unit of the PD's natural frequency:
+/// fifteen times its poles, so that the estimate's lag costs the loop a few degrees of phase,
+/// while the estimate the DOB is built on runs three times faster than the DOB.
+pub const FEEDBACK_BANDWIDTH_PER_PD_POLE: f64 = 15.0;
 
 /// What a controller is told from outside its section: the rates it runs at (the bus cycle,
 /// or a scenario's `[rates]`) and its encoders' resolution.
@@ -124,15 +133,19 @@ impl ControllerSection {
     pub fn estimator(&self, pd_hz: f64) -> EstimatorConfig<2> {
         let fastest = MAX_BANDWIDTH_PERIODS * pd_hz;
         let default = |bandwidth: f64| bandwidth.min(fastest);
+        let bandwidth = self
+            .estimator_bandwidth_rad_s
+            .unwrap_or(self.dob_bandwidth_rad_s.map(|g| default(DEFAULT_SPEED_RATIO * g)));
+        let pd_poles = self.kp_per_s2.map(f64::sqrt);
         EstimatorConfig {
-            bandwidth_rad_s: JointVector::from(
-                self.estimator_bandwidth_rad_s
-                    .unwrap_or(self.dob_bandwidth_rad_s.map(|g| default(DEFAULT_SPEED_RATIO * g))),
-            ),
+            bandwidth_rad_s: JointVector::from(bandwidth),
             holding_bandwidth_rad_s: JointVector::from(
                 self.estimator_holding_bandwidth_rad_s
-                    .unwrap_or(self.kp_per_s2.map(|kp| default(HOLDING_BANDWIDTH_PER_PD_POLE * kp.sqrt()))),
+                    .unwrap_or(pd_poles.map(|w| default(HOLDING_BANDWIDTH_PER_PD_POLE * w))),
             ),
+            feedback_bandwidth_rad_s: JointVector::from(self.estimator_feedback_bandwidth_rad_s.unwrap_or_else(|| {
+                std::array::from_fn(|j| default(FEEDBACK_BANDWIDTH_PER_PD_POLE * pd_poles[j]).min(bandwidth[j]))
+            })),
         }
     }
 
@@ -204,6 +217,7 @@ impl ControllerSection {
             for (key, given) in [
                 ("controller.estimator_bandwidth_rad_s", self.estimator_bandwidth_rad_s.is_some()),
                 ("controller.estimator_holding_bandwidth_rad_s", self.estimator_holding_bandwidth_rad_s.is_some()),
+                ("controller.estimator_feedback_bandwidth_rad_s", self.estimator_feedback_bandwidth_rad_s.is_some()),
                 ("controller.hold_window_counts", self.hold_window_counts.is_some()),
                 ("controller.estimator_reference_noise_counts", self.estimator_reference_noise_counts.is_some()),
             ] {
@@ -213,6 +227,7 @@ impl ControllerSection {
         for (key, bandwidth) in [
             ("controller.estimator_bandwidth_rad_s", &self.estimator_bandwidth_rad_s),
             ("controller.estimator_holding_bandwidth_rad_s", &self.estimator_holding_bandwidth_rad_s),
+            ("controller.estimator_feedback_bandwidth_rad_s", &self.estimator_feedback_bandwidth_rad_s),
         ] {
             if let Some(bandwidth) = bandwidth {
                 positive(key, bandwidth)?;
@@ -293,6 +308,40 @@ recovery_kp_per_s2 = 0.0
         assert_eq!((c.pd_rate_hz, c.modifier_rate_hz, c.actuation_delay_cycles), (1000.0, 1000.0, 1));
         assert!(c.nominal_model.is_none());
     }
+
+    #[test]
+    fn the_estimators_defaults_follow_the_dob_the_pd_and_the_rate() {
+        let estimating = |extra: &str| -> ControllerSection {
+            toml::from_str(&format!("{}{extra}", SECTION.replace("velocity_filter_rad_s = [2000.0, 2000.0]\n", "")))
+                .unwrap()
+        };
+        // At 10 kHz: 3 × the DOB's 1000 rad/s; the PD's own at 15 √kp = 900; holding 3 √kp.
+        let e = estimating("").estimator(10_000.0);
+        assert_eq!(e.bandwidth_rad_s, JointVector::<2>::repeat(3000.0));
+        assert_eq!(e.feedback_bandwidth_rad_s, JointVector::<2>::repeat(900.0));
+        assert_eq!(e.holding_bandwidth_rad_s, JointVector::<2>::repeat(180.0));
+        // At 1 kHz the estimator takes what the rate gives, and the PD's own never more.
+        let stiff = estimating("").estimator(1000.0);
+        assert_eq!(stiff.bandwidth_rad_s, JointVector::<2>::repeat(1000.0));
+        assert_eq!(stiff.feedback_bandwidth_rad_s, JointVector::<2>::repeat(900.0));
+        let e = estimating("estimator_bandwidth_rad_s = [400.0, 2000.0]").estimator(10_000.0);
+        assert_eq!(e.feedback_bandwidth_rad_s, JointVector::<2>::new(400.0, 900.0));
+        // Given, it is taken as it is, and the controller refuses it above the estimator's.
+        let given = estimating("estimator_feedback_bandwidth_rad_s = [3500.0, 100.0]");
+        assert!(given.validate_for_scenario().is_ok());
+        let c = given.controller_config(Mode::Lookahead, TwoLink { l1: 0.45, l2: 0.45 }, RATES_10K, None);
+        assert!(matches!(
+            c.validate(),
+            Err(scarad_control::ConfigError::Estimator(scarad_control::EstimatorError::FeedbackAboveEstimator {
+                joint: 1,
+                ..
+            }))
+        ));
+        let refused = estimating("estimator_feedback_bandwidth_rad_s = [-1.0, 100.0]").validate_for_scenario();
+        assert_eq!(refused.unwrap_err().0, "controller.estimator_feedback_bandwidth_rad_s");
+    }
+
+    const RATES_10K: Rates = Rates { pd_hz: 10_000.0, modifier_hz: 1000.0, actuation_delay_cycles: 0, ..RATES };
 
     #[test]
     fn a_scenarios_inertia_error_scales_the_nominal_inertias() {

@@ -346,6 +346,7 @@ mod tests {
         let estimator = EstimatorConfig {
             bandwidth_rad_s: JointVector::<2>::new(3000.0, 3000.0),
             holding_bandwidth_rad_s: JointVector::<2>::new(300.0, 0.0),
+            feedback_bandwidth_rad_s: JointVector::<2>::new(1200.0, 1200.0),
         };
         let window = JointVector::<2>::repeat(1e-5);
         assert!(matches!(

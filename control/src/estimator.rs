@@ -45,6 +45,10 @@ pub struct EstimatorConfig<const N: usize> {
     pub bandwidth_rad_s: JointVector<N>,
     /// Bandwidth while a joint holds still inside its window (rad/s).
     pub holding_bandwidth_rad_s: JointVector<N>,
+    /// Bandwidth of the PD's own estimate while moving (rad/s), at most `bandwidth_rad_s`.
+    /// The DOB built on the estimate needs it fast; the PD's `K_d M̂` turns its noise into
+    /// torque, and needs it only a few times faster than its own poles.
+    pub feedback_bandwidth_rad_s: JointVector<N>,
 }
 
 /// Why an estimator configuration was refused.
@@ -63,22 +67,46 @@ pub enum EstimatorError {
         /// `1 / T`.
         max: f64,
     },
+    /// A feedback bandwidth above the estimator's own.
+    #[error(
+        "estimator feedback bandwidth of joint {joint} must be at most its bandwidth {bandwidth} rad/s, got {value} rad/s"
+    )]
+    FeedbackAboveEstimator {
+        /// 1-based joint number.
+        joint: usize,
+        /// The feedback bandwidth given (rad/s).
+        value: f64,
+        /// The estimator's bandwidth (rad/s).
+        bandwidth: f64,
+    },
 }
 
 impl<const N: usize> EstimatorConfig<N> {
-    /// Refuses bandwidths that are not positive or that sampling every `period_s` cannot give.
+    /// Refuses bandwidths that are not positive or that sampling every `period_s` cannot give,
+    /// and a feedback bandwidth above the estimator's.
     pub fn validate(&self, period_s: f64) -> Result<(), EstimatorError> {
         let max = MAX_BANDWIDTH_PERIODS / period_s;
         for j in 0..N {
-            for (what, value) in
-                [("bandwidth", self.bandwidth_rad_s[j]), ("holding bandwidth", self.holding_bandwidth_rad_s[j])]
-            {
+            for (what, value) in [
+                ("bandwidth", self.bandwidth_rad_s[j]),
+                ("holding bandwidth", self.holding_bandwidth_rad_s[j]),
+                ("feedback bandwidth", self.feedback_bandwidth_rad_s[j]),
+            ] {
                 if !(value.is_finite() && value > 0.0 && value <= max) {
                     return Err(EstimatorError::Bandwidth { what, joint: j + 1, value, max });
                 }
             }
+            let (value, bandwidth) = (self.feedback_bandwidth_rad_s[j], self.bandwidth_rad_s[j]);
+            if value > bandwidth {
+                return Err(EstimatorError::FeedbackAboveEstimator { joint: j + 1, value, bandwidth });
+            }
         }
         Ok(())
+    }
+
+    /// The configuration of the PD's own estimate: this one at its feedback bandwidth.
+    pub fn feedback(&self) -> Self {
+        EstimatorConfig { bandwidth_rad_s: self.feedback_bandwidth_rad_s, ..*self }
     }
 }
 
@@ -276,6 +304,7 @@ mod tests {
         let config = EstimatorConfig {
             bandwidth_rad_s: JointVector::<1>::new(bandwidth),
             holding_bandwidth_rad_s: JointVector::<1>::new(bandwidth / 10.0),
+            feedback_bandwidth_rad_s: JointVector::<1>::new(bandwidth),
         };
         StateEstimator::new(&config, T).unwrap()
     }
@@ -423,6 +452,7 @@ mod tests {
         let ok = EstimatorConfig {
             bandwidth_rad_s: JointVector::<1>::new(3000.0),
             holding_bandwidth_rad_s: JointVector::<1>::new(300.0),
+            feedback_bandwidth_rad_s: JointVector::<1>::new(1200.0),
         };
         assert!(ok.validate(T).is_ok());
         assert!(ok.validate(1e-3).is_err(), "3000 rad/s at 1 kHz is above 1/T");
@@ -436,5 +466,10 @@ mod tests {
                 "{bad}"
             );
         }
+        let faster = EstimatorConfig { feedback_bandwidth_rad_s: JointVector::<1>::new(3500.0), ..ok };
+        assert_eq!(
+            faster.validate(T),
+            Err(EstimatorError::FeedbackAboveEstimator { joint: 1, value: 3500.0, bandwidth: 3000.0 })
+        );
     }
 }

@@ -131,6 +131,20 @@ struct Estimating {
     hold_speed_rad_s: JointVector<2>,
     /// The bandwidths' fall with the measured noise, where the DOB is built on the estimate.
     adaptation: Option<Adaptation>,
+    /// The PD's own estimate, where it is to be slower than the estimator's.
+    feedback: Option<Feedback>,
+}
+
+/// A second estimate of the same readings and model for the PD alone, slower than the one the
+/// DOB is built on: the DOB needs its estimate a few times faster than its `Q`, while the PD's
+/// `K_d M̂` turns the estimate's noise into torque and needs only a few times its own poles.
+#[derive(Debug, Clone)]
+struct Feedback {
+    estimator: StateEstimator<2>,
+    /// Its configured bandwidth (rad/s); it follows the estimator's where that falls below.
+    bandwidth_rad_s: JointVector<2>,
+    /// This sample's estimate.
+    state: JointState<2>,
 }
 
 /// The DOB's and the estimator's bandwidths under the measured reading noise `σ_n`: as
@@ -199,8 +213,18 @@ impl JointServo {
                 let dob_on_estimate = (0..2).all(|j| {
                     estimator.bandwidth_rad_s[j] >= DEFAULT_SPEED_RATIO * config.dob.bandwidth_rad_s[j] * (1.0 - 1e-9)
                 });
+                let slower = (0..2).any(|j| estimator.feedback_bandwidth_rad_s[j] < estimator.bandwidth_rad_s[j]);
                 Sensing::Estimator(Estimating {
                     estimator: StateEstimator::new(estimator, period_s)?,
+                    feedback: slower
+                        .then(|| {
+                            Ok::<_, ConfigError>(Feedback {
+                                estimator: StateEstimator::new(&estimator.feedback(), period_s)?,
+                                bandwidth_rad_s: estimator.feedback_bandwidth_rad_s,
+                                state: JointState { position: q_hold, velocity: JointVector::zeros() },
+                            })
+                        })
+                        .transpose()?,
                     dob_on_estimate,
                     adaptation: reference_noise_rad.filter(|_| dob_on_estimate && dob_runs).map(|reference| {
                         Adaptation {
@@ -267,13 +291,19 @@ impl JointServo {
             Sensing::Estimator(e) => {
                 if let Some(adaptation) = &e.adaptation {
                     let (dob, estimator) = adaptation.bandwidths();
-                    // Both at most as configured, which the estimator and the DOB checked.
+                    // All at most as configured, which the estimators and the DOB checked.
                     e.estimator.set_bandwidth(&estimator);
+                    if let Some(feedback) = &mut e.feedback {
+                        feedback.estimator.set_bandwidth(&feedback.bandwidth_rad_s.inf(&estimator));
+                    }
                     if let Law::Serd { observer: Some(observer) } = &mut self.law {
                         observer.set_bandwidth(&dob, self.period_s);
                     }
                 }
                 let state = e.estimator.update(q, &e.holding);
+                if let Some(feedback) = &mut e.feedback {
+                    feedback.state = feedback.estimator.update(q, &e.holding);
+                }
                 (state, if e.dob_on_estimate { state.velocity } else { difference }, e.holding)
             }
         };
@@ -318,22 +348,26 @@ impl JointServo {
         }
     }
 
-    /// What the PD acts on and tracks: with the estimator under a one-period actuation delay,
-    /// the state one period on under the torque in flight and the setpoint there (the command
-    /// made now acts then); with the low-pass, the setpoint's velocity seen through the
-    /// measurement's filter.
+    /// What the PD acts on and tracks: with the estimator, its own estimate where it has one,
+    /// and under a one-period actuation delay the state one period on under the torque in
+    /// flight and the setpoint there (the command made now acts then); with the low-pass, the
+    /// setpoint's velocity seen through the measurement's filter.
     fn acting(&mut self, measured: &Measurement) -> (JointState<2>, JointSetpoint<2>) {
         let estimated = measured.state();
         match &mut self.sensing {
             Sensing::LowPass { filtered_setpoint_velocity, .. } => {
                 (estimated, JointSetpoint { velocity: *filtered_setpoint_velocity, ..self.setpoint })
             }
-            Sensing::Estimator(e) if self.delayed => {
-                let in_flight =
-                    (self.previous_command - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
-                (e.estimator.predicted(&estimated, &in_flight), self.setpoint.one_period_on(self.period_s))
+            Sensing::Estimator(e) => {
+                let own = e.feedback.as_ref().map_or(estimated, |f| f.state);
+                if self.delayed {
+                    let in_flight =
+                        (self.previous_command - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
+                    (e.estimator.predicted(&own, &in_flight), self.setpoint.one_period_on(self.period_s))
+                } else {
+                    (own, self.setpoint)
+                }
             }
-            Sensing::Estimator(_) => (estimated, self.setpoint),
         }
     }
 
@@ -390,6 +424,9 @@ impl JointServo {
             let estimated = measured.state();
             let acceleration = (applied - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
             e.estimator.advance(&estimated, &acceleration);
+            if let Some(feedback) = &mut e.feedback {
+                feedback.estimator.advance(&feedback.state, &acceleration);
+            }
             if let Some(adaptation) = &mut e.adaptation {
                 adaptation.meter.observe(&measured.encoder_position, &acceleration);
             }
@@ -450,7 +487,7 @@ impl Estimating {
 mod tests {
     use super::*;
     use crate::common::reference_config;
-    use crate::estimator::EstimatorConfig;
+    use crate::estimator::{gains_for_bandwidth, EstimatorConfig};
 
     const Q0: JointVector<2> = JointVector::<2>::new(0.3, 1.2);
 
@@ -463,6 +500,7 @@ mod tests {
             estimator: EstimatorConfig {
                 bandwidth_rad_s: JointVector::<2>::repeat(bandwidth),
                 holding_bandwidth_rad_s: JointVector::<2>::repeat(bandwidth / 10.0),
+                feedback_bandwidth_rad_s: JointVector::<2>::repeat(bandwidth),
             },
             hold_window_rad: JointVector::<2>::repeat(3.0 * COUNT),
             reference_noise_rad: None,
@@ -647,6 +685,36 @@ mod tests {
             }
         }
         assert_eq!(checked, 250);
+    }
+
+    #[test]
+    fn the_pd_acts_on_its_own_slower_estimate() {
+        // Arm at rest on a setpoint that creeps (so no joint holds), then one count on joint 1's
+        // reading: the PD sees it through its own filter at 1200 rad/s, not the estimator's 3000.
+        let velocity = VelocitySensing::Estimator {
+            estimator: EstimatorConfig {
+                bandwidth_rad_s: JointVector::<2>::repeat(3000.0),
+                holding_bandwidth_rad_s: JointVector::<2>::repeat(300.0),
+                feedback_bandwidth_rad_s: JointVector::<2>::repeat(1200.0),
+            },
+            hold_window_rad: JointVector::<2>::repeat(3.0 * COUNT),
+            reference_noise_rad: None,
+        };
+        let config = ControllerConfig { actuation_delay_cycles: 0, velocity, ..reference_config(Mode::Pd) };
+        let mut servo = JointServo::new(&config, Q0).unwrap();
+        let creeping = JointSetpoint { velocity: JointVector::<2>::new(1e-12, 0.0), ..JointSetpoint::hold(Q0) };
+        let measured = servo.sense(&Q0);
+        servo.actuate(&measured, Some(creeping), None);
+        let step = Q0 + JointVector::<2>::new(COUNT, 0.0);
+        let measured = servo.sense(&step);
+        let out = servo.actuate(&measured, Some(creeping), None);
+        let (alpha, beta) = gains_for_bandwidth(1200.0, 1e-4);
+        let (main_alpha, _) = gains_for_bandwidth(3000.0, 1e-4);
+        assert!((measured.position[0] - Q0[0] - main_alpha * COUNT).abs() < 1e-15, "the references see the first");
+        let gains = reference_config(Mode::Pd).gains;
+        let expected =
+            2.28 * (gains.kd_per_s[0] * (1e-12 - beta * COUNT / 1e-4) + gains.kp_per_s2[0] * (-alpha * COUNT));
+        assert!((out.pd_torque_nm[0] - expected).abs() < 1e-9, "{} vs {expected}", out.pd_torque_nm[0]);
     }
 
     #[test]

@@ -34,6 +34,7 @@ fn controller_step_does_not_allocate() {
         estimator: EstimatorConfig {
             bandwidth_rad_s: JointVector::repeat(1500.0),
             holding_bandwidth_rad_s: JointVector::repeat(300.0),
+            feedback_bandwidth_rad_s: JointVector::repeat(1200.0),
         },
         hold_window_rad: JointVector::repeat(2e-5),
         reference_noise_rad: Some(JointVector::repeat(6e-6)),

@@ -32,10 +32,17 @@ fn lookahead_keeps_to_paper_line_and_stops_on_its_end() {
 }
 
 #[test]
-fn lookahead_at_the_bus_rate_with_its_delay_stays_within_1_5_mm() {
+fn lookahead_at_the_bus_rate_with_its_delay_stays_within_0_3_mm() {
+    // Every rate at the 1 kHz bus cycle with the synchronous RPDO's one cycle of delay.
     let s = scenario("paper-line.toml").with_rates(Some(1_000.0), Some(1_000.0), Some(1)).unwrap();
     let m = run(&s, Mode::Lookahead).metrics;
-    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.1 && m.arrival_s.is_some(), "{m:?}");
+    assert!(m.max_dev_mm <= 0.3 && m.overshoot_mm <= 0.1 && m.arrival_s.is_some(), "{m:?}");
+    // With the PD's poles at -60 rad/s (the first round's tuning) the same run leaves the
+    // line by more than 0.4 mm.
+    let mut slow = s.clone();
+    (slow.controller.kp_per_s2, slow.controller.kd_per_s) = ([3600.0; 2], [120.0; 2]);
+    let m = run(&slow, Mode::Lookahead).metrics;
+    assert!(m.max_dev_mm > 0.4, "{m:?}");
 }
 
 #[test]

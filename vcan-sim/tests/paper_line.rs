@@ -106,6 +106,7 @@ fn without_saturation_every_mode_tracks_the_line() {
         assert!(r.metrics.arrival_s.is_some() && r.metrics.end_err_mm < 0.05, "{}: {:?}", r.mode, r.metrics);
         assert!(r.metrics.max_dev_mm < 0.3, "{}: {:?}", r.mode, r.metrics);
     }
-    // Without the DOB, Coulomb friction against the PD's stiffness leaves a steady error.
-    assert!(pd.metrics.max_dev_mm < 3.0 && pd.metrics.end_err_mm > 0.5, "pd: {:?}", pd.metrics);
+    // Without the DOB, Coulomb friction against the PD's stiffness leaves a steady error:
+    // f_c / (M̂ K_p) is 0.22 mrad on joint 1 and 1.2 mrad on joint 2 at K_p = 14400.
+    assert!(pd.metrics.max_dev_mm < 3.0 && pd.metrics.end_err_mm > 0.3, "pd: {:?}", pd.metrics);
 }
