@@ -17,8 +17,8 @@ use scarad_drivers::{Feedback, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// A motion has ended when the arm has been in position this many cycles in a row (passing
-/// through the target while still moving does not count).
+/// A motion has ended when the arm has been in position this many cycles in a row after its
+/// setpoint came to rest (tracking a moving setpoint inside the band does not count).
 const SETTLED_CYCLES: u32 = 20;
 /// How far (rad, 0.5°) the measured position may go past a soft limit before it is a fault:
 /// motions are shaped to stop at the limits, so this is the tracking error's allowance while
@@ -530,10 +530,13 @@ impl<B: CanBus> ControlLoop<B> {
             if self.supervisor.is_powered() {
                 torque = out.torque_nm;
                 let error = (out.setpoint.position - q).abs();
-                let in_position = (0..2).all(|j| error[j] <= self.supervision.in_position_rad[j]);
+                // A motion ends when the arm has been in position for a while after its setpoint
+                // stopped, not when the setpoint stops: a stiff servo tracks a moving setpoint
+                // inside the band, and the stop's last torque step can still push a joint out.
+                let in_position =
+                    out.motion == MotionKind::Hold && (0..2).all(|j| error[j] <= self.supervision.in_position_rad[j]);
                 self.settled_cycles = if in_position { self.settled_cycles + 1 } else { 0 };
-                // A motion ends when the arm is in position, not when its setpoint stops.
-                settled = out.motion == MotionKind::Hold && self.settled_cycles >= SETTLED_CYCLES;
+                settled = self.settled_cycles >= SETTLED_CYCLES;
             }
             step = Some(out);
         } else {

@@ -60,8 +60,15 @@ fn bring_up_enable_move_line_and_disable() {
     // Point-to-point in Cartesian space.
     move_to(&mut c, xy([0.45, 0.3]));
     wait_state(&mut c, ArmState::Moving);
-    let tip = wait_state(&mut c, ArmState::Holding).tip_m;
+    let held = wait_state(&mut c, ArmState::Holding);
+    let tip = held.tip_m;
     assert!((tip[0] - 0.45).hypot(tip[1] - 0.3) < 1e-4, "{tip:?}");
+    // Holding means settled: the arm stays there. (Counted while its stiff servo still tracked
+    // the moving setpoint, the stop's last torque step pushed joint 2 out by 80 counts after.)
+    let later = held.t_s + 0.1;
+    let after = wait_for(&mut c, "100 ms of holding", |s| s.telemetry.is_some_and(|t| t.t_s >= later)).telemetry;
+    let moved = after.unwrap().tip_m;
+    assert!((moved[0] - tip[0]).hypot(moved[1] - tip[1]) < 2e-5, "held at {tip:?}, then at {moved:?}");
     // In joint space.
     move_to(&mut c, joint_deg([-20.0, 100.0]));
     wait_state(&mut c, ArmState::Moving);
@@ -151,11 +158,13 @@ fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
     let mass = motion.identified_tip_mass_kg().expect("a tip mass identified during the motion");
     assert!((mass - 2.0).abs() < 0.3, "identified {mass} kg");
     // Measured on the encoders through the whole motion: within 1.5 mm of the line at the
-    // bus rate with its actuation delay (the offline figure: 1.07 mm), no overshoot. Planned
+    // bus rate with its actuation delay (0.78 mm; offline 0.78 mm too), at most 0.3 mm past
+    // the end (0.26 mm: joint 2's inertia is five times the nominal 0.1 kg m² with 2 kg at the
+    // tip, and its PD at -120 rad/s rings on the stop; at -60 rad/s 1.10 and 0.16 mm). Planned
     // on SERD alone it overshot by 95 mm.
     let line = GeometricPath::line(start, direction, 0.8).unwrap();
     let m = motion.run(&line, &TwoLink { l1: 0.45, l2: 0.45 }, 1e-3).metrics;
-    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.2 && m.end_err_mm <= 0.1, "{m:?}");
+    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.3 && m.end_err_mm <= 0.1, "{m:?}");
 }
 
 #[test]

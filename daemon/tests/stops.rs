@@ -171,7 +171,12 @@ fn the_brakes_open_before_a_motion_and_close_before_the_torque_goes_off() {
     // A disable while moving: a controlled stop, the brakes close with the torque on, then off.
     c.request(&scarad::protocol::Disable {}).unwrap();
     let t = wait_state(&mut c, ArmState::Disabled);
-    assert_eq!((t.brake_engaged, t.drive_state), ([Some(true); 2], [Some(DriveState::SwitchOnDisabled); 2]));
+    assert_eq!((t.brake_engaged, t.torque_nm), ([Some(true); 2], [0.0; 2]));
+    // The master has commanded the drives off; their statuswords follow within a few cycles.
+    let within = t.t_s + 0.01;
+    let off = |t: &scarad::protocol::Telemetry| t.drive_state == [Some(DriveState::SwitchOnDisabled); 2];
+    let t = wait_for(&mut c, "the drives off", |s| s.telemetry.as_ref().is_some_and(|t| off(t) || t.t_s > within));
+    assert!(t.telemetry.as_ref().is_some_and(off), "{:?}", t.telemetry);
     assert_eq!(brakes_hold(&daemon), [true, true], "{:?}", daemon.query_drives());
     c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
     let j = Joint1::read(&daemon._dir.path().join("brakes.csv"));
