@@ -135,3 +135,31 @@ proptest! {
         prop_assert_eq!(fb.drives.len(), 2);
     }
 }
+
+/// One line of something like an EDS: object and list sections, the keys CiA 306 defines with
+/// values of the shapes it allows (and some it does not), and noise.
+fn eds_line() -> impl Strategy<Value = String> {
+    prop_oneof![
+        "\\[[0-9A-Fa-f]{1,5}(sub[0-9A-Fa-f]{1,3}|Value|Name)?\\]",
+        "\\[(DeviceInfo|MandatoryObjects|OptionalObjects|ManufacturerObjects)\\]",
+        "(ParameterName|ObjectType|DataType|AccessType|DefaultValue|PDOMapping|SubNumber|CompactSubObj|SupportedObjects|NrOfEntries|VendorNumber|[0-9]{1,3})=(0x[0-9A-F]{1,9}|0[0-7]{1,4}|[0-9]{1,6}|-[0-9]{1,4}|ro|rw|rww|const|\\$NODEID\\+0x180|\\$NODEID)?",
+        ".{0,24}",
+    ]
+}
+
+proptest! {
+    #[test]
+    fn the_eds_parser_takes_any_text_and_what_it_accepts_is_whole(
+        lines in prop::collection::vec(eds_line(), 0..80)
+    ) {
+        let text = lines.join("\n");
+        if let Ok(eds) = scarad_drivers::canopen::eds::Eds::parse(&text) {
+            for index in [0x1000, 0x1001, 0x1018] {
+                prop_assert!(eds.object(index).is_some());
+            }
+            for object in eds.objects() {
+                prop_assert!(!object.entries.is_empty());
+            }
+        }
+    }
+}

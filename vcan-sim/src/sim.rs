@@ -7,6 +7,7 @@
 //! follows the wall clock like a real arm. Heartbeats and the drives' watchdogs always run on
 //! the wall clock, as on real drives.
 
+use crate::drive::od::DriveDescription;
 use crate::drive::{Actuals, Drive, DriveParams};
 use crate::plant::{Encoder, HoldingBrake, Plant, Realism};
 use crate::sim_config::SimConfig;
@@ -18,6 +19,7 @@ use scarad_drivers::canopen::{Cob, NodeId};
 use scarad_drivers::Frame;
 use serde::Deserialize;
 use std::f64::consts::TAU;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The shortest wall-clock RPDO timeout of a drive in lockstep (ms): longer than a few of the
@@ -175,6 +177,7 @@ impl Sim {
         let counts_per_rev = encoder.counts_per_rev();
         let d = &config.drives;
         let mut scratch = Vec::new();
+        let description = Arc::new(DriveDescription::builtin());
         let drives = std::array::from_fn(|j| {
             let params = DriveParams {
                 rated_torque_mnm: (limit[j] * 1e3).round() as u32,
@@ -198,7 +201,7 @@ impl Sim {
                 quick_stop_done_rad_s: 0.01,
             };
             let node = NodeId::new(config.drives.nodes[j]).expect("validated node id");
-            Drive::power_on(node, params, now, &mut scratch)
+            Drive::power_on(node, params, description.clone(), now, &mut scratch)
         });
         out.append(&mut scratch);
         let brakes = std::array::from_fn(|j| {

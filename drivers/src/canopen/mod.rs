@@ -5,6 +5,7 @@
 //! side (the simulator) uses the same codecs in the other direction.
 
 pub mod cob;
+pub mod eds;
 pub mod emcy;
 pub mod heartbeat;
 pub mod nmt;

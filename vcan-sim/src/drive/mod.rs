@@ -10,7 +10,7 @@
 pub mod od;
 pub mod sdo_server;
 
-use od::{ObjectDictionary, Value, PDO_INVALID};
+use od::{DriveDescription, ObjectDictionary, Value, PDO_INVALID};
 use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
 use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
@@ -19,6 +19,7 @@ use scarad_drivers::cia402::{DriveState, Statusword, DIGITAL_OUTPUT_BRAKE};
 use scarad_drivers::Frame;
 use sdo_server::SdoServer;
 use std::f64::consts::TAU;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// EMCY: heartbeat (life guard) error — the master's heartbeat stopped.
@@ -93,6 +94,7 @@ pub struct DriveFault {
 pub struct Drive {
     node: NodeId,
     params: DriveParams,
+    description: Arc<DriveDescription>,
     od: ObjectDictionary,
     sdo: SdoServer,
     nmt: NmtState,
@@ -116,11 +118,18 @@ pub struct Drive {
 
 impl Drive {
     /// A drive that has just powered on: it sends its boot-up message from the first poll.
-    pub fn power_on(node: NodeId, params: DriveParams, now: Instant, out: &mut Vec<Frame>) -> Self {
+    pub fn power_on(
+        node: NodeId,
+        params: DriveParams,
+        description: Arc<DriveDescription>,
+        now: Instant,
+        out: &mut Vec<Frame>,
+    ) -> Self {
         let mut drive = Drive {
             node,
             params,
-            od: ObjectDictionary::power_on(node.raw(), &params),
+            od: ObjectDictionary::power_on(node.raw(), &params, &description),
+            description,
             sdo: SdoServer::new(node),
             nmt: NmtState::PreOperational,
             state: DriveState::SwitchOnDisabled,
@@ -277,11 +286,11 @@ impl Drive {
             NmtCommand::Stop => self.nmt = NmtState::Stopped,
             NmtCommand::EnterPreOperational => self.nmt = NmtState::PreOperational,
             NmtCommand::ResetNode => {
-                *self = Drive::power_on(self.node, self.params, now, out);
+                *self = Drive::power_on(self.node, self.params, self.description.clone(), now, out);
             }
             NmtCommand::ResetCommunication => {
                 let application = self.od.clone();
-                let fresh = ObjectDictionary::power_on(self.node.raw(), &self.params);
+                let fresh = ObjectDictionary::power_on(self.node.raw(), &self.params, &self.description);
                 self.od = fresh.with_application_of(&application);
                 self.boot(now, out);
             }

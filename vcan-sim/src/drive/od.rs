@@ -1,10 +1,14 @@
 //! The emulated drive's object dictionary: the objects a master configures and reads
 //! (CiA 301 communication area, CiA 402 drive profile), with their types, access rights and
-//! the SDO abort codes a real drive returns for everything else.
+//! the SDO abort codes a real drive returns for everything else. It is built from the drive's
+//! electronic data sheet ([`DriveDescription`]), the same file a master checks the drive
+//! against; `examples/eds/vcan-sim-drive.eds` is the built-in one.
 
 use super::DriveParams;
+use scarad_drivers::canopen::eds::{DataType, DefaultValue, Eds, Entry as EdsEntry};
 use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr};
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 /// Abort: attempt to write a read-only object.
 pub const ABORT_READ_ONLY: AbortCode = AbortCode(0x0601_0002);
@@ -35,7 +39,7 @@ pub enum Value {
     /// INTEGER32.
     I32(i32),
     /// VISIBLE_STRING (read-only here; long enough to need a segmented upload).
-    Text(&'static str),
+    Text(Arc<str>),
 }
 
 impl Value {
@@ -125,6 +129,101 @@ fn supported(index: u16, v: i64) -> bool {
 
 /// PDO communication and mapping objects: (communication index, mapping index, is a TPDO).
 pub const PDOS: [(u16, u16, bool); 3] = [(0x1400, 0x1600, false), (0x1800, 0x1A00, true), (0x1801, 0x1A01, true)];
+
+/// The entries of a PDO mapping object the drive takes.
+const MAPPING_ENTRIES: u8 = 4;
+
+/// The objects the emulated drive's own code reads or sets, with the types it gives them.
+const DRIVE_OBJECTS: [(u16, u8, DataType); 21] = [
+    (0x1000, 0, DataType::Unsigned(32)),
+    (0x1001, 0, DataType::Unsigned(8)),
+    (0x1016, 1, DataType::Unsigned(32)),
+    (0x1017, 0, DataType::Unsigned(16)),
+    (0x6007, 0, DataType::Integer(16)),
+    (0x603F, 0, DataType::Unsigned(16)),
+    (0x6040, 0, DataType::Unsigned(16)),
+    (0x6041, 0, DataType::Unsigned(16)),
+    (0x605A, 0, DataType::Integer(16)),
+    (0x605E, 0, DataType::Integer(16)),
+    (0x6060, 0, DataType::Integer(8)),
+    (0x6061, 0, DataType::Integer(8)),
+    (0x6064, 0, DataType::Integer(32)),
+    (0x606C, 0, DataType::Integer(32)),
+    (0x6071, 0, DataType::Integer(16)),
+    (0x6072, 0, DataType::Unsigned(16)),
+    (0x6076, 0, DataType::Unsigned(32)),
+    (0x6077, 0, DataType::Integer(16)),
+    (0x6085, 0, DataType::Unsigned(32)),
+    (0x60FE, 1, DataType::Unsigned(32)),
+    (0x60FE, 2, DataType::Unsigned(32)),
+];
+
+/// The electronic data sheet a drive is built from, checked to hold what the emulation needs:
+/// the objects its code uses with the types it gives them, every PDO's communication and
+/// mapping objects, and only the data types it emulates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveDescription {
+    eds: Eds,
+}
+
+/// The built-in drive's data sheet.
+const BUILTIN_EDS: &str = include_str!("../../../examples/eds/vcan-sim-drive.eds");
+
+impl DriveDescription {
+    /// vcan-sim's own drive, `examples/eds/vcan-sim-drive.eds`.
+    pub fn builtin() -> DriveDescription {
+        let eds = Eds::parse(BUILTIN_EDS).expect("the built-in EDS parses (tested)");
+        DriveDescription::new(eds).expect("the built-in EDS describes the emulated drive (tested)")
+    }
+
+    /// The drive `eds` describes, or what it lacks for the emulation, naming the object.
+    pub fn new(eds: Eds) -> Result<DriveDescription, String> {
+        let pdo_objects = PDOS.iter().flat_map(|&(comm, mapping, _)| {
+            [(comm, 1, DataType::Unsigned(32)), (comm, 2, DataType::Unsigned(8)), (mapping, 0, DataType::Unsigned(8))]
+                .into_iter()
+                .chain((1..=MAPPING_ENTRIES).map(move |sub| (mapping, sub, DataType::Unsigned(32))))
+        });
+        for (index, sub, data_type) in DRIVE_OBJECTS.into_iter().chain(pdo_objects) {
+            let entry = eds.entry(index, sub).ok_or_else(|| format!("object {index:#06x}:{sub} is missing"))?;
+            if entry.data_type != data_type {
+                return Err(format!(
+                    "object {index:#06x}:{sub} is {:?}, the emulated drive's is {data_type:?}",
+                    entry.data_type
+                ));
+            }
+        }
+        for object in eds.objects() {
+            for (sub, entry) in &object.entries {
+                initial_value(entry, 1).map_err(|why| format!("object {:#06x}:{sub}: {why}", object.index))?;
+            }
+        }
+        Ok(DriveDescription { eds })
+    }
+
+    /// Its data sheet.
+    pub fn eds(&self) -> &Eds {
+        &self.eds
+    }
+}
+
+/// An entry's power-on value on node `node`: its default, else zero or an empty string.
+fn initial_value(entry: &EdsEntry, node: u8) -> Result<Value, String> {
+    let integer = entry.default.as_ref().and_then(|d| d.integer_on(node)).unwrap_or(0);
+    let out_of_range = || format!("default {integer} does not fit {:?}", entry.data_type);
+    Ok(match entry.data_type {
+        DataType::Unsigned(8) => Value::U8(u8::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::Integer(8) => Value::I8(i8::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::Unsigned(16) => Value::U16(u16::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::Integer(16) => Value::I16(i16::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::Unsigned(32) => Value::U32(u32::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::Integer(32) => Value::I32(i32::try_from(integer).map_err(|_| out_of_range())?),
+        DataType::VisibleString => Value::Text(match &entry.default {
+            Some(DefaultValue::Text(text)) => text.as_str().into(),
+            _ => "".into(),
+        }),
+        other => return Err(format!("vcan-sim does not emulate {other:?} objects")),
+    })
+}
 /// COB-ID bit 31: the PDO does not exist / is not valid.
 pub const PDO_INVALID: u32 = 1 << 31;
 
@@ -135,65 +234,23 @@ pub struct ObjectDictionary {
 }
 
 impl ObjectDictionary {
-    /// The power-on contents for node `node`: PDOs at the predefined connection set's COB-IDs
-    /// with DESIGN.md §4's mapping, heartbeat off, no mode of operation selected; on losing the
-    /// master a fault that takes the torque off at once, the brake output the drive's own.
-    pub fn power_on(node: u8, params: &DriveParams) -> Self {
+    /// The power-on contents for node `node`: the defaults of `description`'s data sheet (the
+    /// built-in one: PDOs at the predefined connection set's COB-IDs with DESIGN.md §4's
+    /// mapping, heartbeat off, no mode of operation selected; on losing the master a fault that
+    /// takes the torque off at once, the brake output the drive's own), with the rated and
+    /// maximum torque and the quick stop deceleration `params` commission it with.
+    pub fn power_on(node: u8, params: &DriveParams, description: &DriveDescription) -> Self {
         let mut od = ObjectDictionary { entries: BTreeMap::new() };
-        let node = u32::from(node);
-        let ro = |v| Entry { value: v, access: Access::Ro, mappable: false };
-        let rw = |v| Entry { value: v, access: Access::Rw, mappable: false };
-        let mapped_ro = |v| Entry { value: v, access: Access::Ro, mappable: true };
-        let mapped_rw = |v| Entry { value: v, access: Access::Rw, mappable: true };
-        // 0x1000 device type: CiA 402 (0x0192), servo drive (0x0002 in the upper word).
-        od.insert(0x1000, 0, ro(Value::U32(0x0002_0192)));
-        od.insert(0x1001, 0, ro(Value::U8(0)));
-        od.insert(0x1008, 0, ro(Value::Text("scarad vcan-sim CiA 402 drive")));
-        od.insert(0x1016, 0, ro(Value::U8(1)));
-        od.insert(0x1016, 1, rw(Value::U32(0)));
-        od.insert(0x1017, 0, rw(Value::U16(0)));
-        od.insert(0x1018, 0, ro(Value::U8(4)));
-        od.insert(0x1018, 1, ro(Value::U32(0))); // vendor id: none registered
-        od.insert(0x1018, 2, ro(Value::U32(0x5343_4152))); // product code "SCAR"
-        od.insert(0x1018, 3, ro(Value::U32(1)));
-        od.insert(0x1018, 4, ro(Value::U32(node)));
-        let map = |index: u32, bits: u32| index << 16 | bits;
-        let pdo_defaults: [(u16, u32, &[u32]); 3] = [
-            (0x1400, 0x200 + node, &[map(0x6040, 16), map(0x6071, 16)]),
-            (0x1800, 0x180 + node, &[map(0x6041, 16), map(0x6064, 32), map(0x6077, 16)]),
-            (0x1801, PDO_INVALID | (0x280 + node), &[map(0x606C, 32)]),
-        ];
-        for ((comm, mapping, _), (_, cob_id, entries)) in PDOS.iter().zip(pdo_defaults) {
-            od.insert(*comm, 0, ro(Value::U8(2)));
-            od.insert(*comm, 1, rw(Value::U32(cob_id)));
-            od.insert(*comm, 2, rw(Value::U8(if *comm == 0x1400 { 255 } else { 1 })));
-            od.insert(*mapping, 0, rw(Value::U8(entries.len() as u8)));
-            for sub in 1..=4u8 {
-                let entry = entries.get(usize::from(sub) - 1).copied().unwrap_or(0);
-                od.insert(*mapping, sub, rw(Value::U32(entry)));
+        for object in description.eds.objects() {
+            for (&sub, entry) in &object.entries {
+                let value = initial_value(entry, node).expect("checked by DriveDescription::new");
+                let access = if entry.access.writable() { Access::Rw } else { Access::Ro };
+                od.insert(object.index, sub, Entry { value, access, mappable: entry.pdo_mappable });
             }
         }
-        // Abort connection option code: 1, a fault (whose reaction 0x605E 0 disables at once).
-        od.insert(0x6007, 0, rw(Value::I16(1)));
-        od.insert(0x603F, 0, ro(Value::U16(0)));
-        od.insert(0x6040, 0, mapped_rw(Value::U16(0)));
-        od.insert(0x6041, 0, mapped_ro(Value::U16(0)));
-        od.insert(0x605A, 0, rw(Value::I16(2)));
-        od.insert(0x605E, 0, rw(Value::I16(0)));
-        od.insert(0x6060, 0, rw(Value::I8(0)));
-        od.insert(0x6061, 0, ro(Value::I8(0)));
-        od.insert(0x6064, 0, mapped_ro(Value::I32(0)));
-        od.insert(0x606C, 0, mapped_ro(Value::I32(0)));
-        od.insert(0x6071, 0, mapped_rw(Value::I16(0)));
-        od.insert(0x6072, 0, rw(Value::U16(params.max_torque_permille)));
-        od.insert(0x6076, 0, rw(Value::U32(params.rated_torque_mnm)));
-        od.insert(0x6077, 0, mapped_ro(Value::I16(0)));
-        od.insert(0x6085, 0, rw(Value::U32(params.quick_stop_deceleration_counts_s2)));
-        // Digital outputs: physical outputs (bit 0 set brake) and the mask of those the master
-        // sets; none at power-on.
-        od.insert(0x60FE, 0, ro(Value::U8(2)));
-        od.insert(0x60FE, 1, mapped_rw(Value::U32(0)));
-        od.insert(0x60FE, 2, rw(Value::U32(0)));
+        od.set(0x6072, 0, Value::U16(params.max_torque_permille));
+        od.set(0x6076, 0, Value::U32(params.rated_torque_mnm));
+        od.set(0x6085, 0, Value::U32(params.quick_stop_deceleration_counts_s2));
         od
     }
 
@@ -271,7 +328,7 @@ impl ObjectDictionary {
         }
         if addr.sub == 0 {
             let count = value.as_i64() as u8;
-            if count > 4 {
+            if count > MAPPING_ENTRIES {
                 return Err(ABORT_INVALID_VALUE);
             }
             let mut bits = 0;
@@ -340,8 +397,8 @@ impl ObjectDictionary {
 mod tests {
     use super::*;
 
-    fn od() -> ObjectDictionary {
-        let params = DriveParams {
+    fn od_params() -> DriveParams {
+        DriveParams {
             rated_torque_mnm: 115_000,
             max_torque_permille: 1000,
             rpdo_timeout: std::time::Duration::from_millis(100),
@@ -351,8 +408,70 @@ mod tests {
             counts_per_rev: 1 << 20,
             quick_stop_damping_nms: 60.0,
             quick_stop_done_rad_s: 0.01,
-        };
-        ObjectDictionary::power_on(1, &params)
+        }
+    }
+
+    fn od() -> ObjectDictionary {
+        ObjectDictionary::power_on(1, &od_params(), &DriveDescription::builtin())
+    }
+
+    #[test]
+    fn the_builtin_data_sheet_gives_the_documented_power_on_dictionary() {
+        let mut od = od();
+        // DESIGN.md §4's mapping at the predefined connection set's COB-IDs, for node 1.
+        for (index, sub, value) in [
+            (0x1000, 0, 0x0002_0192),
+            (0x1018, 2, 0x5343_4152),
+            (0x1018, 4, 1),
+            (0x1400, 1, 0x201),
+            (0x1400, 2, 255),
+            (0x1600, 0, 2),
+            (0x1600, 1, 0x6040_0010),
+            (0x1600, 2, 0x6071_0010),
+            (0x1800, 1, 0x181),
+            (0x1A00, 0, 3),
+            (0x1A00, 2, 0x6064_0020),
+            (0x1801, 1, i64::from(PDO_INVALID | 0x281)),
+            (0x1A01, 1, 0x606C_0020),
+            (0x6007, 0, 1),
+            (0x605A, 0, 2),
+            (0x6076, 0, 115_000),
+            (0x6085, 0, 1 << 20),
+        ] {
+            assert_eq!(od.int(index, sub), value, "{index:#06x}:{sub}");
+        }
+        assert_eq!(od.read(ObjectAddr::new(0x1008, 0)).unwrap(), b"scarad vcan-sim CiA 402 drive");
+        // Access and mapping as the data sheet says.
+        assert_eq!(od.write(ObjectAddr::new(0x1018, 1), &[0; 4]), Err(ABORT_READ_ONLY));
+        assert!(od.entries[&(0x6071, 0)].mappable && !od.entries[&(0x6072, 0)].mappable);
+        // Node 5's COB-IDs and serial number follow its node id.
+        let other = ObjectDictionary::power_on(5, &od_params(), &DriveDescription::builtin());
+        assert_eq!((other.int(0x1800, 1), other.int(0x1018, 4)), (0x185, 5));
+    }
+
+    #[test]
+    fn a_data_sheet_without_what_the_emulation_needs_is_refused_naming_the_object() {
+        let text = BUILTIN_EDS.replacen(
+            "DataType=0x0004\nAccessType=ro\nDefaultValue=0\nPDOMapping=1\n\n[606C]",
+            "DataType=0x0007\nAccessType=ro\nDefaultValue=0\nPDOMapping=1\n\n[606C]",
+            1,
+        );
+        assert_ne!(text, BUILTIN_EDS);
+        let why = DriveDescription::new(Eds::parse(&text).unwrap()).unwrap_err();
+        assert!(why.contains("0x6064:0") && why.contains("Unsigned(32)"), "{why}");
+        let without_sub = BUILTIN_EDS.replacen("SubNumber=5\n\n[1A01sub0]", "SubNumber=4\n\n[1A01sub0]", 1);
+        let start = without_sub.find("[1A01sub4]").unwrap();
+        let end = without_sub.find("[6007]").unwrap();
+        let without_sub = format!("{}{}", &without_sub[..start], &without_sub[end..]);
+        let why = DriveDescription::new(Eds::parse(&without_sub).unwrap()).unwrap_err();
+        assert_eq!(why, "object 0x1a01:4 is missing");
+        let real = BUILTIN_EDS.replacen(
+            "DataType=0x0007\nAccessType=rw\nDefaultValue=1048576",
+            "DataType=0x0008\nAccessType=rw\nDefaultValue=1.5",
+            1,
+        );
+        let why = DriveDescription::new(Eds::parse(&real).unwrap()).unwrap_err();
+        assert!(why.contains("0x6085:0"), "{why}");
     }
 
     #[test]
