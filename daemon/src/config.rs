@@ -4,9 +4,11 @@
 pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, in_range, positive, positive_at_most, BadKey, ControllerSection, Rates, Validated};
 use scarad_control::{ControllerConfig, JointVector, TwoLink};
+use scarad_drivers::canopen::eds::Eds;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
-    Direction, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, PositionScale, RpdoTransmission, TorqueScale,
+    Direction, DriveConfig, DriveStop, HoldingBrake, Identity, MasterHeartbeat, PositionScale, RpdoTransmission,
+    TorqueScale,
 };
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -112,6 +114,18 @@ pub struct DrivesSection {
     /// How long each brake takes to open once powered (ms); required with a brake.
     #[serde(default)]
     pub brake_release_ms: Option<[u32; 2]>,
+    /// Each drive's electronic data sheet (CiA 306 EDS; relative paths from this file's
+    /// directory). Given, scarad refuses to start where a drive lacks what the master writes,
+    /// maps or reads, and at bring-up a drive whose vendor-ID and product code are not its
+    /// data sheet's.
+    #[serde(default)]
+    pub eds: Option<[PathBuf; 2]>,
+    /// With `eds`: the drives' revision numbers must be their data sheets' too.
+    #[serde(default)]
+    pub eds_revision: bool,
+    /// The data sheets `eds` names, read when the file is.
+    #[serde(skip)]
+    pub datasheets: Option<[Eds; 2]>,
 }
 
 /// Encoder direction.
@@ -251,14 +265,42 @@ pub struct RecordingSection {
 }
 
 impl Config {
-    /// Reads and checks a configuration file.
+    /// Reads and checks a configuration file, with the drives' data sheets it names.
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
-        scarad_config::load(file)
+        let mut config: Config = scarad_config::load(file)?;
+        config.read_datasheets(file)?;
+        Ok(config)
     }
 
-    /// Parses and checks configuration text; `file` names it in errors.
+    /// Parses and checks configuration text; `file` names it in errors, and relative data
+    /// sheet paths are from its directory.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        scarad_config::parse(text, file)
+        let mut config: Config = scarad_config::parse(text, file)?;
+        config.read_datasheets(file)?;
+        Ok(config)
+    }
+
+    /// Reads `drives.eds` and checks each drive's configuration against its data sheet.
+    fn read_datasheets(&mut self, file: &Path) -> Result<(), ConfigError> {
+        let Some(paths) = &self.drives.eds else { return Ok(()) };
+        let bad = |message: String| ConfigError::invalid(file, ("drives.eds", message));
+        let directory = file.parent().unwrap_or(Path::new(""));
+        let sheets = paths.clone().map(|path| Eds::load(&directory.join(path)));
+        let [Ok(first), Ok(second)] = sheets else {
+            let why = sheets.into_iter().find_map(Result::err).expect("one failed");
+            return Err(bad(why));
+        };
+        self.drives.datasheets = Some([first, second]);
+        let master_timeout = Duration::from_millis(self.drives.master_heartbeat_timeout_ms);
+        for (j, path) in paths.iter().enumerate() {
+            let drive = self.drive_config(j, master_timeout).map_err(&bad)?;
+            let sheet = &self.drives.datasheets.as_ref().expect("just read")[j];
+            drive.check_datasheet(sheet).map_err(|e| bad(format!("[{j}] {}: {e}", path.display())))?;
+            if drive.identity.is_none() {
+                return Err(bad(format!("[{j}] {}: gives no VendorNumber and ProductNumber", path.display())));
+            }
+        }
+        Ok(())
     }
 
     /// The arm's link lengths.
@@ -313,6 +355,7 @@ impl Config {
             DriveStopName::TorqueOff => DriveStop::TorqueOff,
         });
         config.brake = self.holding_brakes()[j];
+        config.identity = d.datasheets.as_ref().and_then(|sheets| Identity::of(&sheets[j], d.eds_revision));
         config.sdo_writes().map_err(|e| e.to_string())?;
         Ok(config)
     }
@@ -768,6 +811,41 @@ mod tests {
         assert_eq!(braked.holding_brakes(), [Some(brake), None]);
         let old = refusal("drive_stop", "reaction = \"torque-off\"");
         assert!(old.contains("reaction"), "the old key is unknown: {old}");
+    }
+
+    /// The real arm's file in `dir`, naming the data sheets `eds` (relative to `dir`), with
+    /// the simulated drive's data sheet there as `sim.eds`, edited by `edit`.
+    fn with_datasheets(dir: &Path, eds: &str, edit: impl Fn(&str) -> String) -> Result<Config, String> {
+        let sheet = include_str!("../../examples/eds/vcan-sim-drive.eds");
+        std::fs::write(dir.join("sim.eds"), edit(sheet)).unwrap();
+        let text = REAL_ARM.replacen("[drives]\n", &format!("[drives]\neds = {eds}\n"), 1);
+        let file = dir.join("scarad.toml");
+        std::fs::write(&file, text).unwrap();
+        Config::load(&file).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_drives_data_sheets_are_read_checked_and_give_the_identity() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, str::to_string).unwrap();
+        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        assert_eq!(drive.identity, Some(Identity { vendor_id: 0, product_code: 0x5343_4152, revision: None }));
+        // A syntax error names the data sheet and its line; a missing one its path.
+        let broken = |t: &str| t.replacen("[6071]", "[6071", 1);
+        let e = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, broken).unwrap_err();
+        assert!(e.contains("`drives.eds`") && e.contains("sim.eds: line "), "{e}");
+        let e = with_datasheets(dir.path(), r#"["sim.eds", "none.eds"]"#, str::to_string).unwrap_err();
+        assert!(e.contains("none.eds"), "{e}");
+        // A drive that cannot take the master's mapping is refused naming the object.
+        let unmappable = |t: &str| {
+            t.replacen(
+                "AccessType=rww\nDefaultValue=0\nPDOMapping=1\n\n[6072]",
+                "AccessType=rww\nDefaultValue=0\nPDOMapping=0\n\n[6072]",
+                1,
+            )
+        };
+        let e = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, unmappable).unwrap_err();
+        assert!(e.contains("[0] sim.eds: node 1: object 0x6071:00 cannot be mapped into an RPDO"), "{e}");
     }
 
     #[cfg(feature = "sim")]

@@ -67,6 +67,10 @@ fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
     m.cycle_period = config.period();
     // Three heartbeats per consumer time, so one lost frame does not trip the drives.
     m.heartbeat_period = master_timeout / 3;
+    // In lockstep (simulated drives only) a drive that answers the SYNCs is alive: its
+    // process and ours stall each other on a loaded machine, and a late heartbeat there is
+    // not a lost drive. A silent one is still caught by its missing TPDOs.
+    m.tpdo_proves_alive = config.cycle.pacing == Pacing::Lockstep;
     Ok(m)
 }
 

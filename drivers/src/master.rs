@@ -13,11 +13,12 @@ use crate::canopen::emcy::Emergency;
 use crate::canopen::heartbeat::{decode_heartbeat, HeartbeatConsumer, HeartbeatProducer, NodeHealth};
 use crate::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
 use crate::canopen::pdo::{Tpdo1, Tpdo2};
-use crate::canopen::sdo::{SdoClient, SdoError};
+use crate::canopen::sdo::{ObjectAddr, SdoClient, SdoError};
 use crate::canopen::sync::SyncProducer;
 use crate::canopen::{Cob, DecodeError, NodeId};
 use crate::cia402::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, MODE_CST};
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
+use crate::cia402::{DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 use crate::frame::Frame;
 
 // How often a waiting master wakes to produce its heartbeat.
@@ -42,6 +43,11 @@ pub struct MasterConfig<const N: usize> {
     pub boot_timeout: Duration,
     /// How long bring-up waits for all drives to reach Operation enabled.
     pub enable_timeout: Duration,
+    /// A drive's TPDO1 counts as its heartbeat too. For lockstep pacing on simulated drives,
+    /// where the master and the drives' process stall each other on a loaded machine: a drive
+    /// that answers the SYNCs is alive whatever the wall clock says of its heartbeat (a drive
+    /// that falls silent is still caught by its missing TPDOs). Never for a real bus.
+    pub tpdo_proves_alive: bool,
 }
 
 impl<const N: usize> MasterConfig<N> {
@@ -56,6 +62,7 @@ impl<const N: usize> MasterConfig<N> {
             cycle_period: Duration::from_millis(1),
             boot_timeout: Duration::from_secs(2),
             enable_timeout: Duration::from_secs(2),
+            tpdo_proves_alive: false,
         }
     }
 
@@ -116,9 +123,32 @@ pub enum BringUpError {
     /// A configuration write or read failed.
     #[error("bring-up: {0}")]
     Sdo(#[from] SdoError),
-    /// No boot-up or heartbeat from the drive, even after an NMT reset communication.
-    #[error("{0}: no boot-up or heartbeat")]
+    /// No boot-up, heartbeat or SDO answer from the drive, even after an NMT reset
+    /// communication.
+    #[error("{0}: no boot-up, heartbeat or SDO answer")]
     NoBootUp(NodeId),
+    /// The device type 0x1000 is not a CiA 402 drive's.
+    #[error("{node}: device type 0x1000 is {got:#010x}, not a CiA 402 drive (profile 0x0192)")]
+    NotADrive {
+        /// The drive.
+        node: NodeId,
+        /// What 0x1000 reads.
+        got: u32,
+    },
+    /// The identity 0x1018 is not the configured one: another drive than its data sheet's.
+    #[error("{node}: {what} {addr} is {got:#010x}, the configured drive's is {expected:#010x}")]
+    WrongIdentity {
+        /// The drive.
+        node: NodeId,
+        /// Which part.
+        what: &'static str,
+        /// Its object.
+        addr: ObjectAddr,
+        /// What the configuration (its data sheet) says.
+        expected: u32,
+        /// What the drive reports.
+        got: u32,
+    },
     /// The drive did not accept cyclic synchronous torque mode.
     #[error("{node}: modes of operation display is {got}, expected {MODE_CST} (CST)")]
     WrongMode {
@@ -174,6 +204,7 @@ pub struct Master<B: CanBus, const N: usize> {
     cycle_period: Duration,
     boot_timeout: Duration,
     enable_timeout: Duration,
+    tpdo_proves_alive: bool,
 }
 
 impl<B: CanBus, const N: usize> Master<B, N> {
@@ -210,6 +241,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             cycle_period: config.cycle_period,
             boot_timeout: config.boot_timeout,
             enable_timeout: config.enable_timeout,
+            tpdo_proves_alive: config.tpdo_proves_alive,
         })
     }
 
@@ -348,7 +380,10 @@ impl<B: CanBus, const N: usize> Master<B, N> {
                 drive.new_emcy = Some(e);
             }
             Cob::Tpdo1(_) => {
-                let (_, pdo) = Tpdo1::decode(frame)?;
+                let (node, pdo) = Tpdo1::decode(frame)?;
+                if self.tpdo_proves_alive {
+                    self.heartbeats.refresh(node, now);
+                }
                 drive.status = Some(Statusword(pdo.statusword));
                 if collecting {
                     drive.tpdo1 = Some(pdo);
@@ -445,8 +480,11 @@ impl<B: CanBus, const N: usize> Master<B, N> {
 
     /// Brings every drive from power-on to Operation enabled in CST mode:
     ///
-    /// 1. wait for each drive's boot-up (or heartbeat); if silent, NMT reset communication;
-    /// 2. NMT pre-operational, then the start-up SDO writes of [`DriveConfig::sdo_writes`];
+    /// 1. wait for each drive's boot-up (or heartbeat); if silent, ask it by SDO for its device
+    ///    type (a drive that booted before the master, its heartbeat off), and if it does not
+    ///    answer, NMT reset communication and wait again;
+    /// 2. check its device type 0x1000 (CiA 402) and, where configured, its identity 0x1018;
+    ///    then NMT pre-operational, then the start-up SDO writes of [`DriveConfig::sdo_writes`];
     /// 3. verify modes of operation display 0x6061 = 10 (CST);
     /// 4. NMT start, then run cycles with zero torque until every drive is enabled,
     ///    resetting a fault once (rising edge of bit 7) if a drive starts in Fault.
@@ -457,11 +495,12 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         for d in &mut self.drives {
             d.brake_engaged = true;
         }
-        for axis in 0..N {
-            self.await_boot(axis)?;
+        let mut device_types = [None; N];
+        for (axis, device_type) in device_types.iter_mut().enumerate() {
+            *device_type = self.await_boot(axis)?;
         }
-        for axis in 0..N {
-            self.configure(axis)?;
+        for (axis, device_type) in device_types.into_iter().enumerate() {
+            self.configure(axis, device_type)?;
         }
         for axis in 0..N {
             let node = self.drives[axis].config.node;
@@ -470,23 +509,63 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         self.enable_all()
     }
 
-    fn await_boot(&mut self, axis: usize) -> Result<(), BringUpError> {
+    /// Waits for the drive of `axis` to be there; returns its device type 0x1000 where it
+    /// had to be asked for it.
+    fn await_boot(&mut self, axis: usize) -> Result<Option<u32>, BringUpError> {
         let node = self.drives[axis].config.node;
         let seen = |m: &Self| m.heartbeats.health(node).is_some_and(|h| h != NodeHealth::NotSeen);
         let half = self.boot_timeout / 2;
         if self.pump_until(Instant::now() + half, seen)? {
-            return Ok(());
+            return Ok(None);
         }
-        // A drive that booted before us, with its heartbeat disabled: make it announce itself.
+        // A drive that booted before us, with its heartbeat disabled, answers an SDO.
+        let sdo = self.sdo;
+        if let Ok(device_type) = sdo.upload_exact::<_, 4>(&mut Serviced(self), node, DEVICE_TYPE) {
+            return Ok(Some(u32::from_le_bytes(device_type)));
+        }
+        // Else make it announce itself.
         self.nmt(NmtCommand::ResetCommunication, NmtTarget::Node(node))?;
         if self.pump_until(Instant::now() + half, seen)? {
-            Ok(())
+            Ok(None)
         } else {
             Err(BringUpError::NoBootUp(node))
         }
     }
 
-    fn configure(&mut self, axis: usize) -> Result<(), BringUpError> {
+    /// Checks the drive's device type (`device_type`, or read) and identity: a CiA 402 drive,
+    /// the configured one.
+    fn check_identity(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
+        let config = self.drives[axis].config;
+        let node = config.node;
+        let sdo = self.sdo;
+        let mut read = |addr| -> Result<u32, BringUpError> {
+            Ok(u32::from_le_bytes(sdo.upload_exact::<_, 4>(&mut Serviced(self), node, addr)?))
+        };
+        let device_type = match device_type {
+            Some(known) => known,
+            None => read(DEVICE_TYPE)?,
+        };
+        if device_type & 0xFFFF != PROFILE_402 {
+            return Err(BringUpError::NotADrive { node, got: device_type });
+        }
+        let Some(identity) = config.identity else { return Ok(()) };
+        let parts = [
+            ("vendor-ID", VENDOR_ID, Some(identity.vendor_id)),
+            ("product code", PRODUCT_CODE, Some(identity.product_code)),
+            ("revision number", REVISION_NUMBER, identity.revision),
+        ];
+        for (what, addr, expected) in parts {
+            let Some(expected) = expected else { continue };
+            let got = read(addr)?;
+            if got != expected {
+                return Err(BringUpError::WrongIdentity { node, what, addr, expected, got });
+            }
+        }
+        Ok(())
+    }
+
+    fn configure(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
+        self.check_identity(axis, device_type)?;
         let config = self.drives[axis].config;
         let node = config.node;
         self.nmt(NmtCommand::EnterPreOperational, NmtTarget::Node(node))?;

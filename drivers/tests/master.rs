@@ -9,7 +9,9 @@ use common::{deadline, master_config, node, spawn_drive, DriveHandle};
 use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint};
 use scarad_drivers::canopen::heartbeat::NodeHealth;
 use scarad_drivers::canopen::nmt::NmtState;
-use scarad_drivers::cia402::{DriveState, DriveTarget, HoldingBrake, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2};
+use scarad_drivers::cia402::{
+    DriveConfig, DriveState, DriveTarget, HoldingBrake, Identity, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2,
+};
 use scarad_drivers::frame_bits;
 use scarad_drivers::{Feedback, Frame, FrameCounters, Master, MasterConfig};
 
@@ -104,7 +106,61 @@ fn a_drive_that_never_boots_is_reported() {
     let mut master = Master::new(bus.endpoint(), cfg).unwrap();
     let _d1 = spawn_drive(&bus, 1);
     let err = master.bring_up().unwrap_err();
-    assert_eq!(err.to_string(), "node 2: no boot-up or heartbeat");
+    assert_eq!(err.to_string(), "node 2: no boot-up, heartbeat or SDO answer");
+}
+
+#[test]
+fn a_drive_that_booted_before_the_master_is_found_by_an_sdo_read_not_reset() {
+    // Both boot-ups are sent before the master listens, and the drives' heartbeats are off.
+    let bus = MemoryBus::new();
+    let mut spy = bus.endpoint();
+    let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    std::thread::sleep(Duration::from_millis(50));
+    let mut cfg = master_config();
+    cfg.boot_timeout = Duration::from_millis(200);
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    master.bring_up().unwrap();
+    assert!(drives.iter().all(|d| d.od(0x6060, 0) == Some(vec![10])));
+    let mut resets = 0;
+    while let Ok(Some(BusEvent::Frame(f))) = spy.recv_until(Instant::now()) {
+        resets += usize::from(f.id().raw() == 0 && f.data().first() == Some(&0x82));
+    }
+    assert_eq!(resets, 0, "no NMT reset communication was needed");
+}
+
+#[test]
+fn a_drive_of_another_identity_or_profile_is_refused_before_it_is_configured() {
+    let [vendor, product, revision] = common::SCRIPTED_IDENTITY;
+    let wrong_revision = Identity { vendor_id: vendor, product_code: product, revision: Some(revision + 1) };
+    let right = Identity { revision: Some(revision), ..wrong_revision };
+    for (identity, device_type, expected) in [
+        (
+            wrong_revision,
+            0x0002_0192u32,
+            "node 2: revision number 0x1018:03 is 0x00000007, the configured drive's is 0x00000008",
+        ),
+        (right, 0x0002_0191, "node 2: device type 0x1000 is 0x00020191, not a CiA 402 drive (profile 0x0192)"),
+    ] {
+        let bus = MemoryBus::new();
+        let mut cfg = master_config();
+        cfg.drives[1].identity = Some(identity);
+        let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+        let _d1 = spawn_drive(&bus, 1);
+        let d2 = common::spawn_drive_edited(bus.endpoint(), 2, |od| {
+            od.insert((0x1000, 0), device_type.to_le_bytes().to_vec());
+        });
+        let err = master.bring_up().unwrap_err();
+        assert_eq!(err.to_string(), expected);
+        // Nothing was written to it.
+        assert_eq!((d2.od(0x6060, 0), d2.od(0x1017, 0)), (None, None));
+    }
+    // The right identity is taken.
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives = cfg.drives.map(|d| DriveConfig { identity: Some(right), ..d });
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let _drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    master.bring_up().unwrap();
 }
 
 #[test]
@@ -459,6 +515,31 @@ fn a_long_wait_for_the_tpdos_keeps_the_master_heartbeat_going() {
     let periods = (waited.as_secs_f64() / master_config().heartbeat_period.as_secs_f64()).floor() as u64;
     let sent = rig.master.traffic().since(&before).sent.frames;
     assert!(sent > periods, "{sent} frames sent in {waited:?}");
+}
+
+#[test]
+fn in_lockstep_a_drive_that_answers_the_syncs_is_not_lost_without_its_heartbeat() {
+    // The simulated drives' heartbeats can come late when their process stalls; their TPDOs
+    // prove them alive. Without the option the same muted heartbeat is a lost drive.
+    for proves in [true, false] {
+        let mut cfg = master_config();
+        cfg.tpdo_proves_alive = proves;
+        let mut rig = rig_with(cfg);
+        rig.drives[0].controls.mute_heartbeat.store(true, SeqCst);
+        let until = Instant::now() + Duration::from_millis(300); // 5 consumer times
+        let mut lost = false;
+        while Instant::now() < until {
+            lost |= rig.cycle([0.0, 0.0]).drives[0].lost;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert_eq!(lost, !proves, "tpdo_proves_alive = {proves}");
+        // A drive that falls silent altogether is still caught, by its missing TPDOs.
+        if proves {
+            rig.drives[0].controls.mute_tpdo.store(true, SeqCst);
+            let fb = rig.master.begin_cycle(Instant::now() + Duration::from_millis(20)).unwrap();
+            assert_eq!(fb.missing().collect::<Vec<_>>(), [node(1)]);
+        }
+    }
 }
 
 #[test]

@@ -24,7 +24,7 @@ use scarad_drivers::bus::{BusError, BusEvent, BusFaults, CanBus};
 use scarad_drivers::canopen::pdo::Tpdo1;
 use scarad_drivers::canopen::Cob;
 use scarad_drivers::cia402::{
-    Command, Direction, DriveConfig, DriveTarget, MasterHeartbeat, PositionScale, TorqueScale,
+    Command, Direction, DriveConfig, DriveStop, DriveTarget, Identity, MasterHeartbeat, PositionScale, TorqueScale,
 };
 use scarad_drivers::{CanId, Feedback, Frame, FrameCounters, Master, MasterConfig};
 
@@ -37,15 +37,17 @@ const NODES: [u8; 2] = [1, 2];
 const RATED_NM: [f64; 2] = [115.0, 15.0];
 const COUNTS_PER_REV: u32 = 1 << 20;
 
-/// The master as the daemon configures it from examples/scarad-sim.toml, the vcan bench's
-/// configuration (`master_config` in daemon/src/daemon.rs, `drive_config` in
-/// daemon/src/config.rs), but for the boot timeout. The drives had booted before the daemon
-/// started, so it waited out half the timeout for each and then sent an NMT reset
-/// communication, as the recording shows. The replay bus delivers only what the recording
-/// shows before the master's next frame, so such a wait ends the same way whatever its length,
-/// and a short one keeps the test fast.
+/// The master as the daemon configures it from examples/scarad-sim.toml with the simulated
+/// drive's data sheet (the vcan bench's configuration: `master_config` in
+/// daemon/src/daemon.rs, `drive_config` in daemon/src/config.rs), but for the boot timeout.
+/// The drives had booted before the daemon started, so it waited out half the timeout for each
+/// and then asked it for its device type by SDO, as the recording shows. The replay bus
+/// delivers only what the recording shows before the master's next frame, so such a wait ends
+/// the same way whatever its length, and a short one keeps the test fast.
 fn daemon_master_config() -> MasterConfig<2> {
     let timeout = Duration::from_millis(300);
+    // The drives' own stop brakes at what the controller's would: (1 − brake_margin) τ_lim / M̂.
+    let deceleration_rad_s2 = [0.9 * 115.0 / 2.28, 0.9 * 15.0 / 0.1];
     let drive = |axis: usize| {
         let position = PositionScale::new(COUNTS_PER_REV, 0, Direction::Normal).unwrap();
         // max_torque_nm = rated_torque_nm: 1000 ‰.
@@ -54,8 +56,9 @@ fn daemon_master_config() -> MasterConfig<2> {
         c.heartbeat_period = Duration::from_millis(100);
         c.heartbeat_timeout = timeout;
         c.master_heartbeat = Some(MasterHeartbeat { master: node(MASTER), timeout });
-        // Recorded before the master configured the stop reactions: the drives kept theirs.
-        c.stop = None;
+        c.stop = Some(DriveStop::QuickStop { deceleration_rad_s2: deceleration_rad_s2[axis] });
+        // examples/eds/vcan-sim-drive.eds: VendorNumber 0, ProductNumber "SCAR".
+        c.identity = Some(Identity { vendor_id: 0, product_code: 0x5343_4152, revision: None });
         c
     };
     let mut m = MasterConfig::new(node(MASTER), [drive(0), drive(1)]);

@@ -138,10 +138,13 @@ pub fn wait_for_file(path: &Path, timeout: Duration) {
 }
 
 /// The daemon's configuration for the vcan bench: examples/scarad-sim.toml on vcan0, with
-/// this test's socket and recording directory, and `edit` applied to the text.
+/// the simulated drive's data sheet for both drives, this test's socket and recording
+/// directory, and `edit` applied to the text.
 pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(workspace().join("examples/scarad-sim.toml")).expect("example config");
+    let sheet = workspace().join("examples/eds/vcan-sim-drive.eds");
     let text = text
+        .replacen("[drives]\n", &format!("[drives]\neds = [\"{0}\", \"{0}\"]\n", sheet.display()), 1)
         .replace("kind = \"sim\"", &format!("kind = \"socketcan\"\ninterface = \"{IFACE}\""))
         .replace("path = \"/tmp/scarad-sim.sock\"", &format!("path = \"{}\"", dir.join("scarad.sock").display()))
         .replace("directory = \"/tmp/scarad-sim-recordings\"", &format!("directory = \"{}\"", dir.display()));

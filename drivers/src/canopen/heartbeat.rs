@@ -105,6 +105,15 @@ impl<const N: usize> HeartbeatConsumer<N> {
         }
     }
 
+    /// Counts other proof of life of `node` at `now` (a PDO it answered a SYNC with) as its
+    /// heartbeat, where it has sent one before: its NMT state stays the last one reported.
+    pub fn refresh(&mut self, node: NodeId, now: Instant) {
+        if let Some(m) = self.nodes.iter_mut().find(|m| m.node == node && m.state.is_some()) {
+            m.last_seen = Some(now);
+            m.lost = false;
+        }
+    }
+
     /// Marks nodes silent for longer than their consumer time as lost and yields those that
     /// became lost in this call (each loss is reported once, until the node is heard again).
     pub fn check(&mut self, now: Instant) -> impl Iterator<Item = NodeId> + '_ {
@@ -133,6 +142,24 @@ impl<const N: usize> HeartbeatConsumer<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn other_proof_of_life_keeps_a_node_that_has_heartbeated_alive() {
+        let node = NodeId::new(3).unwrap();
+        let t0 = Instant::now();
+        let mut consumer = HeartbeatConsumer::new([(node, Duration::from_millis(100))]);
+        // Before its first heartbeat a PDO does not make it seen.
+        consumer.refresh(node, t0);
+        assert_eq!(consumer.health(node), Some(NodeHealth::NotSeen));
+        consumer.observe(node, NmtState::Operational, t0);
+        consumer.refresh(node, t0 + Duration::from_millis(90));
+        assert_eq!(consumer.check(t0 + Duration::from_millis(150)).count(), 0);
+        assert_eq!(consumer.health(node), Some(NodeHealth::Alive(NmtState::Operational)));
+        assert_eq!(consumer.check(t0 + Duration::from_millis(200)).collect::<Vec<_>>(), [node]);
+        // And brings a lost one back, as its heartbeat would.
+        consumer.refresh(node, t0 + Duration::from_millis(210));
+        assert_eq!(consumer.health(node), Some(NodeHealth::Alive(NmtState::Operational)));
+    }
 
     fn n(raw: u8) -> NodeId {
         NodeId::new(raw).unwrap()

@@ -125,6 +125,9 @@ pub struct DriveConfig {
     pub stop: Option<DriveStop>,
     /// The joint's holding brake, if the drive switches one: RPDO1 then also carries 0x60FE:01.
     pub brake: Option<HoldingBrake>,
+    /// The identity 0x1018 the drive must report at bring-up; `None` takes any (the device
+    /// type 0x1000 is checked for CiA 402 always).
+    pub identity: Option<super::datasheet::Identity>,
 }
 
 /// A configuration that cannot be written to a drive.
@@ -206,6 +209,30 @@ const TPDO2_MAP: [u32; 1] = [map(0x606C, 0, 32)];
 // TPDO transmission type 1: sent on every SYNC.
 const TPDO_ON_EVERY_SYNC: u8 = 1;
 
+/// A PDO the master maps on a drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PdoMap {
+    /// Its communication parameter object (0x1400…, 0x1800…).
+    pub comm: u16,
+    /// Its mapping parameter object (0x1600…, 0x1A00…).
+    pub mapping: u16,
+    /// Whether the drive transmits it.
+    pub tpdo: bool,
+    /// Its COB-ID.
+    pub cob: Cob,
+    /// The mapping entries, `index << 16 | sub << 8 | bits`.
+    pub entries: &'static [u32],
+    /// Its transmission type.
+    pub transmission: u8,
+}
+
+impl PdoMap {
+    /// The objects it maps, with their lengths in bits.
+    pub fn objects(&self) -> impl Iterator<Item = (ObjectAddr, u32)> + '_ {
+        self.entries.iter().map(|e| (ObjectAddr::new((e >> 16) as u16, (e >> 8) as u8), e & 0xFF))
+    }
+}
+
 fn ms16(node: NodeId, what: &'static str, d: Duration) -> Result<u16, ConfigError> {
     let ms = d.as_millis();
     u16::try_from(ms).ok().filter(|&m| m > 0).ok_or(ConfigError::TimeRange { node, what, ms })
@@ -227,6 +254,7 @@ impl DriveConfig {
             master_heartbeat: None,
             stop: Some(DriveStop::QuickStop { deceleration_rad_s2: DEFAULT_QUICK_STOP_DECELERATION_RAD_S2 }),
             brake: None,
+            identity: None,
         }
     }
 
@@ -242,6 +270,40 @@ impl DriveConfig {
         self.rpdo1_map().iter().map(|e| (e & 0xFF) as usize / 8).sum()
     }
 
+    /// The PDOs the master maps: TPDO1, RPDO1, and TPDO2 where it takes the velocity.
+    pub fn pdo_maps(&self) -> Vec<PdoMap> {
+        let n = self.node;
+        let mut maps = vec![
+            PdoMap {
+                comm: 0x1800,
+                mapping: 0x1A00,
+                tpdo: true,
+                cob: Cob::Tpdo1(n),
+                entries: &TPDO1_MAP,
+                transmission: TPDO_ON_EVERY_SYNC,
+            },
+            PdoMap {
+                comm: 0x1400,
+                mapping: 0x1600,
+                tpdo: false,
+                cob: Cob::Rpdo1(n),
+                entries: self.rpdo1_map(),
+                transmission: self.rpdo_transmission.type_code(),
+            },
+        ];
+        if self.velocity_tpdo {
+            maps.push(PdoMap {
+                comm: 0x1801,
+                mapping: 0x1A01,
+                tpdo: true,
+                cob: Cob::Tpdo2(n),
+                entries: &TPDO2_MAP,
+                transmission: TPDO_ON_EVERY_SYNC,
+            });
+        }
+        maps
+    }
+
     /// The SDO writes that configure the drive, in order. PDOs are disabled (COB-ID bit 31)
     /// and their mapping count zeroed before remapping, as CiA 301 requires, then re-enabled.
     pub fn sdo_writes(&self) -> Result<Vec<SdoWrite>, ConfigError> {
@@ -251,22 +313,18 @@ impl DriveConfig {
         }
         let period = ms16(n, "heartbeat period", self.heartbeat_period)?;
         let mut w = Vec::with_capacity(40);
-        let mut pdo = |comm: u16, mapping: u16, cob: Cob, entries: &[u32], kind: u8| {
-            let cob_id = u32::from(cob.id().raw());
-            w.push(SdoWrite::u32(comm, 1, cob_id | PDO_INVALID));
-            w.push(SdoWrite::u8(mapping, 0, 0));
-            for (sub, e) in (1u8..).zip(entries) {
-                w.push(SdoWrite::u32(mapping, sub, *e));
+        for pdo in self.pdo_maps() {
+            let cob_id = u32::from(pdo.cob.id().raw());
+            w.push(SdoWrite::u32(pdo.comm, 1, cob_id | PDO_INVALID));
+            w.push(SdoWrite::u8(pdo.mapping, 0, 0));
+            for (sub, e) in (1u8..).zip(pdo.entries) {
+                w.push(SdoWrite::u32(pdo.mapping, sub, *e));
             }
-            w.push(SdoWrite::u8(mapping, 0, entries.len() as u8));
-            w.push(SdoWrite::u8(comm, 2, kind));
-            w.push(SdoWrite::u32(comm, 1, cob_id));
-        };
-        pdo(0x1800, 0x1A00, Cob::Tpdo1(n), &TPDO1_MAP, TPDO_ON_EVERY_SYNC);
-        pdo(0x1400, 0x1600, Cob::Rpdo1(n), self.rpdo1_map(), self.rpdo_transmission.type_code());
-        if self.velocity_tpdo {
-            pdo(0x1801, 0x1A01, Cob::Tpdo2(n), &TPDO2_MAP, TPDO_ON_EVERY_SYNC);
-        } else {
+            w.push(SdoWrite::u8(pdo.mapping, 0, pdo.entries.len() as u8));
+            w.push(SdoWrite::u8(pdo.comm, 2, pdo.transmission));
+            w.push(SdoWrite::u32(pdo.comm, 1, cob_id));
+        }
+        if !self.velocity_tpdo {
             w.push(SdoWrite::u32(0x1801, 1, u32::from(Cob::Tpdo2(n).id().raw()) | PDO_INVALID));
         }
         w.push(SdoWrite::u16(0x1017, 0, period));

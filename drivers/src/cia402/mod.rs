@@ -2,14 +2,16 @@
 
 mod config;
 mod controlword;
+mod datasheet;
 mod scaling;
 mod state;
 
 pub use config::{
-    ConfigError, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, RpdoTransmission, SdoWrite,
+    ConfigError, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, PdoMap, RpdoTransmission, SdoWrite,
     DEFAULT_QUICK_STOP_DECELERATION_RAD_S2, DIGITAL_OUTPUT_BRAKE, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
     MODE_CST,
 };
 pub use controlword::{Command, DriveTarget, StateMachine};
+pub use datasheet::{DatasheetError, Identity, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 pub use scaling::{Direction, PositionScale, ScaleError, TorqueScale};
 pub use state::{DriveState, Statusword};

@@ -126,14 +126,31 @@ pub fn spawn_drive(bus: &MemoryBus, node_id: u8) -> DriveHandle {
     spawn_drive_on(bus.endpoint(), node_id)
 }
 
+/// The scripted drive's identity 0x1018: vendor-ID, product code, revision number.
+pub const SCRIPTED_IDENTITY: [u32; 3] = [0x0000_1234, 0x0402_0001, 7];
+
 /// Starts a drive on any transport (SocketCAN for the vcan0 test).
 pub fn spawn_drive_on<B: CanBus + Send + 'static>(ep: B, node_id: u8) -> DriveHandle {
+    spawn_drive_edited(ep, node_id, |_| {})
+}
+
+/// Starts a drive whose object dictionary at power-on `edit` has changed.
+pub fn spawn_drive_edited<B: CanBus + Send + 'static>(
+    ep: B,
+    node_id: u8,
+    edit: impl FnOnce(&mut BTreeMap<(u16, u8), Vec<u8>>),
+) -> DriveHandle {
     let controls = Arc::new(Controls::default());
     let observed = Arc::new(Mutex::new(Observed::default()));
     let mut od = BTreeMap::new();
+    od.insert((0x1000, 0), 0x0002_0192u32.to_le_bytes().to_vec()); // CiA 402 servo drive
     od.insert((0x1008, 0), b"scripted CiA 402 drive".to_vec()); // device name, segmented
     od.insert((0x1017, 0), vec![0, 0]);
+    for (sub, value) in (1..).zip(SCRIPTED_IDENTITY) {
+        od.insert((0x1018, sub), value.to_le_bytes().to_vec());
+    }
     od.insert((0x6061, 0), vec![0]);
+    edit(&mut od);
     let mut drive = Drive {
         node: node_id,
         ep,
