@@ -295,6 +295,42 @@ fn a_wrong_config_refuses_to_start_and_nothing_goes_on_the_bus() {
 
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn another_drives_data_sheet_is_refused_before_anything_is_enabled() {
+    require_vcan();
+    let dir = test_dir("wrong_datasheet");
+    let record = dir.join("plant.csv");
+    let _sim = start_sim(&dir);
+    let sheet_path = workspace().join("examples/eds/vcan-sim-drive.eds");
+    let sheet = std::fs::read_to_string(&sheet_path).unwrap();
+    // Another product, which the drive on the bus is not; and one that cannot map the torque.
+    let other = sheet.replacen("ProductNumber=0x53434152", "ProductNumber=0x00000402", 1);
+    let torque = "DataType=0x0003\nAccessType=rww\nDefaultValue=0\nPDOMapping=1\n\n[6072]";
+    let unmappable = sheet.replacen(torque, &torque.replace("PDOMapping=1", "PDOMapping=0"), 1);
+    assert_ne!(unmappable, sheet);
+    for (name, text, says) in [
+        ("other.eds", other, "node 2: product code 0x1018:02 is 0x53434152, the configured drive's is 0x00000402"),
+        ("unmappable.eds", unmappable, "node 2: object 0x6071:00 cannot be mapped into an RPDO"),
+    ] {
+        let file = dir.join(name);
+        std::fs::write(&file, text).unwrap();
+        let both = format!("eds = [\"{0}\", \"{0}\"]", sheet_path.display());
+        let config = daemon_config(&dir, |c| {
+            c.replace(&both, &format!("eds = [\"{}\", \"{}\"]", sheet_path.display(), file.display()))
+        });
+        let mut daemon = spawn_daemon(&dir, &config);
+        let code = daemon.wait(Duration::from_secs(30));
+        assert!(matches!(code, Some(c) if c != 0), "{name}: exit {code:?}");
+        let log = daemon.log();
+        assert!(log.contains(says), "{name}: {log}");
+    }
+    // Neither got as far as a SYNC: no drive was started, let alone enabled.
+    std::thread::sleep(Duration::from_millis(200));
+    let rows = std::fs::read_to_string(&record).unwrap_or_default().lines().count();
+    assert!(rows <= 1, "no SYNC reached the simulator ({rows} lines)");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn sigterm_stops_the_motion_and_disables_the_drives() {
     let mut b = Bench::start("sigterm", |c| c);
     enable(&b);
