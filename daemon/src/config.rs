@@ -104,6 +104,12 @@ pub struct DrivesSection {
     pub heartbeat_timeout_ms: u64,
     /// The drives go torque-off if the master's heartbeat is missing this long (ms).
     pub master_heartbeat_timeout_ms: u64,
+    /// How long bring-up waits for each SDO response (ms).
+    #[serde(default = "default_sdo_timeout_ms")]
+    pub sdo_timeout_ms: u64,
+    /// How many times bring-up sends an SDO request again after its response timed out.
+    #[serde(default = "default_sdo_retries")]
+    pub sdo_retries: u8,
     /// Which joints have a holding brake (the drive's brake output); none by default.
     #[serde(default)]
     pub brake: [bool; 2],
@@ -127,6 +133,20 @@ pub struct DrivesSection {
     #[serde(skip)]
     pub datasheets: Option<[Eds; 2]>,
 }
+
+fn default_sdo_timeout_ms() -> u64 {
+    100
+}
+
+fn default_sdo_retries() -> u8 {
+    2
+}
+
+/// The longest SDO response timeout the configuration takes (ms): bring-up waits up to this
+/// times the retries for each object.
+const MAX_SDO_TIMEOUT_MS: u64 = 5000;
+/// The most SDO retries the configuration takes.
+const MAX_SDO_RETRIES: u8 = 10;
 
 /// Encoder direction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -534,6 +554,8 @@ impl Config {
             master_lost_after..=MAX_TIMEOUT_MS,
             "ms",
         )?;
+        in_range("drives.sdo_timeout_ms", &[d.sdo_timeout_ms], 1..=MAX_SDO_TIMEOUT_MS, "ms")?;
+        in_range("drives.sdo_retries", &[d.sdo_retries], 0..=MAX_SDO_RETRIES, "retries")?;
         // 0x6076 is a u32 of mN m.
         positive_at_most("drives.rated_torque_nm", &d.rated_torque_nm, f64::from(u32::MAX) / 1e3, "N m")?;
         for j in 0..2 {
@@ -728,6 +750,16 @@ mod tests {
                 "`drives.heartbeat_timeout_ms`: = 100000000 ms, outside the allowed [101, 1000] ms",
             ),
             ("heartbeat_ms", "heartbeat_ms = 0", "`drives.heartbeat_ms`: = 0 ms, outside the allowed [1, 500] ms"),
+            (
+                "sdo_timeout_ms",
+                "sdo_timeout_ms = 0",
+                "`drives.sdo_timeout_ms`: = 0 ms, outside the allowed [1, 5000] ms",
+            ),
+            (
+                "sdo_retries",
+                "sdo_retries = 11",
+                "`drives.sdo_retries`: = 11 retries, outside the allowed [0, 10] retries",
+            ),
             (
                 "master_heartbeat_timeout_ms",
                 "master_heartbeat_timeout_ms = 2",

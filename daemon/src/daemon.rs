@@ -14,6 +14,7 @@ use crate::supervisor::SupervisorConfig;
 use anyhow::{bail, Context};
 use scarad_control::{Controller, JointVector};
 use scarad_drivers::bus::{CanBus, SocketCanBus};
+use scarad_drivers::canopen::sdo::SdoClient;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::HoldingBrake;
 use scarad_drivers::{Master, MasterConfig};
@@ -65,6 +66,8 @@ fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
     let [Ok(d1), Ok(d2)] = drives else { bail!("drive configuration: {drives:?}") };
     let mut m = MasterConfig::new(NodeId::new(config.drives.master_node).expect("validated"), [d1, d2]);
     m.cycle_period = config.period();
+    m.sdo =
+        SdoClient { timeout: Duration::from_millis(config.drives.sdo_timeout_ms), retries: config.drives.sdo_retries };
     // Three heartbeats per consumer time, so one lost frame does not trip the drives.
     m.heartbeat_period = master_timeout / 3;
     // In lockstep (simulated drives only) a drive that answers the SYNCs is alive: its

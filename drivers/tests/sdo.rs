@@ -10,7 +10,7 @@ use scarad_drivers::bus::{BusEvent, CanBus, MemoryBus};
 use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr, SdoClient, SdoError};
 
 fn client() -> SdoClient {
-    SdoClient { timeout: Duration::from_millis(200) }
+    SdoClient { timeout: Duration::from_millis(200), retries: 0 }
 }
 
 #[test]
@@ -92,9 +92,33 @@ fn silent_server_times_out() {
     let mut master = bus.endpoint();
     let drive = spawn_drive(&bus, 1);
     drive.controls.mute_sdo.store(true, SeqCst);
-    let sdo = SdoClient { timeout: Duration::from_millis(30) };
+    let sdo = SdoClient { timeout: Duration::from_millis(30), retries: 0 };
     let start = Instant::now();
     let err = sdo.download(&mut master, node(1), ObjectAddr::new(0x6060, 0), &[10]).unwrap_err();
     assert!(matches!(err, SdoError::ClientAbort { code: AbortCode::TIMEOUT, .. }), "{err}");
     assert!(start.elapsed() >= Duration::from_millis(30));
+}
+
+#[test]
+fn a_transfer_that_times_out_is_tried_again_as_often_as_configured() {
+    let bus = MemoryBus::new();
+    let mut master = bus.endpoint();
+    let drive = spawn_drive(&bus, 1);
+    let addr = ObjectAddr::new(0x6060, 0);
+    for (retries, ignored, succeeds) in [(2, 2, true), (1, 2, false), (0, 1, false)] {
+        drive.controls.ignore_sdo_requests.store(ignored, SeqCst);
+        let sdo = SdoClient { timeout: Duration::from_millis(30), retries };
+        let result = sdo.download(&mut master, node(1), addr, &[10]);
+        assert_eq!(result.is_ok(), succeeds, "{retries} retries, {ignored} requests lost: {result:?}");
+        if !succeeds {
+            assert!(matches!(result, Err(SdoError::ClientAbort { code: AbortCode::TIMEOUT, .. })));
+        }
+        drive.controls.ignore_sdo_requests.store(0, SeqCst);
+    }
+    // An abort by the drive is an answer, not tried again: an upload of a missing object.
+    let sdo = SdoClient { timeout: Duration::from_millis(30), retries: 3 };
+    let start = Instant::now();
+    let e = sdo.upload(&mut master, node(1), ObjectAddr::new(0x2FFF, 9)).unwrap_err();
+    assert!(matches!(e, SdoError::Aborted { .. }), "{e}");
+    assert!(start.elapsed() < Duration::from_millis(30));
 }

@@ -37,6 +37,7 @@ fuzz_target!(|input: &[u8]| {
     };
     let client = SdoClient {
         timeout: Duration::ZERO,
+        retries: mode >> 6,
     };
     let node = NodeId::new(1).unwrap();
     let addr = ObjectAddr::new(0x1008, 0);

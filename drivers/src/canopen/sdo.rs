@@ -193,12 +193,15 @@ pub fn encode_abort(to: Cob, addr: ObjectAddr, code: AbortCode) -> Frame {
 pub struct SdoClient {
     /// How long to wait for each response before aborting with [`AbortCode::TIMEOUT`].
     pub timeout: Duration,
+    /// How many times a transfer that timed out is tried again from its start (the client has
+    /// aborted it on the server first). A lost frame on a real bus, a server slow once.
+    pub retries: u8,
 }
 
 impl Default for SdoClient {
-    /// 100 ms per response, comfortably above a drive's typical few-ms SDO latency.
+    /// 100 ms per response, comfortably above a drive's typical few-ms SDO latency; no retry.
     fn default() -> Self {
-        Self { timeout: Duration::from_millis(100) }
+        Self { timeout: Duration::from_millis(100), retries: 0 }
     }
 }
 
@@ -323,9 +326,20 @@ impl<B: CanBus> Transfer<'_, B> {
 }
 
 impl SdoClient {
+    /// Runs `transfer` until it does not time out, at most `1 + retries` times.
+    fn with_retries<T>(&self, mut transfer: impl FnMut() -> Result<T, SdoError>) -> Result<T, SdoError> {
+        let mut left = self.retries;
+        loop {
+            match transfer() {
+                Err(SdoError::ClientAbort { code: AbortCode::TIMEOUT, .. }) if left > 0 => left -= 1,
+                done => return done,
+            }
+        }
+    }
+
     /// Reads object `addr` of `node`, expedited or segmented as the server chooses.
     pub fn upload<B: CanBus>(&self, bus: &mut B, node: NodeId, addr: ObjectAddr) -> Result<Vec<u8>, SdoError> {
-        Transfer { bus, node, addr, timeout: self.timeout }.upload()
+        self.with_retries(|| Transfer { bus: &mut *bus, node, addr, timeout: self.timeout }.upload())
     }
 
     /// Reads an object of exactly `L` bytes (e.g. `L = 2` for a u16).
@@ -352,7 +366,7 @@ impl SdoClient {
         addr: ObjectAddr,
         value: &[u8],
     ) -> Result<(), SdoError> {
-        Transfer { bus, node, addr, timeout: self.timeout }.download(value)
+        self.with_retries(|| Transfer { bus: &mut *bus, node, addr, timeout: self.timeout }.download(value))
     }
 }
 

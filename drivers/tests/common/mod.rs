@@ -31,6 +31,8 @@ pub struct Controls {
     pub mute_heartbeat: AtomicBool,
     pub mute_tpdo: AtomicBool,
     pub mute_sdo: AtomicBool,
+    /// Ignore this many more SDO requests (a lost request or response on a real bus).
+    pub ignore_sdo_requests: AtomicU32,
     /// Send segmented upload responses with the toggle bit wrong.
     pub bad_toggle: AtomicBool,
     /// Delay the TPDOs by this many ms after the SYNC.
@@ -219,6 +221,11 @@ impl<B: CanBus> Drive<B> {
                 // Mapped third, as the master maps 0x60FE:01.
                 self.latched_outputs = (d.len() == 8).then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]));
             }
+            // A lost request: the client's abort that follows its timeout is not one.
+            _ if id == 0x600 + me
+                && d.len() == 8
+                && d[0] != 0x80
+                && self.controls.ignore_sdo_requests.fetch_update(SeqCst, SeqCst, |n| n.checked_sub(1)).is_ok() => {}
             _ if id == 0x600 + me && d.len() == 8 && !self.controls.mute_sdo.load(SeqCst) => {
                 // A client's abort gets no answer (CiA 301).
                 if let Some(reply) = self.sdo(d.try_into().unwrap()) {
