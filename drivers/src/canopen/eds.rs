@@ -370,9 +370,11 @@ pub enum EdsErrorKind {
     MissingMandatory(u16),
 }
 
-/// A section as read: its name, header line and keys (lower case) with their lines.
+/// A section as read: its name, what the name makes it, its header line and keys (lower case)
+/// with their lines.
 struct Section {
     name: String,
+    role: SectionRole,
     line: usize,
     keys: BTreeMap<String, (String, usize)>,
 }
@@ -450,7 +452,7 @@ fn sections(text: &str) -> Result<Vec<Section>, EdsError> {
                 return Err(EdsError { line, kind: EdsErrorKind::DuplicateSection { name: name.to_string(), first } });
             }
             seen.insert(normalised, line);
-            sections.push(Section { name: name.to_string(), line, keys: BTreeMap::new() });
+            sections.push(Section { name: name.to_string(), role: role(name), line, keys: BTreeMap::new() });
             continue;
         }
         let Some((key, value)) = trimmed.split_once('=').filter(|(key, _)| !key.trim().is_empty()) else {
@@ -531,7 +533,7 @@ impl Eds {
         let mut objects: BTreeMap<u16, Object> = BTreeMap::new();
         let mut compact = Vec::new();
         for section in sections.iter() {
-            if let SectionRole::Object(index) = role(&section.name) {
+            if let SectionRole::Object(index) = section.role {
                 objects.insert(index, object(section, index, &sections)?);
                 if section.get("compactsubobj").is_some() {
                     compact.push(index);
@@ -539,7 +541,7 @@ impl Eds {
             }
         }
         for section in sections.iter() {
-            let index = match role(&section.name) {
+            let index = match section.role {
                 SectionRole::SubIndex(index, _)
                 | SectionRole::CompactNames(index)
                 | SectionRole::CompactValues(index) => index,
@@ -549,7 +551,7 @@ impl Eds {
                 |why| section.error(0, EdsErrorKind::StraySubIndex { section: section.name.clone(), index, why });
             let Some(object) = objects.get(&index) else { return Err(stray("has no section of its own")) };
             let compact = compact.contains(&index);
-            match role(&section.name) {
+            match section.role {
                 SectionRole::SubIndex(..) if !object.kind.has_sub_indices() => return Err(stray("has no sub-indices")),
                 SectionRole::SubIndex(..) if compact => return Err(stray("gives CompactSubObj")),
                 SectionRole::CompactNames(_) | SectionRole::CompactValues(_) if !compact => {
@@ -591,19 +593,18 @@ impl Eds {
 fn check_spellings(sections: &[Section]) -> Result<(), EdsError> {
     let mut seen: BTreeMap<SectionRole, usize> = BTreeMap::new();
     for section in sections {
-        let role = role(&section.name);
-        if role == SectionRole::Other {
+        if section.role == SectionRole::Other {
             continue;
         }
-        if let Some(&first) = seen.get(&role) {
-            let kind = match role {
+        if let Some(&first) = seen.get(&section.role) {
+            let kind = match section.role {
                 SectionRole::Object(index) => EdsErrorKind::DuplicateObject { index, sub: 0, first },
                 SectionRole::SubIndex(index, sub) => EdsErrorKind::DuplicateObject { index, sub, first },
                 _ => EdsErrorKind::DuplicateSection { name: section.name.clone(), first },
             };
             return Err(section.error(0, kind));
         }
-        seen.insert(role, section.line);
+        seen.insert(section.role, section.line);
     }
     Ok(())
 }
@@ -635,7 +636,7 @@ fn object(section: &Section, index: u16, sections: &[Section]) -> Result<Object,
         return Ok(Object { index, name, kind, entries, line: section.line });
     }
     for sub_section in sections {
-        let SectionRole::SubIndex(of, sub) = role(&sub_section.name) else { continue };
+        let SectionRole::SubIndex(of, sub) = sub_section.role else { continue };
         if of != index {
             continue;
         }
@@ -676,7 +677,7 @@ fn compact_entries(
         entries.insert(sub, Entry { name: format!("{}{sub}", element.name), ..element.clone() });
     }
     for (role_of, values) in [(SectionRole::CompactNames(index), false), (SectionRole::CompactValues(index), true)] {
-        let Some(companion) = sections.iter().find(|s| role(&s.name) == role_of) else { continue };
+        let Some(companion) = sections.iter().find(|s| s.role == role_of) else { continue };
         for (key, (text, line)) in &companion.keys {
             if key == "nrofentries" {
                 continue;
