@@ -6,8 +6,23 @@
 //! | RPDO1 | 0x200 + node | controlword 0x6040 u16, target torque 0x6071 i16, with a holding brake also digital outputs 0x60FE:01 u32 |
 //! | TPDO2 | 0x280 + node | velocity actual 0x606C i32 |
 
+use super::sdo::ObjectAddr;
 use super::{exact, Cob, DecodeError, NodeId};
 use crate::frame::Frame;
+
+/// COB-ID entry (0x1400…:01, 0x1800…:01) bit 31: the PDO is not valid, as while it is remapped.
+pub const PDO_INVALID: u32 = 1 << 31;
+
+/// A PDO mapping entry (0x1600…, 0x1A00… sub-indices 1…) as CiA 301 packs it:
+/// `index << 16 | sub << 8 | length in bits`.
+pub const fn mapping_entry(index: u16, sub: u8, bits: u8) -> u32 {
+    (index as u32) << 16 | (sub as u32) << 8 | bits as u32
+}
+
+/// The object a mapping entry maps, and its length in bits.
+pub const fn mapped_object(entry: u32) -> (ObjectAddr, u32) {
+    (ObjectAddr::new((entry >> 16) as u16, (entry >> 8) as u8), entry & 0xFF)
+}
 
 /// TPDO1, drive → master, sent on every SYNC.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]

@@ -5,6 +5,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 use super::scaling::{PositionScale, ScaleError, TorqueScale};
+use crate::canopen::pdo::{mapped_object, mapping_entry, PDO_INVALID};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::{Cob, NodeId};
 
@@ -195,17 +196,12 @@ impl SdoWrite {
     }
 }
 
-// COB-ID entry bit 31: the PDO is not valid (disabled) while it is remapped.
-const PDO_INVALID: u32 = 1 << 31;
-// A mapping entry: index << 16 | sub << 8 | bit length.
-const fn map(index: u16, sub: u8, bits: u8) -> u32 {
-    (index as u32) << 16 | (sub as u32) << 8 | bits as u32
-}
-const TPDO1_MAP: [u32; 3] = [map(0x6041, 0, 16), map(0x6064, 0, 32), map(0x6077, 0, 16)];
-const RPDO1_MAP: [u32; 2] = [map(0x6040, 0, 16), map(0x6071, 0, 16)];
+const TPDO1_MAP: [u32; 3] = [mapping_entry(0x6041, 0, 16), mapping_entry(0x6064, 0, 32), mapping_entry(0x6077, 0, 16)];
+const RPDO1_MAP: [u32; 2] = [mapping_entry(0x6040, 0, 16), mapping_entry(0x6071, 0, 16)];
 // With a brake, the digital outputs fill the frame: 2 + 2 + 4 bytes.
-const RPDO1_BRAKE_MAP: [u32; 3] = [map(0x6040, 0, 16), map(0x6071, 0, 16), map(0x60FE, 1, 32)];
-const TPDO2_MAP: [u32; 1] = [map(0x606C, 0, 32)];
+const RPDO1_BRAKE_MAP: [u32; 3] =
+    [mapping_entry(0x6040, 0, 16), mapping_entry(0x6071, 0, 16), mapping_entry(0x60FE, 1, 32)];
+const TPDO2_MAP: [u32; 1] = [mapping_entry(0x606C, 0, 32)];
 // TPDO transmission type 1: sent on every SYNC.
 const TPDO_ON_EVERY_SYNC: u8 = 1;
 
@@ -229,7 +225,7 @@ pub struct PdoMap {
 impl PdoMap {
     /// The objects it maps, with their lengths in bits.
     pub fn objects(&self) -> impl Iterator<Item = (ObjectAddr, u32)> + '_ {
-        self.entries.iter().map(|e| (ObjectAddr::new((e >> 16) as u16, (e >> 8) as u8), e & 0xFF))
+        self.entries.iter().map(|&e| mapped_object(e))
     }
 }
 
@@ -267,7 +263,7 @@ impl DriveConfig {
 
     /// RPDO1's length in bytes: 4, or 8 with the digital outputs of a brake.
     pub fn rpdo1_bytes(&self) -> usize {
-        self.rpdo1_map().iter().map(|e| (e & 0xFF) as usize / 8).sum()
+        self.rpdo1_map().iter().map(|&e| mapped_object(e).1 as usize / 8).sum()
     }
 
     /// The PDOs the master maps: TPDO1, RPDO1, and TPDO2 where it takes the velocity.

@@ -10,10 +10,11 @@
 pub mod od;
 pub mod sdo_server;
 
-use od::{DriveDescription, ObjectDictionary, Value, PDO_INVALID};
+use od::{DriveDescription, ObjectDictionary, Value};
 use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
 use scarad_drivers::canopen::nmt::{NmtCommand, NmtState, NmtTarget};
+use scarad_drivers::canopen::pdo::PDO_INVALID;
 use scarad_drivers::canopen::{Cob, NodeId};
 use scarad_drivers::cia402::{DriveState, Statusword, DIGITAL_OUTPUT_BRAKE};
 use scarad_drivers::Frame;

@@ -6,6 +6,7 @@
 
 use super::DriveParams;
 use scarad_drivers::canopen::eds::{DataType, DefaultValue, Eds, Entry as EdsEntry};
+use scarad_drivers::canopen::pdo::{mapped_object, PDO_INVALID};
 use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -224,8 +225,6 @@ fn initial_value(entry: &EdsEntry, node: u8) -> Result<Value, String> {
         other => return Err(format!("vcan-sim does not emulate {other:?} objects")),
     })
 }
-/// COB-ID bit 31: the PDO does not exist / is not valid.
-pub const PDO_INVALID: u32 = 1 << 31;
 
 /// The object dictionary of one drive.
 #[derive(Debug, Clone)]
@@ -348,8 +347,7 @@ impl ObjectDictionary {
     }
 
     fn check_mappable(&self, entry: u32) -> Result<(ObjectAddr, u32), AbortCode> {
-        let addr = ObjectAddr::new((entry >> 16) as u16, (entry >> 8) as u8);
-        let bits = entry & 0xFF;
+        let (addr, bits) = mapped_object(entry);
         let target = self.entries.get(&(addr.index, addr.sub)).ok_or(ABORT_NOT_MAPPABLE)?;
         if !target.mappable || target.value.bits() != bits {
             return Err(ABORT_NOT_MAPPABLE);
