@@ -200,11 +200,6 @@ impl DriveDescription {
         }
         Ok(DriveDescription { eds })
     }
-
-    /// Its data sheet.
-    pub fn eds(&self) -> &Eds {
-        &self.eds
-    }
 }
 
 /// An entry's power-on value on node `node`: its default, else zero or an empty string.
