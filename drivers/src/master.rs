@@ -519,9 +519,8 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             return Ok(None);
         }
         // A drive that booted before us, with its heartbeat disabled, answers an SDO.
-        let sdo = self.sdo;
-        if let Ok(device_type) = sdo.upload_exact::<_, 4>(&mut Serviced(self), node, DEVICE_TYPE) {
-            return Ok(Some(u32::from_le_bytes(device_type)));
+        if let Ok(device_type) = self.read_u32(node, DEVICE_TYPE) {
+            return Ok(Some(device_type));
         }
         // Else make it announce itself.
         self.nmt(NmtCommand::ResetCommunication, NmtTarget::Node(node))?;
@@ -532,18 +531,20 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         }
     }
 
+    /// An UNSIGNED32 object of `node`, by SDO.
+    fn read_u32(&mut self, node: NodeId, addr: ObjectAddr) -> Result<u32, SdoError> {
+        let sdo = self.sdo;
+        Ok(u32::from_le_bytes(sdo.upload_exact::<_, 4>(&mut Serviced(self), node, addr)?))
+    }
+
     /// Checks the drive's device type (`device_type`, or read) and identity: a CiA 402 drive,
     /// the configured one.
     fn check_identity(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
         let config = self.drives[axis].config;
         let node = config.node;
-        let sdo = self.sdo;
-        let mut read = |addr| -> Result<u32, BringUpError> {
-            Ok(u32::from_le_bytes(sdo.upload_exact::<_, 4>(&mut Serviced(self), node, addr)?))
-        };
         let device_type = match device_type {
             Some(known) => known,
-            None => read(DEVICE_TYPE)?,
+            None => self.read_u32(node, DEVICE_TYPE)?,
         };
         if device_type & 0xFFFF != PROFILE_402 {
             return Err(BringUpError::NotADrive { node, got: device_type });
@@ -556,7 +557,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         ];
         for (what, addr, expected) in parts {
             let Some(expected) = expected else { continue };
-            let got = read(addr)?;
+            let got = self.read_u32(node, addr)?;
             if got != expected {
                 return Err(BringUpError::WrongIdentity { node, what, addr, expected, got });
             }
