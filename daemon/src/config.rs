@@ -287,25 +287,22 @@ pub struct RecordingSection {
 impl Config {
     /// Reads and checks a configuration file, with the drives' data sheets it names.
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
-        let mut config: Config = scarad_config::load(file)?;
-        config.read_datasheets(file)?;
-        Ok(config)
+        scarad_config::load(file).and_then(|config: Config| config.with_datasheets(file))
     }
 
     /// Parses and checks configuration text; `file` names it in errors, and relative data
     /// sheet paths are from its directory.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let mut config: Config = scarad_config::parse(text, file)?;
-        config.read_datasheets(file)?;
-        Ok(config)
+        scarad_config::parse(text, file).and_then(|config: Config| config.with_datasheets(file))
     }
 
-    /// Reads `drives.eds` and checks each drive's configuration against its data sheet.
-    fn read_datasheets(&mut self, file: &Path) -> Result<(), ConfigError> {
-        let Some(paths) = &self.drives.eds else { return Ok(()) };
+    /// This configuration of `file` with the data sheets `drives.eds` names, each drive's
+    /// configuration checked against its sheet.
+    fn with_datasheets(mut self, file: &Path) -> Result<Config, ConfigError> {
+        let Some(paths) = &self.drives.eds else { return Ok(self) };
         let bad = |message: String| ConfigError::invalid(file, ("drives.eds", message));
         let directory = file.parent().unwrap_or(Path::new(""));
-        let sheets = paths.clone().map(|path| Eds::load(&directory.join(path)));
+        let sheets = paths.each_ref().map(|path| Eds::load(&directory.join(path)));
         let [Ok(first), Ok(second)] = sheets else {
             let why = sheets.into_iter().find_map(Result::err).expect("one failed");
             return Err(bad(why));
@@ -320,7 +317,7 @@ impl Config {
                 return Err(bad(format!("[{j}] {}: gives no VendorNumber and ProductNumber", path.display())));
             }
         }
-        Ok(())
+        Ok(self)
     }
 
     /// The arm's link lengths.
