@@ -48,7 +48,7 @@ pub struct ControllerSection {
     #[serde(default)]
     pub estimator_holding_bandwidth_rad_s: Option<[f64; 2]>,
     /// The bandwidth of the PD's own estimate while moving (rad/s), at most the estimator's;
-    /// by default 15 times `√kp` (`FEEDBACK_BANDWIDTH_PER_PD_POLE`), at most the estimator's.
+    /// by default 15 times `√kp` (`FEEDBACK_BANDWIDTH_PER_PD_POLE`).
     #[serde(default)]
     pub estimator_feedback_bandwidth_rad_s: Option<[f64; 2]>,
     /// Half-width of the window around a setpoint at rest in which a stopped joint holds

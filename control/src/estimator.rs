@@ -47,7 +47,7 @@ pub struct EstimatorConfig<const N: usize> {
     pub holding_bandwidth_rad_s: JointVector<N>,
     /// Bandwidth of the PD's own estimate while moving (rad/s), at most `bandwidth_rad_s`.
     /// The DOB built on the estimate needs it fast; the PD's `K_d M̂` turns its noise into
-    /// torque, and needs it only a few times faster than its own poles.
+    /// torque, and needs it only some fifteen times faster than its own poles.
     pub feedback_bandwidth_rad_s: JointVector<N>,
 }
 

@@ -136,8 +136,9 @@ struct Estimating {
 }
 
 /// A second estimate of the same readings and model for the PD alone, slower than the one the
-/// DOB is built on: the DOB needs its estimate a few times faster than its `Q`, while the PD's
-/// `K_d M̂` turns the estimate's noise into torque and needs only a few times its own poles.
+/// DOB is built on: the DOB needs its estimate three times faster than its `Q`, while the PD's
+/// `K_d M̂` turns the estimate's noise into torque and needs it only some fifteen times faster
+/// than its own poles.
 #[derive(Debug, Clone)]
 struct Feedback {
     estimator: StateEstimator<2>,
