@@ -39,16 +39,6 @@ impl<const N: usize> JointSetpoint<N> {
     pub fn hold(q: JointVector<N>) -> Self {
         JointSetpoint { position: q, velocity: JointVector::zeros(), acceleration: JointVector::zeros() }
     }
-
-    /// Where this setpoint will be `period_s` on at its acceleration: what a command that acts
-    /// one period late must track.
-    pub fn one_period_on(&self, period_s: f64) -> Self {
-        JointSetpoint {
-            position: self.position + self.velocity * period_s + self.acceleration * (0.5 * period_s * period_s),
-            velocity: self.velocity + self.acceleration * period_s,
-            acceleration: self.acceleration,
-        }
-    }
 }
 
 /// The PD torque on SERD (N m) for nominal inertias `M̂_ii`.

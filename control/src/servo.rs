@@ -3,7 +3,9 @@
 //! a low-pass), the DOB, PD on SERD within the bound `τ_max = τ_lim − δ̂` that the DOB leaves
 //! it, the clip to `±τ_lim`, and the actuation delay: the DOB (and the estimator) are fed the
 //! torque in force over each period, and with the estimator under a one-period delay the PD
-//! acts on the state predicted for the instant its command will act. One sample is
+//! acts on the state predicted for the instant its command will act, against this sample's
+//! setpoint: the setpoint is the arm's one period on, so that the acceleration a reference
+//! chose for this period is the one the command acts with. One sample is
 //! [`JointServo::sense`] (what the arm did) and then [`JointServo::actuate`] (the command for a
 //! joint setpoint); the reference in between may use what was sensed.
 
@@ -351,8 +353,11 @@ impl JointServo {
 
     /// What the PD acts on and tracks: with the estimator, its own estimate where it has one,
     /// and under a one-period actuation delay the state one period on under the torque in
-    /// flight and the setpoint there (the command made now acts then); with the low-pass, the
-    /// setpoint's velocity seen through the measurement's filter.
+    /// flight (the command made now acts then); with the low-pass, the setpoint's velocity seen
+    /// through the measurement's filter. The setpoint is this sample's either way: under the
+    /// delay the arm follows it one period behind. Tracking the setpoint one period on instead
+    /// would ask the first period of every acceleration of a torque already sent, and a joint
+    /// that accelerates at its torque limit never makes that period up.
     fn acting(&mut self, measured: &Measurement) -> (JointState<2>, JointSetpoint<2>) {
         let estimated = measured.state();
         match &mut self.sensing {
@@ -364,7 +369,7 @@ impl JointServo {
                 if self.delayed {
                     let in_flight =
                         (self.previous_command - measured.disturbance_nm).component_div(&self.nominal_inertia_kgm2);
-                    (e.estimator.predicted(&own, &in_flight), self.setpoint.one_period_on(self.period_s))
+                    (e.estimator.predicted(&own, &in_flight), self.setpoint)
                 } else {
                     (own, self.setpoint)
                 }
@@ -652,15 +657,37 @@ mod tests {
         }
     }
 
-    #[test]
-    fn under_a_delay_the_pd_acts_on_the_state_when_its_command_acts() {
-        // SERD exactly (M̂ q̈ = τ, no disturbance) with the command applied one period late:
-        // the PD's torque is the PD law on the true state one period on, against the setpoint
-        // there, though that state is not yet read.
+    /// SERD exactly (`M̂ q̈ = τ`, no disturbance) with the command applied one period late, from
+    /// `q`, `v` with nothing in flight: each sample's PD torque, its value by the PD law on the
+    /// true state one period on against `setpoint(k)`, and the arm's position one period on.
+    fn delayed_double_integrator(
+        setpoint: impl Fn(usize) -> JointSetpoint<2>,
+        mut q: JointVector<2>,
+        mut v: JointVector<2>,
+        samples: usize,
+    ) -> Vec<(JointVector<2>, JointVector<2>, JointVector<2>)> {
         let mut servo = estimating(Mode::Pd, 1, 3000.0);
         let m = JointVector::<2>::new(2.28, 0.1);
         let gains = reference_config(Mode::Pd).gains;
-        let (mut q, mut v, mut in_flight) = (Q0, JointVector::<2>::new(0.3, -0.2), JointVector::<2>::zeros());
+        let mut in_flight = JointVector::<2>::zeros();
+        (0..samples)
+            .map(|k| {
+                let measured = servo.sense(&q);
+                let out = servo.actuate(&measured, Some(setpoint(k)), None);
+                // The arm over this period, under the command in flight.
+                let a = in_flight.component_div(&m);
+                q += v * 1e-4 + a * 0.5e-8;
+                v += a * 1e-4;
+                in_flight = out.torque_nm;
+                (out.pd_torque_nm, pd_torque(&gains, &m, &setpoint(k), &q, &v), q)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn under_a_delay_the_pd_acts_on_the_state_when_its_command_acts() {
+        // The PD's torque is the PD law on the true state one period on, though that state is
+        // not yet read, against the setpoint of the sample.
         let setpoint = |k: usize| {
             let t = k as f64 * 1e-4;
             JointSetpoint {
@@ -669,23 +696,32 @@ mod tests {
                 acceleration: JointVector::<2>::new(1.0, -0.4),
             }
         };
-        let mut checked = 0;
-        for k in 0..400 {
-            let measured = servo.sense(&q);
-            let out = servo.actuate(&measured, Some(setpoint(k)), None);
-            // The arm over this period, under the command in flight.
-            let a = in_flight.component_div(&m);
-            q += v * 1e-4 + a * 0.5e-8;
-            v += a * 1e-4;
-            in_flight = out.torque_nm;
-            // From rest, the estimate has converged to the arm's motion within 150 periods.
-            if k >= 150 {
-                let expected = pd_torque(&gains, &m, &setpoint(k).one_period_on(1e-4), &q, &v);
-                assert!((out.pd_torque_nm - expected).norm() < 1e-6, "{k}: {} vs {expected}", out.pd_torque_nm);
-                checked += 1;
-            }
+        let samples = delayed_double_integrator(setpoint, Q0, JointVector::<2>::new(0.3, -0.2), 400);
+        // From rest, the estimate has converged to the arm's motion within 150 periods.
+        for (k, (pd, expected, _)) in samples.iter().enumerate().skip(150) {
+            assert!((pd - expected).norm() < 1e-6, "{k}: {pd} vs {expected}");
         }
-        assert_eq!(checked, 250);
+    }
+
+    #[test]
+    fn under_a_delay_an_acceleration_from_rest_is_followed_one_period_behind_without_correction() {
+        // From rest on a setpoint accelerating at 40 rad/s² from the first sample: the command
+        // made at sample k acts over the period the setpoint accelerates in at sample k + 1, so
+        // the arm is where setpoint k is one period on, and the PD has nothing to correct: its
+        // torque is the feed-forward M̂ q̈ throughout. A PD that tracked the setpoint one period
+        // on would start a period behind and correct it.
+        let acceleration = JointVector::<2>::new(40.0, -40.0);
+        let setpoint = |k: usize| {
+            let t = k as f64 * 1e-4;
+            JointSetpoint { position: Q0 + acceleration * (0.5 * t * t), velocity: acceleration * t, acceleration }
+        };
+        let feed_forward = acceleration.component_mul(&JointVector::<2>::new(2.28, 0.1));
+        for (k, (pd, _, q)) in
+            delayed_double_integrator(setpoint, Q0, JointVector::<2>::zeros(), 200).iter().enumerate()
+        {
+            assert!((pd - feed_forward).norm() < 1e-9, "{k}: {pd} vs {feed_forward}");
+            assert!((q - setpoint(k).position).norm() < 1e-12, "{k}: {q} vs {}", setpoint(k).position);
+        }
     }
 
     #[test]

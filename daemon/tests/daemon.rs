@@ -157,14 +157,14 @@ fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
     let motion = LineMotion::read(&recording, Span::Seconds(1.0)).unwrap();
     let mass = motion.identified_tip_mass_kg().expect("a tip mass identified during the motion");
     assert!((mass - 2.0).abs() < 0.3, "identified {mass} kg");
-    // Measured on the encoders through the whole motion: within 1.5 mm of the line at the
-    // bus rate with its actuation delay (0.78 mm; offline 0.78 mm too), at most 0.3 mm past
-    // the end (0.26 mm: joint 2's inertia is five times the nominal 0.1 kg m² with 2 kg at the
-    // tip, and its PD at -120 rad/s rings on the stop; at -60 rad/s 1.10 and 0.16 mm). Planned
-    // on SERD alone it overshot by 95 mm.
+    // Measured on the encoders through the whole motion: within 0.6 mm of the line at the bus
+    // rate with its actuation delay (0.45 mm; offline 0.42 mm). It ends within 0.5 mm past the
+    // end (0.44 mm): joint 2's inertia is five times the nominal 0.1 kg m² with 2 kg at the tip,
+    // and the DOB that makes up the difference one period late costs the PD at -120 rad/s its
+    // damping, so the arm rings on the stop. Planned on SERD alone it overshot by 95 mm.
     let line = GeometricPath::line(start, direction, 0.8).unwrap();
     let m = motion.run(&line, &TwoLink { l1: 0.45, l2: 0.45 }, 1e-3).metrics;
-    assert!(m.max_dev_mm <= 1.5 && m.overshoot_mm <= 0.3 && m.end_err_mm <= 0.1, "{m:?}");
+    assert!(m.max_dev_mm <= 0.6 && m.overshoot_mm <= 0.5 && m.end_err_mm <= 0.1, "{m:?}");
 }
 
 #[test]

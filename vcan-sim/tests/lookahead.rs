@@ -73,6 +73,12 @@ fn an_unknown_payload_throws_the_time_optimal_feed_forward_off_the_line_but_not_
     let lookahead = run(&s, Mode::Lookahead).metrics;
     assert!(lookahead.max_dev_mm <= 1.0, "{lookahead:?}");
     assert!(lookahead.overshoot_mm <= 0.1 && lookahead.end_err_mm <= 0.05, "{lookahead:?}");
+    // At the bus rate with its delay within 0.6 mm (0.42). Joint 2's inertia is five times
+    // SERD's, and the DOB's share of its torque acts a period late: the joint rings on the
+    // stop, 0.38 mm past the end.
+    let bus = s.with_rates(Some(1_000.0), Some(1_000.0), Some(1)).unwrap();
+    let m = run(&bus, Mode::Lookahead).metrics;
+    assert!(m.max_dev_mm <= 0.6 && m.overshoot_mm <= 0.5 && m.end_err_mm <= 0.05, "{m:?}");
 }
 
 #[test]
