@@ -105,9 +105,12 @@ mod tests {
     use super::*;
 
     /// A scenario's plant on the embedded arm, driven through the control socket, leaves the
-    /// line as far as `vcan-sim offline` on the same scenario (within 10 %) and arrives as soon
-    /// (the arm holds at the start before the path, as the offline run does not: 0.526 mm
-    /// against 0.421 mm before a joint leaving its holding restarted its DOB).
+    /// line as far as `vcan-sim offline` on the same scenario (within 10 % of what the offline
+    /// run gives over realisations of the read noise and the latch jitter: the path starts at
+    /// a cycle the wall clock picks, so the embedded arm meets another stretch of them on each
+    /// run) and arrives as soon (the arm holds at the start before the path, as the offline run
+    /// does not: 0.526 mm against 0.421 mm before a joint leaving its holding restarted its
+    /// DOB).
     #[test]
     fn paper_line_real_through_scarad_matches_its_offline_run() {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-line-real.toml");
@@ -121,9 +124,15 @@ mod tests {
         let runs = drive_modes(&mut daemon.client, &scenario, out.path(), period_s, [Mode::Lookahead].into_iter());
         daemon.stop().unwrap();
         let through = runs.unwrap()[0].metrics;
-        let offline = vcan_sim::offline::run(&scenario, Mode::Lookahead).metrics;
-        let ratio = through.max_dev_mm / offline.max_dev_mm;
-        assert!((0.9..=1.1).contains(&ratio), "through scarad {through:?}, offline {offline:?}");
+        let offline: Vec<_> =
+            (0..8).map(|seed| vcan_sim::offline::run_seeded(&scenario, Mode::Lookahead, seed).metrics).collect();
+        let deviations = offline.iter().map(|m| m.max_dev_mm);
+        let (least, most) = deviations.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| (lo.min(d), hi.max(d)));
+        assert!(
+            (0.9 * least..=1.1 * most).contains(&through.max_dev_mm),
+            "through scarad {through:?}, offline {least}–{most} mm"
+        );
+        let offline = offline[0];
         let (arrived, offline_arrived) = (through.arrival_s.unwrap(), offline.arrival_s.unwrap());
         assert!((arrived - offline_arrived).abs() <= 0.005, "arrival {arrived} s, offline {offline_arrived} s");
         // The overshoot is not compared: the path starts at a cycle the wall clock picks, so

@@ -14,8 +14,15 @@ fn pair(v: &JointVector<2>) -> [f64; 2] {
     [v[0], v[1]]
 }
 
-/// Runs `mode` through `scenario` from rest at the path's start.
+/// Runs `mode` through `scenario` from rest at the path's start, with the noise of
+/// [`NOISE_SEED`].
 pub fn run(scenario: &Scenario, mode: Mode) -> Run {
+    run_seeded(scenario, mode, NOISE_SEED)
+}
+
+/// [`run`] with the encoder's read noise and latch jitter drawn from the stream `seed` selects:
+/// where a scenario has either, one realisation of it among others.
+pub fn run_seeded(scenario: &Scenario, mode: Mode, seed: u64) -> Run {
     let model = scenario.arm_model();
     let kin = model.kinematics();
     let motion = scenario.plan(mode);
@@ -24,7 +31,7 @@ pub fn run(scenario: &Scenario, mode: Mode) -> Run {
     let mut plant = Plant::new(
         model,
         limit,
-        Encoder::of(&scenario.encoder, NOISE_SEED),
+        Encoder::of(&scenario.encoder, seed),
         scenario.rates.plant_substep_s,
         scenario.start_configuration(),
     )

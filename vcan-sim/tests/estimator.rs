@@ -114,10 +114,17 @@ fn the_estimated_state_is_recorded_beside_the_reading_and_follows_the_truth() {
 
 #[test]
 fn the_plant_as_real_as_the_bench_at_the_bus_rate_keeps_within_0_5_mm_and_stops_on_the_end() {
+    // On every realisation of its read noise and latch jitter, not only on the one the offline
+    // runs use.
     let s = scenario("paper-line-real.toml");
     assert_eq!((s.rates.pd_hz, s.rates.actuation_delay_cycles), (1000.0, 1));
-    let r = run(&s, Mode::Lookahead);
-    let m = &r.metrics;
-    let ratio = m.arrival_s.expect("arrives") / r.t_opt_s.unwrap();
-    assert!(m.max_dev_mm <= 0.5 && ratio <= 1.03 && m.overshoot_mm <= 0.1, "{m:?}, {ratio:.4} × t_opt");
+    for seed in 0..8 {
+        let r = vcan_sim::offline::run_seeded(&s, Mode::Lookahead, seed);
+        let m = &r.metrics;
+        let ratio = m.arrival_s.expect("arrives") / r.t_opt_s.unwrap();
+        assert!(
+            m.max_dev_mm <= 0.5 && ratio <= 1.03 && m.overshoot_mm <= 0.1,
+            "seed {seed}: {m:?}, {ratio:.4} × t_opt"
+        );
+    }
 }
