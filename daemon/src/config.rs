@@ -8,7 +8,7 @@ use scarad_drivers::canopen::eds::Eds;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
     Direction, DriveConfig, DriveStop, HoldingBrake, Identity, MasterHeartbeat, PositionScale, RpdoTransmission,
-    TorqueScale,
+    TorqueScale, MAX_GEAR_RATIO,
 };
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -86,15 +86,23 @@ pub struct DrivesSection {
     pub master_node: u8,
     /// Node ids of the joint 1 and joint 2 drives.
     pub nodes: [u8; 2],
-    /// Encoder counts per joint revolution.
+    /// Encoder counts per motor revolution (per joint revolution on a direct drive).
     pub counts_per_rev: [u32; 2],
+    /// Motor revolutions per joint revolution (1: a direct drive). A joint's counts are the
+    /// motor's times it, a joint's torque the motor's times it.
+    #[serde(default = "direct_drive")]
+    pub gear_ratio: [f64; 2],
     /// Encoder count at joint angle zero.
     pub offset_counts: [i32; 2],
     /// Whether counts increase with the joint angle.
     pub direction: [DirectionName; 2],
-    /// Rated torque 0x6076 (N m): the unit of the ‰ torque objects.
-    pub rated_torque_nm: [f64; 2],
-    /// Max torque 0x6072 (N m): the drives' own clip.
+    /// Rated motor torque 0x6076 (N m), the unit of the ‰ torque objects, written to the
+    /// drives. Omitted, each drive's own is read at bring-up (where a data sheet has 0x6076
+    /// read-only, it must be omitted).
+    #[serde(default)]
+    pub rated_torque_nm: Option<[f64; 2]>,
+    /// The drives' own clip at the joint (N m): max torque 0x6072, in ‰ of the rated torque
+    /// times the gear ratio.
     pub max_torque_nm: [f64; 2],
     /// `synchronous` (applied at the next SYNC, both axes together) or `asynchronous`.
     pub rpdo: RpdoName,
@@ -132,6 +140,10 @@ pub struct DrivesSection {
     /// The data sheets `eds` names, read when the file is.
     #[serde(skip)]
     pub datasheets: Option<[Eds; 2]>,
+}
+
+fn direct_drive() -> [f64; 2] {
+    [1.0; 2]
 }
 
 fn default_sdo_timeout_ms() -> u64 {
@@ -336,7 +348,9 @@ impl Config {
                 RpdoName::Synchronous => 1,
                 RpdoName::Asynchronous => 0,
             },
-            encoder_resolution_rad: self.drives.counts_per_rev.map(|counts| std::f64::consts::TAU / f64::from(counts)),
+            encoder_resolution_rad: std::array::from_fn(|j| {
+                std::f64::consts::TAU / (f64::from(self.drives.counts_per_rev[j]) * self.drives.gear_ratio[j])
+            }),
         };
         // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
         k.controller_config(k.mode(), self.kinematics(), rates, None)
@@ -350,12 +364,18 @@ impl Config {
             DirectionName::Normal => Direction::Normal,
             DirectionName::Reversed => Direction::Reversed,
         };
-        let position =
-            PositionScale::new(d.counts_per_rev[j], d.offset_counts[j], direction).map_err(|e| e.to_string())?;
-        let rated_mnm = (d.rated_torque_nm[j] * 1e3).round() as u32;
-        let max_permille = (d.max_torque_nm[j] / d.rated_torque_nm[j] * 1e3).floor() as u16;
-        let torque = TorqueScale::new(rated_mnm, max_permille).map_err(|e| e.to_string())?;
+        let gear = d.gear_ratio[j];
+        let position = PositionScale::geared(d.counts_per_rev[j], gear, d.offset_counts[j], direction)
+            .map_err(|e| e.to_string())?;
+        // Read from the drive, the rated torque is replaced at bring-up; until then the limit is
+        // 1000 ‰ of a provisional one.
+        let rated_mnm = match d.rated_torque_nm {
+            Some(rated) => (rated[j] * 1e3).round() as u32,
+            None => ((d.max_torque_nm[j] * 1e3 / gear).round() as u32).max(1),
+        };
+        let torque = TorqueScale::for_joint_limit(rated_mnm, gear, d.max_torque_nm[j]).map_err(|e| e.to_string())?;
         let mut config = DriveConfig::new(node, position, torque);
+        config.rated_torque_from_drive = d.rated_torque_nm.is_none();
         config.rpdo_transmission = match d.rpdo {
             RpdoName::Synchronous => RpdoTransmission::Synchronous,
             RpdoName::Asynchronous => RpdoTransmission::Asynchronous,
@@ -553,16 +573,25 @@ impl Config {
         )?;
         in_range("drives.sdo_timeout_ms", &[d.sdo_timeout_ms], 1..=MAX_SDO_TIMEOUT_MS, "ms")?;
         in_range("drives.sdo_retries", &[d.sdo_retries], 0..=MAX_SDO_RETRIES, "retries")?;
-        // 0x6076 is a u32 of mN m.
-        positive_at_most("drives.rated_torque_nm", &d.rated_torque_nm, f64::from(u32::MAX) / 1e3, "N m")?;
-        for j in 0..2 {
-            let most = 65.535 * d.rated_torque_nm[j];
-            check(d.max_torque_nm[j] > 0.0 && d.max_torque_nm[j] <= most, "drives.max_torque_nm", || {
-                format!(
-                    "[{j}] = {} N m, outside the allowed (0, {most}] N m (65535 ‰ of the rated torque)",
-                    d.max_torque_nm[j]
-                )
-            })?;
+        positive_at_most("drives.gear_ratio", &d.gear_ratio, MAX_GEAR_RATIO, "motor revolutions per joint revolution")?;
+        match d.rated_torque_nm {
+            Some(rated) => {
+                // 0x6076 is a u32 of mN m.
+                positive_at_most("drives.rated_torque_nm", &rated, f64::from(u32::MAX) / 1e3, "N m")?;
+                for (j, (rated, gear)) in rated.iter().zip(d.gear_ratio).enumerate() {
+                    // 0x6072 in whole ‰, at most what the i16 target torque can reach.
+                    let at_joint = rated * gear;
+                    let (least, most) = (at_joint * 1e-3, at_joint * f64::from(i16::MAX) * 1e-3);
+                    let limit = d.max_torque_nm[j];
+                    check((least..=most).contains(&limit), "drives.max_torque_nm", || {
+                        format!(
+                            "[{j}] = {limit} N m, outside the allowed [{least}, {most}] N m (1 to 32767 ‰ of the \
+                             rated torque times the gear ratio)"
+                        )
+                    })?;
+                }
+            }
+            None => positive_at_most("drives.max_torque_nm", &d.max_torque_nm, f64::from(u32::MAX) / 1e3, "N m")?,
         }
         for (key, times) in
             [("drives.brake_engage_ms", d.brake_engage_ms), ("drives.brake_release_ms", d.brake_release_ms)]
@@ -875,6 +904,58 @@ mod tests {
         };
         let e = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, unmappable).unwrap_err();
         assert!(e.contains("[0] sim.eds: node 1: object 0x6071:00 cannot be mapped into an RPDO"), "{e}");
+        // A data sheet with the rated torque read-only: configured, it is refused; omitted, it
+        // is read from the drive.
+        let rated = "AccessType=rw\nDefaultValue=115000";
+        let read_only = |t: &str| t.replacen(rated, "AccessType=ro\nDefaultValue=115000", 1);
+        let e = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, read_only).unwrap_err();
+        assert!(e.contains("object 0x6076:00 is ReadOnly, and the master writes it at start-up"), "{e}");
+        let text = REAL_ARM.replacen("rated_torque_nm = [115.0, 15.0]", "", 1);
+        assert_ne!(text, REAL_ARM);
+        std::fs::write(dir.path().join("sim.eds"), read_only(include_str!("../../examples/eds/vcan-sim-drive.eds")))
+            .unwrap();
+        let file = dir.path().join("scarad.toml");
+        std::fs::write(&file, text.replacen("[drives]\n", "[drives]\neds = [\"sim.eds\", \"sim.eds\"]\n", 1)).unwrap();
+        let config = Config::load(&file).unwrap();
+        let drive = config.drive_config(0, Duration::from_millis(150)).unwrap();
+        assert!(drive.rated_torque_from_drive && (drive.torque.limit_nm() - 115.0).abs() < 1e-9, "{drive:?}");
+    }
+
+    #[test]
+    fn a_geared_joint_scales_its_counts_and_torques_by_the_gear() {
+        // Joint 2 on a 10 000-count motor encoder behind 50:1, its motor rated 0.3 N m.
+        let text = REAL_ARM
+            .replacen("counts_per_rev = [1048576, 1048576]", "counts_per_rev = [1048576, 10000]", 1)
+            .replacen("gear_ratio = [1.0, 1.0]", "gear_ratio = [1.0, 50.0]", 1)
+            .replacen("rated_torque_nm = [115.0, 15.0]", "rated_torque_nm = [115.0, 0.3]", 1);
+        let config = Config::parse(&text, Path::new("scarad.toml")).unwrap();
+        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        assert_eq!(drive.position.counts_per_joint_rev(), 500_000.0);
+        assert!(!drive.rated_torque_from_drive);
+        assert_eq!((drive.torque.rated_mnm(), drive.torque.max_permille()), (300, 1000));
+        // The servo's holding window is 2 of the joint's counts.
+        let scarad_control::VelocitySensing::Estimator { hold_window_rad, .. } = config.controller_config().velocity
+        else {
+            panic!("the daemon senses through the estimator")
+        };
+        assert!((hold_window_rad[1] - 2.0 * std::f64::consts::TAU / 500_000.0).abs() < 1e-15, "{hold_window_rad:?}");
+        // A joint limit the rated torque cannot express in the drive's ‰, and gears that are none.
+        let e = Config::parse(
+            &text.replacen("rated_torque_nm = [115.0, 0.3]", "rated_torque_nm = [115.0, 0.0003]", 1),
+            Path::new("scarad.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`drives.max_torque_nm`: [1] = 15 N m, outside the allowed"), "{e}");
+        for bad in ["0.0", "-50.0", "nan", "1e6"] {
+            let e = Config::parse(
+                &text.replacen("gear_ratio = [1.0, 50.0]", &format!("gear_ratio = [1.0, {bad}]"), 1),
+                Path::new("scarad.toml"),
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("`drives.gear_ratio`: [1]"), "{bad}: {e}");
+        }
     }
 
     #[cfg(feature = "sim")]

@@ -16,7 +16,7 @@ use crate::canopen::pdo::{Tpdo1, Tpdo2};
 use crate::canopen::sdo::{ObjectAddr, SdoClient, SdoError};
 use crate::canopen::sync::SyncProducer;
 use crate::canopen::{Cob, DecodeError, NodeId};
-use crate::cia402::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, MODE_CST};
+use crate::cia402::{ConfigError, DriveConfig, ScaleError, MODES_OF_OPERATION_DISPLAY, MODE_CST, RATED_TORQUE};
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::cia402::{DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 use crate::frame::Frame;
@@ -148,6 +148,17 @@ pub enum BringUpError {
         expected: u32,
         /// What the drive reports.
         got: u32,
+    },
+    /// The rated torque the drive reports cannot express the configured joint torque limit in
+    /// its max torque 0x6072.
+    #[error("{node}: rated torque 0x6076:00 reads {rated_mnm} mN m: {source}")]
+    RatedTorque {
+        /// The drive.
+        node: NodeId,
+        /// What 0x6076 reads.
+        rated_mnm: u32,
+        /// Why the limit does not fit.
+        source: ScaleError,
     },
     /// The drive did not accept cyclic synchronous torque mode.
     #[error("{node}: modes of operation display is {got}, expected {MODE_CST} (CST)")]
@@ -484,7 +495,9 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     ///    type (a drive that booted before the master, its heartbeat off), and if it does not
     ///    answer, NMT reset communication and wait again;
     /// 2. check its device type 0x1000 (CiA 402) and, where configured, its identity 0x1018;
-    ///    then NMT pre-operational, then the start-up SDO writes of [`DriveConfig::sdo_writes`];
+    ///    then NMT pre-operational; where the drive's rated torque is its own, read 0x6076 and
+    ///    express the joint's torque limit in it; then the start-up SDO writes of
+    ///    [`DriveConfig::sdo_writes`];
     /// 3. verify modes of operation display 0x6061 = 10 (CST);
     /// 4. NMT start, then run cycles with zero torque until every drive is enabled,
     ///    resetting a fault once (rising edge of bit 7) if a drive starts in Fault.
@@ -567,9 +580,17 @@ impl<B: CanBus, const N: usize> Master<B, N> {
 
     fn configure(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
         self.check_identity(axis, device_type)?;
-        let config = self.drives[axis].config;
-        let node = config.node;
+        let node = self.drives[axis].config.node;
         self.nmt(NmtCommand::EnterPreOperational, NmtTarget::Node(node))?;
+        if self.drives[axis].config.rated_torque_from_drive {
+            // The drive's own motor data: its ‰ torques are of this, and the joint's limit
+            // in them follows from it.
+            let rated_mnm = self.read_u32(node, RATED_TORQUE)?;
+            let torque = self.drives[axis].config.torque;
+            self.drives[axis].config.torque =
+                torque.with_rated(rated_mnm).map_err(|source| BringUpError::RatedTorque { node, rated_mnm, source })?;
+        }
+        let config = self.drives[axis].config;
         let sdo = self.sdo;
         for w in config.sdo_writes()? {
             sdo.download(&mut Serviced(self), node, w.addr, w.value())?;

@@ -10,7 +10,7 @@ use scarad_drivers::bus::{BusEvent, BusFault, CanBus, MemoryBus, MemoryEndpoint}
 use scarad_drivers::canopen::heartbeat::NodeHealth;
 use scarad_drivers::canopen::nmt::NmtState;
 use scarad_drivers::cia402::{
-    DriveConfig, DriveState, DriveTarget, HoldingBrake, Identity, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2,
+    DriveConfig, DriveState, DriveTarget, HoldingBrake, Identity, TorqueScale, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2,
 };
 use scarad_drivers::frame_bits;
 use scarad_drivers::{Feedback, Frame, FrameCounters, Master, MasterConfig};
@@ -161,6 +161,40 @@ fn a_drive_of_another_identity_or_profile_is_refused_before_it_is_configured() {
     let mut master = Master::new(bus.endpoint(), cfg).unwrap();
     let _drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
     master.bring_up().unwrap();
+}
+
+#[test]
+fn a_drive_that_owns_its_rated_torque_is_read_and_the_joint_limit_written_in_it() {
+    // Joint 2 behind a 50:1 gear, limited to 15 N m at the joint; its drive knows its motor
+    // (1.27 N m rated) and the master's provisional 1 N m is not what it uses.
+    let geared = |mut cfg: MasterConfig<2>| {
+        cfg.drives[1].torque = TorqueScale::for_joint_limit(1_000, 50.0, 15.0).unwrap();
+        cfg.drives[1].rated_torque_from_drive = true;
+        cfg
+    };
+    let bus = MemoryBus::new();
+    let mut master = Master::new(bus.endpoint(), geared(master_config())).unwrap();
+    let _d1 = spawn_drive(&bus, 1);
+    let d2 = common::spawn_drive_edited(bus.endpoint(), 2, |od| {
+        od.insert((0x6076, 0), 1_270u32.to_le_bytes().to_vec());
+    });
+    master.bring_up().unwrap();
+    let torque = master.drive_config(1).unwrap().torque;
+    // 15 N m / (1.27 N m × 50) = 236.2 ‰.
+    assert_eq!((torque.rated_mnm(), torque.max_permille()), (1_270, 236));
+    assert!((torque.to_nm(1000) - 63.5).abs() < 1e-9);
+    assert_eq!(d2.od(0x6072, 0), Some(236u16.to_le_bytes().to_vec()));
+    // A rated torque in which the joint's limit is no ‰ the drive takes is refused, naming it,
+    // before anything else is written.
+    let bus = MemoryBus::new();
+    let mut master = Master::new(bus.endpoint(), geared(master_config())).unwrap();
+    let _d1 = spawn_drive(&bus, 1);
+    let d2 = common::spawn_drive_edited(bus.endpoint(), 2, |od| {
+        od.insert((0x6076, 0), 1u32.to_le_bytes().to_vec());
+    });
+    let e = master.bring_up().unwrap_err().to_string();
+    assert!(e.starts_with("node 2: rated torque 0x6076:00 reads 1 mN m: torque limit 15"), "{e}");
+    assert_eq!((d2.od(0x6072, 0), d2.od(0x6060, 0)), (None, None));
 }
 
 #[test]

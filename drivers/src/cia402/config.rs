@@ -9,6 +9,9 @@ use crate::canopen::pdo::{mapped_object, mapping_entry, PDO_INVALID};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::{Cob, NodeId};
 
+/// Rated torque 0x6076 (mN m): the unit of the ‰ torque objects.
+pub const RATED_TORQUE: ObjectAddr = ObjectAddr::new(0x6076, 0);
+
 /// Modes of operation 0x6060 / display 0x6061: cyclic synchronous torque.
 pub const MODE_CST: i8 = 10;
 /// Modes of operation (written).
@@ -109,8 +112,12 @@ pub struct DriveConfig {
     pub node: NodeId,
     /// Counts ↔ rad.
     pub position: PositionScale,
-    /// ‰ ↔ N m; also written as rated torque 0x6076 and max torque 0x6072.
+    /// ‰ ↔ N m at the joint; max torque 0x6072 is written, rated torque 0x6076 too unless
+    /// `rated_torque_from_drive`.
     pub torque: TorqueScale,
+    /// The drive's rated torque is its own (from its motor data; many drives have 0x6076
+    /// read-only): read at bring-up, and `torque` re-made with it for the same joint limit.
+    pub rated_torque_from_drive: bool,
     /// RPDO1 transmission type.
     pub rpdo_transmission: RpdoTransmission,
     /// Map TPDO2 (velocity actual 0x606C) and expect it every SYNC.
@@ -243,6 +250,7 @@ impl DriveConfig {
             node,
             position,
             torque,
+            rated_torque_from_drive: false,
             rpdo_transmission: RpdoTransmission::Synchronous,
             velocity_tpdo: false,
             heartbeat_period: Duration::from_millis(100),
@@ -328,7 +336,9 @@ impl DriveConfig {
             let t = ms16(n, "master heartbeat consumer time", hb.timeout)?;
             w.push(SdoWrite::u32(0x1016, 1, u32::from(hb.master.raw()) << 16 | u32::from(t)));
         }
-        w.push(SdoWrite::u32(0x6076, 0, self.torque.rated_mnm()));
+        if !self.rated_torque_from_drive {
+            w.push(SdoWrite::u32(RATED_TORQUE.index, RATED_TORQUE.sub, self.torque.rated_mnm()));
+        }
         w.push(SdoWrite::u16(0x6072, 0, self.torque.max_permille()));
         if let Some(stop) = self.stop {
             let [abort_connection, quick_stop, fault_reaction] = stop.option_codes();
@@ -366,6 +376,17 @@ mod tests {
 
     fn find(w: &[SdoWrite], index: u16, sub: u8) -> Vec<Vec<u8>> {
         w.iter().filter(|x| x.addr == ObjectAddr::new(index, sub)).map(|x| x.value().to_vec()).collect()
+    }
+
+    #[test]
+    fn a_rated_torque_the_drive_owns_is_not_written_and_max_torque_is_in_it() {
+        let mut c = config();
+        assert_eq!(find(&c.sdo_writes().unwrap(), 0x6076, 0), [10_000u32.to_le_bytes().to_vec()]);
+        c.torque = TorqueScale::for_joint_limit(1_270, 50.0, 15.0).unwrap();
+        c.rated_torque_from_drive = true;
+        let w = c.sdo_writes().unwrap();
+        assert!(find(&w, 0x6076, 0).is_empty());
+        assert_eq!(find(&w, 0x6072, 0), [236u16.to_le_bytes().to_vec()]);
     }
 
     #[test]

@@ -7,7 +7,7 @@
 
 use thiserror::Error;
 
-use super::config::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY};
+use super::config::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, RATED_TORQUE};
 use crate::canopen::eds::{Access, Eds};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::NodeId;
@@ -119,12 +119,13 @@ impl DriveConfig {
                 return Err(unfit(write.addr, format!("is {:?}, and the master writes {bits} bits", e.data_type)));
             }
         }
-        for (addr, why) in [
+        let rated = self.rated_torque_from_drive.then_some((RATED_TORQUE, "reads for the unit of the torques"));
+        for (addr, why) in rated.into_iter().chain([
             (MODES_OF_OPERATION_DISPLAY, "reads back to verify the mode"),
             (DEVICE_TYPE, "reads to check the profile"),
             (VENDOR_ID, "reads to check the identity"),
             (PRODUCT_CODE, "reads to check the identity"),
-        ] {
+        ]) {
             if !entry(addr, why)?.access.readable() {
                 return Err(unfit(addr, format!("is write-only, and the master {why}")));
             }
@@ -169,6 +170,26 @@ mod tests {
         );
     }
 
+    #[test]
+    fn the_geared_commercial_drive_fits_with_the_rated_torque_it_owns() {
+        let eds = Eds::parse(include_str!("../../../examples/eds/example-geared-cst-drive.eds")).unwrap();
+        let geared = DriveConfig {
+            position: PositionScale::geared(131_072, 8.0, 0, Direction::Normal).unwrap(),
+            torque: TorqueScale::for_joint_limit(14_375, 8.0, 115.0).unwrap(),
+            rated_torque_from_drive: true,
+            velocity_tpdo: true,
+            ..config()
+        };
+        assert_eq!(geared.check_datasheet(&eds), Ok(()));
+        assert_eq!(
+            Identity::of(&eds, true),
+            Some(Identity { vendor_id: 0x4D2, product_code: 0x00C5_7A48, revision: Some(0x0002_0003) })
+        );
+        // Its rated torque is its motor's: a master that writes it is refused, naming it.
+        let e = DriveConfig { rated_torque_from_drive: false, ..geared }.check_datasheet(&eds).unwrap_err();
+        assert!(e.to_string().contains("0x6076:00 is ReadOnly, and the master writes it at start-up"), "{e}");
+    }
+
     fn refused(from: &str, to: &str) -> String {
         assert!(SIM_DRIVE.contains(from), "{from}");
         let eds = Eds::parse(&SIM_DRIVE.replacen(from, to, 1)).unwrap();
@@ -184,10 +205,15 @@ mod tests {
         assert!(e.contains("0x6071:00") && e.contains("cannot be mapped into an RPDO"), "{e}");
         let e = refused(torque, &torque.replace("rww", "rwr"));
         assert!(e.contains("0x6071:00"), "{e}");
-        // Rated torque read-only: the master writes it.
+        // Rated torque read-only: the master writes it, unless it reads it from the drive.
         let rated = "DataType=0x0007\nAccessType=rw\nDefaultValue=115000";
         let e = refused(rated, &rated.replace("rw", "ro"));
         assert!(e.contains("0x6076:00") && e.contains("writes it at start-up"), "{e}");
+        let read_only = Eds::parse(&SIM_DRIVE.replacen(rated, &rated.replace("rw", "ro"), 1)).unwrap();
+        assert_eq!(DriveConfig { rated_torque_from_drive: true, ..config() }.check_datasheet(&read_only), Ok(()));
+        let write_only = Eds::parse(&SIM_DRIVE.replacen(rated, &rated.replace("rw", "wo"), 1)).unwrap();
+        let e = DriveConfig { rated_torque_from_drive: true, ..config() }.check_datasheet(&write_only).unwrap_err();
+        assert!(e.to_string().contains("0x6076:00 is write-only, and the master reads for the unit"), "{e}");
         // Statusword as a 32-bit object: the mapping's 16 bits do not fit it.
         let status = "[6041]\nParameterName=Statusword\nObjectType=0x7\nDataType=0x0006";
         let e = refused(status, &status.replace("0x0006", "0x0007"));

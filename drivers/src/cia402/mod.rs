@@ -9,9 +9,9 @@ mod state;
 pub use config::{
     ConfigError, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, PdoMap, RpdoTransmission, SdoWrite,
     DEFAULT_QUICK_STOP_DECELERATION_RAD_S2, DIGITAL_OUTPUT_BRAKE, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
-    MODE_CST,
+    MODE_CST, RATED_TORQUE,
 };
 pub use controlword::{Command, DriveTarget, StateMachine};
 pub use datasheet::{DatasheetError, Identity, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
-pub use scaling::{Direction, PositionScale, ScaleError, TorqueScale};
+pub use scaling::{Direction, PositionScale, ScaleError, TorqueScale, MAX_GEAR_RATIO};
 pub use state::{DriveState, Statusword};

@@ -1,4 +1,8 @@
-//! Unit scaling between drive units and SI: encoder counts ↔ rad, ‰ of rated torque ↔ N m.
+//! Unit scaling between drive units and SI: encoder counts ↔ rad, ‰ of rated torque ↔ N m,
+//! at the joint. A drive sees its motor: on a geared joint (`gear_ratio` motor revolutions per
+//! joint revolution) one joint revolution is `gear_ratio` times the motor encoder's counts per
+//! revolution, and a joint torque is `gear_ratio` times the motor's (losses in the gear are the
+//! DOB's to compensate).
 //!
 //! Conversions to drive units round to the nearest unit and fail with [`ScaleError`] when the
 //! result does not fit or exceeds the configured limit; nothing wraps or saturates silently.
@@ -71,23 +75,62 @@ impl Direction {
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PositionScale {
-    counts_per_rev: u32,
+    /// Counts per joint revolution: the motor encoder's per motor revolution times the gear.
+    counts_per_joint_rev: f64,
     offset: i32,
     direction: Direction,
 }
 
+/// The largest gear ratio a scale takes (motor revolutions per joint revolution).
+pub const MAX_GEAR_RATIO: f64 = 10_000.0;
+
+/// A gear ratio a scale takes: finite, positive (a reversing gear is a [`Direction`]) and at
+/// most [`MAX_GEAR_RATIO`].
+fn check_gear(gear_ratio: f64) -> Result<(), ScaleError> {
+    if gear_ratio.is_finite() && gear_ratio > 0.0 && gear_ratio <= MAX_GEAR_RATIO {
+        Ok(())
+    } else {
+        Err(ScaleError::InvalidParameter("gear ratio not in (0, 10000]"))
+    }
+}
+
 impl PositionScale {
-    /// `counts_per_rev` encoder counts per joint revolution (> 0); `offset` is the count
-    /// reading at 0 rad.
+    /// A direct drive: `counts_per_rev` encoder counts per joint revolution (> 0); `offset` is
+    /// the count reading at 0 rad.
     pub fn new(counts_per_rev: u32, offset: i32, direction: Direction) -> Result<Self, ScaleError> {
-        if counts_per_rev == 0 {
+        Self::geared(counts_per_rev, 1.0, offset, direction)
+    }
+
+    /// A motor encoder of `counts_per_motor_rev` (> 0) behind a gear of `gear_ratio` motor
+    /// revolutions per joint revolution (in (0, [`MAX_GEAR_RATIO`]]); `offset` is the count
+    /// reading at 0 rad.
+    ///
+    /// ```
+    /// use scarad_drivers::cia402::{Direction, PositionScale};
+    /// // 10 000 counts per motor revolution (2500 lines, quadrature) behind a 50:1 gear.
+    /// let scale = PositionScale::geared(10_000, 50.0, 0, Direction::Normal).unwrap();
+    /// assert_eq!(scale.to_counts(std::f64::consts::TAU).unwrap(), 500_000);
+    /// ```
+    pub fn geared(
+        counts_per_motor_rev: u32,
+        gear_ratio: f64,
+        offset: i32,
+        direction: Direction,
+    ) -> Result<Self, ScaleError> {
+        if counts_per_motor_rev == 0 {
             return Err(ScaleError::InvalidParameter("zero counts per revolution"));
         }
-        Ok(Self { counts_per_rev, offset, direction })
+        check_gear(gear_ratio)?;
+        Ok(Self { counts_per_joint_rev: f64::from(counts_per_motor_rev) * gear_ratio, offset, direction })
+    }
+
+    /// Encoder counts per joint revolution.
+    pub fn counts_per_joint_rev(&self) -> f64 {
+        self.counts_per_joint_rev
     }
 
     fn rad_per_count(&self) -> f64 {
-        TAU / f64::from(self.counts_per_rev)
+        TAU / self.counts_per_joint_rev
     }
 
     /// Joint angle in rad of a position reading.
@@ -140,7 +183,8 @@ impl PositionScale {
     }
 }
 
-/// Torque in ‰ of rated torque (0x6071, 0x6077) ↔ N m, limited by max torque 0x6072.
+/// Torque in ‰ of rated torque (0x6071, 0x6077) ↔ N m at the joint, limited by max torque
+/// 0x6072.
 ///
 /// Joint 1 of the reference arm: 50 N m rated (0x6076 = 50 000 mN m), 2300 ‰ max torque:
 ///
@@ -152,16 +196,24 @@ impl PositionScale {
 /// assert!((scale.to_nm(-250) + 12.5).abs() < 1e-12);
 /// // Beyond the drive's own clip is an error, not a silent saturation.
 /// assert!(scale.to_permille(116.0).is_err());
+/// // A 1.27 N m motor behind a 50:1 gear, limited to 115 N m at the joint: 1811 ‰.
+/// let geared = TorqueScale::for_joint_limit(1_270, 50.0, 115.0).unwrap();
+/// assert_eq!(geared.max_permille(), 1811);
+/// assert!((geared.to_nm(1000) - 63.5).abs() < 1e-9);
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TorqueScale {
     rated_mnm: u32,
     max_permille: u16,
+    gear_ratio: f64,
+    /// The joint limit asked for (N m): [`TorqueScale::limit_nm`] is it rounded down to a ‰.
+    asked_limit_nm: f64,
 }
 
 impl TorqueScale {
-    /// `rated_mnm` is object 0x6076 (rated torque, mN m, > 0); `max_permille` object 0x6072
-    /// (max torque, ‰ of rated, at most `i16::MAX` since target torque is an i16).
+    /// A direct drive: `rated_mnm` is object 0x6076 (rated torque, mN m, > 0); `max_permille`
+    /// object 0x6072 (max torque, ‰ of rated, at most `i16::MAX` since target torque is an
+    /// i16).
     pub fn new(rated_mnm: u32, max_permille: u16) -> Result<Self, ScaleError> {
         if rated_mnm == 0 {
             return Err(ScaleError::InvalidParameter("zero rated torque"));
@@ -169,7 +221,35 @@ impl TorqueScale {
         if max_permille > i16::MAX as u16 {
             return Err(ScaleError::InvalidParameter("max torque above i16::MAX per mille"));
         }
-        Ok(Self { rated_mnm, max_permille })
+        let asked_limit_nm = f64::from(max_permille) * f64::from(rated_mnm) * 1e-6;
+        Ok(Self { rated_mnm, max_permille, gear_ratio: 1.0, asked_limit_nm })
+    }
+
+    /// A motor of rated torque `rated_mnm` (0x6076, mN m, > 0) behind a gear of `gear_ratio`,
+    /// with the largest max torque 0x6072 (whole ‰) that keeps the joint within `limit_nm`
+    /// (> 0, at least 1 ‰ and at most `i16::MAX` ‰ of the rated torque at the joint).
+    pub fn for_joint_limit(rated_mnm: u32, gear_ratio: f64, limit_nm: f64) -> Result<Self, ScaleError> {
+        check_gear(gear_ratio)?;
+        if rated_mnm == 0 {
+            return Err(ScaleError::InvalidParameter("zero rated torque"));
+        }
+        let permille = limit_nm / (f64::from(rated_mnm) * 1e-6 * gear_ratio);
+        if !(permille >= 1.0 && permille < f64::from(i16::MAX) + 1.0) {
+            let rated_at_joint = f64::from(rated_mnm) * 1e-3 * gear_ratio;
+            return Err(ScaleError::OutOfRange {
+                quantity: "torque limit",
+                value: limit_nm,
+                min: rated_at_joint * 1e-3,
+                max: rated_at_joint * f64::from(i16::MAX) * 1e-3,
+                unit: "N m",
+            });
+        }
+        Ok(Self { rated_mnm, max_permille: permille.floor() as u16, gear_ratio, asked_limit_nm: limit_nm })
+    }
+
+    /// The same joint limit for a drive whose rated torque turned out to be `rated_mnm`.
+    pub fn with_rated(&self, rated_mnm: u32) -> Result<Self, ScaleError> {
+        Self::for_joint_limit(rated_mnm, self.gear_ratio, self.asked_limit_nm)
     }
 
     /// Rated torque 0x6076 in mN m.
@@ -183,15 +263,15 @@ impl TorqueScale {
     }
 
     fn nm_per_permille(&self) -> f64 {
-        f64::from(self.rated_mnm) * 1e-6
+        f64::from(self.rated_mnm) * 1e-6 * self.gear_ratio
     }
 
-    /// The drive's torque limit in N m (symmetric).
+    /// The drive's torque limit at the joint in N m (symmetric).
     pub fn limit_nm(&self) -> f64 {
         f64::from(self.max_permille) * self.nm_per_permille()
     }
 
-    /// N m of a torque in ‰ of rated.
+    /// N m at the joint of a torque in ‰ of rated.
     pub fn to_nm(&self, permille: i16) -> f64 {
         f64::from(permille) * self.nm_per_permille()
     }
@@ -263,5 +343,39 @@ mod tests {
         assert!((t.to_nm(-2300) + 115.0).abs() < 1e-9);
         assert!(TorqueScale::new(0, 1000).is_err());
         assert!(TorqueScale::new(1, 40_000).is_err());
+    }
+
+    #[test]
+    fn a_gear_multiplies_the_counts_of_a_joint_revolution_and_the_torque_at_the_joint() {
+        // 10 000 counts per motor revolution behind 50:1: a joint revolution is 500 000 counts,
+        // and reads back, both ways round.
+        for direction in [Direction::Normal, Direction::Reversed] {
+            let s = PositionScale::geared(10_000, 50.0, -7, direction).unwrap();
+            assert_eq!(s.counts_per_joint_rev(), 500_000.0);
+            let sign = if direction == Direction::Normal { 1 } else { -1 };
+            assert_eq!(s.to_counts(TAU / 4.0), Ok(-7 + sign * 125_000));
+            assert!((s.to_rad(-7 + sign * 125_000) - TAU / 4.0).abs() < 1e-12);
+            assert!((s.velocity_to_rad_s(sign * 500_000) - TAU).abs() < 1e-12);
+        }
+        // A non-integer belt ratio.
+        let belt = PositionScale::geared(4096, 3.5, 0, Direction::Normal).unwrap();
+        assert_eq!(belt.to_counts(TAU), Ok(14_336));
+        for bad in [0.0, -2.0, f64::NAN, f64::INFINITY, 1e5] {
+            assert!(PositionScale::geared(4096, bad, 0, Direction::Normal).is_err(), "{bad}");
+            assert!(TorqueScale::for_joint_limit(1000, bad, 10.0).is_err(), "{bad}");
+        }
+        // 1.27 N m rated behind 50:1, at most 115 N m at the joint: 1811 ‰ (114.999 N m).
+        let t = TorqueScale::for_joint_limit(1_270, 50.0, 115.0).unwrap();
+        assert_eq!((t.rated_mnm(), t.max_permille()), (1_270, 1811));
+        assert!(t.limit_nm() <= 115.0 && t.limit_nm() > 115.0 - 0.0635);
+        assert_eq!(t.to_permille(63.5), Ok(1000));
+        assert!(matches!(t.to_permille(115.05), Err(ScaleError::OutOfRange { .. })));
+        // The same limit on a drive that reports another rated torque: the ‰ follow.
+        let read = t.with_rated(2_000).unwrap();
+        assert_eq!((read.rated_mnm(), read.max_permille()), (2_000, 1150));
+        // A limit that no whole ‰ of the rated torque can express.
+        assert!(TorqueScale::for_joint_limit(1_270, 50.0, 0.01).is_err());
+        assert!(TorqueScale::for_joint_limit(1_270, 50.0, 3000.0).is_err());
+        assert!(TorqueScale::for_joint_limit(0, 50.0, 10.0).is_err());
     }
 }
