@@ -311,6 +311,10 @@ impl Config {
     /// This configuration of `file` with the data sheets `drives.eds` names, each drive's
     /// configuration checked against its sheet.
     fn with_datasheets(mut self, file: &Path) -> Result<Config, ConfigError> {
+        #[cfg(feature = "sim")]
+        if let Some(sim) = self.bus.sim.take() {
+            self.bus.sim = Some(sim.with_datasheets(file, "bus.sim.drives.eds")?);
+        }
         let Some(paths) = &self.drives.eds else { return Ok(self) };
         let bad = |message: String| ConfigError::invalid(file, ("drives.eds", message));
         let directory = file.parent().unwrap_or(Path::new(""));

@@ -156,14 +156,22 @@ pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf
 /// Starts vcan-sim on vcan0 in lockstep, recording to `dir/plant.csv`, with its control socket
 /// at `dir/sim.sock`, and waits until it listens there.
 pub fn start_sim(dir: &Path) -> Process {
+    start_sim_configured(dir, None)
+}
+
+/// [`start_sim`] with vcan-sim's configuration `config` (TOML text, written to
+/// `dir/sim.toml`), where given.
+pub fn start_sim_configured(dir: &Path, config: Option<&str>) -> Process {
     let record = dir.join("plant.csv");
     let sim_socket = dir.join("sim.sock");
-    let sim = Process::spawn(
-        dir,
-        "vcan-sim",
-        &bin("vcan-sim"),
-        &["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)],
-    );
+    let file = dir.join("sim.toml");
+    let mut args =
+        vec!["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)];
+    if let Some(text) = config {
+        std::fs::write(&file, text).expect("sim config");
+        args.extend(["--config", path(&file)]);
+    }
+    let sim = Process::spawn(dir, "vcan-sim", &bin("vcan-sim"), &args);
     wait_for_file(&sim_socket, Duration::from_secs(20));
     sim
 }
@@ -189,9 +197,14 @@ pub struct Bench {
 impl Bench {
     /// Starts vcan-sim (lockstep, recording) and scarad with the config `edit` makes.
     pub fn start(test: &str, edit: impl FnOnce(String) -> String) -> Bench {
+        Bench::start_on(test, None, edit)
+    }
+
+    /// [`Bench::start`] with vcan-sim configured by `sim_config` (TOML text), where given.
+    pub fn start_on(test: &str, sim_config: Option<&str>, edit: impl FnOnce(String) -> String) -> Bench {
         require_vcan();
         let dir = test_dir(test);
-        let sim = start_sim(&dir);
+        let sim = start_sim_configured(&dir, sim_config);
         let config = daemon_config(&dir, edit);
         let daemon = spawn_daemon(&dir, &config);
         let bench = Bench { dir, daemon, sim };

@@ -62,6 +62,36 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
     (rows[0]["max_dev_mm"].as_f64().unwrap(), scenario)
 }
 
+/// Paper-line as the simulator's recording `rows` shows the true tip, from the motion's start
+/// after row `rows_before` on: its metrics, once checked against what `lookahead` keeps to at
+/// the bus rate. The offline figure comes from the same controller code, so it cannot catch a
+/// broken controller by itself: lookahead keeps within 1.5 mm of the line at the bus rate
+/// (0.26 mm offline), does not pass the end by more than 0.2 mm and stops within 0.5 mm of it.
+fn paper_line_on_the_plant(rows: &[Vec<f64>], rows_before: usize) -> scarad_control::PathMetrics {
+    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+    let start = line.start();
+    let moving = rows[rows_before..]
+        .iter()
+        .position(|r| (Cartesian::new(r[7], r[8]) - start).norm() > 1e-5)
+        .expect("the tip moved")
+        + rows_before;
+    let samples: Vec<MetricSample> = rows[moving.saturating_sub(1)..]
+        .iter()
+        .map(|r| MetricSample { t_s: r[0], tip: Cartesian::new(r[7], r[8]), at_limit: [false; 2] })
+        .collect();
+    let m = evaluate(&line, &samples, 1e-3);
+    let on_segment_mm = samples
+        .iter()
+        .filter(|s| (0.0..line.length_m()).contains(&line.nearest(&s.tip)))
+        .map(|s| line.distance(&s.tip) * 1e3)
+        .fold(0.0, f64::max);
+    assert!(on_segment_mm <= 1.5, "left the line by {on_segment_mm:.3} mm before its end");
+    assert!(m.overshoot_mm <= 0.2, "passed the end by {:.3} mm", m.overshoot_mm);
+    let end = samples.last().unwrap().tip;
+    assert!((end - line.end()).norm() < 0.5e-3, "ended {:.3} mm from the end point", (end - line.end()).norm() * 1e3);
+    m
+}
+
 #[test]
 #[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
 fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
@@ -103,33 +133,8 @@ fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
     unsafe { libc::kill(candump.id() as i32, libc::SIGTERM) };
     let _ = candump.wait();
 
-    // The true tip from the simulator's recording, from motion start on.
-    let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
-    let rows = b.plant();
-    let start = line.start();
-    let moving = rows[rows_before..]
-        .iter()
-        .position(|r| (Cartesian::new(r[7], r[8]) - start).norm() > 1e-5)
-        .expect("the tip moved")
-        + rows_before;
-    let samples: Vec<MetricSample> = rows[moving.saturating_sub(1)..]
-        .iter()
-        .map(|r| MetricSample { t_s: r[0], tip: Cartesian::new(r[7], r[8]), at_limit: [false; 2] })
-        .collect();
-    let m = evaluate(&line, &samples, 1e-3);
+    let m = paper_line_on_the_plant(&b.plant(), rows_before);
     assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
-    // The offline figure comes from the same controller code, so it cannot catch a broken
-    // controller by itself: lookahead keeps within 1.5 mm of the line at the bus rate (0.92 mm
-    // offline) and does not pass the end.
-    let on_segment_mm = samples
-        .iter()
-        .filter(|s| (0.0..line.length_m()).contains(&line.nearest(&s.tip)))
-        .map(|s| line.distance(&s.tip) * 1e3)
-        .fold(0.0, f64::max);
-    assert!(on_segment_mm <= 1.5, "left the line by {on_segment_mm:.3} mm before its end");
-    assert!(m.overshoot_mm <= 0.2, "passed the end by {:.3} mm", m.overshoot_mm);
-    let end = samples.last().unwrap().tip;
-    assert!((end - line.end()).norm() < 0.5e-3, "ended {:.3} mm from the end point", (end - line.end()).norm() * 1e3);
     eprintln!(
         "paper-line over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm), candump log {}",
         m.max_dev_mm,
@@ -291,6 +296,53 @@ fn a_wrong_config_refuses_to_start_and_nothing_goes_on_the_bus() {
     std::thread::sleep(Duration::from_millis(200));
     let rows = std::fs::read_to_string(&record).unwrap_or_default().lines().count();
     assert!(rows <= 1, "no SYNC reached the simulator ({rows} lines)");
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn paper_line_on_a_geared_drive_of_another_make() {
+    // Joint 2 on examples/eds/example-geared-cst-drive.eds, as vcan-sim builds it and scarad
+    // checks it: another identity and PDO capacities, a 17-bit motor encoder behind 8:1 (2^20
+    // counts per joint revolution, as the plant's encoder), and a motor rated 2.5 N m that the
+    // drive keeps read-only: scarad reads it (no drives.rated_torque_nm) and expresses joint
+    // 2's 15 N m in it, 750 ‰ for max torque 0x6072 (its factory default is 3000 ‰).
+    let sheets = workspace().join("examples/eds");
+    let (own, geared) = (sheets.join("vcan-sim-drive.eds"), sheets.join("example-geared-cst-drive.eds"));
+    let sim = format!(
+        "[drives]\neds = [\"{}\", \"{}\"]\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\n",
+        own.display(),
+        geared.display()
+    );
+    let both = format!("eds = [\"{0}\", \"{0}\"]", own.display());
+    let mut b = Bench::start_on("geared_drive", Some(&sim), |c| {
+        let c = c
+            .replace(&both, &format!("eds = [\"{}\", \"{}\"]", own.display(), geared.display()))
+            .replacen(
+                "counts_per_rev = [1048576, 1048576]",
+                "counts_per_rev = [1048576, 131072]\ngear_ratio = [1.0, 8.0]",
+                1,
+            )
+            .replacen("rated_torque_nm = [115.0, 15.0]\n", "", 1);
+        assert!(c.contains("gear_ratio") && !c.contains("rated_torque_nm"), "{c}");
+        c
+    });
+    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
+    enable(&b);
+    let drive = &b.sim_request(json!({ "query": "drives" }))["drives"][1];
+    assert_eq!(
+        (drive["rated_torque_mnm"].as_i64(), drive["max_torque_permille"].as_i64()),
+        (Some(2500), Some(750)),
+        "{drive}"
+    );
+    let rows_before = b.plant().len();
+    b.ctl_ok(&["path", path(&scenario)]);
+    b.wait_state(ArmState::Holding, T);
+    std::thread::sleep(Duration::from_millis(300));
+    let rows = b.plant();
+    b.stop();
+    let m = paper_line_on_the_plant(&rows, rows_before);
+    assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
+    eprintln!("paper-line on the geared drive over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm)", m.max_dev_mm);
 }
 
 #[test]

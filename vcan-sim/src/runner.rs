@@ -83,6 +83,8 @@ fn drives_report(sim: &Sim) -> serde_json::Value {
                 "state": format!("{:?}", d.state()),
                 "fault": d.fault().map(|f| f.code),
                 "torque_nm": d.torque_nm(),
+                "rated_torque_mnm": d.od().int(0x6076, 0),
+                "max_torque_permille": d.od().int(0x6072, 0),
                 "brake_holds": sim.brake_holds(axis),
             })
         })

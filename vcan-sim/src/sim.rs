@@ -7,7 +7,6 @@
 //! follows the wall clock like a real arm. Heartbeats and the drives' watchdogs always run on
 //! the wall clock, as on real drives.
 
-use crate::drive::od::DriveDescription;
 use crate::drive::{Actuals, Drive, DriveParams};
 use crate::plant::{Encoder, HoldingBrake, Plant, Realism};
 use crate::sim_config::SimConfig;
@@ -19,7 +18,6 @@ use scarad_drivers::canopen::{Cob, NodeId};
 use scarad_drivers::Frame;
 use serde::Deserialize;
 use std::f64::consts::TAU;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The shortest wall-clock RPDO timeout of a drive in lockstep (ms): longer than a few of the
@@ -177,11 +175,16 @@ impl Sim {
         let counts_per_rev = encoder.counts_per_rev();
         let d = &config.drives;
         let mut scratch = Vec::new();
-        let description = Arc::new(DriveDescription::builtin());
+        let descriptions = config.drive_descriptions();
+        let rated_nm = config.motor_rated_torque_nm();
         let drives = std::array::from_fn(|j| {
+            let gear_ratio = d.gear_ratio[j];
             let params = DriveParams {
-                rated_torque_mnm: (limit[j] * 1e3).round() as u32,
-                max_torque_permille: 1000,
+                rated_torque_mnm: (rated_nm[j] * 1e3).round() as u32,
+                // The amplifier's limit at the joint, in ‰ of the motor's rated torque.
+                max_torque_permille: (limit[j] / (rated_nm[j] * gear_ratio) * 1e3)
+                    .round()
+                    .clamp(1.0, f64::from(i16::MAX)) as u16,
                 // In lockstep a master's cycle waits out a dropped TPDO on the wall clock (scarad:
                 // 200 ms), or a braking re-plan (up to 2 s); the drives judge it by the SYNCs, and
                 // by the wall clock only as a backstop for a master that has died: one that has
@@ -197,11 +200,12 @@ impl Sim {
                     .round()
                     .clamp(1.0, f64::from(u32::MAX)) as u32,
                 counts_per_rev,
+                gear_ratio,
                 quick_stop_damping_nms: d.quick_stop_damping_nms[j],
                 quick_stop_done_rad_s: 0.01,
             };
             let node = NodeId::new(config.drives.nodes[j]).expect("validated node id");
-            Drive::power_on(node, params, description.clone(), now, &mut scratch)
+            Drive::power_on(node, params, descriptions[j].clone(), now, &mut scratch)
         });
         out.append(&mut scratch);
         let brakes = std::array::from_fn(|j| {

@@ -2,10 +2,13 @@
 //! (DESIGN.md §2's arm at paper-line's start, drives 1 and 2); unknown keys and unusable values
 //! are errors naming the file and the key.
 
+use crate::drive::od::DriveDescription;
 use scarad_config::{AmplifierSection, ArmSection, BadKey, EncoderSection, FileError, Validated};
 use scarad_control::Elbow;
+use scarad_drivers::canopen::eds::Eds;
 use serde::Deserialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The whole file.
 #[derive(Debug, Clone, Deserialize)]
@@ -65,6 +68,22 @@ pub struct DrivesSection {
     pub brake_engage_ms: [u64; 2],
     /// Each brake's mechanical delay from the command to release until the joint is free (ms).
     pub brake_release_ms: [u64; 2],
+    /// Each drive's electronic data sheet (CiA 306 EDS), which its object dictionary is built
+    /// from (relative paths from the configuration file's directory); by default vcan-sim's own
+    /// drive, `examples/eds/vcan-sim-drive.eds`.
+    pub eds: Option<[PathBuf; 2]>,
+    /// The drives the data sheets describe, read with the file.
+    #[serde(skip)]
+    pub descriptions: Option<[Arc<DriveDescription>; 2]>,
+    /// Motor revolutions per joint revolution behind each drive (1: a direct drive). The
+    /// motor encoder's counts per revolution are `encoder.counts_per_rev` divided by it, so
+    /// that a joint revolution counts as the plant's encoder does; a drive's torque in ‰ is of
+    /// its motor's rated torque, times this at the joint.
+    pub gear_ratio: [f64; 2],
+    /// Each motor's rated torque 0x6076 at power-on (N m, at the motor); by default the
+    /// amplifier's limit at the joint divided by the gear ratio. A drive whose data sheet has
+    /// 0x6076 read-only keeps it: the master must read it.
+    pub motor_rated_torque_nm: Option<[f64; 2]>,
 }
 
 impl Default for DrivesSection {
@@ -78,6 +97,10 @@ impl Default for DrivesSection {
             brake_torque_nm: [0.0, 0.0],
             brake_engage_ms: [25, 25],
             brake_release_ms: [50, 50],
+            eds: None,
+            descriptions: None,
+            gear_ratio: [1.0, 1.0],
+            motor_rated_torque_nm: None,
         }
     }
 }
@@ -115,9 +138,43 @@ impl Default for TimeSection {
 }
 
 impl SimConfig {
-    /// Reads and checks a configuration file.
+    /// Reads and checks a configuration file, with the data sheets it names.
     pub fn load(file: &Path) -> Result<SimConfig, FileError> {
-        scarad_config::load(file)
+        let config: SimConfig = scarad_config::load(file)?;
+        config.with_datasheets(file, "drives.eds")
+    }
+
+    /// This configuration of `file` with the data sheets `drives.eds` names (errors name
+    /// `key`, where the file names them), each checked to describe a drive vcan-sim emulates.
+    pub fn with_datasheets(mut self, file: &Path, key: &'static str) -> Result<SimConfig, FileError> {
+        let Some(paths) = &self.drives.eds else { return Ok(self) };
+        let directory = file.parent().unwrap_or(Path::new(""));
+        let mut descriptions = Vec::with_capacity(2);
+        for (j, path) in paths.iter().enumerate() {
+            let path = directory.join(path);
+            let description = Eds::load(&path)
+                .and_then(|eds| DriveDescription::new(eds).map_err(|why| format!("{}: {why}", path.display())))
+                .map_err(|why| FileError::invalid(file, (key, format!("[{j}] {why}"))))?;
+            descriptions.push(Arc::new(description));
+        }
+        let [first, second] = <[_; 2]>::try_from(descriptions).expect("two drives");
+        self.drives.descriptions = Some([first, second]);
+        Ok(self)
+    }
+
+    /// Each drive's description: its data sheet's, or vcan-sim's own drive.
+    pub fn drive_descriptions(&self) -> [Arc<DriveDescription>; 2] {
+        self.drives.descriptions.clone().unwrap_or_else(|| {
+            let builtin = Arc::new(DriveDescription::builtin());
+            [builtin.clone(), builtin]
+        })
+    }
+
+    /// Each motor's rated torque (N m at the motor): as configured, or the amplifier's limit
+    /// at the joint through the gear.
+    pub fn motor_rated_torque_nm(&self) -> [f64; 2] {
+        let limit = self.arm.amplifier_limit_nm;
+        self.drives.motor_rated_torque_nm.unwrap_or(std::array::from_fn(|j| limit[j] / self.drives.gear_ratio[j]))
     }
 }
 
@@ -140,6 +197,24 @@ impl Validated for SimConfig {
         }
         if !self.drives.brake_torque_nm.iter().all(|t| t.is_finite() && *t >= 0.0) {
             return Err(("drives.brake_torque_nm", "must be zero (no brake) or positive".into()));
+        }
+        for (j, gear) in self.drives.gear_ratio.iter().enumerate() {
+            let motor_counts = f64::from(self.encoder.counts_per_rev) / gear;
+            if !(gear.is_finite() && *gear >= 1.0 && motor_counts.fract() == 0.0) {
+                return Err((
+                    "drives.gear_ratio",
+                    format!(
+                        "[{j}] = {gear} must be at least 1 and divide encoder.counts_per_rev = {} (the motor \
+                         encoder's counts per revolution)",
+                        self.encoder.counts_per_rev
+                    ),
+                ));
+            }
+        }
+        if let Some(rated) = self.drives.motor_rated_torque_nm {
+            if !rated.iter().all(|t| t.is_finite() && *t >= 1e-3 && *t <= f64::from(u32::MAX) * 1e-3) {
+                return Err(("drives.motor_rated_torque_nm", format!("{rated:?} must be in [0.001, 4294967.295] N m")));
+            }
         }
         if !(self.time.cycle_hz.is_finite() && self.time.cycle_hz > 0.0) {
             return Err(("time.cycle_hz", format!("must be positive, got {}", self.time.cycle_hz)));
@@ -187,6 +262,37 @@ mod tests {
         ] {
             let e = parse(text).unwrap_err().to_string();
             assert!(e.contains(&format!("`{key}`")) && e.contains("outside the allowed"), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn each_drive_may_be_built_from_its_own_data_sheet_behind_its_own_gear() {
+        let dir = tempfile::tempdir().unwrap();
+        let eds = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/eds");
+        for name in ["vcan-sim-drive.eds", "example-geared-cst-drive.eds"] {
+            std::fs::copy(eds.join(name), dir.path().join(name)).unwrap();
+        }
+        let file = dir.path().join("sim.toml");
+        let write = |drives: &str| std::fs::write(&file, format!("[drives]\n{drives}\n")).unwrap();
+        write("eds = [\"vcan-sim-drive.eds\", \"example-geared-cst-drive.eds\"]\ngear_ratio = [1.0, 8.0]");
+        let c = SimConfig::load(&file).unwrap();
+        let [first, second] = c.drive_descriptions();
+        assert!(!Arc::ptr_eq(&first, &second));
+        assert_eq!(c.motor_rated_torque_nm(), [115.0, 15.0 / 8.0]);
+        // Refused, naming the key: a data sheet that is not there or is not a drive vcan-sim
+        // emulates, a gear that is none or does not divide the encoder's counts.
+        std::fs::write(dir.path().join("broken.eds"), "[1000]\nParameterName=Device type\n").unwrap();
+        for (drives, key, why) in [
+            ("eds = [\"vcan-sim-drive.eds\", \"none.eds\"]", "drives.eds", "[1] "),
+            ("eds = [\"broken.eds\", \"vcan-sim-drive.eds\"]", "drives.eds", "[0] "),
+            ("gear_ratio = [1.0, 0.5]", "drives.gear_ratio", "[1] = 0.5 must be at least 1"),
+            ("gear_ratio = [3.0, 1.0]", "drives.gear_ratio", "divide encoder.counts_per_rev"),
+            ("gear_ratio = [1.0, nan]", "drives.gear_ratio", "[1] = NaN"),
+            ("motor_rated_torque_nm = [0.0, 1.0]", "drives.motor_rated_torque_nm", "must be in"),
+        ] {
+            write(drives);
+            let e = SimConfig::load(&file).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{key}`: ")) && e.contains(why), "{drives}: {e}");
         }
     }
 }

@@ -29,12 +29,16 @@ impl Drives {
     }
 
     fn start_in(bus: &MemoryBus, mode: TimeMode) -> Drives {
+        Drives::start_with(bus, mode, SimConfig::default())
+    }
+
+    fn start_with(bus: &MemoryBus, mode: TimeMode, config: SimConfig) -> Drives {
         let mut endpoint = bus.endpoint();
         let stop = Arc::new(AtomicBool::new(false));
         let stop_thread = Arc::clone(&stop);
         let thread = std::thread::spawn(move || {
             let mut boot = Vec::new();
-            let mut sim = Sim::new(&SimConfig::default(), mode, Instant::now(), &mut boot);
+            let mut sim = Sim::new(&config, mode, Instant::now(), &mut boot);
             let (_tx, injections) = std::sync::mpsc::channel();
             let mut record = Vec::new();
             {
@@ -112,6 +116,67 @@ fn the_master_brings_the_simulated_drives_up_and_drives_the_arm() {
         assert_eq!(recorded, sim.plant().state().position[0]);
         assert!((last.position_rad - recorded).abs() < 6.3e-6, "{rpdo:?}: {} vs {recorded}", last.position_rad);
     }
+}
+
+/// Joint 2 turned by 2 N m at the joint for 200 cycles, through its drive as `sim` builds it and
+/// the master configured by `adjust`: its displacement, and the last torque it reported.
+fn joint_2_under_2_nm(sim: SimConfig, adjust: impl Fn(&mut DriveConfig)) -> (f64, f64) {
+    let bus = MemoryBus::new();
+    let mut master = master_with(&bus, RpdoTransmission::Synchronous, adjust);
+    let drives = Drives::start_with(&bus, TimeMode::Lockstep, sim);
+    master.bring_up().expect("bring-up against the simulated drives");
+    assert!(master.await_quiet(Duration::from_millis(20), Duration::from_secs(2)).unwrap());
+    master.set_all_targets(DriveTarget::Enabled);
+    let (mut first, mut last) = (None, None);
+    for _ in 0..200 {
+        let feedback = master.begin_cycle(Instant::now() + Duration::from_millis(50)).unwrap();
+        assert!(feedback.is_clean(), "{feedback:?}");
+        let sample = feedback.drives[1].sample.unwrap();
+        first.get_or_insert(sample.position_rad);
+        last = Some(sample);
+        master.finish_cycle(&[0.0, 2.0]).unwrap();
+    }
+    drives.stop();
+    let last = last.unwrap();
+    (last.position_rad - first.unwrap(), last.torque_nm)
+}
+
+#[test]
+fn a_geared_drive_of_another_make_turns_the_joint_as_the_direct_drive_does() {
+    let (direct, direct_torque) = joint_2_under_2_nm(SimConfig::default(), |_| {});
+    assert!(direct > 0.01 && (direct_torque - 2.0).abs() < 0.02, "{direct} rad, {direct_torque} N m");
+    // Joint 2 on the commercial drive's data sheet: a 17-bit motor encoder behind 8:1 (2^20
+    // counts per joint revolution again), its motor rated 1.875 N m (15 N m at the joint), which
+    // it keeps read-only and the master reads.
+    let mut sim = SimConfig::default();
+    let eds =
+        std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/eds/example-geared-cst-drive.eds"));
+    sim.drives.eds = Some([
+        std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/eds/vcan-sim-drive.eds")),
+        eds,
+    ]);
+    sim.drives.gear_ratio = [1.0, 8.0];
+    sim.drives.motor_rated_torque_nm = Some([115.0, 1.875]);
+    let sim = sim.with_datasheets(std::path::Path::new("sim.toml"), "drives.eds").unwrap();
+    let geared = |c: &mut DriveConfig| {
+        if c.node.raw() == 2 {
+            c.position = PositionScale::geared(131_072, 8.0, 0, Direction::Normal).unwrap();
+            c.torque = TorqueScale::for_joint_limit(1_000, 8.0, 15.0).unwrap();
+            c.rated_torque_from_drive = true;
+        }
+    };
+    let (turned, torque) = joint_2_under_2_nm(sim.clone(), geared);
+    assert!((turned - direct).abs() < 1e-3 * direct, "geared {turned} rad, direct {direct} rad");
+    assert!((torque - 2.0).abs() < 0.02, "{torque} N m at the joint");
+    // A master that takes the motor for the joint, as a direct drive: the same command puts
+    // eight times the torque on the joint (and its 0x6072 eight times the limit).
+    let as_direct = |c: &mut DriveConfig| {
+        if c.node.raw() == 2 {
+            c.rated_torque_from_drive = true;
+        }
+    };
+    let (wrong, _) = joint_2_under_2_nm(sim, as_direct);
+    assert!(wrong > 5.0 * direct, "{wrong} rad against {direct} rad");
 }
 
 /// The arm moving under the master, then the master gone (no more heartbeat, SYNC or RPDO),

@@ -68,6 +68,9 @@ pub struct DriveParams {
     pub quick_stop_deceleration_counts_s2: u32,
     /// Encoder counts per joint revolution (the unit of 0x6085).
     pub counts_per_rev: u32,
+    /// Motor revolutions per joint revolution: a ‰ of the motor's rated torque is this many
+    /// at the joint. (The drive works at the joint otherwise: its counts are the joint's.)
+    pub gear_ratio: f64,
     /// Gain of the velocity loop that stops the joint (N m s/rad).
     pub quick_stop_damping_nms: f64,
     /// Below this speed, with the ramp at zero, a stop has finished (rad/s).
@@ -242,8 +245,9 @@ impl Drive {
         self.od.int(0x6071, 0).clamp(-max, max)
     }
 
+    /// N m at the joint of a torque in ‰ of the motor's rated torque.
     fn permille_to_nm(&self, permille: i64) -> f64 {
-        permille as f64 * self.od.int(0x6076, 0) as f64 * 1e-6
+        permille as f64 * self.od.int(0x6076, 0) as f64 * 1e-6 * self.params.gear_ratio
     }
 
     /// Handles a frame from the bus.
@@ -331,7 +335,7 @@ impl Drive {
         }
         self.od.set(0x6064, 0, Value::I32(actuals.position_counts));
         self.od.set(0x606C, 0, Value::I32(actuals.velocity_counts_s));
-        let rated = self.od.int(0x6076, 0).max(1) as f64;
+        let rated = self.od.int(0x6076, 0).max(1) as f64 * self.params.gear_ratio;
         let torque_permille = (self.torque_nm() * 1e6 / rated).round().clamp(i16::MIN.into(), i16::MAX.into());
         self.od.set(0x6077, 0, Value::I16(torque_permille as i16));
         self.update_status();

@@ -231,8 +231,9 @@ impl ObjectDictionary {
     /// The power-on contents for node `node`: the defaults of `description`'s data sheet (the
     /// built-in one: PDOs at the predefined connection set's COB-IDs with DESIGN.md §4's
     /// mapping, heartbeat off, no mode of operation selected; on losing the master a fault that
-    /// takes the torque off at once, the brake output the drive's own), with the rated and
-    /// maximum torque and the quick stop deceleration `params` commission it with.
+    /// takes the torque off at once, the brake output the drive's own), with the rated torque
+    /// and the quick stop deceleration `params` commission it with, and its maximum torque
+    /// where the data sheet gives no default.
     pub fn power_on(node: u8, params: &DriveParams, description: &DriveDescription) -> Self {
         let mut od = ObjectDictionary { entries: BTreeMap::new() };
         for object in description.eds.objects() {
@@ -242,9 +243,24 @@ impl ObjectDictionary {
                 od.insert(object.index, sub, Entry { value, access, mappable: entry.pdo_mappable });
             }
         }
-        od.set(0x6072, 0, Value::U16(params.max_torque_permille));
+        // Max torque as the data sheet's factory default, where it gives one.
+        if description.eds.entry(0x6072, 0).is_none_or(|e| e.default.is_none()) {
+            od.set(0x6072, 0, Value::U16(params.max_torque_permille));
+        }
         od.set(0x6076, 0, Value::U32(params.rated_torque_mnm));
         od.set(0x6085, 0, Value::U32(params.quick_stop_deceleration_counts_s2));
+        // Where the data sheet has them, the motor encoder's resolution 0x608F (increments per
+        // motor revolution) and the gear 0x6091 (motor per shaft revolutions), as built.
+        let motor_counts = (f64::from(params.counts_per_rev) / params.gear_ratio).round() as u32;
+        for (index, sub, value) in
+            [(0x608F, 1, motor_counts), (0x608F, 2, 1), (0x6091, 1, params.gear_ratio.round() as u32), (0x6091, 2, 1)]
+        {
+            if let Some(entry) = od.entries.get_mut(&(index, sub)) {
+                if let Value::U32(v) = &mut entry.value {
+                    *v = value;
+                }
+            }
+        }
         od
     }
 
@@ -399,9 +415,27 @@ mod tests {
             rpdo_timeout_syncs: 10,
             quick_stop_deceleration_counts_s2: 1 << 20,
             counts_per_rev: 1 << 20,
+            gear_ratio: 1.0,
             quick_stop_damping_nms: 60.0,
             quick_stop_done_rad_s: 0.01,
         }
+    }
+
+    #[test]
+    fn the_geared_commercial_drive_is_built_from_its_data_sheet_with_its_motor() {
+        let eds = Eds::parse(include_str!("../../../examples/eds/example-geared-cst-drive.eds")).unwrap();
+        let description = DriveDescription::new(eds).unwrap();
+        // A 17-bit motor encoder behind 8:1 counts 2^20 per joint revolution; its motor is
+        // rated 14.375 N m, read-only.
+        let params = DriveParams { rated_torque_mnm: 14_375, gear_ratio: 8.0, ..od_params() };
+        let mut od = ObjectDictionary::power_on(2, &params, &description);
+        assert_eq!((od.int(0x608F, 1), od.int(0x608F, 2), od.int(0x6091, 1)), (131_072, 1, 8));
+        assert_eq!((od.int(0x6076, 0), od.int(0x6072, 0)), (14_375, 3000));
+        assert_eq!(od.write(ObjectAddr::new(0x6076, 0), &1u32.to_le_bytes()), Err(ABORT_READ_ONLY));
+        // Identity and the PDOs it has beyond vcan-sim's own drive.
+        assert_eq!(od.int(0x1018, 1), 0x4D2);
+        assert_eq!(od.int(0x1403, 1), 0x8000_0502);
+        assert!(od.get(ObjectAddr::new(0x1A03, 8)).is_ok());
     }
 
     fn od() -> ObjectDictionary {
