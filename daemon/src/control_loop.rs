@@ -7,6 +7,7 @@ use crate::config::Pacing;
 use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
 use crate::supervisor::{Effects, MotionAction, Observation, Order, Supervisor, SupervisorConfig};
+use anyhow::Context;
 use scarad_control::{
     Braking, BrakingInstall, BrakingReplan, Controller, JointVector, Mode, Modification, Motion, MotionKind,
     StepOutput, TwoLink, REPLAN_LATENCY_S,
@@ -111,12 +112,17 @@ pub struct ControlLoop<B: CanBus> {
     lockstep_replan_cycles: u64,
 }
 
+/// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
+const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
+/// ... or this long after the bring-up, whichever comes first.
+const LOCKSTEP_QUIET_LIMIT: Duration = Duration::from_secs(1);
+
 /// Lockstep: how long the control thread waits for the planner's answer once it is due; past
 /// this the planner is taken to be stuck and its answer is installed whenever it comes.
 const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(2);
 
 impl<B: CanBus> ControlLoop<B> {
-    /// A loop over a brought-up master; the drives are disabled at the first cycles.
+    /// A loop over `master`, whose drives [`ControlLoop::bring_up`] brings up.
     pub fn new(
         master: Master<B, 2>,
         controller: Controller,
@@ -126,8 +132,6 @@ impl<B: CanBus> ControlLoop<B> {
         tpdo_deadline: Duration,
     ) -> Self {
         let kinematics = controller.config().kinematics;
-        let mut master = master;
-        master.set_all_targets(DriveTarget::Disabled);
         let traffic_at_start = master.traffic();
         ControlLoop {
             master,
@@ -154,6 +158,28 @@ impl<B: CanBus> ControlLoop<B> {
             replan_asked_in: None,
             lockstep_replan_cycles: (REPLAN_LATENCY_S / period.as_secs_f64()).ceil() as u64,
         }
+    }
+
+    /// Brings the drives from power-on to Operation Enabled ([`Master::bring_up`]), then asks
+    /// them to disable at the first cycles: enabling is the operator's. Call it right before
+    /// [`ControlLoop::run`], on the thread that runs it: the drives are then enabled, and a
+    /// drive's RPDO watchdog or heartbeat consumer faults it if the cycles do not follow at once
+    /// (inside a loaded User-Mode Linux, the set-up of the control thread between the two took
+    /// longer than the simulated drives' 100 ms). Blocks for up to the bring-up's timeouts.
+    pub fn bring_up(&mut self) -> anyhow::Result<()> {
+        self.master.bring_up().context("bringing up the drives")?;
+        if self.pacing == Pacing::Lockstep {
+            // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
+            // their SYNCs late, and lockstep must start on its answer to its own SYNC.
+            let quiet =
+                self.master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_QUIET_LIMIT).context("bringing up the drives")?;
+            if !quiet {
+                tracing::warn!("the simulated drives did not go quiet after the bring-up");
+            }
+        }
+        self.master.set_all_targets(DriveTarget::Disabled);
+        self.traffic_at_start = self.master.traffic();
+        Ok(())
     }
 
     /// The controller's configuration.

@@ -27,10 +27,6 @@ use std::time::{Duration, Instant};
 /// long enough that a simulator stalled by its machine (a one-CPU User-Mode Linux under load
 /// stalled 150 ms, three 50 ms cycles, and faulted a disabled arm) is not taken for one.
 const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(200);
-/// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
-const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
-/// ... or this long after the bring-up, whichever comes first.
-const LOCKSTEP_QUIET_LIMIT: Duration = Duration::from_secs(1);
 /// The drives must reach Operation Enabled this soon after `enable`.
 const ENABLE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Both drives must report Operation Enabled this many cycles in a row before the arm is
@@ -84,18 +80,14 @@ fn notify(states: &[NotifyState<'_>]) {
 
 /// Brings the drives up over `bus` and builds the control loop the configuration describes.
 pub fn control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<ControlLoop<B>> {
-    notify(&[NotifyState::Status("bringing up the drives")]);
-    let mut master = Master::new(bus, master_config(config)?).context("master configuration")?;
-    master.bring_up().context("bringing up the drives")?;
-    if config.cycle.pacing == Pacing::Lockstep {
-        // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
-        // their SYNCs late, and lockstep must start on its answer to its own SYNC.
-        let quiet = master.await_quiet(LOCKSTEP_QUIET, LOCKSTEP_QUIET_LIMIT).context("bringing up the drives")?;
-        if !quiet {
-            tracing::warn!("the simulated drives did not go quiet after the bring-up");
-        }
-    }
-    tracing::info!("drives {:?} up", config.drives.nodes);
+    let mut control = build_control_loop(config, bus)?;
+    control.bring_up()?;
+    Ok(control)
+}
+
+/// The control loop the configuration describes over `bus`, its drives not yet up.
+fn build_control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<ControlLoop<B>> {
+    let master = Master::new(bus, master_config(config)?).context("master configuration")?;
 
     let controller = Controller::new(config.controller_config(), JointVector::zeros()).context("controller")?;
     let limits = crate::requests::Validator::new(config);
@@ -159,7 +151,7 @@ fn run_on<B: CanBus + Send + 'static>(
     let budget =
         BusBudget { bitrate: config.bus.bitrate, frames: master_config(&config)?.frame_set(), period: config.period() };
 
-    let control = control_loop(&config, bus)?;
+    let mut control = build_control_loop(&config, bus)?;
     // From here on every stopping signal stops the motion and disables the drives.
     let signals = {
         let _in = runtime.enter();
@@ -187,8 +179,14 @@ fn run_on<B: CanBus + Send + 'static>(
     let control_thread = std::thread::Builder::new().name("control".into()).spawn(move || {
         let report = make_current_thread_realtime(rt.priority, rt.cpu, rt.lock_memory);
         let go = report.is_complete() || !rt.required;
-        let _ = report_tx.send(report);
-        if go {
+        // The drives come up on this thread, once it is set up: its cycles follow at once.
+        let up = go.then(|| {
+            notify(&[NotifyState::Status("bringing up the drives")]);
+            control.bring_up()
+        });
+        let running = matches!(up, Some(Ok(())));
+        let _ = report_tx.send((report, up));
+        if running {
             drop(control.run(&mut queues, &stop_rt));
         }
     });
@@ -196,13 +194,18 @@ fn run_on<B: CanBus + Send + 'static>(
         if let Err(e) = &control_thread {
             bail!("spawning the control thread: {e}");
         }
-        let report = report_rx.recv().context("the control thread died during set-up")?;
+        let (report, up) = report_rx.recv().context("the control thread died during set-up")?;
         if !report.is_complete() {
             let problems = report.problems().join("; ");
             if config.realtime.required {
                 bail!("real-time set-up failed and realtime.required = true: {problems}");
             }
             tracing::warn!("running without full real-time guarantees: {problems}");
+        }
+        match up {
+            Some(Ok(())) => tracing::info!("drives {:?} up", config.drives.nodes),
+            Some(Err(e)) => return Err(e),
+            None => bail!("the control thread did not start"),
         }
         runtime.block_on(supervise(&config, listener, signals, &shared, &mut telemetry_rx, &mut reply_rx, &stop));
         Ok(())

@@ -162,11 +162,18 @@ pub fn start_sim(dir: &Path) -> Process {
 /// [`start_sim`] with vcan-sim's configuration `config` (TOML text, written to
 /// `dir/sim.toml`), where given.
 pub fn start_sim_configured(dir: &Path, config: Option<&str>) -> Process {
+    start_sim_in(dir, config, true)
+}
+
+/// [`start_sim_configured`] in lockstep, or (`lockstep` false) on the wall clock.
+pub fn start_sim_in(dir: &Path, config: Option<&str>, lockstep: bool) -> Process {
     let record = dir.join("plant.csv");
     let sim_socket = dir.join("sim.sock");
     let file = dir.join("sim.toml");
-    let mut args =
-        vec!["--iface", IFACE, "--lockstep", "--record", path(&record), "--control-socket", path(&sim_socket)];
+    let mut args = vec!["--iface", IFACE, "--record", path(&record), "--control-socket", path(&sim_socket)];
+    if lockstep {
+        args.push("--lockstep");
+    }
     if let Some(text) = config {
         std::fs::write(&file, text).expect("sim config");
         args.extend(["--config", path(&file)]);

@@ -37,6 +37,58 @@ fn bring_up_enable_disable() {
     }
 }
 
+/// The bring-ups of `bring_ups_in_real_time_one_after_another`.
+const REAL_TIME_BRING_UPS: usize = 20;
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/test (inside User-Mode Linux where the kernel has no SocketCAN)"]
+fn bring_ups_in_real_time_one_after_another() {
+    // vcan-sim on the wall clock and scarad clock-paced, each started afresh, REAL_TIME_BRING_UPS
+    // times: the drives boot before scarad listens, so it finds them by an SDO read of 0x1000,
+    // then configures them by SDO and enables them with cycles on the clock; then the operator
+    // enables the arm. At 100 Hz with 8 ms for the TPDOs, the DOB at 150 rad/s and the PD's
+    // poles at -30 rad/s (what that rate holds): User-Mode Linux (one CPU, slow syscalls) on a
+    // loaded host cannot hold 1 kHz (at 200 Hz a cycle's work took 3.5 ms at the median, and
+    // TPDOs went missing), and it stalls for tens of ms: a disabled arm faulted on 3 cycles
+    // without TPDOs, so it may miss 10 (100 ms, the most the configuration takes).
+    require_vcan();
+    let mut times = Vec::new();
+    for run in 0..REAL_TIME_BRING_UPS {
+        let dir = test_dir(&format!("real_time_bring_up_{run}"));
+        // The plant at 100 µs steps: on the wall clock vcan-sim integrates every cycle as it
+        // passes, and at its 10 µs it alone took most of what the one CPU gives.
+        let sim = start_sim_in(&dir, Some("[time]\nplant_substep_s = 1e-4\n"), false);
+        let config = daemon_config(&dir, |c| {
+            c.replacen("rate_hz = 1000.0", "rate_hz = 100.0", 1)
+                .replacen("pacing = \"lockstep\"", "pacing = \"clock\"", 1)
+                .replacen("tpdo_deadline_us = 800", "tpdo_deadline_us = 8000", 1)
+                .replacen("missing_tpdo_fault_cycles = 3", "missing_tpdo_fault_cycles = 10", 1)
+                .replacen("dob_bandwidth_rad_s = [1000.0, 1000.0]", "dob_bandwidth_rad_s = [150.0, 150.0]", 1)
+                .replacen("kp_per_s2 = [14400.0, 14400.0]", "kp_per_s2 = [900.0, 900.0]", 1)
+                .replacen("kd_per_s = [240.0, 240.0]", "kd_per_s = [60.0, 60.0]", 1)
+        });
+        let started = Instant::now();
+        let daemon = spawn_daemon(&dir, &config);
+        let mut b = Bench { dir, daemon, sim };
+        wait_for_file(&b.socket(), T);
+        b.wait_state(ArmState::Disabled, T);
+        let up = started.elapsed();
+        // The drives come up enabled and are disabled at the loop's first cycles.
+        let disabled = Instant::now() + T;
+        while b.telemetry().drive_state != [Some(DriveState::SwitchOnDisabled); 2] {
+            assert!(Instant::now() < disabled, "run {run}: {:?}", b.telemetry());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        enable(&b);
+        let enabled = started.elapsed();
+        b.stop();
+        eprintln!("bring-up {run}: configured in {:.2} s, enabled at {:.2} s", up.as_secs_f64(), enabled.as_secs_f64());
+        times.push((up.as_secs_f64(), enabled.as_secs_f64()));
+    }
+    let slowest = times.iter().map(|t| t.1).fold(0.0, f64::max);
+    eprintln!("{REAL_TIME_BRING_UPS} real-time bring-ups, all enabled; slowest {slowest:.2} s: {times:.2?}");
+}
+
 /// The offline 1 kHz result for paper-line with `lookahead`, as `vcan-sim offline` computes it
 /// with the bus's one-cycle actuation delay.
 fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
