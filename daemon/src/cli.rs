@@ -31,6 +31,18 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
+    /// Checks a configuration file as the daemon does at start (every key, the drives' data
+    /// sheets), and prints what it configures on each drive. With --probe it also asks the
+    /// drives on its bus what they are (device type, identity, rated torque), by SDO only:
+    /// nothing is written to them and nothing is enabled. Exits non-zero, naming the key or
+    /// the object, where anything does not fit.
+    CheckConfig {
+        /// The configuration file, e.g. /etc/scarad/scarad.toml.
+        file: PathBuf,
+        /// Ask the drives on the bus too (the daemon must not be running on it).
+        #[arg(long)]
+        probe: bool,
+    },
     #[cfg(feature = "sim")]
     /// The paper's experiment through the full stack on the embedded simulated arm: each
     /// controller drives paper-line; prints the metrics, writes CSV and SVG plots.

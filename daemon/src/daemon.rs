@@ -37,17 +37,38 @@ const ENABLED_CONFIRM_CYCLES: u32 = 4;
 /// Runs the daemon until `stop` is set (by a signal handler or the caller). Returns the last
 /// cycle's telemetry: after a clean stop it shows the drives disabled.
 pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telemetry>> {
+    struct Daemon(Config, Arc<AtomicBool>);
+    impl OnTheBus for Daemon {
+        type Output = Option<Telemetry>;
+        fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<Option<Telemetry>> {
+            run_on(self.0, bus, self.1)
+        }
+    }
+    on_the_bus(&config.clone(), Daemon(config, stop))
+}
+
+/// What runs on the configuration's bus ([`on_the_bus`]).
+pub(crate) trait OnTheBus {
+    /// What it gives.
+    type Output;
+    /// Runs over `bus`.
+    fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<Self::Output>;
+}
+
+/// Runs `user` over the bus `config` names: its SocketCAN interface, or the embedded simulated
+/// arm's in-memory bus with the arm running on it meanwhile.
+pub(crate) fn on_the_bus<U: OnTheBus>(config: &Config, user: U) -> anyhow::Result<U::Output> {
     match config.bus.kind {
         BusKind::Socketcan => {
             let interface = config.bus.interface.clone().expect("validated");
             let bus = SocketCanBus::open(&interface).with_context(|| format!("opening CAN interface {interface}"))?;
-            run_on(config, bus, stop)
+            user.run(bus)
         }
         #[cfg(feature = "sim")]
         BusKind::Sim => {
             let bus = scarad_drivers::bus::MemoryBus::new();
-            let sim = crate::embedded_sim::EmbeddedSim::start(&config, &bus)?;
-            let result = run_on(config, bus.endpoint(), stop);
+            let sim = crate::embedded_sim::EmbeddedSim::start(config, &bus)?;
+            let result = user.run(bus.endpoint());
             sim.stop();
             result
         }
@@ -56,7 +77,7 @@ pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telem
     }
 }
 
-fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
+pub(crate) fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
     let master_timeout = Duration::from_millis(config.drives.master_heartbeat_timeout_ms);
     let drives = [0, 1].map(|j| config.drive_config(j, master_timeout));
     let [Ok(d1), Ok(d2)] = drives else { bail!("drive configuration: {drives:?}") };

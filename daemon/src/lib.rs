@@ -8,6 +8,7 @@
 //! arm (`embedded_sim`) and what runs on it: `scarad demo`, `scarad latency` and
 //! `scarad bench-memory`. Without it, nothing of the simulator is linked.
 
+pub mod check_config;
 pub mod cli;
 pub mod client;
 pub mod config;

@@ -8,8 +8,7 @@ use std::io::IsTerminal;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-/// The log level of the measurements.
-#[cfg(feature = "sim")]
+/// The log level of the measurements and the configuration check.
 const QUIET: &str = "warn,vcan_sim::runner=error";
 
 /// Logs to the journal under systemd, else to stderr; `RUST_LOG` overrides `level`.
@@ -34,8 +33,7 @@ fn init_logging(level: &str) {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        #[cfg(feature = "sim")]
-        Some(command) => on_the_simulated_arm(command),
+        Some(command) => subcommand(command),
         None => {
             init_logging("info");
             let file = cli.config.context("say which configuration to run: scarad --config FILE (or `scarad demo`)")?;
@@ -51,11 +49,17 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-/// The subcommands, which all run on the embedded simulated arm.
-#[cfg(feature = "sim")]
-fn on_the_simulated_arm(command: scarad::cli::Command) -> anyhow::Result<()> {
+/// The subcommands: all but `check-config` run on the embedded simulated arm.
+fn subcommand(command: scarad::cli::Command) -> anyhow::Result<()> {
     use scarad::cli::Command;
     match command {
+        Command::CheckConfig { file, probe } => {
+            // The embedded arm's bus warnings are not the configuration's.
+            init_logging(QUIET);
+            print!("{}", scarad::check_config::report(&file, probe)?);
+            Ok(())
+        }
+        #[cfg(feature = "sim")]
         Command::Demo { out, scenario } => {
             // Allowed as root (CI runs everything as root): the demo's daemon drives only its
             // own in-process simulated arm.
@@ -64,6 +68,7 @@ fn on_the_simulated_arm(command: scarad::cli::Command) -> anyhow::Result<()> {
             }
             scarad::demo::run(&out, scenario.as_deref())
         }
+        #[cfg(feature = "sim")]
         Command::Latency { period, duration, priority, cpu, json } => {
             // Warnings only (the one-time word on missing real-time privileges); not the
             // simulated arm's about its bus, which a measurement does not need.
@@ -76,6 +81,7 @@ fn on_the_simulated_arm(command: scarad::cli::Command) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        #[cfg(feature = "sim")]
         Command::BenchMemory { duration } => {
             init_logging(QUIET);
             scarad::memory::run(duration)

@@ -80,4 +80,4 @@ pub use bus::{MemoryBus, SocketCanBus};
 pub use bus_load::{frame_bits, FrameCount, FrameSet, Traffic};
 pub use cycle::{CycleError, DriveFeedback, Feedback, Sample};
 pub use frame::{CanId, Frame, FrameError};
-pub use master::{BringUpError, FrameCounters, Master, MasterConfig};
+pub use master::{BringUpError, FrameCounters, Master, MasterConfig, Probe};

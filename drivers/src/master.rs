@@ -180,6 +180,21 @@ pub enum BringUpError {
     },
 }
 
+/// What [`Master::probe`] read of a drive.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Probe {
+    /// Device type 0x1000.
+    pub device_type: u32,
+    /// Vendor-ID 0x1018:01.
+    pub vendor_id: u32,
+    /// Product code 0x1018:02.
+    pub product_code: u32,
+    /// Revision number 0x1018:03.
+    pub revision: u32,
+    /// Rated torque 0x6076 (mN m).
+    pub rated_torque_mnm: u32,
+}
+
 /// Per-drive state kept by the master.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Drive {
@@ -520,6 +535,37 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             self.nmt(NmtCommand::Start, NmtTarget::Node(node))?;
         }
         self.enable_all()
+    }
+
+    /// Reads what every drive says it is, by SDO only (no NMT command, no write, no cycle), and
+    /// checks it as [`Master::bring_up`] would: its device type 0x1000 (CiA 402), the configured
+    /// identity 0x1018, and, where the drive's rated torque 0x6076 is its own, that the joint's
+    /// torque limit fits in it. The drives must be in pre-operational or operational (booted);
+    /// blocks for up to the SDO timeouts.
+    pub fn probe(&mut self) -> Result<[Probe; N], BringUpError> {
+        let mut probes = [Probe::default(); N];
+        for (axis, probe) in probes.iter_mut().enumerate() {
+            let config = self.drives[axis].config;
+            let node = config.node;
+            let device_type = self.read_u32(node, DEVICE_TYPE)?;
+            self.check_identity(axis, Some(device_type))?;
+            let rated_torque_mnm = self.read_u32(node, RATED_TORQUE)?;
+            if config.rated_torque_from_drive {
+                config.torque.with_rated(rated_torque_mnm).map_err(|source| BringUpError::RatedTorque {
+                    node,
+                    rated_mnm: rated_torque_mnm,
+                    source,
+                })?;
+            }
+            *probe = Probe {
+                device_type,
+                vendor_id: self.read_u32(node, VENDOR_ID)?,
+                product_code: self.read_u32(node, PRODUCT_CODE)?,
+                revision: self.read_u32(node, REVISION_NUMBER)?,
+                rated_torque_mnm,
+            };
+        }
+        Ok(probes)
     }
 
     /// Waits for the drive of `axis` to be there; returns its device type 0x1000 where it

@@ -198,6 +198,47 @@ fn a_drive_that_owns_its_rated_torque_is_read_and_the_joint_limit_written_in_it(
 }
 
 #[test]
+fn a_probe_reads_what_the_drives_are_and_changes_nothing() {
+    let [vendor, product, revision] = common::SCRIPTED_IDENTITY;
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives[1].identity = Some(Identity { vendor_id: vendor, product_code: product, revision: Some(revision) });
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let rated = |mnm: u32| {
+        move |od: &mut std::collections::BTreeMap<(u16, u8), Vec<u8>>| {
+            od.insert((0x6076, 0), mnm.to_le_bytes().to_vec());
+        }
+    };
+    let d1 = common::spawn_drive_edited(bus.endpoint(), 1, rated(10_000));
+    let d2 = common::spawn_drive_edited(bus.endpoint(), 2, rated(12_500));
+    let probes = master.probe().unwrap();
+    assert_eq!(
+        probes[1],
+        scarad_drivers::Probe {
+            device_type: 0x0002_0192,
+            vendor_id: vendor,
+            product_code: product,
+            revision,
+            rated_torque_mnm: 12_500
+        }
+    );
+    assert_eq!(probes[0].rated_torque_mnm, 10_000);
+    // Nothing was written and no NMT command sent: the drives are as they booted.
+    for d in [&d1, &d2] {
+        assert_eq!((d.od(0x6060, 0), d.od(0x1017, 0)), (None, None));
+        assert!(d.observed.lock().unwrap().nmt_commands.is_empty());
+    }
+    // Another identity is refused as bring-up refuses it.
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives[0].identity = Some(Identity { vendor_id: vendor + 1, product_code: product, revision: None });
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let _drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    let e = master.probe().unwrap_err().to_string();
+    assert!(e.starts_with("node 1: vendor-ID 0x1018:01"), "{e}");
+}
+
+#[test]
 fn missing_tpdo_is_reported_against_the_right_node() {
     let mut rig = enabled_rig();
     rig.drives[1].controls.mute_tpdo.store(true, SeqCst);
