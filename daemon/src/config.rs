@@ -5,10 +5,11 @@ pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, in_range, positive, positive_at_most, BadKey, ControllerSection, Rates, Validated};
 use scarad_control::{ControllerConfig, JointVector, TwoLink};
 use scarad_drivers::canopen::eds::Eds;
+use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
     Direction, DriveConfig, DriveStop, HoldingBrake, Identity, MasterHeartbeat, PositionScale, RpdoTransmission,
-    TorqueScale, MAX_GEAR_RATIO,
+    SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO, MAX_STARTUP_SDOS,
 };
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -140,6 +141,63 @@ pub struct DrivesSection {
     /// The data sheets `eds` names, read when the file is.
     #[serde(skip)]
     pub datasheets: Option<[Eds; 2]>,
+    /// Extra SDO writes of the drives' commissioning (`[[drives.startup]]`), written after the
+    /// master's own at bring-up, in order, each read back.
+    #[serde(default)]
+    pub startup: Vec<StartupSdo>,
+}
+
+/// One `[[drives.startup]]`: a typed SDO write to one joint's drive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartupSdo {
+    /// The joint whose drive it goes to (1 or 2).
+    pub joint: u8,
+    /// The object's index (e.g. 0x2010); not in 0x1000–0x1FFF, nor one the master configures.
+    pub index: u16,
+    /// Its sub-index.
+    #[serde(default)]
+    pub sub: u8,
+    /// Its type.
+    #[serde(rename = "type")]
+    pub data_type: SdoType,
+    /// The value, in the type's range.
+    pub value: i64,
+}
+
+/// The integer types a start-up SDO writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SdoType {
+    /// UNSIGNED8.
+    U8,
+    /// INTEGER8.
+    I8,
+    /// UNSIGNED16.
+    U16,
+    /// INTEGER16.
+    I16,
+    /// UNSIGNED32.
+    U32,
+    /// INTEGER32.
+    I32,
+}
+
+impl StartupSdo {
+    /// The write, or why its value does not fit its type.
+    fn write(&self) -> Result<SdoWrite, String> {
+        let v = self.value;
+        let out_of_range = || format!("{v} does not fit {:?}", self.data_type);
+        let bytes: Vec<u8> = match self.data_type {
+            SdoType::U8 => u8::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I8 => i8::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::U16 => u16::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I16 => i16::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::U32 => u32::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I32 => i32::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+        };
+        Ok(SdoWrite::new(ObjectAddr::new(self.index, self.sub), &bytes).expect("1 to 4 bytes"))
+    }
 }
 
 fn direct_drive() -> [f64; 2] {
@@ -397,6 +455,10 @@ impl Config {
         });
         config.brake = self.holding_brakes()[j];
         config.identity = d.datasheets.as_ref().and_then(|sheets| Identity::of(&sheets[j], d.eds_revision));
+        let writes = d.startup.iter().filter(|sdo| usize::from(sdo.joint) == j + 1).map(StartupSdo::write);
+        let writes = writes.collect::<Result<Vec<_>, _>>()?;
+        config.startup = StartupSdos::new(&writes)
+            .ok_or_else(|| format!("{} start-up SDOs, at most {MAX_STARTUP_SDOS} per drive", writes.len()))?;
         config.sdo_writes().map_err(|e| e.to_string())?;
         Ok(config)
     }
@@ -578,6 +640,13 @@ impl Config {
         in_range("drives.sdo_timeout_ms", &[d.sdo_timeout_ms], 1..=MAX_SDO_TIMEOUT_MS, "ms")?;
         in_range("drives.sdo_retries", &[d.sdo_retries], 0..=MAX_SDO_RETRIES, "retries")?;
         positive_at_most("drives.gear_ratio", &d.gear_ratio, MAX_GEAR_RATIO, "motor revolutions per joint revolution")?;
+        for (n, sdo) in d.startup.iter().enumerate() {
+            check(matches!(sdo.joint, 1 | 2), "drives.startup", || {
+                format!("[{n}]: joint {} is not 1 or 2", sdo.joint)
+            })?;
+            sdo.write()
+                .map_err(|why| ("drives.startup", format!("[{n}] {:#06x}:{:02x}: {why}", sdo.index, sdo.sub)))?;
+        }
         match d.rated_torque_nm {
             Some(rated) => {
                 // 0x6076 is a u32 of mN m.
@@ -923,6 +992,52 @@ mod tests {
         let config = Config::load(&file).unwrap();
         let drive = config.drive_config(0, Duration::from_millis(150)).unwrap();
         assert!(drive.rated_torque_from_drive && (drive.torque.limit_nm() - 115.0).abs() < 1e-9, "{drive:?}");
+    }
+
+    #[test]
+    fn start_up_sdos_are_typed_per_joint_and_never_the_masters() {
+        let with = |entries: &str| REAL_ARM.to_string() + entries;
+        let entry = |joint: u8, index: &str, sub: u8, ty: &str, value: &str| {
+            format!("\n[[drives.startup]]\njoint = {joint}\nindex = {index}\nsub = {sub}\ntype = \"{ty}\"\nvalue = {value}\n")
+        };
+        let parse = |text: &str| Config::parse(text, Path::new("scarad.toml"));
+        let text = with(
+            &(entry(2, "0x2010", 1, "u16", "1200")
+                + &entry(2, "0x2011", 1, "i32", "-5")
+                + &entry(1, "0x2012", 1, "u8", "7")),
+        );
+        let config = parse(&text).unwrap();
+        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let writes: Vec<_> = drive.startup.iter().map(|w| (w.addr, w.value().to_vec())).collect();
+        assert_eq!(
+            writes,
+            [
+                (ObjectAddr::new(0x2010, 1), 1200u16.to_le_bytes().to_vec()),
+                (ObjectAddr::new(0x2011, 1), (-5i32).to_le_bytes().to_vec())
+            ]
+        );
+        assert_eq!(config.drive_config(0, Duration::from_millis(150)).unwrap().startup.iter().count(), 1);
+        for (entries, says) in [
+            (entry(3, "0x2010", 1, "u16", "1"), "`drives.startup`: [0]: joint 3 is not 1 or 2"),
+            (entry(1, "0x2010", 1, "u16", "70000"), "`drives.startup`: [0] 0x2010:01: 70000 does not fit U16"),
+            (entry(1, "0x2010", 1, "i8", "-129"), "`drives.startup`: [0] 0x2010:01: -129 does not fit I8"),
+            (
+                entry(1, "0x1017", 0, "u16", "100"),
+                "start-up SDO to 0x1017:00 would write an object the master configures",
+            ),
+            (
+                entry(2, "0x6071", 0, "i16", "0"),
+                "start-up SDO to 0x6071:00 would write an object the master configures",
+            ),
+        ] {
+            let e = parse(&with(&entries)).unwrap_err().to_string();
+            assert!(e.contains(says), "{entries}: {e}");
+        }
+        let e = parse(&with(&entry(1, "0x2010", 0, "f32", "1"))).unwrap_err().to_string();
+        assert!(e.contains("unknown variant `f32`"), "{e}");
+        let many: String = (0..17).map(|i| entry(1, &format!("{:#06x}", 0x2100 + i), 0, "u8", "1")).collect();
+        let e = parse(&with(&many)).unwrap_err().to_string();
+        assert!(e.contains("17 start-up SDOs, at most 16 per drive"), "{e}");
     }
 
     #[test]

@@ -160,6 +160,18 @@ pub enum BringUpError {
         /// Why the limit does not fit.
         source: ScaleError,
     },
+    /// A start-up SDO of the drive's commissioning reads back otherwise than written.
+    #[error("{node}: start-up SDO {addr} reads back {read:02x?} after {wrote:02x?} was written")]
+    StartupSdoNotTaken {
+        /// The drive.
+        node: NodeId,
+        /// The object.
+        addr: ObjectAddr,
+        /// What was written (little-endian bytes).
+        wrote: Vec<u8>,
+        /// What it reads.
+        read: Vec<u8>,
+    },
     /// The drive did not accept cyclic synchronous torque mode.
     #[error("{node}: modes of operation display is {got}, expected {MODE_CST} (CST)")]
     WrongMode {
@@ -513,6 +525,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     ///    then NMT pre-operational; where the drive's rated torque is its own, read 0x6076 and
     ///    express the joint's torque limit in it; then the start-up SDO writes of
     ///    [`DriveConfig::sdo_writes`];
+    ///    then the drive's start-up SDOs ([`DriveConfig::startup`]), each read back;
     /// 3. verify modes of operation display 0x6061 = 10 (CST);
     /// 4. NMT start, then run cycles with zero torque until every drive is enabled,
     ///    resetting a fault once (rising edge of bit 7) if a drive starts in Fault.
@@ -640,6 +653,13 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         let sdo = self.sdo;
         for w in config.sdo_writes()? {
             sdo.download(&mut Serviced(self), node, w.addr, w.value())?;
+        }
+        for w in config.startup.iter() {
+            sdo.download(&mut Serviced(self), node, w.addr, w.value())?;
+            let read = sdo.upload(&mut Serviced(self), node, w.addr)?;
+            if read != w.value() {
+                return Err(BringUpError::StartupSdoNotTaken { node, addr: w.addr, wrote: w.value().to_vec(), read });
+            }
         }
         let [mode] = sdo.upload_exact::<_, 1>(&mut Serviced(self), node, MODES_OF_OPERATION_DISPLAY)?;
         if mode as i8 != MODE_CST {

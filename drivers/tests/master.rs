@@ -198,6 +198,42 @@ fn a_drive_that_owns_its_rated_torque_is_read_and_the_joint_limit_written_in_it(
 }
 
 #[test]
+fn start_up_sdos_follow_the_masters_own_in_order_and_are_read_back() {
+    use scarad_drivers::canopen::sdo::ObjectAddr;
+    use scarad_drivers::cia402::{SdoWrite, StartupSdos};
+    let write = |index, sub, value: &[u8]| SdoWrite::new(ObjectAddr::new(index, sub), value).unwrap();
+    let limited = ObjectAddr::new(common::LIMITED_PARAMETER, 0);
+    // Joint 2's drive: a vendor gain, then a 32-bit parameter, written in that order after the
+    // master's own (the mode of operation last of those).
+    let sdos = [write(0x2010, 0, &1200u16.to_le_bytes()), write(0x2011, 3, &(-5i32).to_le_bytes())];
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives[1].startup = StartupSdos::new(&sdos).unwrap();
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let _d1 = spawn_drive(&bus, 1);
+    let d2 = spawn_drive(&bus, 2);
+    master.bring_up().unwrap();
+    assert_eq!(d2.od(0x2010, 0), Some(1200u16.to_le_bytes().to_vec()));
+    assert_eq!(d2.od(0x2011, 3), Some((-5i32).to_le_bytes().to_vec()));
+    // A parameter the drive takes but does not keep as written is refused, naming it and both
+    // values, before the drive is started.
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives[0].startup = StartupSdos::new(&[write(limited.index, 0, &1500u16.to_le_bytes())]).unwrap();
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let d1 = spawn_drive(&bus, 1);
+    let _d2 = spawn_drive(&bus, 2);
+    let e = master.bring_up().unwrap_err().to_string();
+    assert_eq!(e, "node 1: start-up SDO 0x2f00:00 reads back [e8, 03] after [dc, 05] was written");
+    assert!(!d1.observed.lock().unwrap().nmt_commands.contains(&0x01), "never started");
+    // One that would write an object the master configures is refused before anything is sent.
+    let mut cfg = master_config();
+    cfg.drives[1].startup = StartupSdos::new(&[write(0x6071, 0, &[0, 0])]).unwrap();
+    let e = Master::new(MemoryBus::new().endpoint(), cfg).map(drop).unwrap_err().to_string();
+    assert_eq!(e, "node 2: the start-up SDO to 0x6071:00 would write an object the master configures itself");
+}
+
+#[test]
 fn a_probe_reads_what_the_drives_are_and_changes_nothing() {
     let [vendor, product, revision] = common::SCRIPTED_IDENTITY;
     let bus = MemoryBus::new();

@@ -136,6 +136,9 @@ pub struct DriveConfig {
     /// The identity 0x1018 the drive must report at bring-up; `None` takes any (the device
     /// type 0x1000 is checked for CiA 402 always).
     pub identity: Option<super::datasheet::Identity>,
+    /// Extra start-up writes of the drive's commissioning, after the master's own, each read
+    /// back; none of them may touch an object the master configures ([`DriveConfig::owns`]).
+    pub startup: StartupSdos,
 }
 
 /// A configuration that cannot be written to a drive.
@@ -159,6 +162,14 @@ pub enum ConfigError {
         node: NodeId,
         /// Why.
         source: ScaleError,
+    },
+    /// A start-up SDO that would write an object the master configures.
+    #[error("{node}: the start-up SDO to {addr} would write an object the master configures itself")]
+    StartupSdoOnMastersObject {
+        /// The drive.
+        node: NodeId,
+        /// The object.
+        addr: ObjectAddr,
     },
     /// Two drives share a node id.
     #[error("{0} is configured twice")]
@@ -197,9 +208,47 @@ impl SdoWrite {
         Self { addr: ObjectAddr::new(index, sub), bytes: v.to_le_bytes(), len: 4 }
     }
 
+    /// A write of `value` (1 to 4 little-endian bytes) to `addr`; `None` for another length.
+    pub fn new(addr: ObjectAddr, value: &[u8]) -> Option<Self> {
+        let len = u8::try_from(value.len()).ok().filter(|len| (1..=4).contains(len))?;
+        let mut bytes = [0; 4];
+        bytes[..value.len()].copy_from_slice(value);
+        Some(Self { addr, bytes, len })
+    }
+
     /// The value's bytes, as sent.
     pub fn value(&self) -> &[u8] {
         &self.bytes[..self.len as usize]
+    }
+}
+
+/// The most start-up SDOs a drive takes beside the master's own ([`StartupSdos`]).
+pub const MAX_STARTUP_SDOS: usize = 16;
+
+/// The extra SDO writes a drive's commissioning needs (a vendor's current-loop gains, an
+/// encoder type, a motor's data), applied after the master's own writes at bring-up, in
+/// order, each read back and compared; fixed-size, so the configuration stays `Copy`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct StartupSdos {
+    writes: [Option<SdoWrite>; MAX_STARTUP_SDOS],
+}
+
+impl StartupSdos {
+    /// `writes`, in order; `None` beyond [`MAX_STARTUP_SDOS`].
+    pub fn new(writes: &[SdoWrite]) -> Option<Self> {
+        if writes.len() > MAX_STARTUP_SDOS {
+            return None;
+        }
+        let mut all = [None; MAX_STARTUP_SDOS];
+        for (slot, write) in all.iter_mut().zip(writes) {
+            *slot = Some(*write);
+        }
+        Some(Self { writes: all })
+    }
+
+    /// The writes, in order.
+    pub fn iter(&self) -> impl Iterator<Item = &SdoWrite> {
+        self.writes.iter().map_while(Option::as_ref)
     }
 }
 
@@ -259,7 +308,15 @@ impl DriveConfig {
             stop: Some(DriveStop::QuickStop { deceleration_rad_s2: DEFAULT_QUICK_STOP_DECELERATION_RAD_S2 }),
             brake: None,
             identity: None,
+            startup: StartupSdos::default(),
         }
+    }
+
+    /// Whether `addr` is the master's: in the communication profile area (0x1000–0x1FFF: the
+    /// identity, heartbeats, PDOs), or an object it writes at start-up, maps into a PDO or reads
+    /// back. A start-up SDO there would undo the master's configuration or fight its cycle.
+    pub fn owns(&self, addr: ObjectAddr) -> Result<bool, ConfigError> {
+        Ok(self.owns_among(addr, &self.own_writes()?))
     }
 
     fn rpdo1_map(&self) -> &'static [u32] {
@@ -308,9 +365,27 @@ impl DriveConfig {
         maps
     }
 
-    /// The SDO writes that configure the drive, in order. PDOs are disabled (COB-ID bit 31)
-    /// and their mapping count zeroed before remapping, as CiA 301 requires, then re-enabled.
+    /// The SDO writes that configure the drive, in order (the start-up SDOs follow them). PDOs
+    /// are disabled (COB-ID bit 31) and their mapping count zeroed before remapping, as CiA 301
+    /// requires, then re-enabled. Refused where a start-up SDO would write one of the master's
+    /// objects ([`DriveConfig::owns`]).
     pub fn sdo_writes(&self) -> Result<Vec<SdoWrite>, ConfigError> {
+        let writes = self.own_writes()?;
+        for w in self.startup.iter() {
+            if self.owns_among(w.addr, &writes) {
+                return Err(ConfigError::StartupSdoOnMastersObject { node: self.node, addr: w.addr });
+            }
+        }
+        Ok(writes)
+    }
+
+    fn owns_among(&self, addr: ObjectAddr, writes: &[SdoWrite]) -> bool {
+        let special = addr.index < 0x2000 || addr == MODES_OF_OPERATION_DISPLAY || addr == RATED_TORQUE;
+        let mapped = self.pdo_maps().iter().any(|pdo| pdo.objects().any(|(object, _)| object == addr));
+        special || mapped || writes.iter().any(|w| w.addr == addr)
+    }
+
+    fn own_writes(&self) -> Result<Vec<SdoWrite>, ConfigError> {
         let n = self.node;
         if self.heartbeat_timeout <= self.heartbeat_period {
             return Err(ConfigError::TimeoutBelowPeriod { node: n });

@@ -119,6 +119,19 @@ impl DriveConfig {
                 return Err(unfit(write.addr, format!("is {:?}, and the master writes {bits} bits", e.data_type)));
             }
         }
+        for write in self.startup.iter() {
+            let e = entry(write.addr, "writes as a start-up SDO")?;
+            if !(e.access.writable() && e.access.readable()) {
+                return Err(unfit(write.addr, format!("is {:?}: a start-up SDO is written and read back", e.access)));
+            }
+            let bits = 8 * write.value().len() as u32;
+            if e.data_type.bits() != Some(bits) {
+                return Err(unfit(
+                    write.addr,
+                    format!("is {:?}, and the start-up SDO writes {bits} bits", e.data_type),
+                ));
+            }
+        }
         let rated = self.rated_torque_from_drive.then_some((RATED_TORQUE, "reads for the unit of the torques"));
         for (addr, why) in rated.into_iter().chain([
             (MODES_OF_OPERATION_DISPLAY, "reads back to verify the mode"),
@@ -188,6 +201,29 @@ mod tests {
         // Its rated torque is its motor's: a master that writes it is refused, naming it.
         let e = DriveConfig { rated_torque_from_drive: false, ..geared }.check_datasheet(&eds).unwrap_err();
         assert!(e.to_string().contains("0x6076:00 is ReadOnly, and the master writes it at start-up"), "{e}");
+    }
+
+    #[test]
+    fn a_start_up_sdo_must_be_an_object_of_the_drive_that_it_can_write_and_read_back() {
+        use crate::cia402::{SdoWrite, StartupSdos};
+        let eds = sim_drive();
+        let with = |addr: ObjectAddr, value: &[u8]| DriveConfig {
+            startup: StartupSdos::new(&[SdoWrite::new(addr, value).unwrap()]).unwrap(),
+            ..config()
+        };
+        // The sheet has no 0x2010; the error code is read-only.
+        let e = with(ObjectAddr::new(0x2010, 0), &[1, 0]).check_datasheet(&eds).unwrap_err().to_string();
+        assert!(e.contains("no object 0x2010:00, which the master writes as a start-up SDO"), "{e}");
+        let e = with(ObjectAddr::new(0x603F, 0), &[1, 0]).check_datasheet(&eds).unwrap_err().to_string();
+        assert!(e.contains("0x603f:00 is ReadOnly: a start-up SDO is written and read back"), "{e}");
+        let with_geared = |addr, value: &[u8]| {
+            let geared = Eds::parse(include_str!("../../../examples/eds/example-geared-cst-drive.eds")).unwrap();
+            DriveConfig { rated_torque_from_drive: true, ..with(addr, value) }.check_datasheet(&geared)
+        };
+        // The commercial drive's homing speed, as 16 bits of its 32.
+        let e = with_geared(ObjectAddr::new(0x6099, 1), &[1, 0]).unwrap_err().to_string();
+        assert!(e.contains("0x6099:01 is Unsigned(32), and the start-up SDO writes 16 bits"), "{e}");
+        assert_eq!(with_geared(ObjectAddr::new(0x6099, 1), &65_536u32.to_le_bytes()), Ok(()));
     }
 
     fn refused(from: &str, to: &str) -> String {

@@ -8,8 +8,8 @@ mod state;
 
 pub use config::{
     ConfigError, DriveConfig, DriveStop, HoldingBrake, MasterHeartbeat, PdoMap, RpdoTransmission, SdoWrite,
-    DEFAULT_QUICK_STOP_DECELERATION_RAD_S2, DIGITAL_OUTPUT_BRAKE, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY,
-    MODE_CST, RATED_TORQUE,
+    StartupSdos, DEFAULT_QUICK_STOP_DECELERATION_RAD_S2, DIGITAL_OUTPUT_BRAKE, MAX_STARTUP_SDOS, MODES_OF_OPERATION,
+    MODES_OF_OPERATION_DISPLAY, MODE_CST, RATED_TORQUE,
 };
 pub use controlword::{Command, DriveTarget, StateMachine};
 pub use datasheet::{DatasheetError, Identity, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};

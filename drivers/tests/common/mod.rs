@@ -322,6 +322,13 @@ impl<B: CanBus> Drive<B> {
         if index == 0x6060 {
             self.od.insert((0x6061, 0), value.clone());
         }
+        // A vendor parameter the drive limits to 1000, whatever it is sent: it takes the write
+        // and reads back its own value.
+        let value = if (index, sub) == (LIMITED_PARAMETER, 0) {
+            u16::from_le_bytes([value[0], *value.get(1).unwrap_or(&0)]).min(1000).to_le_bytes().to_vec()
+        } else {
+            value
+        };
         self.od.insert((index, sub), value);
         // Published before the response goes out, so a test sees it once the client returns.
         self.observed.lock().unwrap().od = self.od.clone();
@@ -393,6 +400,9 @@ impl<B: CanBus> Drive<B> {
         }
     }
 }
+
+/// A vendor parameter (UNSIGNED16) the scripted drive takes any write to and limits to 1000.
+pub const LIMITED_PARAMETER: u16 = 0x2F00;
 
 /// The drive configuration the tests use for `node`: 2^20 counts/rev, 10 N m rated, 1500 ‰.
 pub fn drive_config(node_id: u8) -> DriveConfig {
