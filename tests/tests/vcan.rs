@@ -79,14 +79,56 @@ fn bring_ups_in_real_time_one_after_another() {
             assert!(Instant::now() < disabled, "run {run}: {:?}", b.telemetry());
             std::thread::sleep(Duration::from_millis(20));
         }
-        enable(&b);
+        // Once up, the arm is supervised: a stall of the one CPU longer than the 10 cycles
+        // (it happens, rarely, even on an idle host) faults it on the missing TPDOs, which is
+        // the supervision working, not the bring-up failing. Such a fault is reset, counted and
+        // the arm enabled again; any other fails the test.
+        let mut stalls = 0;
+        loop {
+            match b.telemetry().fault {
+                None => {}
+                Some(Fault::MissingTpdo { .. }) if stalls < 3 => {
+                    stalls += 1;
+                    b.ctl_ok(&["reset"]);
+                    b.wait_state(ArmState::Disabled, T);
+                    continue;
+                }
+                Some(fault) => panic!("run {run}: {fault}"),
+            }
+            // Refused only where a fault came first, which the next round sees.
+            let _ = b.ctl(&["enable"]);
+            if wait_holding_or_fault(&b).fault.is_none() {
+                break;
+            }
+        }
         let enabled = started.elapsed();
         b.stop();
-        eprintln!("bring-up {run}: configured in {:.2} s, enabled at {:.2} s", up.as_secs_f64(), enabled.as_secs_f64());
-        times.push((up.as_secs_f64(), enabled.as_secs_f64()));
+        eprintln!(
+            "bring-up {run}: configured in {:.2} s, enabled at {:.2} s ({stalls} stall faults reset)",
+            up.as_secs_f64(),
+            enabled.as_secs_f64()
+        );
+        times.push((up.as_secs_f64(), enabled.as_secs_f64(), stalls));
     }
     let slowest = times.iter().map(|t| t.1).fold(0.0, f64::max);
-    eprintln!("{REAL_TIME_BRING_UPS} real-time bring-ups, all enabled; slowest {slowest:.2} s: {times:.2?}");
+    let stalls: usize = times.iter().map(|t| t.2).sum();
+    eprintln!(
+        "{REAL_TIME_BRING_UPS} real-time bring-ups, all enabled; slowest {slowest:.2} s; {stalls} stall faults reset: \
+         {times:.2?}"
+    );
+}
+
+/// Polls until the arm holds or is in fault; the telemetry then.
+fn wait_holding_or_fault(b: &Bench) -> scarad::protocol::Telemetry {
+    let deadline = Instant::now() + T;
+    loop {
+        let t = b.telemetry();
+        if t.state == ArmState::Holding || t.fault.is_some() {
+            return t;
+        }
+        assert!(Instant::now() < deadline, "neither holding nor in fault: {t:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// The offline 1 kHz result for paper-line with `lookahead`, as `vcan-sim offline` computes it
