@@ -39,7 +39,8 @@ pub enum Command {
     CheckConfig {
         /// The configuration file, e.g. /etc/scarad/scarad.toml.
         file: PathBuf,
-        /// Ask the drives on the bus too (the daemon must not be running on it).
+        /// Ask the drives on the bus too (refused where another master, a running daemon, is
+        /// heard on it).
         #[arg(long)]
         probe: bool,
     },

@@ -149,6 +149,14 @@ pub enum BringUpError {
         /// What the drive reports.
         got: u32,
     },
+    /// Another master runs the bus: a probe must not ask its drives meanwhile.
+    #[error("another master runs the bus ({what} heard, this master being {node}): stop it before probing")]
+    AnotherMaster {
+        /// This master's node id, which the other one uses too (or another, producing SYNCs).
+        node: NodeId,
+        /// What was heard.
+        what: &'static str,
+    },
     /// The rated torque the drive reports cannot express the configured joint torque limit in
     /// its max torque 0x6072.
     #[error("{node}: rated torque 0x6076:00 reads {rated_mnm} mN m: {source}")]
@@ -550,12 +558,14 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         self.enable_all()
     }
 
-    /// Reads what every drive says it is, by SDO only (no NMT command, no write, no cycle), and
+    /// Reads what every drive says it is, by SDO only (no NMT command, no write, no cycle;
+    /// refused where another master's SYNC or heartbeat is heard first), and
     /// checks it as [`Master::bring_up`] would: its device type 0x1000 (CiA 402), the configured
     /// identity 0x1018, and, where the drive's rated torque 0x6076 is its own, that the joint's
     /// torque limit fits in it. The drives must be in pre-operational or operational (booted);
     /// blocks for up to the SDO timeouts.
     pub fn probe(&mut self) -> Result<[Probe; N], BringUpError> {
+        self.refuse_another_master()?;
         let mut probes = [Probe::default(); N];
         for (axis, probe) in probes.iter_mut().enumerate() {
             let config = self.drives[axis].config;
@@ -579,6 +589,27 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             };
         }
         Ok(probes)
+    }
+
+    /// Listens, sending nothing, for two of this master's heartbeat periods and a cycle: a
+    /// SYNC or a heartbeat of this master's node id is another master running the bus (a
+    /// daemon), whose SDO client a probe's would collide with on the drives' SDO channels.
+    fn refuse_another_master(&mut self) -> Result<(), BringUpError> {
+        let node = self.producer.node();
+        let until = Instant::now() + self.producer.period() * 2 + self.cycle_period;
+        while let Some(event) = self.recv_until(until)? {
+            if let BusEvent::Frame(frame) = &event {
+                match Cob::classify(frame.id()) {
+                    Some(Cob::Sync) => return Err(BringUpError::AnotherMaster { node, what: "a SYNC" }),
+                    Some(Cob::Heartbeat(n)) if n == node => {
+                        return Err(BringUpError::AnotherMaster { node, what: "a heartbeat of its node id" })
+                    }
+                    _ => {}
+                }
+            }
+            self.dispatch(event, Instant::now());
+        }
+        Ok(())
     }
 
     /// Waits for the drive of `axis` to be there; returns its device type 0x1000 where it

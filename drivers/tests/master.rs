@@ -272,6 +272,30 @@ fn a_probe_reads_what_the_drives_are_and_changes_nothing() {
     let _drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
     let e = master.probe().unwrap_err().to_string();
     assert!(e.starts_with("node 1: vendor-ID 0x1018:01"), "{e}");
+    // A bus another master runs (a daemon: its SYNCs, or its heartbeat as this master's node id)
+    // is refused before any drive is asked.
+    for (id, says) in [(0x080u16, "a SYNC"), (0x77F, "a heartbeat of its node id")] {
+        let bus = MemoryBus::new();
+        let mut master = Master::new(bus.endpoint(), master_config()).unwrap();
+        let drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+        let mut other = bus.endpoint();
+        let running = std::thread::spawn(move || {
+            for _ in 0..50 {
+                let data: &[u8] = if id == 0x080 { &[] } else { &[0x05] };
+                other.send(&Frame::new(scarad_drivers::CanId::new(id).unwrap(), data).unwrap()).unwrap();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        });
+        let e = master.probe().unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!("another master runs the bus ({says} heard, this master being node 127): stop it before probing")
+        );
+        running.join().unwrap();
+        for d in &drives {
+            assert_eq!(d.od(0x1018, 1), None, "nothing asked");
+        }
+    }
 }
 
 #[test]

@@ -37,6 +37,11 @@ impl HeartbeatProducer {
         Self { node, period, next_due: None }
     }
 
+    /// How often it beats.
+    pub const fn period(&self) -> Duration {
+        self.period
+    }
+
     /// The node this producer speaks for.
     pub const fn node(&self) -> NodeId {
         self.node
