@@ -76,13 +76,13 @@ fn describe_probe(drive: &DriveConfig, probe: &Probe) -> String {
         format!(": max torque {} ‰ = {:.3} N m at the joint", t.max_permille(), t.limit_nm())
     });
     format!(
-        "node {}: device type {:#010x} (CiA 402), vendor-ID {:#010x}, product code {:#010x}, revision {:#010x}, \
+        "node {}: device type {:#010x} (CiA 402), vendor-ID {:#010x}, product code {:#010x}, revision {}, \
          rated torque {} mN m{limit}",
         drive.node.raw(),
         probe.device_type,
         probe.vendor_id,
         probe.product_code,
-        probe.revision,
+        probe.revision.map_or("none".into(), |r| format!("{r:#010x}")),
         probe.rated_torque_mnm,
     )
 }

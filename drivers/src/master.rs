@@ -18,7 +18,7 @@ use crate::canopen::sync::SyncProducer;
 use crate::canopen::{Cob, DecodeError, NodeId};
 use crate::cia402::{ConfigError, DriveConfig, ScaleError, MODES_OF_OPERATION_DISPLAY, MODE_CST, RATED_TORQUE};
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
-use crate::cia402::{DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
+use crate::cia402::{Identity, TorqueScale, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 use crate::frame::Frame;
 
 // How often a waiting master wakes to produce its heartbeat.
@@ -209,8 +209,8 @@ pub struct Probe {
     pub vendor_id: u32,
     /// Product code 0x1018:02.
     pub product_code: u32,
-    /// Revision number 0x1018:03.
-    pub revision: u32,
+    /// Revision number 0x1018:03, where the drive has one.
+    pub revision: Option<u32>,
     /// Rated torque 0x6076 (mN m).
     pub rated_torque_mnm: u32,
 }
@@ -571,22 +571,30 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             let config = self.drives[axis].config;
             let node = config.node;
             let device_type = self.read_u32(node, DEVICE_TYPE)?;
-            self.check_identity(axis, Some(device_type))?;
+            check_profile(node, device_type)?;
+            // Every part of the identity, checked where configured. CiA 301 makes only the
+            // vendor-ID mandatory (the data sheet check asks for the product code): a revision
+            // number the configuration does not name may be missing.
+            let mut read = [None; 3];
+            for (slot, (what, addr, expected)) in read.iter_mut().zip(identity_parts(config.identity)) {
+                let got = match self.read_u32(node, addr) {
+                    Ok(got) => got,
+                    Err(SdoError::Aborted { .. }) if addr == REVISION_NUMBER && expected.is_none() => continue,
+                    Err(e) => return Err(e.into()),
+                };
+                if let Some(expected) = expected {
+                    check_part(node, what, addr, expected, got)?;
+                }
+                *slot = Some(got);
+            }
+            let [Some(vendor_id), Some(product_code), revision] = read else {
+                unreachable!("a vendor-ID or product code that could not be read returned above")
+            };
             let rated_torque_mnm = self.read_u32(node, RATED_TORQUE)?;
             if config.rated_torque_from_drive {
-                config.torque.with_rated(rated_torque_mnm).map_err(|source| BringUpError::RatedTorque {
-                    node,
-                    rated_mnm: rated_torque_mnm,
-                    source,
-                })?;
+                joint_torque(&config, rated_torque_mnm)?;
             }
-            *probe = Probe {
-                device_type,
-                vendor_id: self.read_u32(node, VENDOR_ID)?,
-                product_code: self.read_u32(node, PRODUCT_CODE)?,
-                revision: self.read_u32(node, REVISION_NUMBER)?,
-                rated_torque_mnm,
-            };
+            *probe = Probe { device_type, vendor_id, product_code, revision, rated_torque_mnm };
         }
         Ok(probes)
     }
@@ -641,7 +649,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     }
 
     /// Checks the drive's device type (`device_type`, or read) and identity: a CiA 402 drive,
-    /// the configured one.
+    /// the configured one (only the configured parts are read).
     fn check_identity(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
         let config = self.drives[axis].config;
         let node = config.node;
@@ -649,21 +657,11 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             Some(known) => known,
             None => self.read_u32(node, DEVICE_TYPE)?,
         };
-        if device_type & 0xFFFF != PROFILE_402 {
-            return Err(BringUpError::NotADrive { node, got: device_type });
-        }
-        let Some(identity) = config.identity else { return Ok(()) };
-        let parts = [
-            ("vendor-ID", VENDOR_ID, Some(identity.vendor_id)),
-            ("product code", PRODUCT_CODE, Some(identity.product_code)),
-            ("revision number", REVISION_NUMBER, identity.revision),
-        ];
-        for (what, addr, expected) in parts {
+        check_profile(node, device_type)?;
+        for (what, addr, expected) in identity_parts(config.identity) {
             let Some(expected) = expected else { continue };
             let got = self.read_u32(node, addr)?;
-            if got != expected {
-                return Err(BringUpError::WrongIdentity { node, what, addr, expected, got });
-            }
+            check_part(node, what, addr, expected, got)?;
         }
         Ok(())
     }
@@ -676,9 +674,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             // The drive's own motor data: its ‰ torques are of this, and the joint's limit
             // in them follows from it.
             let rated_mnm = self.read_u32(node, RATED_TORQUE)?;
-            let torque = self.drives[axis].config.torque;
-            self.drives[axis].config.torque =
-                torque.with_rated(rated_mnm).map_err(|source| BringUpError::RatedTorque { node, rated_mnm, source })?;
+            self.drives[axis].config.torque = joint_torque(&self.drives[axis].config, rated_mnm)?;
         }
         let config = self.drives[axis].config;
         let sdo = self.sdo;
@@ -727,6 +723,44 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             emcy: d.last_emcy,
         })
     }
+}
+
+/// A CiA 402 drive's device type 0x1000, or the refusal naming it.
+fn check_profile(node: NodeId, device_type: u32) -> Result<(), BringUpError> {
+    if device_type & 0xFFFF == PROFILE_402 {
+        Ok(())
+    } else {
+        Err(BringUpError::NotADrive { node, got: device_type })
+    }
+}
+
+/// The parts of a drive's identity 0x1018 (name, object) with the value `identity`, where
+/// configured, requires of each.
+fn identity_parts(identity: Option<Identity>) -> [(&'static str, ObjectAddr, Option<u32>); 3] {
+    [
+        ("vendor-ID", VENDOR_ID, identity.map(|id| id.vendor_id)),
+        ("product code", PRODUCT_CODE, identity.map(|id| id.product_code)),
+        ("revision number", REVISION_NUMBER, identity.and_then(|id| id.revision)),
+    ]
+}
+
+/// One part of the identity as read, or the refusal naming it.
+fn check_part(node: NodeId, what: &'static str, addr: ObjectAddr, expected: u32, got: u32) -> Result<(), BringUpError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(BringUpError::WrongIdentity { node, what, addr, expected, got })
+    }
+}
+
+/// The joint's torque scale on a drive whose rated torque 0x6076 reads `rated_mnm`: the same
+/// limit at the joint, in its ‰.
+fn joint_torque(config: &DriveConfig, rated_mnm: u32) -> Result<TorqueScale, BringUpError> {
+    config.torque.with_rated(rated_mnm).map_err(|source| BringUpError::RatedTorque {
+        node: config.node,
+        rated_mnm,
+        source,
+    })
 }
 
 /// The bus as the SDO client sees it during bring-up: the master keeps producing its

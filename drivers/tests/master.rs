@@ -254,7 +254,7 @@ fn a_probe_reads_what_the_drives_are_and_changes_nothing() {
             device_type: 0x0002_0192,
             vendor_id: vendor,
             product_code: product,
-            revision,
+            revision: Some(revision),
             rated_torque_mnm: 12_500
         }
     );
@@ -264,6 +264,26 @@ fn a_probe_reads_what_the_drives_are_and_changes_nothing() {
         assert_eq!((d.od(0x6060, 0), d.od(0x1017, 0)), (None, None));
         assert!(d.observed.lock().unwrap().nmt_commands.is_empty());
     }
+    // A drive without a revision number (CiA 301 makes only the vendor-ID mandatory) is probed
+    // where its identity does not name one, and refused where it does.
+    let without_revision = |bus: &MemoryBus, node| {
+        common::spawn_drive_edited(bus.endpoint(), node, |od| {
+            od.remove(&(0x1018, 3));
+            od.insert((0x6076, 0), 10_000u32.to_le_bytes().to_vec());
+        })
+    };
+    let bus = MemoryBus::new();
+    let mut master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let _drives = [without_revision(&bus, 1), common::spawn_drive_edited(bus.endpoint(), 2, rated(12_500))];
+    let probes = master.probe().unwrap();
+    assert_eq!((probes[0].revision, probes[1].revision), (None, Some(revision)));
+    let bus = MemoryBus::new();
+    let mut cfg = master_config();
+    cfg.drives[0].identity = Some(Identity { vendor_id: vendor, product_code: product, revision: Some(revision) });
+    let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+    let _drives = [without_revision(&bus, 1), common::spawn_drive_edited(bus.endpoint(), 2, rated(12_500))];
+    let e = master.probe().unwrap_err().to_string();
+    assert!(e.contains("0x1018:03") && e.contains("aborted"), "{e}");
     // Another identity is refused as bring-up refuses it.
     let bus = MemoryBus::new();
     let mut cfg = master_config();
