@@ -137,7 +137,7 @@ pub struct DriveConfig {
     /// type 0x1000 is checked for CiA 402 always).
     pub identity: Option<super::datasheet::Identity>,
     /// Extra start-up writes of the drive's commissioning, after the master's own, each read
-    /// back; none of them may touch an object the master configures ([`DriveConfig::owns`]).
+    /// back; none of them may touch an object the master configures ([`DriveConfig::sdo_writes`]).
     pub startup: StartupSdos,
 }
 
@@ -312,13 +312,6 @@ impl DriveConfig {
         }
     }
 
-    /// Whether `addr` is the master's: in the communication profile area (0x1000–0x1FFF: the
-    /// identity, heartbeats, PDOs), or an object it writes at start-up, maps into a PDO or reads
-    /// back. A start-up SDO there would undo the master's configuration or fight its cycle.
-    pub fn owns(&self, addr: ObjectAddr) -> Result<bool, ConfigError> {
-        Ok(self.owns_among(addr, &self.own_writes()?))
-    }
-
     fn rpdo1_map(&self) -> &'static [u32] {
         match self.brake {
             Some(_) => &RPDO1_BRAKE_MAP,
@@ -368,18 +361,22 @@ impl DriveConfig {
     /// The SDO writes that configure the drive, in order (the start-up SDOs follow them). PDOs
     /// are disabled (COB-ID bit 31) and their mapping count zeroed before remapping, as CiA 301
     /// requires, then re-enabled. Refused where a start-up SDO would write one of the master's
-    /// objects ([`DriveConfig::owns`]).
+    /// objects: in the communication profile area (0x1000–0x1FFF), or one it writes, maps into
+    /// a PDO or reads back.
     pub fn sdo_writes(&self) -> Result<Vec<SdoWrite>, ConfigError> {
         let writes = self.own_writes()?;
         for w in self.startup.iter() {
-            if self.owns_among(w.addr, &writes) {
+            if self.owns(w.addr, &writes) {
                 return Err(ConfigError::StartupSdoOnMastersObject { node: self.node, addr: w.addr });
             }
         }
         Ok(writes)
     }
 
-    fn owns_among(&self, addr: ObjectAddr, writes: &[SdoWrite]) -> bool {
+    /// Whether `addr` is the master's: in the communication profile area (0x1000–0x1FFF: the
+    /// identity, heartbeats, PDOs), or one of its start-up `writes`, maps into a PDO or reads
+    /// back. A start-up SDO there would undo the master's configuration or fight its cycle.
+    fn owns(&self, addr: ObjectAddr, writes: &[SdoWrite]) -> bool {
         let special = addr.index < 0x2000 || addr == MODES_OF_OPERATION_DISPLAY || addr == RATED_TORQUE;
         let mapped = self.pdo_maps().iter().any(|pdo| pdo.objects().any(|(object, _)| object == addr));
         special || mapped || writes.iter().any(|w| w.addr == addr)
