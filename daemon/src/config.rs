@@ -411,7 +411,9 @@ impl Config {
                 RpdoName::Asynchronous => 0,
             },
             encoder_resolution_rad: std::array::from_fn(|j| {
-                std::f64::consts::TAU / (f64::from(self.drives.counts_per_rev[j]) * self.drives.gear_ratio[j])
+                let d = &self.drives;
+                let scale = PositionScale::geared(d.counts_per_rev[j], d.gear_ratio[j], 0, Direction::Normal);
+                std::f64::consts::TAU / scale.expect("validated").counts_per_joint_rev()
             }),
         };
         // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
@@ -639,6 +641,7 @@ impl Config {
         )?;
         in_range("drives.sdo_timeout_ms", &[d.sdo_timeout_ms], 1..=MAX_SDO_TIMEOUT_MS, "ms")?;
         in_range("drives.sdo_retries", &[d.sdo_retries], 0..=MAX_SDO_RETRIES, "retries")?;
+        in_range("drives.counts_per_rev", &d.counts_per_rev, 1..=u32::MAX, "counts per motor revolution")?;
         positive_at_most("drives.gear_ratio", &d.gear_ratio, MAX_GEAR_RATIO, "motor revolutions per joint revolution")?;
         for (n, sdo) in d.startup.iter().enumerate() {
             check(matches!(sdo.joint, 1 | 2), "drives.startup", || {
@@ -1066,6 +1069,13 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("`drives.max_torque_nm`: [1] = 15 N m, outside the allowed"), "{e}");
+        let e = Config::parse(
+            &text.replacen("counts_per_rev = [1048576, 10000]", "counts_per_rev = [1048576, 0]", 1),
+            Path::new("scarad.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`drives.counts_per_rev`: [1] = 0 counts per motor revolution, outside the allowed"), "{e}");
         for bad in ["0.0", "-50.0", "nan", "1e6"] {
             let e = Config::parse(
                 &text.replacen("gear_ratio = [1.0, 50.0]", &format!("gear_ratio = [1.0, {bad}]"), 1),
