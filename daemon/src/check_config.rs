@@ -92,12 +92,15 @@ fn probe_drives(config: &Config) -> anyhow::Result<[Probe; 2]> {
     struct Probing<'a>(&'a Config);
     impl OnTheBus for Probing<'_> {
         type Output = [Probe; 2];
+        fn config(&self) -> &Config {
+            self.0
+        }
         fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<[Probe; 2]> {
             let mut master = Master::new(bus, master_config(self.0)?).context("master configuration")?;
             master.probe().context("probing the drives")
         }
     }
-    on_the_bus(config, Probing(config))
+    on_the_bus(Probing(config))
 }
 
 #[cfg(all(test, feature = "sim"))]

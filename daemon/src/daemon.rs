@@ -40,24 +40,30 @@ pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telem
     struct Daemon(Config, Arc<AtomicBool>);
     impl OnTheBus for Daemon {
         type Output = Option<Telemetry>;
+        fn config(&self) -> &Config {
+            &self.0
+        }
         fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<Option<Telemetry>> {
             run_on(self.0, bus, self.1)
         }
     }
-    on_the_bus(&config.clone(), Daemon(config, stop))
+    on_the_bus(Daemon(config, stop))
 }
 
-/// What runs on the configuration's bus ([`on_the_bus`]).
+/// What runs on the bus its configuration names ([`on_the_bus`]).
 pub(crate) trait OnTheBus {
     /// What it gives.
     type Output;
+    /// The configuration naming the bus.
+    fn config(&self) -> &Config;
     /// Runs over `bus`.
     fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<Self::Output>;
 }
 
-/// Runs `user` over the bus `config` names: its SocketCAN interface, or the embedded simulated
-/// arm's in-memory bus with the arm running on it meanwhile.
-pub(crate) fn on_the_bus<U: OnTheBus>(config: &Config, user: U) -> anyhow::Result<U::Output> {
+/// Runs `user` over the bus its configuration names: its SocketCAN interface, or the embedded
+/// simulated arm's in-memory bus with the arm running on it meanwhile.
+pub(crate) fn on_the_bus<U: OnTheBus>(user: U) -> anyhow::Result<U::Output> {
+    let config = user.config();
     match config.bus.kind {
         BusKind::Socketcan => {
             let interface = config.bus.interface.clone().expect("validated");
