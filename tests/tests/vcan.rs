@@ -156,12 +156,26 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
     (rows[0]["max_dev_mm"].as_f64().unwrap(), scenario)
 }
 
+/// Enables the arm on `b` and drives paper-line with `lookahead` through scaractl, until it
+/// has held for 300 ms: the offline 1 kHz figure, and the simulator's recording row it
+/// started after.
+fn drive_paper_line(b: &Bench) -> (f64, usize) {
+    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
+    enable(b);
+    let rows_before = b.plant().len();
+    b.ctl_ok(&["path", path(&scenario)]);
+    b.wait_state(ArmState::Holding, T);
+    std::thread::sleep(Duration::from_millis(300));
+    (offline_mm, rows_before)
+}
+
 /// Paper-line as the simulator's recording `rows` shows the true tip, from the motion's start
-/// after row `rows_before` on: its metrics, once checked against what `lookahead` keeps to at
-/// the bus rate. The offline figure comes from the same controller code, so it cannot catch a
-/// broken controller by itself: lookahead keeps within 1.5 mm of the line at the bus rate
-/// (0.26 mm offline), does not pass the end by more than 0.2 mm and stops within 0.5 mm of it.
-fn paper_line_on_the_plant(rows: &[Vec<f64>], rows_before: usize) -> scarad_control::PathMetrics {
+/// after row `rows_before` on: its metrics, once checked against the offline figure
+/// `offline_mm` (within 0.5 mm) and what `lookahead` keeps to at the bus rate. The offline
+/// figure comes from the same controller code, so it cannot catch a broken controller by
+/// itself: lookahead keeps within 1.5 mm of the line at the bus rate (0.26 mm offline), does not
+/// pass the end by more than 0.2 mm and stops within 0.5 mm of it.
+fn paper_line_on_the_plant(rows: &[Vec<f64>], rows_before: usize, offline_mm: f64) -> scarad_control::PathMetrics {
     let line = GeometricPath::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
     let start = line.start();
     let moving = rows[rows_before..]
@@ -174,6 +188,7 @@ fn paper_line_on_the_plant(rows: &[Vec<f64>], rows_before: usize) -> scarad_cont
         .map(|r| MetricSample { t_s: r[0], tip: Cartesian::new(r[7], r[8]), at_limit: [false; 2] })
         .collect();
     let m = evaluate(&line, &samples, 1e-3);
+    assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
     let on_segment_mm = samples
         .iter()
         .filter(|s| (0.0..line.length_m()).contains(&line.nearest(&s.tip)))
@@ -204,12 +219,7 @@ fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
         .spawn()
         .expect("candump (can-utils)");
     let mut b = Bench::start("paper_line", |c| c);
-    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
-    enable(&b);
-    let rows_before = b.plant().len();
-    b.ctl_ok(&["path", path(&scenario)]);
-    b.wait_state(ArmState::Holding, T);
-    std::thread::sleep(Duration::from_millis(300));
+    let (offline_mm, rows_before) = drive_paper_line(&b);
     b.stop();
     // The bus is quiet now: once the log stops growing candump has caught up, and SIGTERM
     // (not SIGKILL) lets it write out what it still buffers.
@@ -227,8 +237,7 @@ fn paper_line_with_lookahead_matches_the_offline_result_and_stops_on_the_end() {
     unsafe { libc::kill(candump.id() as i32, libc::SIGTERM) };
     let _ = candump.wait();
 
-    let m = paper_line_on_the_plant(&b.plant(), rows_before);
-    assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
+    let m = paper_line_on_the_plant(&b.plant(), rows_before, offline_mm);
     eprintln!(
         "paper-line over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm), candump log {}",
         m.max_dev_mm,
@@ -420,22 +429,15 @@ fn paper_line_on_a_geared_drive_of_another_make() {
         assert!(c.contains("gear_ratio") && !c.contains("rated_torque_nm"), "{c}");
         c
     });
-    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
-    enable(&b);
+    let (offline_mm, rows_before) = drive_paper_line(&b);
     let drive = &b.sim_request(json!({ "query": "drives" }))["drives"][1];
     assert_eq!(
         (drive["rated_torque_mnm"].as_i64(), drive["max_torque_permille"].as_i64()),
         (Some(2500), Some(750)),
         "{drive}"
     );
-    let rows_before = b.plant().len();
-    b.ctl_ok(&["path", path(&scenario)]);
-    b.wait_state(ArmState::Holding, T);
-    std::thread::sleep(Duration::from_millis(300));
-    let rows = b.plant();
     b.stop();
-    let m = paper_line_on_the_plant(&rows, rows_before);
-    assert!(m.max_dev_mm <= offline_mm + 0.5, "over vcan0 {} mm, offline {offline_mm} mm", m.max_dev_mm);
+    let m = paper_line_on_the_plant(&b.plant(), rows_before, offline_mm);
     eprintln!("paper-line on the geared drive over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm)", m.max_dev_mm);
 }
 
