@@ -79,18 +79,32 @@ fn bring_ups_in_real_time_one_after_another() {
             assert!(Instant::now() < disabled, "run {run}: {:?}", b.telemetry());
             std::thread::sleep(Duration::from_millis(20));
         }
-        // Once up, the arm is supervised: a stall of the one CPU longer than the 10 cycles
-        // (it happens, rarely, even on an idle host) faults it on the missing TPDOs, which is
-        // the supervision working, not the bring-up failing. Such a fault is reset, counted and
-        // the arm enabled again; any other fails the test.
+        // Once up, the arm is supervised: a stall of the one CPU (it happens, rarely, even on
+        // an idle host) faults it on the missing TPDOs (over 10 cycles), on a drive's heartbeat
+        // (over 300 ms), or a drive faults itself on the master's (EMCY 0x8130) or its RPDOs
+        // (0x8250). That is the supervision working, not the bring-up failing: such a fault is
+        // reset, counted and the arm enabled again; any other fails the test.
+        if run == 0 {
+            // One stall on purpose, so that the recovery below is exercised: the daemon stopped
+            // for longer than the drives' 300 ms master-heartbeat timeout.
+            b.daemon.signal(libc::SIGSTOP);
+            std::thread::sleep(Duration::from_millis(800));
+            b.daemon.signal(libc::SIGCONT);
+            std::thread::sleep(Duration::from_millis(300));
+        }
         let mut stalls = 0;
         loop {
             match b.telemetry().fault {
                 None => {}
-                Some(Fault::MissingTpdo { .. }) if stalls < 3 => {
+                Some(fault) if stalled(&fault) && stalls < 5 => {
                     stalls += 1;
-                    b.ctl_ok(&["reset"]);
-                    b.wait_state(ArmState::Disabled, T);
+                    eprintln!("bring-up {run}: {fault} after it, reset");
+                    if b.ctl(&["reset"]).status.success() {
+                        b.wait_state(ArmState::Disabled, T);
+                    } else {
+                        // A drive still lost: its heartbeat comes back, then the reset takes.
+                        std::thread::sleep(Duration::from_millis(500));
+                    }
                     continue;
                 }
                 Some(fault) => panic!("run {run}: {fault}"),
@@ -101,6 +115,7 @@ fn bring_ups_in_real_time_one_after_another() {
                 break;
             }
         }
+        assert!(run != 0 || stalls > 0, "the stall on purpose faulted nothing");
         let enabled = started.elapsed();
         b.stop();
         eprintln!(
@@ -116,6 +131,15 @@ fn bring_ups_in_real_time_one_after_another() {
         "{REAL_TIME_BRING_UPS} real-time bring-ups, all enabled; slowest {slowest:.2} s; {stalls} stall faults reset: \
          {times:.2?}"
     );
+}
+
+/// The faults a stall of the machine causes on an arm that is up: missing TPDOs, a drive's
+/// heartbeat missing, a drive's own reaction to the master's heartbeat or RPDOs missing.
+fn stalled(fault: &Fault) -> bool {
+    matches!(
+        fault,
+        Fault::MissingTpdo { .. } | Fault::DriveLost { .. } | Fault::DriveFault { code: 0x8130 | 0x8250, .. }
+    )
 }
 
 /// Polls until the arm holds or is in fault; the telemetry then.
