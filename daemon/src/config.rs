@@ -4,14 +4,14 @@
 pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, in_range, positive, positive_at_most, BadKey, ControllerSection, Rates, Validated};
 use scarad_control::{ControllerConfig, JointVector, TwoLink};
-use scarad_drivers::canopen::eds::Eds;
+use scarad_drivers::canopen::eds::{DataType, Eds};
 use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
     Direction, DriveConfig, DriveStop, HoldingBrake, Identity, MasterHeartbeat, PositionScale, RpdoTransmission,
     SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO, MAX_STARTUP_SDOS,
 };
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 #[cfg(feature = "sim")]
@@ -166,7 +166,7 @@ pub struct StartupSdo {
 }
 
 /// The integer types a start-up SDO writes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SdoType {
     /// UNSIGNED8.
@@ -183,19 +183,51 @@ pub enum SdoType {
     I32,
 }
 
+impl SdoType {
+    /// The type that writes an object of data sheet type `t`; `None` for one scarad does not
+    /// write (floating point, strings, 64-bit and odd widths).
+    pub fn of(t: DataType) -> Option<SdoType> {
+        Some(match t {
+            DataType::Boolean | DataType::Unsigned(8) => SdoType::U8,
+            DataType::Integer(8) => SdoType::I8,
+            DataType::Unsigned(16) => SdoType::U16,
+            DataType::Integer(16) => SdoType::I16,
+            DataType::Unsigned(32) => SdoType::U32,
+            DataType::Integer(32) => SdoType::I32,
+            _ => return None,
+        })
+    }
+
+    /// `value`'s little-endian bytes in this type, or why it does not fit.
+    pub fn encode(self, value: i64) -> Result<Vec<u8>, String> {
+        let out_of_range = || format!("{value} does not fit {}", self.name());
+        Ok(match self {
+            SdoType::U8 => u8::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I8 => i8::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::U16 => u16::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I16 => i16::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::U32 => u32::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+            SdoType::I32 => i32::try_from(value).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
+        })
+    }
+
+    /// The name a configuration and a request give it: `u8`, `i16`, …
+    pub fn name(self) -> &'static str {
+        match self {
+            SdoType::U8 => "u8",
+            SdoType::I8 => "i8",
+            SdoType::U16 => "u16",
+            SdoType::I16 => "i16",
+            SdoType::U32 => "u32",
+            SdoType::I32 => "i32",
+        }
+    }
+}
+
 impl StartupSdo {
     /// The write, or why its value does not fit its type.
     fn write(&self) -> Result<SdoWrite, String> {
-        let v = self.value;
-        let out_of_range = || format!("{v} does not fit {:?}", self.data_type);
-        let bytes: Vec<u8> = match self.data_type {
-            SdoType::U8 => u8::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-            SdoType::I8 => i8::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-            SdoType::U16 => u16::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-            SdoType::I16 => i16::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-            SdoType::U32 => u32::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-            SdoType::I32 => i32::try_from(v).map_err(|_| out_of_range())?.to_le_bytes().to_vec(),
-        };
+        let bytes = self.data_type.encode(self.value)?;
         Ok(SdoWrite::new(ObjectAddr::new(self.index, self.sub), &bytes).expect("1 to 4 bytes"))
     }
 }
@@ -1022,8 +1054,8 @@ mod tests {
         assert_eq!(config.drive_config(0, Duration::from_millis(150)).unwrap().startup.iter().count(), 1);
         for (entries, says) in [
             (entry(3, "0x2010", 1, "u16", "1"), "`drives.startup`: [0]: joint 3 is not 1 or 2"),
-            (entry(1, "0x2010", 1, "u16", "70000"), "`drives.startup`: [0] 0x2010:01: 70000 does not fit U16"),
-            (entry(1, "0x2010", 1, "i8", "-129"), "`drives.startup`: [0] 0x2010:01: -129 does not fit I8"),
+            (entry(1, "0x2010", 1, "u16", "70000"), "`drives.startup`: [0] 0x2010:01: 70000 does not fit u16"),
+            (entry(1, "0x2010", 1, "i8", "-129"), "`drives.startup`: [0] 0x2010:01: -129 does not fit i8"),
             (
                 entry(1, "0x1017", 0, "u16", "100"),
                 "start-up SDO to 0x1017:00 would write an object the master configures",

@@ -14,6 +14,7 @@ use scarad_control::{
 };
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
+use scarad_drivers::service_sdo::ServiceRequest;
 use scarad_drivers::{Feedback, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -110,6 +111,8 @@ pub struct ControlLoop<B: CanBus> {
     /// Lockstep: the cycles after its request that a re-plan is installed in
     /// ([`REPLAN_LATENCY_S`] of simulated time).
     lockstep_replan_cycles: u64,
+    /// The request whose service SDO transfer is in progress.
+    service_asked_by: Option<u64>,
 }
 
 /// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
@@ -157,6 +160,7 @@ impl<B: CanBus> ControlLoop<B> {
             traffic_at_start,
             replan_asked_in: None,
             lockstep_replan_cycles: (REPLAN_LATENCY_S / period.as_secs_f64()).ceil() as u64,
+            service_asked_by: None,
         }
     }
 
@@ -306,11 +310,46 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     fn handle_commands(&mut self, queues: &mut Queues) {
+        if let Some(id) = self.service_asked_by {
+            if let Some(outcome) = self.master.take_service_outcome() {
+                self.service_asked_by = None;
+                let reply = Reply { id, cycle: self.cycle, result: Ok(()), service: Some(outcome) };
+                let _ = queues.replies.push(reply);
+            }
+        }
         while let Ok(request) = queues.commands.pop() {
+            if let Command::Sdo { axis, request: transfer, moves_the_arm } = request.command {
+                match self.start_service(axis, transfer, moves_the_arm) {
+                    Ok(()) => self.service_asked_by = Some(request.id),
+                    Err(refusal) => {
+                        let reply = Reply { id: request.id, cycle: self.cycle, result: Err(refusal), service: None };
+                        let _ = queues.replies.push(reply);
+                    }
+                }
+                continue;
+            }
             let result = self.apply(request.command);
             // Commands act in the coming cycle, whose telemetry is numbered cycle + 1.
-            let _ = queues.replies.push(Reply { id: request.id, cycle: self.cycle + 1, result });
+            let _ = queues.replies.push(Reply { id: request.id, cycle: self.cycle + 1, result, service: None });
         }
+    }
+
+    /// Starts a service SDO transfer; a write that could move the arm only while every drive's
+    /// power stage is off, as the drives report it, and the supervisor keeps it off.
+    fn start_service(&mut self, axis: usize, request: ServiceRequest, moves_the_arm: bool) -> Result<(), Refusal> {
+        let off = |s: Option<DriveState>| {
+            matches!(s, Some(DriveState::SwitchOnDisabled | DriveState::Fault | DriveState::NotReadyToSwitchOn))
+        };
+        if moves_the_arm && !(self.supervisor.is_off() && (0..2).all(|a| off(self.master.drive_state(a)))) {
+            return Err(Refusal::WrongState {
+                state: self.supervisor.state(),
+                needs: "every drive disabled: this object could move the arm",
+            });
+        }
+        if self.service_asked_by.is_some() || !self.master.start_service(axis, request) {
+            return Err(Refusal::Unsupported("another SDO transfer is in progress; try again"));
+        }
+        Ok(())
     }
 
     /// Applies one command: the supervisor decides, the loop carries it out.
@@ -343,6 +382,7 @@ impl<B: CanBus> ControlLoop<B> {
                 ));
             }
             Command::SetMode(_) => Order::SetMode,
+            Command::Sdo { .. } => return Err(Refusal::Unsupported("an SDO transfer is answered when it ends")),
         };
         let effects = self.supervisor.on_command(order)?;
         self.carry_out(effects, Some(&command));

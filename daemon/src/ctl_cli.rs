@@ -5,6 +5,7 @@
 // for the operator, not a link.
 #![allow(missing_docs, rustdoc::broken_intra_doc_links)]
 
+use crate::config::SdoType;
 use crate::protocol::JogSpaceName;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::error::ErrorKind;
@@ -122,6 +123,69 @@ scaractl says so.
 --from-csv analyses a recording instead (`scaractl record` while an identification runs):
 no daemon is needed; give the run's --band (it sets the excitation's period).")]
     Identify(IdentifyArgs),
+    /// Service access: read or write an object of a drive by SDO, while the daemon runs
+    #[command(long_about = "Read or write an object of one drive's object dictionary by SDO, through the daemon
+(which owns the bus): the transfer runs beside the control cycle.
+
+Reads are allowed in any state. A write takes the object's type from the drive's data sheet
+(`drives.eds`) or --type (they must agree), and is refused on the objects scarad configures
+itself (PDOs, heartbeats, modes, torque limits: change the configuration instead) and, while
+any drive's power stage is on, on every object that could move the arm (all others but the
+error history 0x1003:00 = 0).")]
+    Sdo {
+        #[command(subcommand)]
+        action: SdoAction,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum SdoAction {
+    /// Read an object: prints its value (and bytes)
+    Read {
+        /// The drive's node id
+        node: u8,
+        /// The object's index (0x6041 or decimal)
+        #[arg(value_parser = object_number::<u16>)]
+        index: u16,
+        /// The sub-index [default: 0]
+        #[arg(value_parser = object_number::<u8>, default_value = "0")]
+        sub: u8,
+    },
+    /// Write an integer to an object
+    Write {
+        /// The drive's node id
+        node: u8,
+        /// The object's index (0x2010 or decimal)
+        #[arg(value_parser = object_number::<u16>)]
+        index: u16,
+        /// The sub-index
+        #[arg(value_parser = object_number::<u8>)]
+        sub: u8,
+        /// The value (decimal, or 0x… hex)
+        #[arg(value_parser = sdo_value, allow_negative_numbers = true)]
+        value: i64,
+        /// The object's type where the drive has no data sheet
+        #[arg(long = "type", value_name = "TYPE", value_enum)]
+        data_type: Option<SdoType>,
+    },
+}
+
+/// An index or sub-index: hex with 0x, or decimal.
+fn object_number<T: TryFrom<u64>>(s: &str) -> Result<T, String> {
+    let n = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(hex) => u64::from_str_radix(hex, 16),
+        None => s.parse(),
+    }
+    .map_err(|e| format!("`{s}`: {e}"))?;
+    T::try_from(n).map_err(|_| format!("`{s}` is too large"))
+}
+
+/// A value: decimal (with a sign), or hex with 0x.
+fn sdo_value(s: &str) -> Result<i64, String> {
+    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(hex) => i64::from_str_radix(hex, 16).map_err(|e| format!("`{s}`: {e}")),
+        None => s.parse().map_err(|e| format!("`{s}`: {e}")),
+    }
 }
 
 #[derive(Args)]

@@ -198,7 +198,7 @@ fn run_on<B: CanBus + Send + 'static>(
         brakings: braking_rx,
         planner: planner.thread().clone(),
     };
-    let shared = Shared::new(&config, recordings, budget, command_tx);
+    let shared = Shared::new(&config, recordings, budget, command_tx)?;
 
     let rt = config.realtime.clone();
     let (report_tx, report_rx) = std::sync::mpsc::channel();

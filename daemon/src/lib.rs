@@ -33,6 +33,7 @@ pub mod realtime;
 pub mod recording;
 pub mod requests;
 pub mod server;
+pub mod service;
 pub mod status;
 pub mod supervisor;
 pub mod user;

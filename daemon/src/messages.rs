@@ -6,6 +6,7 @@
 // the protocol's types; they cross the queues as they are.
 pub use crate::protocol::{ArmState, Fault, StopCategory, Telemetry};
 use scarad_control::{JointVector, Mode, Motion};
+use scarad_drivers::service_sdo::{ServiceOutcome, ServiceRequest};
 use serde::Serialize;
 use std::fmt;
 use std::time::Instant;
@@ -36,6 +37,15 @@ pub enum Command {
     Reset,
     /// Switch the controller mode (only while Disabled or Holding).
     SetMode(Mode),
+    /// A service SDO transfer on one drive (`scaractl sdo`), answered when it ends.
+    Sdo {
+        /// The drive's axis (0 or 1).
+        axis: usize,
+        /// The read or write.
+        request: ServiceRequest,
+        /// A write that could move the arm: refused unless every drive's power stage is off.
+        moves_the_arm: bool,
+    },
 }
 
 /// Why the control thread refused a command.
@@ -86,6 +96,8 @@ pub struct Reply {
     pub cycle: u64,
     /// Accepted, or why not.
     pub result: Result<(), Refusal>,
+    /// A [`Command::Sdo`]'s outcome (its reply comes when the transfer has ended).
+    pub service: Option<ServiceOutcome>,
 }
 
 /// Convert a joint vector to an array for telemetry.

@@ -19,7 +19,8 @@ pub use envelope::{Request, Response};
 pub use error::{ErrorCode, ErrorObject};
 pub use methods::{
     Disable, Done, EStop, Enable, GetStatus, IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams,
-    PathParams, RecordAction, RecordParams, Recording, Reset, SetModeParams, Stop, SubscribeParams,
+    PathParams, RecordAction, RecordParams, Recording, Reset, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams,
+    Stop, SubscribeParams,
 };
 pub use status::{BusStatus, LatencySummary, Status};
 pub use telemetry::{ArmState, Fault, StopCategory, Telemetry};

@@ -7,11 +7,12 @@ use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
 use crate::protocol::{
     Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, IdentifyParams, JogParams, LineParams, Method,
-    MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SetModeParams, Status,
-    Stop, SubscribeParams,
+    MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams, SdoValue,
+    SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams,
 };
 use crate::recording::{CreateError, Recorder, RecordingDirectory};
 use crate::requests::Validator;
+use crate::service::{ServiceAccess, Transfer};
 use crate::status::{BusBudget, Tracker};
 use anyhow::Context;
 use scarad_control::identify::MeasurementChain;
@@ -36,6 +37,7 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 /// State shared by the socket's connections and the telemetry pump.
 pub struct Shared {
     validator: Validator,
+    service: ServiceAccess,
     recordings: RecordingDirectory,
     tracker: Mutex<Tracker>,
     commands: Mutex<rtrb::Producer<RtRequest>>,
@@ -53,9 +55,10 @@ impl Shared {
         recordings: RecordingDirectory,
         bus: BusBudget,
         commands: rtrb::Producer<RtRequest>,
-    ) -> Arc<Shared> {
-        Arc::new(Shared {
+    ) -> anyhow::Result<Arc<Shared>> {
+        Ok(Arc::new(Shared {
             validator: Validator::new(config),
+            service: ServiceAccess::new(config)?,
             recordings,
             tracker: Mutex::new(Tracker::new(bus)),
             commands: Mutex::new(commands),
@@ -63,7 +66,7 @@ impl Shared {
             next_id: AtomicU64::new(1),
             recorder: Mutex::new(None),
             identification: Mutex::new(None),
-        })
+        }))
     }
 
     /// Cycles observed so far (the watchdog checks that it advances).
@@ -107,8 +110,8 @@ impl Shared {
         }
     }
 
-    /// Sends a command to the control thread and waits for its verdict.
-    pub async fn command(&self, command: Command) -> Result<(), ErrorObject> {
+    /// Sends a command to the control thread and waits for its reply.
+    async fn ask(&self, command: Command) -> Result<Reply, ErrorObject> {
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = oneshot::channel();
         self.pending.lock().expect("pending lock").insert(id, tx);
@@ -117,7 +120,18 @@ impl Shared {
             return Err(ErrorObject::new(ErrorCode::Timeout, "the control thread's command queue is full; try again"));
         }
         match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
-            Ok(Ok(Reply { result: Ok(()), cycle, .. })) => {
+            Ok(Ok(reply)) => Ok(reply),
+            _ => {
+                self.pending.lock().expect("pending lock").remove(&id);
+                Err(ErrorObject::new(ErrorCode::Timeout, "the control thread did not answer"))
+            }
+        }
+    }
+
+    /// Sends a command to the control thread and waits for its verdict.
+    pub async fn command(&self, command: Command) -> Result<(), ErrorObject> {
+        match self.ask(command).await? {
+            Reply { result: Ok(()), cycle, .. } => {
                 // Answer once the status shows the command's effect, so that a client's next
                 // `status` never sees the state from before it.
                 let deadline = Instant::now() + REPLY_TIMEOUT;
@@ -126,12 +140,25 @@ impl Shared {
                 }
                 Ok(())
             }
-            Ok(Ok(Reply { result: Err(refusal), .. })) => Err(refusal_error(&refusal)),
-            _ => {
-                self.pending.lock().expect("pending lock").remove(&id);
-                Err(ErrorObject::new(ErrorCode::Timeout, "the control thread did not answer"))
-            }
+            Reply { result: Err(refusal), .. } => Err(refusal_error(&refusal)),
         }
+    }
+
+    /// Runs a service SDO transfer in the control cycle: the value read (`None` for a write).
+    async fn transfer(&self, checked: Result<Transfer, String>) -> Result<Option<SdoValue>, ErrorObject> {
+        let transfer = checked.map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
+        let Transfer { axis, request, moves_the_arm } = transfer;
+        let reply = self.ask(Command::Sdo { axis, request, moves_the_arm }).await?;
+        let outcome = match reply {
+            Reply { result: Err(refusal), .. } => return Err(refusal_error(&refusal)),
+            Reply { service: Some(outcome), .. } => outcome,
+            Reply { service: None, .. } => {
+                return Err(ErrorObject::new(ErrorCode::Internal, "the SDO transfer did not report"))
+            }
+        };
+        let addr = request.addr();
+        let failed = |e| ErrorObject::new(ErrorCode::Rejected, format!("node {} {addr}: {e}", self.service.node(axis)));
+        Ok(outcome.map_err(failed)?.map(|value| self.service.value(&transfer, &value)))
     }
 
     /// A command that answers `{}` once the control thread took it.
@@ -214,6 +241,19 @@ impl Shared {
             }
             RecordParams::NAME => answer(params, |p: RecordParams| async { self.record(p) }).await,
             IdentifyParams::NAME => answer(params, |p: IdentifyParams| self.identify(p)).await,
+            SdoReadParams::NAME => {
+                answer(params, |p: SdoReadParams| async move {
+                    let value = self.transfer(self.service.read(&p)).await?;
+                    value.ok_or_else(|| ErrorObject::new(ErrorCode::Internal, "the read returned no value"))
+                })
+                .await
+            }
+            SdoWriteParams::NAME => {
+                answer(params, |p: SdoWriteParams| async move {
+                    self.transfer(self.service.write(&p)).await.map(|_| Done {})
+                })
+                .await
+            }
             _ => Err(ErrorObject::new(
                 ErrorCode::MethodNotFound,
                 format!("unknown method `{method}` (see `scaractl --help` for the methods)"),
@@ -693,7 +733,11 @@ mod tests {
         let budget = BusBudget { bitrate: 500_000, frames: FrameSet::default(), period: Duration::from_millis(1) };
         let (commands, _) = rtrb::RingBuffer::new(1);
         let socket = dir.join("scarad.sock");
-        tokio::spawn(serve(bind(&socket).unwrap(), Shared::new(&config, recordings, budget, commands), limits));
+        tokio::spawn(serve(
+            bind(&socket).unwrap(),
+            Shared::new(&config, recordings, budget, commands).unwrap(),
+            limits,
+        ));
         socket
     }
 

@@ -225,6 +225,11 @@ impl Supervisor {
         !matches!(self.phase, Phase::Off | Phase::Enabling { .. })
     }
 
+    /// Whether the drives are to be off: disabled, faulted or e-stopped, and not enabling.
+    pub fn is_off(&self) -> bool {
+        self.phase == Phase::Off
+    }
+
     /// Whether the motion may move the arm (the brakes are open).
     pub fn brakes_open(&self) -> bool {
         matches!(self.phase, Phase::On(_) | Phase::Braking { .. })

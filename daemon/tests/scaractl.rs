@@ -71,6 +71,11 @@ struct Daemon {
 
 impl Daemon {
     fn start() -> Daemon {
+        Daemon::start_editing(|_| {})
+    }
+
+    /// A daemon whose example configuration `edit` has changed first.
+    fn start_editing(edit: impl FnOnce(&mut toml::Table)) -> Daemon {
         // A test that failed while holding the lock poisoned it; the lock is still good.
         let turn = ONE_DAEMON.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         let dir = tempfile::tempdir().expect("a temporary directory");
@@ -82,6 +87,7 @@ impl Daemon {
         };
         set(&mut config, "socket", "path", &dir.path().join("scarad.sock"));
         set(&mut config, "recording", "directory", dir.path());
+        edit(&mut config);
         let file = dir.path().join("scarad.toml");
         std::fs::write(&file, toml::to_string(&config).expect("TOML")).expect("writing the config");
         let log = std::fs::File::create(dir.path().join("scarad.log")).expect("the log file");
@@ -190,6 +196,47 @@ fn status_enable_move_and_a_refused_move() {
     assert!(refused.stderr.contains("reset"), "{refused:?}");
     daemon.ok(&["reset"]);
     assert_eq!(daemon.state(), ArmState::Disabled);
+}
+
+#[test]
+fn sdo_reads_in_any_state_and_refuses_writes_that_could_move_the_arm_while_enabled() {
+    let daemon = Daemon::start_editing(|config| {
+        let sheet = toml::Value::from(format!("{EXAMPLES}/eds/vcan-sim-drive.eds"));
+        let drives = config["drives"].as_table_mut().expect("[drives]");
+        drives.insert("eds".into(), toml::Value::Array(vec![sheet.clone(), sheet]));
+    });
+    // The vendor-ID and product code of the simulated drive's data sheet.
+    assert_eq!(daemon.ok(&["sdo", "read", "1", "0x1018", "1"]).trim(), "node 1 0x1018:01 Unsigned(32) = 0 (0x0)");
+    let out = daemon.ok(&["sdo", "read", "2", "0x1018", "2"]);
+    assert_eq!(out.trim(), "node 2 0x1018:02 Unsigned(32) = 1396916562 (0x53434152)");
+    let name = daemon.ok(&["sdo", "read", "1", "0x1008"]);
+    assert_eq!(name.trim(), r#"node 1 0x1008:00 VisibleString = "scarad vcan-sim CiA 402 drive""#, "segmented");
+    let value: serde_json::Value =
+        serde_json::from_str(&daemon.ok(&["--json", "sdo", "read", "1", "0x6041"])).expect("JSON");
+    assert_eq!((value["index"].as_u64(), value["bytes"].as_str().map(str::len)), (Some(0x6041), Some(4)), "{value}");
+
+    let refused = |args: &[&str], why: &str| {
+        let ran = daemon.ctl(args);
+        assert_eq!(ran.code, Some(1), "{args:?}: {ran:?}");
+        assert!(ran.stderr.contains(why), "{args:?}: {}", ran.stderr);
+    };
+    refused(&["sdo", "read", "9", "0x1000"], "node 9 is not one of the drives (nodes 1 and 2)");
+    refused(&["sdo", "read", "1", "0x2F00"], "node 1 has no object 0x2f00:00 in its data sheet");
+    refused(&["sdo", "write", "1", "0x6060", "0", "6"], "0x6060:00 is configured by scarad");
+    refused(&["sdo", "write", "1", "0x1008", "0", "1"], "0x1008:00 is configured by scarad");
+    refused(&["sdo", "write", "1", "0x60FE", "2", "1", "--type", "u16"], "is Unsigned(32) (u32), not u16");
+    refused(&["sdo", "write", "1", "0x60FE", "2", "-1"], "-1 does not fit u32");
+
+    // The digital outputs' enable mask would hand the brake output over: not while enabled.
+    daemon.ok(&["enable"]);
+    refused(&["sdo", "write", "1", "0x60FE", "2", "1"], "every drive disabled: this object could move the arm");
+    assert_eq!(daemon.state(), ArmState::Holding, "the refusal changed nothing");
+    let mask = || daemon.ok(&["sdo", "read", "1", "0x60FE", "2"]);
+    assert!(mask().trim().ends_with("= 0 (0x0)"), "{}", mask());
+    daemon.ok(&["disable"]);
+    let out = daemon.ok(&["sdo", "write", "1", "0x60FE", "2", "0x1"]);
+    assert_eq!(out.trim(), "node 1 0x60fe:02 = 1: written");
+    assert!(mask().trim().ends_with("= 1 (0x1)"), "{}", mask());
 }
 
 #[test]

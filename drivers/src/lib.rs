@@ -75,6 +75,7 @@ pub mod cia402;
 mod cycle;
 mod frame;
 mod master;
+pub mod service_sdo;
 
 pub use bus::{MemoryBus, SocketCanBus};
 pub use bus_load::{frame_bits, FrameCount, FrameSet, Traffic};

@@ -20,6 +20,7 @@ use crate::cia402::{ConfigError, DriveConfig, ScaleError, MODES_OF_OPERATION_DIS
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::cia402::{Identity, TorqueScale, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 use crate::frame::Frame;
+use crate::service_sdo::{Progress, ServiceError, ServiceOutcome, ServiceRequest, ServiceSdo};
 
 // How often a waiting master wakes to produce its heartbeat.
 const SERVICE_INTERVAL: Duration = Duration::from_millis(5);
@@ -247,6 +248,9 @@ pub struct Master<B: CanBus, const N: usize> {
     pub(crate) collecting: bool,
     traffic: Traffic,
     sdo: SdoClient,
+    /// Service access while the cycle runs, and the outcome of its last transfer until taken.
+    service: ServiceSdo,
+    service_outcome: Option<ServiceOutcome>,
     cycle_period: Duration,
     boot_timeout: Duration,
     enable_timeout: Duration,
@@ -284,6 +288,8 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             collecting: false,
             traffic: Traffic::default(),
             sdo: config.sdo,
+            service: ServiceSdo::new(config.sdo.timeout),
+            service_outcome: None,
             cycle_period: config.cycle_period,
             boot_timeout: config.boot_timeout,
             enable_timeout: config.enable_timeout,
@@ -320,6 +326,12 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// The heartbeat health of axis `axis` (as of the last cycle or bring-up step).
     pub fn health(&self, axis: usize) -> Option<NodeHealth> {
         self.drives.get(axis).and_then(|d| self.heartbeats.health(d.config.node))
+    }
+
+    /// The CiA 402 state axis `axis` last reported (`None` before its first statusword or for
+    /// an undefined one).
+    pub fn drive_state(&self, axis: usize) -> Option<DriveState> {
+        self.drives.get(axis).and_then(|d| d.status).and_then(Statusword::state)
     }
 
     /// The configuration of axis `axis`.
@@ -374,6 +386,45 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         self.send(&command.encode(target))
     }
 
+    /// Starts a service SDO transfer on axis `axis`'s drive while the cycle runs: its frames
+    /// go out as the drive answers, the outcome is [`Master::take_service_outcome`]'s. `false`
+    /// (nothing sent) while another transfer is in progress or for an unknown axis. Does not
+    /// allocate.
+    pub fn start_service(&mut self, axis: usize, request: ServiceRequest) -> bool {
+        let Some(node) = self.drives.get(axis).map(|d| d.config.node) else { return false };
+        let Some(frame) = self.service.start(node, request, Instant::now()) else { return false };
+        if self.send(&frame).is_err() {
+            self.end_service_unsent();
+        }
+        true
+    }
+
+    /// The outcome of the service transfer that has ended since the last call, if one has; a
+    /// transfer whose response is overdue ends here, aborted on the drive.
+    pub fn take_service_outcome(&mut self) -> Option<ServiceOutcome> {
+        if let Some(progress) = self.service.poll(Instant::now()) {
+            self.carry_out(progress);
+        }
+        self.service_outcome.take()
+    }
+
+    fn carry_out(&mut self, progress: Progress) {
+        if let Some(frame) = progress.send {
+            if self.send(&frame).is_err() && progress.done.is_none() {
+                return self.end_service_unsent();
+            }
+        }
+        if let Some(done) = progress.done {
+            self.service_outcome = Some(done);
+        }
+    }
+
+    // A request that could not be sent ends its transfer (the drive never saw it).
+    fn end_service_unsent(&mut self) {
+        self.service = ServiceSdo::new(self.sdo.timeout);
+        self.service_outcome = Some(Err(ServiceError::Bus));
+    }
+
     fn axis_of(&self, node: NodeId) -> Option<usize> {
         self.drives.iter().position(|d| d.config.node == node)
     }
@@ -398,6 +449,13 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         };
         let cob = match Cob::classify(frame.id()) {
             Some(cob @ (Cob::Emcy(_) | Cob::Tpdo1(_) | Cob::Tpdo2(_) | Cob::Heartbeat(_))) => cob,
+            Some(Cob::SdoResponse(node)) if self.service.busy() => {
+                match self.service.on_response(node, &frame, now) {
+                    Some(progress) => self.carry_out(progress),
+                    None => self.counters.unexpected_cob_id += 1,
+                }
+                return;
+            }
             _ => {
                 self.counters.unexpected_cob_id += 1;
                 return;

@@ -4,12 +4,12 @@
 use anyhow::Context;
 use clap::Parser;
 use scarad::client::{Client, ClientError};
-use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, Wait};
+use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, SdoAction, Wait};
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
     self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, IdentifyParams, JogParams,
-    LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SetModeParams, Status, Stop,
-    SubscribeParams, Telemetry,
+    LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SdoReadParams, SdoWriteParams,
+    SetModeParams, Status, Stop, SubscribeParams, Telemetry,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_config::{ArmSection, Scenario};
@@ -435,6 +435,25 @@ impl Session {
         self.arrived("jog", &s)
     }
 
+    fn sdo(&mut self, action: SdoAction) -> Result<(), Failure> {
+        match action {
+            SdoAction::Read { node, index, sub } => {
+                let v = self.request(&SdoReadParams { node, index, sub })?;
+                let shown = match (&v.value, &v.text) {
+                    (Some(n), _) => format!("{n} ({n:#x})"),
+                    (None, Some(text)) => format!("{text:?}"),
+                    (None, None) => format!("bytes {}", v.bytes),
+                };
+                let data_type = v.data_type.as_deref().map_or(String::new(), |t| format!(" {t}"));
+                self.show(&v, format!("node {node} {index:#06x}:{sub:02x}{data_type} = {shown}"))
+            }
+            SdoAction::Write { node, index, sub, value, data_type } => {
+                let done = self.request(&SdoWriteParams { node, index, sub, value, data_type })?;
+                self.show(&done, format!("node {node} {index:#06x}:{sub:02x} = {value}: written"))
+            }
+        }
+    }
+
     fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
         match action {
             RecordAction::Start { name } => {
@@ -624,6 +643,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             connect()?.motion(&PathParams::from(&scenario), &args.wait)
         }
         Command::Record { action } => connect()?.record(action),
+        Command::Sdo { action } => connect()?.sdo(action),
     }
 }
 

@@ -2,6 +2,7 @@
 //! are not documents of their own.
 
 use super::{Method, Status};
+use crate::config::SdoType;
 use crate::identify::IdentifyReport;
 use scarad_config::Scenario;
 use scarad_control::{Mode, PathSpec};
@@ -38,6 +39,8 @@ methods! {
     IdentifyParams = "identify" => IdentifyReport;
     RecordParams = "record" => Recording;
     SubscribeParams = "subscribe" => Status;
+    SdoReadParams = "sdo_read" => SdoValue;
+    SdoWriteParams = "sdo_write" => Done;
 }
 
 /// Declares the params of the methods that take none. Their requests carry `{}`; the daemon
@@ -279,4 +282,58 @@ mod tests {
         assert_eq!(distinct.len(), names.len());
         assert_eq!((GetStatus::NAME, EStop::NAME, SetModeParams::NAME), ("status", "estop", "set_mode"));
     }
+}
+
+/// `sdo_read`: read an object of one drive (service access, in any state).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SdoReadParams {
+    /// The drive's node id.
+    pub node: u8,
+    /// The object's index.
+    pub index: u16,
+    /// Its sub-index.
+    #[serde(default)]
+    pub sub: u8,
+}
+
+/// `sdo_write`: write an integer to an object of one drive; refused on the objects scarad
+/// configures, and while a drive is enabled on any that could move the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SdoWriteParams {
+    /// The drive's node id.
+    pub node: u8,
+    /// The object's index.
+    pub index: u16,
+    /// Its sub-index.
+    #[serde(default)]
+    pub sub: u8,
+    /// The value.
+    pub value: i64,
+    /// Its type; required where the drive has no data sheet, else it must be the data sheet's.
+    #[serde(rename = "type", default, skip_serializing_if = "Option::is_none")]
+    pub data_type: Option<SdoType>,
+}
+
+/// `sdo_read`'s reply: the value as the drive sent it, and as its data sheet type reads.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+pub struct SdoValue {
+    /// The drive's node id.
+    pub node: u8,
+    /// The object's index.
+    pub index: u16,
+    /// Its sub-index.
+    pub sub: u8,
+    /// The data sheet's type (`Unsigned(32)`, `VisibleString`, …), where there is a data sheet.
+    #[serde(rename = "type", default, skip_serializing_if = "Option::is_none")]
+    pub data_type: Option<String>,
+    /// The bytes in the order they came (little-endian), as hex.
+    pub bytes: String,
+    /// As an integer: for the integer types, or up to 4 bytes without a data sheet.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<i64>,
+    /// As text, for a VISIBLE_STRING.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub text: Option<String>,
 }

@@ -373,6 +373,13 @@ impl DriveConfig {
         Ok(writes)
     }
 
+    /// Whether the master configures `addr` ([`DriveConfig::owns`]): a write there by anyone
+    /// else would undo its configuration or fight its cycle. (A configuration the master
+    /// cannot write owns everything.)
+    pub fn is_masters(&self, addr: ObjectAddr) -> bool {
+        self.own_writes().map_or(true, |writes| self.owns(addr, &writes))
+    }
+
     /// Whether `addr` is the master's: in the communication profile area (0x1000–0x1FFF: the
     /// identity, heartbeats, PDOs), or one of its start-up `writes`, maps into a PDO or reads
     /// back. A start-up SDO there would undo the master's configuration or fight its cycle.
