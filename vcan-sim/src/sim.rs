@@ -7,6 +7,7 @@
 //! follows the wall clock like a real arm. Heartbeats and the drives' watchdogs always run on
 //! the wall clock, as on real drives.
 
+use crate::drive::homing::HomingParams;
 use crate::drive::{Actuals, Drive, DriveParams};
 use crate::plant::{Encoder, HoldingBrake, Plant, Realism};
 use crate::sim_config::SimConfig;
@@ -203,6 +204,12 @@ impl Sim {
                 gear_ratio,
                 quick_stop_damping_nms: d.quick_stop_damping_nms[j],
                 quick_stop_done_rad_s: 0.01,
+                power_on_counts: d.power_on_counts.map(|counts| counts[j]),
+                homing: HomingParams {
+                    home_switch_counts: d.home_switch_rad.map(|edge| edge[j] * f64::from(counts_per_rev) / TAU),
+                    index_phase_counts: d.index_phase_counts[j],
+                    stiffness_nm_per_rad: d.homing_stiffness_nm_per_rad[j],
+                },
             };
             let node = NodeId::new(config.drives.nodes[j]).expect("validated node id");
             Drive::power_on(node, params, descriptions[j].clone(), now, &mut scratch)
@@ -357,7 +364,7 @@ impl Sim {
     fn advance(&mut self, dt_s: f64) {
         let drives = &mut self.drives;
         let torque = self.plant.advance_with(dt_s, |state, h| {
-            JointVector::<2>::from_fn(|j, _| drives[j].motor_torque(state.velocity[j], h))
+            JointVector::<2>::from_fn(|j, _| drives[j].motor_torque(state.position[j], state.velocity[j], h))
         });
         self.last_torque = torque.into();
         self.time_s += dt_s;

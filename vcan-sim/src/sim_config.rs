@@ -84,6 +84,21 @@ pub struct DrivesSection {
     /// amplifier's limit at the joint divided by the gear ratio. A drive whose data sheet has
     /// 0x6076 read-only keeps it: the master must read it.
     pub motor_rated_torque_nm: Option<[f64; 2]>,
+    /// Incremental encoders: each drive's position actual 0x6064 at power-on and after an NMT
+    /// reset of the node (counts), whatever the joint's angle, until homing references it. By
+    /// default absolute encoders, reading the joint's counts.
+    pub power_on_counts: Option<[i32; 2]>,
+    /// Each joint's home switch, a positive one: active at joint angles at and above this
+    /// (rad), read by the drive's homing methods 3 and 4 and in 0x60FD bit 2. By default none.
+    pub home_switch_rad: Option<[f64; 2]>,
+    /// Where each motor encoder's index pulse is, once a motor revolution: at the joint counts
+    /// congruent to this modulo the counts of a motor revolution (`encoder.counts_per_rev /
+    /// gear_ratio`), which it must be below.
+    pub index_phase_counts: [u32; 2],
+    /// Stiffness of each drive's position loop in homing mode (N m/rad at the joint), damped by
+    /// its velocity loop (`quick_stop_damping_nms`). Stiff enough to push the joint through
+    /// its friction onto the index pulse's count.
+    pub homing_stiffness_nm_per_rad: [f64; 2],
 }
 
 impl Default for DrivesSection {
@@ -101,6 +116,10 @@ impl Default for DrivesSection {
             descriptions: None,
             gear_ratio: [1.0, 1.0],
             motor_rated_torque_nm: None,
+            power_on_counts: None,
+            home_switch_rad: None,
+            index_phase_counts: [0, 0],
+            homing_stiffness_nm_per_rad: [1e5, 2e4],
         }
     }
 }
@@ -178,6 +197,31 @@ impl SimConfig {
     }
 }
 
+impl SimConfig {
+    // The homing keys of `[drives]` (after the gear ratio, which the index phase depends on).
+    fn validate_homing(&self) -> Result<(), BadKey> {
+        let d = &self.drives;
+        if let Some(edge) = d.home_switch_rad {
+            if !edge.iter().all(|e| e.is_finite()) {
+                return Err(("drives.home_switch_rad", format!("{edge:?} must be finite joint angles")));
+            }
+        }
+        for (j, (phase, gear)) in d.index_phase_counts.iter().zip(d.gear_ratio).enumerate() {
+            let motor_counts = f64::from(self.encoder.counts_per_rev) / gear;
+            if f64::from(*phase) >= motor_counts {
+                return Err((
+                    "drives.index_phase_counts",
+                    format!("[{j}] = {phase} must be below the {motor_counts} counts of a motor revolution"),
+                ));
+            }
+        }
+        if !d.homing_stiffness_nm_per_rad.iter().all(|k| k.is_finite() && *k > 0.0) {
+            return Err(("drives.homing_stiffness_nm_per_rad", "must be positive".into()));
+        }
+        Ok(())
+    }
+}
+
 impl Validated for SimConfig {
     fn validate(&self) -> Result<(), BadKey> {
         if self.drives.nodes.iter().any(|&n| !(1..=127).contains(&n)) || self.drives.nodes[0] == self.drives.nodes[1] {
@@ -216,6 +260,7 @@ impl Validated for SimConfig {
                 return Err(("drives.motor_rated_torque_nm", format!("{rated:?} must be in [0.001, 4294967.295] N m")));
             }
         }
+        self.validate_homing()?;
         if !(self.time.cycle_hz.is_finite() && self.time.cycle_hz > 0.0) {
             return Err(("time.cycle_hz", format!("must be positive, got {}", self.time.cycle_hz)));
         }
@@ -263,6 +308,29 @@ mod tests {
             let e = parse(text).unwrap_err().to_string();
             assert!(e.contains(&format!("`{key}`")) && e.contains("outside the allowed"), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn the_homing_keys_are_off_by_default_and_bad_values_are_refused_naming_the_key() {
+        let c = parse("").unwrap();
+        assert_eq!((c.drives.power_on_counts, c.drives.home_switch_rad), (None, None));
+        assert_eq!(c.drives.index_phase_counts, [0, 0]);
+        let c =
+            parse("[drives]\npower_on_counts = [-5, 7]\nhome_switch_rad = [0.5, -1.0]\nindex_phase_counts = [3, 4]\n")
+                .unwrap();
+        assert_eq!((c.drives.power_on_counts, c.drives.home_switch_rad), (Some([-5, 7]), Some([0.5, -1.0])));
+        for (drives, key, why) in [
+            ("home_switch_rad = [nan, 0.0]", "drives.home_switch_rad", "finite"),
+            ("home_switch_rad = [0.0, inf]", "drives.home_switch_rad", "finite"),
+            ("index_phase_counts = [0, 1048576]", "drives.index_phase_counts", "[1] = 1048576 must be below"),
+            ("gear_ratio = [8.0, 1.0]\nindex_phase_counts = [131072, 0]", "drives.index_phase_counts", "[0]"),
+            ("homing_stiffness_nm_per_rad = [0.0, 1.0]", "drives.homing_stiffness_nm_per_rad", "positive"),
+        ] {
+            let e = parse(&format!("[drives]\n{drives}\n")).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{key}`")) && e.contains(why), "{drives}: {e}");
+        }
+        let e = parse("[drives]\npower_on_counts = [0, 2147483648]\n").unwrap_err().to_string();
+        assert!(e.contains("power_on_counts"), "{e}");
     }
 
     #[test]

@@ -4,12 +4,15 @@
 //! torque clip, the amplifier's own reactions (on losing the master's heartbeat or RPDO
 //! stream, or Operational, while its power stage is on: abort connection option code 0x6007;
 //! on a fault: fault reaction option code 0x605E; on quick stop: quick stop option code
-//! 0x605A), its own velocity loop for stopping on the quick stop ramp 0x6085, and the holding
-//! brake output 0x60FE.
+//! 0x605A), its own velocity loop for stopping on the quick stop ramp 0x6085, the holding
+//! brake output 0x60FE, and where its data sheet has the homing objects, homing mode
+//! ([`homing`]) on the motor encoder's index pulses and a home switch.
 
+pub mod homing;
 pub mod od;
 pub mod sdo_server;
 
+use homing::{Homing, HomingParams, Joint};
 use od::{DriveDescription, ObjectDictionary, Value};
 use scarad_drivers::canopen::emcy::Emergency;
 use scarad_drivers::canopen::heartbeat::{decode_heartbeat, encode_heartbeat};
@@ -38,6 +41,15 @@ const STATUS_WARNING: u16 = 1 << 7;
 const STATUS_INTERNAL_LIMIT: u16 = 1 << 11;
 /// Mode of operation: cyclic synchronous torque.
 const MODE_CST: i64 = 10;
+/// Mode of operation: homing.
+const MODE_HOMING: i64 = 6;
+/// Controlword bit 4 in homing mode: homing operation start (on its rising edge; clearing it
+/// interrupts the procedure).
+const CW_HOMING_START: u16 = 1 << 4;
+/// Controlword bit 8: halt.
+const CW_HALT: u16 = 1 << 8;
+/// Digital inputs 0x60FD bit 2: home switch (CiA 402).
+const DIGITAL_INPUT_HOME_SWITCH: u32 = 1 << 2;
 /// Abort connection option codes 0x6007 (CiA 402).
 const ABORT_FAULT: i64 = 1;
 const ABORT_DISABLE_VOLTAGE: i64 = 2;
@@ -75,6 +87,20 @@ pub struct DriveParams {
     pub quick_stop_damping_nms: f64,
     /// Below this speed, with the ramp at zero, a stop has finished (rad/s).
     pub quick_stop_done_rad_s: f64,
+    /// An incremental encoder's position actual 0x6064 at power-on (counts), whatever the
+    /// joint's angle: it counts from there until homing references it. `None`: an absolute
+    /// encoder, which reads the joint's counts.
+    pub power_on_counts: Option<i32>,
+    /// The home switch, the index pulses and the position loop of homing mode.
+    pub homing: HomingParams,
+}
+
+impl DriveParams {
+    /// Encoder counts per motor revolution (the gear ratio divides the joint's, checked by the
+    /// configuration): the index pulses' spacing, 0x608F:01.
+    pub fn motor_counts_per_rev(&self) -> u32 {
+        (f64::from(self.counts_per_rev) / self.gear_ratio).round() as u32
+    }
 }
 
 /// What the drive reads from its motor at a SYNC.
@@ -118,6 +144,12 @@ pub struct Drive {
     stop_ramp: Option<f64>,
     /// While stopping: the velocity loop's last torque (N m).
     stop_torque_nm: f64,
+    /// Position actual 0x6064 less the encoder's reading (counts): zero for an absolute
+    /// encoder until homing; `None` for an incremental one until its first reading, which
+    /// reads [`DriveParams::power_on_counts`]. Application data: a reset of communication
+    /// keeps it, a reset of the node loses it.
+    position_offset_counts: Option<i64>,
+    homing: Homing,
 }
 
 impl Drive {
@@ -129,10 +161,14 @@ impl Drive {
         now: Instant,
         out: &mut Vec<Frame>,
     ) -> Self {
+        let mut od = ObjectDictionary::power_on(node.raw(), &params, &description);
+        if let Some(counts) = params.power_on_counts {
+            od.set(0x6064, 0, Value::I32(counts));
+        }
         let mut drive = Drive {
             node,
             params,
-            od: ObjectDictionary::power_on(node.raw(), &params, &description),
+            od,
             description,
             sdo: SdoServer::new(node),
             nmt: NmtState::PreOperational,
@@ -147,6 +183,8 @@ impl Drive {
             next_heartbeat: None,
             stop_ramp: None,
             stop_torque_nm: 0.0,
+            position_offset_counts: params.power_on_counts.map_or(Some(0), |_| None),
+            homing: Homing::new(params.homing, i64::from(params.motor_counts_per_rev())),
         };
         drive.boot(now, out);
         drive
@@ -185,21 +223,36 @@ impl Drive {
         &self.od
     }
 
-    /// The torque the amplifier puts on the motor now (N m): the clipped target in Operation
-    /// Enabled, the velocity loop's while stopping (Quick Stop Active, Fault Reaction Active),
-    /// zero otherwise.
+    /// The torque the amplifier puts on the motor now (N m): in Operation Enabled the clipped
+    /// target (in homing mode its position loop's), the velocity loop's while stopping (Quick
+    /// Stop Active, Fault Reaction Active), zero otherwise.
     pub fn torque_nm(&self) -> f64 {
         match self.state {
+            DriveState::OperationEnabled if self.in_homing_mode() => self.homing.torque_nm(),
             DriveState::OperationEnabled => self.permille_to_nm(self.clipped_target_permille()),
             DriveState::QuickStopActive | DriveState::FaultReactionActive => self.stop_torque_nm,
             _ => 0.0,
         }
     }
 
-    /// The amplifier's torque command over the next `dt_s` with the joint at `velocity_rad_s`:
-    /// while stopping, its velocity loop follows a reference ramping from the speed the stop
-    /// began at to zero at the quick stop deceleration 0x6085, within max torque 0x6072.
-    pub fn motor_torque(&mut self, velocity_rad_s: f64, dt_s: f64) -> f64 {
+    /// The amplifier's torque command over the next `dt_s` with the joint at `position_rad`
+    /// and `velocity_rad_s`: in homing mode its position loop's ([`homing`]); while stopping,
+    /// its velocity loop follows a reference ramping from the speed the stop began at to zero
+    /// at the quick stop deceleration 0x6085; within max torque 0x6072.
+    pub fn motor_torque(&mut self, position_rad: f64, velocity_rad_s: f64, dt_s: f64) -> f64 {
+        let counts_per_rad = f64::from(self.params.counts_per_rev) / TAU;
+        let joint = Joint {
+            position_counts: position_rad * counts_per_rad,
+            velocity_counts_s: velocity_rad_s * counts_per_rad,
+        };
+        if self.in_homing_mode() {
+            if let Some(home_counts) = self.homing.cycle(joint, &self.homing_settings(), dt_s) {
+                // Referenced: position actual reads the home offset at the home position.
+                self.position_offset_counts = Some(self.od.int(0x607C, 0) - home_counts);
+            }
+            return self.homing.torque_nm();
+        }
+        self.homing.idle(joint.position_counts);
         if !matches!(self.state, DriveState::QuickStopActive | DriveState::FaultReactionActive) {
             (self.stop_ramp, self.stop_torque_nm) = (None, 0.0);
             return self.torque_nm();
@@ -238,6 +291,24 @@ impl Drive {
     fn powered(&self) -> bool {
         use DriveState::*;
         matches!(self.state, OperationEnabled | QuickStopActive | FaultReactionActive)
+    }
+
+    /// In Operation Enabled in homing mode: the drive moves the joint itself.
+    fn in_homing_mode(&self) -> bool {
+        self.state == DriveState::OperationEnabled && self.od.int(0x6060, 0) == MODE_HOMING
+    }
+
+    /// The homing objects, and the loop's gains per count.
+    fn homing_settings(&self) -> homing::Settings {
+        let rad_per_count = TAU / f64::from(self.params.counts_per_rev);
+        homing::Settings {
+            switch_speed_counts_s: self.od.int(0x6099, 1) as f64,
+            index_speed_counts_s: self.od.int(0x6099, 2) as f64,
+            acceleration_counts_s2: self.od.int(0x609A, 0) as f64,
+            max_torque_nm: self.permille_to_nm(self.od.int(0x6072, 0)),
+            stiffness_nm_per_count: self.params.homing.stiffness_nm_per_rad * rad_per_count,
+            damping_nm_per_count_s: self.params.quick_stop_damping_nms * rad_per_count,
+        }
     }
 
     fn clipped_target_permille(&self) -> i64 {
@@ -333,8 +404,16 @@ impl Drive {
                 self.abort_connection(EMCY_RPDO_TIMEOUT, out);
             }
         }
-        self.od.set(0x6064, 0, Value::I32(actuals.position_counts));
+        let reading = i64::from(actuals.position_counts);
+        let power_on = i64::from(self.params.power_on_counts.unwrap_or(0));
+        let offset = *self.position_offset_counts.get_or_insert(power_on - reading);
+        // A 32-bit counter: it wraps.
+        self.od.set(0x6064, 0, Value::I32((reading + offset) as i32));
         self.od.set(0x606C, 0, Value::I32(actuals.velocity_counts_s));
+        if self.od.has(0x60FD, 0) {
+            let switch = if self.homing.home_switch_active() { DIGITAL_INPUT_HOME_SWITCH } else { 0 };
+            self.od.set(0x60FD, 0, Value::U32(switch));
+        }
         let rated = self.od.int(0x6076, 0).max(1) as f64 * self.params.gear_ratio;
         let torque_permille = (self.torque_nm() * 1e6 / rated).round().clamp(i16::MIN.into(), i16::MAX.into());
         self.od.set(0x6077, 0, Value::I16(torque_permille as i16));
@@ -438,7 +517,8 @@ impl Drive {
     /// The controlword state machine (CiA 402 §6.2, table 28 and figure 13).
     fn apply_controlword(&mut self, out: &mut Vec<Frame>) {
         let cw = self.od.int(0x6040, 0) as u16;
-        let rising_reset = cw & 0x80 != 0 && self.previous_controlword & 0x80 == 0;
+        let rising = |bit: u16| cw & bit != 0 && self.previous_controlword & bit == 0;
+        let (rising_reset, rising_start) = (rising(0x80), rising(CW_HOMING_START));
         self.previous_controlword = cw;
         let shutdown = cw & 0x87 == 0x06;
         let switch_on = cw & 0x8F == 0x07;
@@ -446,7 +526,7 @@ impl Drive {
         let disable_voltage = cw & 0x82 == 0x00;
         let quick_stop = cw & 0x86 == 0x02;
         use DriveState::*;
-        let mode_ok = self.od.int(0x6060, 0) == MODE_CST;
+        let mode_ok = matches!(self.od.int(0x6060, 0), MODE_CST | MODE_HOMING);
         self.state = match self.state {
             Fault if rising_reset => {
                 self.fault = None;
@@ -464,6 +544,8 @@ impl Drive {
                 if mode_ok {
                     self.syncs_without_rpdo = 0;
                     self.last_rpdo = None;
+                    // Homing mode's loop starts afresh where the joint is.
+                    self.homing.leave();
                     OperationEnabled
                 } else {
                     SwitchedOn
@@ -473,7 +555,20 @@ impl Drive {
             QuickStopActive if disable_voltage => SwitchOnDisabled,
             state => state,
         };
+        self.command_homing(cw, rising_start);
         self.update_status();
+    }
+
+    /// Homing mode's controlword bits: halt (8) or bit 4 cleared interrupt a procedure, a
+    /// rising edge of bit 4 starts one with method 0x6098. Outside homing mode none runs.
+    fn command_homing(&mut self, cw: u16, rising_start: bool) {
+        if !self.in_homing_mode() {
+            self.homing.leave();
+        } else if cw & CW_HALT != 0 || cw & CW_HOMING_START == 0 {
+            self.homing.interrupt();
+        } else if rising_start {
+            self.homing.start(self.od.int(0x6098, 0));
+        }
     }
 
     fn update_status(&mut self) {
@@ -481,11 +576,15 @@ impl Drive {
         let mode = self.od.int(0x6060, 0);
         self.od.set(0x6061, 0, Value::I8(mode as i8));
         let cw = self.od.int(0x6040, 0);
-        if mode != MODE_CST && cw & 0x8F == 0x0F {
+        if !matches!(mode, MODE_CST | MODE_HOMING) && cw & 0x8F == 0x0F {
             word |= STATUS_WARNING;
         }
-        if self.state == DriveState::OperationEnabled && self.clipped_target_permille() != self.od.int(0x6071, 0) {
+        let enabled = self.state == DriveState::OperationEnabled;
+        if enabled && mode != MODE_HOMING && self.clipped_target_permille() != self.od.int(0x6071, 0) {
             word |= STATUS_INTERNAL_LIMIT;
+        }
+        if mode == MODE_HOMING {
+            word |= self.homing.status_bits(enabled);
         }
         self.od.set(0x6041, 0, Value::U16(word));
     }

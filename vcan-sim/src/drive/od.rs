@@ -4,7 +4,7 @@
 //! electronic data sheet ([`DriveDescription`]), the same file a master checks the drive
 //! against; `examples/eds/vcan-sim-drive.eds` is the built-in one.
 
-use super::DriveParams;
+use super::{homing, DriveParams};
 use scarad_drivers::canopen::eds::{DataType, DefaultValue, Eds, Entry as EdsEntry};
 use scarad_drivers::canopen::pdo::{mapped_object, PDO_INVALID};
 use scarad_drivers::canopen::sdo::{AbortCode, ObjectAddr};
@@ -112,11 +112,15 @@ struct Entry {
 }
 
 /// Whether this drive implements value `v` of object `index` (the option codes and modes it
-/// has, a quick stop ramp that ends).
-fn supported(index: u16, v: i64) -> bool {
+/// has, a quick stop ramp that ends, homing that moves); `homing` where its data sheet has the
+/// homing objects.
+fn supported(index: u16, v: i64, homing: bool) -> bool {
     match index {
-        // Cyclic synchronous torque only.
-        0x6060 => matches!(v, 0 | 10),
+        // Cyclic synchronous torque, and homing where the data sheet has it.
+        0x6060 => matches!(v, 0 | 10) || (homing && v == 6),
+        // No method (homing then fails), or one this drive has.
+        0x6098 => v == 0 || homing::is_method(v),
+        0x6099 | 0x609A => v > 0,
         // No action, fault, disable voltage, quick stop.
         0x6007 => (0..=3).contains(&v),
         // Disable drive function; quick stop ramp, then Switch On Disabled or stay.
@@ -159,9 +163,22 @@ const DRIVE_OBJECTS: [(u16, u8, DataType); 21] = [
     (0x60FE, 2, DataType::Unsigned(32)),
 ];
 
+/// The objects of homing mode, all of them where the data sheet has the homing method 0x6098.
+const HOMING_OBJECTS: [(u16, u8, DataType); 5] = [
+    (0x6098, 0, DataType::Integer(8)),
+    (0x6099, 1, DataType::Unsigned(32)),
+    (0x6099, 2, DataType::Unsigned(32)),
+    (0x609A, 0, DataType::Unsigned(32)),
+    (0x607C, 0, DataType::Integer(32)),
+];
+
+/// Digital inputs (home switch: bit 2), optional.
+const DIGITAL_INPUTS: (u16, u8, DataType) = (0x60FD, 0, DataType::Unsigned(32));
+
 /// The electronic data sheet a drive is built from, checked to hold what the emulation needs:
-/// the objects its code uses with the types it gives them, every PDO's communication and
-/// mapping objects, and only the data types it emulates.
+/// the objects its code uses with the types it gives them (the homing objects where it has
+/// 0x6098, the digital inputs where it has 0x60FD), every PDO's communication and mapping
+/// objects, and only the data types it emulates.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DriveDescription {
     eds: Eds,
@@ -184,7 +201,9 @@ impl DriveDescription {
                 .into_iter()
                 .chain((1..=MAPPING_ENTRIES).map(move |sub| (mapping, sub, DataType::Unsigned(32))))
         });
-        for (index, sub, data_type) in DRIVE_OBJECTS.into_iter().chain(pdo_objects) {
+        let homing = HOMING_OBJECTS.into_iter().filter(|_| eds.entry(0x6098, 0).is_some());
+        let inputs = [DIGITAL_INPUTS].into_iter().filter(|&(index, sub, _)| eds.entry(index, sub).is_some());
+        for (index, sub, data_type) in DRIVE_OBJECTS.into_iter().chain(pdo_objects).chain(homing).chain(inputs) {
             let entry = eds.entry(index, sub).ok_or_else(|| format!("object {index:#06x}:{sub} is missing"))?;
             if entry.data_type != data_type {
                 return Err(format!(
@@ -251,7 +270,7 @@ impl ObjectDictionary {
         od.set(0x6085, 0, Value::U32(params.quick_stop_deceleration_counts_s2));
         // Where the data sheet has them, the motor encoder's resolution 0x608F (increments per
         // motor revolution) and the gear 0x6091 (motor per shaft revolutions), as built.
-        let motor_counts = (f64::from(params.counts_per_rev) / params.gear_ratio).round() as u32;
+        let motor_counts = params.motor_counts_per_rev();
         for (index, sub, value) in
             [(0x608F, 1, motor_counts), (0x608F, 2, 1), (0x6091, 1, params.gear_ratio.round() as u32), (0x6091, 2, 1)]
         {
@@ -275,6 +294,11 @@ impl ObjectDictionary {
 
     fn insert(&mut self, index: u16, sub: u8, entry: Entry) {
         self.entries.insert((index, sub), entry);
+    }
+
+    /// Whether the object exists.
+    pub fn has(&self, index: u16, sub: u8) -> bool {
+        self.entries.contains_key(&(index, sub))
     }
 
     fn entry(&self, addr: ObjectAddr) -> Result<&Entry, AbortCode> {
@@ -324,7 +348,7 @@ impl ObjectDictionary {
         if let Some(&(comm, _, _)) = PDOS.iter().find(|(_, mapping, _)| *mapping == addr.index) {
             self.check_mapping_write(comm, addr, &value)?;
         }
-        if !supported(addr.index, value.as_i64()) {
+        if !supported(addr.index, value.as_i64(), self.has(0x6098, 0)) {
             return Err(ABORT_INVALID_VALUE);
         }
         self.entries.get_mut(&(addr.index, addr.sub)).expect("checked above").value = value;
@@ -418,6 +442,8 @@ mod tests {
             gear_ratio: 1.0,
             quick_stop_damping_nms: 60.0,
             quick_stop_done_rad_s: 0.01,
+            power_on_counts: None,
+            homing: homing::HomingParams { home_switch_counts: None, index_phase_counts: 0, stiffness_nm_per_rad: 1e5 },
         }
     }
 
@@ -436,6 +462,32 @@ mod tests {
         assert_eq!(od.int(0x1018, 1), 0x4D2);
         assert_eq!(od.int(0x1403, 1), 0x8000_0502);
         assert!(od.get(ObjectAddr::new(0x1A03, 8)).is_ok());
+    }
+
+    #[test]
+    fn homing_is_where_the_data_sheet_has_its_objects_with_the_methods_the_drive_has() {
+        let geared = include_str!("../../../examples/eds/example-geared-cst-drive.eds");
+        let description = DriveDescription::new(Eds::parse(geared).unwrap()).unwrap();
+        let mut od = ObjectDictionary::power_on(2, &od_params(), &description);
+        od.write(ObjectAddr::new(0x6060, 0), &[6]).unwrap();
+        for method in [0i8, 3, 4, 33, 34, 35, 37] {
+            assert_eq!(od.write(ObjectAddr::new(0x6098, 0), &method.to_le_bytes()), Ok(()), "method {method}");
+        }
+        for method in [1i8, 2, 5, 14, 36, -3] {
+            assert_eq!(od.write(ObjectAddr::new(0x6098, 0), &method.to_le_bytes()), Err(ABORT_INVALID_VALUE));
+        }
+        assert_eq!(od.write(ObjectAddr::new(0x609A, 0), &0u32.to_le_bytes()), Err(ABORT_INVALID_VALUE));
+        // Without them, no homing mode.
+        assert_eq!(self::od().write(ObjectAddr::new(0x6060, 0), &[6]), Err(ABORT_INVALID_VALUE));
+        // With 0x6098, the rest of them, as the emulation types them.
+        let wrong = geared.replacen(
+            "ParameterName=Home offset\nObjectType=0x7\nDataType=0x0004",
+            "ParameterName=Home offset\nObjectType=0x7\nDataType=0x0007",
+            1,
+        );
+        assert_ne!(wrong, geared);
+        let why = DriveDescription::new(Eds::parse(&wrong).unwrap()).unwrap_err();
+        assert!(why.contains("0x607c:0"), "{why}");
     }
 
     fn od() -> ObjectDictionary {
