@@ -8,8 +8,8 @@ use scarad_drivers::canopen::eds::{DataType, Eds};
 use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
-    Direction, DriveConfig, DriveStop, HoldingBrake, Identity, MasterHeartbeat, PositionScale, RpdoTransmission,
-    SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO, MAX_STARTUP_SDOS,
+    Direction, DriveConfig, DriveStop, HoldingBrake, Homing, HomingSpec, Identity, MasterHeartbeat, PositionScale,
+    RpdoTransmission, SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO, MAX_STARTUP_SDOS,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -42,6 +42,9 @@ pub struct Config {
     pub socket: SocketSection,
     /// Telemetry recordings.
     pub recording: RecordingSection,
+    /// Where scarad keeps what it learns on the arm (taught zeros); without it, nothing is kept.
+    #[serde(default)]
+    pub state: Option<StateSection>,
 }
 
 /// `[bus]`.
@@ -145,6 +148,41 @@ pub struct DrivesSection {
     /// master's own at bring-up, in order, each read back.
     #[serde(default)]
     pub startup: Vec<StartupSdo>,
+    /// Joints homed by their drive (`[[drives.homing]]`: incremental encoders): `scaractl home`
+    /// runs it, and until then the arm is not enabled.
+    #[serde(default)]
+    pub homing: Vec<HomingSection>,
+}
+
+/// One `[[drives.homing]]`: CiA 402 homing of one joint by its drive.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HomingSection {
+    /// The joint (1 or 2).
+    pub joint: u8,
+    /// The homing method 0x6098 (e.g. 3 or 4: positive home switch and index pulse; 33 or 34:
+    /// the next index pulse; 37: the current position).
+    pub method: i8,
+    /// Joint speed while searching for the home switch (°/s).
+    pub switch_speed_deg_s: f64,
+    /// Joint speed while searching for the index pulse (°/s).
+    pub zero_speed_deg_s: f64,
+    /// Joint acceleration while homing (°/s²).
+    pub acceleration_deg_s2: f64,
+    /// The joint angle at the home position (°), inside the soft limits.
+    pub home_deg: f64,
+    /// How long the homing may take, the mode changes and the brake included (s).
+    pub timeout_s: f64,
+}
+
+/// The longest a homing may be given (s).
+const MAX_HOMING_TIMEOUT_S: f64 = 600.0;
+
+impl DrivesSection {
+    /// Joint `j`'s homing, if its drive homes it.
+    pub fn homing_of(&self, j: usize) -> Option<&HomingSection> {
+        self.homing.iter().find(|h| usize::from(h.joint) == j + 1)
+    }
 }
 
 /// One `[[drives.startup]]`: a typed SDO write to one joint's drive.
@@ -251,7 +289,7 @@ const MAX_SDO_TIMEOUT_MS: u64 = 5000;
 const MAX_SDO_RETRIES: u8 = 10;
 
 /// Encoder direction.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DirectionName {
     /// Counts increase with the angle.
@@ -378,6 +416,14 @@ pub struct SocketSection {
     pub path: PathBuf,
 }
 
+/// `[state]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateSection {
+    /// scarad's state directory (`zero.toml`: the taught zeros).
+    pub directory: PathBuf,
+}
+
 /// `[recording]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -493,6 +539,16 @@ impl Config {
         let writes = writes.collect::<Result<Vec<_>, _>>()?;
         config.startup = StartupSdos::new(&writes)
             .ok_or_else(|| format!("{} start-up SDOs, at most {MAX_STARTUP_SDOS} per drive", writes.len()))?;
+        if let Some(h) = d.homing_of(j) {
+            let spec = HomingSpec {
+                method: h.method,
+                switch_speed_rad_s: h.switch_speed_deg_s.to_radians(),
+                zero_speed_rad_s: h.zero_speed_deg_s.to_radians(),
+                acceleration_rad_s2: h.acceleration_deg_s2.to_radians(),
+                home_rad: h.home_deg.to_radians(),
+            };
+            config.homing = Some(Homing::new(&spec, &position).map_err(|e| format!("homing: {e}"))?);
+        }
         config.sdo_writes().map_err(|e| e.to_string())?;
         Ok(config)
     }
@@ -675,6 +731,30 @@ impl Config {
         in_range("drives.sdo_retries", &[d.sdo_retries], 0..=MAX_SDO_RETRIES, "retries")?;
         in_range("drives.counts_per_rev", &d.counts_per_rev, 1..=u32::MAX, "counts per motor revolution")?;
         positive_at_most("drives.gear_ratio", &d.gear_ratio, MAX_GEAR_RATIO, "motor revolutions per joint revolution")?;
+        for (n, h) in d.homing.iter().enumerate() {
+            let key = "drives.homing";
+            check(matches!(h.joint, 1 | 2), key, || format!("[{n}]: joint {} is not 1 or 2", h.joint))?;
+            check(d.homing_of(usize::from(h.joint - 1)).is_some_and(|first| std::ptr::eq(first, h)), key, || {
+                format!("[{n}]: joint {} is homed twice", h.joint)
+            })?;
+            for (what, v) in [
+                ("switch_speed_deg_s", h.switch_speed_deg_s),
+                ("zero_speed_deg_s", h.zero_speed_deg_s),
+                ("acceleration_deg_s2", h.acceleration_deg_s2),
+            ] {
+                check(v.is_finite() && v > 0.0, key, || format!("[{n}] {what} = {v} must be positive"))?;
+            }
+            let (min, max) = (
+                self.limits.joint_min_deg[usize::from(h.joint - 1)],
+                self.limits.joint_max_deg[usize::from(h.joint - 1)],
+            );
+            check((min..=max).contains(&h.home_deg), key, || {
+                format!("[{n}] home_deg = {} is outside joint {}'s soft limits [{min}, {max}]°", h.home_deg, h.joint)
+            })?;
+            check(h.timeout_s.is_finite() && h.timeout_s > 0.0 && h.timeout_s <= MAX_HOMING_TIMEOUT_S, key, || {
+                format!("[{n}] timeout_s = {} is outside (0, {MAX_HOMING_TIMEOUT_S}] s", h.timeout_s)
+            })?;
+        }
         for (n, sdo) in d.startup.iter().enumerate() {
             check(matches!(sdo.joint, 1 | 2), "drives.startup", || {
                 format!("[{n}]: joint {} is not 1 or 2", sdo.joint)

@@ -4,7 +4,7 @@
 //! or logs.
 
 use crate::config::Pacing;
-use crate::messages::{pair, ArmState, Command, Fault, Refusal, Reply, Request, Telemetry};
+use crate::messages::{pair, ArmState, Command, Fault, HomingError, Refusal, Reply, Request, Telemetry};
 use crate::realtime::sleep_until;
 use crate::supervisor::{Effects, MotionAction, Observation, Order, Supervisor, SupervisorConfig};
 use anyhow::Context;
@@ -15,7 +15,7 @@ use scarad_control::{
 use scarad_drivers::bus::{BusFault, CanBus};
 use scarad_drivers::cia402::{DriveState, DriveTarget};
 use scarad_drivers::service_sdo::ServiceRequest;
-use scarad_drivers::{Feedback, Master, Traffic};
+use scarad_drivers::{Feedback, HomingFailure, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -56,6 +56,8 @@ pub struct Supervision {
     pub error_passive_is_fault: bool,
     /// The state machine's timing and options.
     pub supervisor: SupervisorConfig,
+    /// Each joint homed by its drive: how long its homing may take (`drives.homing`).
+    pub homing_timeout: [Option<Duration>; 2],
 }
 
 /// The queues' ends owned by the control thread.
@@ -113,6 +115,9 @@ pub struct ControlLoop<B: CanBus> {
     lockstep_replan_cycles: u64,
     /// The request whose service SDO transfer is in progress.
     service_asked_by: Option<u64>,
+    /// The joints still to home in the homing under way (`scaractl home`), and those homed.
+    homing_pending: [bool; 2],
+    homed: [bool; 2],
 }
 
 /// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
@@ -161,6 +166,8 @@ impl<B: CanBus> ControlLoop<B> {
             replan_asked_in: None,
             lockstep_replan_cycles: (REPLAN_LATENCY_S / period.as_secs_f64()).ceil() as u64,
             service_asked_by: None,
+            homing_pending: [false; 2],
+            homed: [false; 2],
         }
     }
 
@@ -354,7 +361,13 @@ impl<B: CanBus> ControlLoop<B> {
 
     /// Applies one command: the supervisor decides, the loop carries it out.
     pub fn apply(&mut self, command: Command) -> Result<(), Refusal> {
+        if let Some(answer) = self.homing_command(&command) {
+            return answer;
+        }
         let order = match &command {
+            Command::Enable if self.unhomed().is_some() => {
+                return Err(Refusal::Unsupported("a joint homed by its drive is not homed yet: `scaractl home` first"));
+            }
             Command::Enable => Order::Enable,
             Command::Disable => Order::Disable,
             Command::Start(motion) => {
@@ -383,6 +396,7 @@ impl<B: CanBus> ControlLoop<B> {
             }
             Command::SetMode(_) => Order::SetMode,
             Command::Sdo { .. } => return Err(Refusal::Unsupported("an SDO transfer is answered when it ends")),
+            Command::Home => unreachable!("homing_command answers it"),
         };
         let effects = self.supervisor.on_command(order)?;
         self.carry_out(effects, Some(&command));
@@ -392,6 +406,82 @@ impl<B: CanBus> ControlLoop<B> {
             _ => {}
         }
         Ok(())
+    }
+
+    /// Whether a homing is under way.
+    fn homing(&self) -> bool {
+        self.homing_pending.contains(&true) || self.master.homing_axis().is_some()
+    }
+
+    /// A joint homed by its drive that is not homed.
+    fn unhomed(&self) -> Option<usize> {
+        (0..2).find(|&j| self.supervision.homing_timeout[j].is_some() && !self.homed[j])
+    }
+
+    /// `home` starts a homing from Disabled; while one runs, stop, disable and e-stop end it
+    /// (an e-stop also takes the torque off at once) and nothing else is taken.
+    fn homing_command(&mut self, command: &Command) -> Option<Result<(), Refusal>> {
+        if !self.homing() {
+            return match command {
+                Command::Home if !self.supervision.homing_timeout.iter().any(Option::is_some) => {
+                    Some(Err(Refusal::Unsupported("no joint is homed by its drive (`drives.homing`)")))
+                }
+                Command::Home if self.supervisor.state() != ArmState::Disabled => {
+                    Some(Err(Refusal::WrongState { state: self.supervisor.state(), needs: "disabled" }))
+                }
+                Command::Home => {
+                    self.homing_pending = self.supervision.homing_timeout.map(|t| t.is_some());
+                    self.homed = [false; 2];
+                    Some(Ok(()))
+                }
+                _ => None,
+            };
+        }
+        match command {
+            Command::Stop | Command::Disable => {
+                self.end_homing();
+                Some(Ok(()))
+            }
+            Command::EStop => {
+                self.end_homing();
+                self.master.set_all_targets(DriveTarget::Disabled);
+                None
+            }
+            _ => Some(Err(Refusal::WrongState { state: ArmState::Homing, needs: "the homing to end (or `stop`)" })),
+        }
+    }
+
+    fn end_homing(&mut self) {
+        self.homing_pending = [false; 2];
+        self.master.abort_homing();
+    }
+
+    /// Moves the homing on by one cycle: the next joint's run, and each run's end. A failed
+    /// run is a fault (the run has left its drive disabled).
+    fn run_homing(&mut self, now: Instant) {
+        if self.supervisor.fault().is_some() || self.supervisor.state() == ArmState::EStop {
+            self.end_homing();
+        }
+        if self.master.homing_axis().is_none() {
+            if let Some(axis) = (0..2).find(|&a| self.homing_pending[a]) {
+                let timeout = self.supervision.homing_timeout[axis].expect("pending joints have one");
+                self.master.start_homing(axis, timeout);
+            }
+        }
+        let Some(axis) = self.master.homing_axis() else { return };
+        match self.master.poll_homing(now) {
+            None => {}
+            Some(Ok(())) => {
+                self.homed[axis] = true;
+                self.homing_pending[axis] = false;
+            }
+            Some(Err(HomingFailure::Aborted { .. })) => {}
+            Some(Err(failure)) => {
+                self.homing_pending = [false; 2];
+                let node = self.master.drive_config(axis).map_or(0, |c| c.node.raw());
+                self.raise(Fault::Homing { node, error: HomingError::of(&failure) });
+            }
+        }
     }
 
     /// Does what the supervisor decided; `command` is the one it decided on, if any.
@@ -481,6 +571,12 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     fn raise(&mut self, fault: Fault) {
+        if let Fault::DriveLost { node } = fault {
+            // A drive that went away may have restarted: its incremental encoder no longer
+            // knows where it is.
+            let lost = (0..2).filter(|&a| self.master.drive_config(a).is_some_and(|c| c.node.raw() == node));
+            lost.for_each(|a| self.homed[a] = false);
+        }
         let effects = self.supervisor.on_fault(fault);
         self.carry_out(effects, None);
     }
@@ -556,6 +652,7 @@ impl<B: CanBus> ControlLoop<B> {
         };
         let tpdo_wait = feedback.as_ref().map_or(Duration::ZERO, |f| f.tpdo_wait);
         let mut drive_state = [None; 2];
+        let mut position_counts = [None; 2];
         let mut missing = [true; 2];
         if let Some(feedback) = &feedback {
             self.supervise_feedback(feedback);
@@ -564,6 +661,7 @@ impl<B: CanBus> ControlLoop<B> {
                 if let Some(sample) = drive.sample {
                     self.last_position[axis] = sample.position_rad;
                     drive_state[axis] = sample.state;
+                    position_counts[axis] = Some(sample.raw.position);
                 } else {
                     // A missed sample (tolerated up to missing_tpdo_fault_cycles): carry the
                     // joint on at its last velocity, so that the DOB and the modifier do not
@@ -572,6 +670,7 @@ impl<B: CanBus> ControlLoop<B> {
                 }
             }
         }
+        self.run_homing(woke);
         let q = self.last_position;
         let both_enabled = drive_state.iter().all(|s| *s == Some(DriveState::OperationEnabled));
 
@@ -658,7 +757,7 @@ impl<B: CanBus> ControlLoop<B> {
         Telemetry {
             cycle: self.cycle,
             t_s: self.cycle as f64 * self.period.as_secs_f64(),
-            state: self.supervisor.state(),
+            state: if self.homing() { ArmState::Homing } else { self.supervisor.state() },
             fault: self.supervisor.fault(),
             stop_category: self.supervisor.stop_category(),
             mode: self.controller.config().mode,
@@ -681,6 +780,8 @@ impl<B: CanBus> ControlLoop<B> {
             at_limit,
             guard_stop,
             drive_state,
+            position_counts,
+            homed: [0, 1].map(|j| self.supervision.homing_timeout[j].map(|_| self.homed[j])),
             missing,
             brake_engaged: [0, 1].map(|axis| self.master.brake_engaged(axis)),
             latency_us: latency.as_secs_f64() * 1e6,

@@ -68,6 +68,12 @@ pub enum Command {
     /// Clear a latched fault or e-stop once its stop has ended; the arm is then disabled (or still
     /// holding, after a controlled stop that holds)
     Reset,
+    /// Home the joints whose drives home them (drives.homing), from disabled; waits until done
+    #[command(long_about = "Home the joints of drives.homing (incremental encoders): their drives search their home
+switch and index pulse by the configured method, one joint after the other, the arm disabled
+before and after. Until the joints are homed scarad does not enable the arm. Ctrl-C or
+`scaractl stop` ends a homing; a homing that fails is a fault.")]
+    Home,
     /// Switch the controller (while disabled or holding)
     Mode {
         /// pd: PD only; pd-dob: PD with the disturbance observer; proposed: also the
@@ -135,6 +141,21 @@ error history 0x1003:00 = 0).")]
     Sdo {
         #[command(subcommand)]
         action: SdoAction,
+    },
+    /// Teach a joint's absolute encoder its zero: the joint, at rest, is at --at degrees now
+    #[command(
+        long_about = "Teach joint N's absolute encoder its zero: the joint, at rest (disabled or holding), is at
+--at degrees now. scarad keeps it in its state directory (`[state] directory`, zero.toml)
+and applies it when it next starts, in place of drives.offset_counts; until then the zero in
+use stays. `scaractl status` shows the encoders' counts and both zeros."
+    )]
+    Zero {
+        /// The joint (1 or 2)
+        #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+        joint: u8,
+        /// Its angle where it is now (degrees)
+        #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+        at: f64,
     },
 }
 

@@ -11,6 +11,7 @@ use crate::recording::RecordingDirectory;
 use crate::server::{self, Shared};
 use crate::status::BusBudget;
 use crate::supervisor::SupervisorConfig;
+use crate::zero::{self, TaughtZeros};
 use anyhow::{bail, Context};
 use scarad_control::{Controller, JointVector};
 use scarad_drivers::bus::{CanBus, SocketCanBus};
@@ -36,18 +37,30 @@ const ENABLED_CONFIRM_CYCLES: u32 = 4;
 
 /// Runs the daemon until `stop` is set (by a signal handler or the caller). Returns the last
 /// cycle's telemetry: after a clean stop it shows the drives disabled.
-pub fn run(config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telemetry>> {
-    struct Daemon(Config, Arc<AtomicBool>);
+pub fn run(mut config: Config, stop: Arc<AtomicBool>) -> anyhow::Result<Option<Telemetry>> {
+    struct Daemon(Config, TaughtZeros, Arc<AtomicBool>);
     impl OnTheBus for Daemon {
         type Output = Option<Telemetry>;
         fn config(&self) -> &Config {
             &self.0
         }
         fn run<B: CanBus + Send + 'static>(self, bus: B) -> anyhow::Result<Option<Telemetry>> {
-            run_on(self.0, bus, self.1)
+            run_on(self.0, self.1, bus, self.2)
         }
     }
-    on_the_bus(Daemon(config, stop))
+    let zeros = zero::apply(&mut config)?;
+    for j in 0..2 {
+        if let Some(z) = zeros.joint(j) {
+            tracing::info!(
+                "joint {}: the zero taught at {}° ({} counts) is applied: the encoder reads {} counts at 0°",
+                j + 1,
+                z.at_deg,
+                z.raw_counts,
+                z.offset_counts
+            );
+        }
+    }
+    on_the_bus(Daemon(config, zeros, stop))
 }
 
 /// What runs on the bus its configuration names ([`on_the_bus`]).
@@ -128,6 +141,7 @@ fn build_control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Cont
         missing_tpdo_fault_cycles: config.cycle.missing_tpdo_fault_cycles,
         error_passive_is_fault: config.faults.error_passive_is_fault,
         supervisor: supervisor_config(config, &master),
+        homing_timeout: [0, 1].map(|j| config.drives.homing_of(j).map(|h| Duration::from_secs_f64(h.timeout_s))),
     };
     // In lockstep simulated time does not follow the wall clock: a TPDO is late only when
     // the simulated drive is silent, so the deadline only bounds how long that takes to see.
@@ -163,6 +177,7 @@ fn supervisor_config<B: CanBus>(config: &Config, master: &Master<B, 2>) -> Super
 
 fn run_on<B: CanBus + Send + 'static>(
     config: Config,
+    zeros: TaughtZeros,
     bus: B,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<Option<Telemetry>> {
@@ -198,7 +213,7 @@ fn run_on<B: CanBus + Send + 'static>(
         brakings: braking_rx,
         planner: planner.thread().clone(),
     };
-    let shared = Shared::new(&config, recordings, budget, command_tx)?;
+    let shared = Shared::new(&config, zeros, recordings, budget, command_tx)?;
 
     let rt = config.realtime.clone();
     let (report_tx, report_rx) = std::sync::mpsc::channel();

@@ -37,3 +37,4 @@ pub mod service;
 pub mod status;
 pub mod supervisor;
 pub mod user;
+pub mod zero;

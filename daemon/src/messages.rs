@@ -4,7 +4,7 @@
 
 // What the control thread reports is what the status document carries, so its records are
 // the protocol's types; they cross the queues as they are.
-pub use crate::protocol::{ArmState, Fault, StopCategory, Telemetry};
+pub use crate::protocol::{ArmState, Fault, HomingError, StopCategory, Telemetry};
 use scarad_control::{JointVector, Mode, Motion};
 use scarad_drivers::service_sdo::{ServiceOutcome, ServiceRequest};
 use serde::Serialize;
@@ -37,6 +37,8 @@ pub enum Command {
     Reset,
     /// Switch the controller mode (only while Disabled or Holding).
     SetMode(Mode),
+    /// Home the joints homed by their drives, one after the other (from Disabled).
+    Home,
     /// A service SDO transfer on one drive (`scaractl sdo`), answered when it ends.
     Sdo {
         /// The drive's axis (0 or 1).

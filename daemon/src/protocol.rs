@@ -18,12 +18,12 @@ mod telemetry;
 pub use envelope::{Request, Response};
 pub use error::{ErrorCode, ErrorObject};
 pub use methods::{
-    Disable, Done, EStop, Enable, GetStatus, IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams,
+    Disable, Done, EStop, Enable, GetStatus, Home, IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams,
     PathParams, RecordAction, RecordParams, Recording, Reset, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams,
-    Stop, SubscribeParams,
+    Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
-pub use status::{BusStatus, LatencySummary, Status};
-pub use telemetry::{ArmState, Fault, StopCategory, Telemetry};
+pub use status::{BusStatus, EncoderZero, LatencySummary, Status};
+pub use telemetry::{ArmState, Fault, HomingError, StopCategory, Telemetry};
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;

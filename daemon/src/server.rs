@@ -5,15 +5,17 @@
 use crate::config::Config;
 use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
+use crate::protocol::EncoderZero;
 use crate::protocol::{
-    Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, IdentifyParams, JogParams, LineParams, Method,
-    MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams, SdoValue,
-    SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams,
+    Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, Home, IdentifyParams, JogParams, LineParams,
+    Method, MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams,
+    SdoValue, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
 use crate::recording::{CreateError, Recorder, RecordingDirectory};
 use crate::requests::Validator;
 use crate::service::{ServiceAccess, Transfer};
 use crate::status::{BusBudget, Tracker};
+use crate::zero::{self, TaughtZeros};
 use anyhow::Context;
 use scarad_control::identify::MeasurementChain;
 use scarad_control::{JointVector, Mode, Motion};
@@ -31,6 +33,9 @@ use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::{mpsc, oneshot, OwnedSemaphorePermit, Semaphore};
 use tokio::task::JoinHandle;
 
+/// A joint whose count stays put (within one) this long is at rest for teaching its zero.
+const ZERO_AT_REST_FOR: Duration = Duration::from_millis(100);
+
 /// How long a command waits for the control thread.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -38,6 +43,9 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 pub struct Shared {
     validator: Validator,
     service: ServiceAccess,
+    /// The configuration the zeros are taught under, and each joint's zero.
+    config: Config,
+    zero: Mutex<[EncoderZero; 2]>,
     recordings: RecordingDirectory,
     tracker: Mutex<Tracker>,
     commands: Mutex<rtrb::Producer<RtRequest>>,
@@ -52,6 +60,7 @@ impl Shared {
     /// The shared state over the command queue's producer end.
     pub fn new(
         config: &Config,
+        zeros: TaughtZeros,
         recordings: RecordingDirectory,
         bus: BusBudget,
         commands: rtrb::Producer<RtRequest>,
@@ -59,6 +68,12 @@ impl Shared {
         Ok(Arc::new(Shared {
             validator: Validator::new(config),
             service: ServiceAccess::new(config)?,
+            config: config.clone(),
+            zero: Mutex::new([0, 1].map(|j| EncoderZero {
+                offset_counts: config.drives.offset_counts[j],
+                taught: zeros.joint(j).is_some(),
+                next_start_offset_counts: None,
+            })),
             recordings,
             tracker: Mutex::new(Tracker::new(bus)),
             commands: Mutex::new(commands),
@@ -81,7 +96,48 @@ impl Shared {
 
     fn status(&self) -> Status {
         let recording = self.recorder.lock().expect("recorder lock").as_ref().map(|r| r.path().display().to_string());
-        self.tracker.lock().expect("tracker lock").status(recording)
+        let zero = *self.zero.lock().expect("zero lock");
+        self.tracker.lock().expect("tracker lock").status(recording, zero)
+    }
+
+    /// Teaches a joint's zero where it is now, for the next start.
+    async fn teach_zero(&self, p: ZeroParams) -> Result<TaughtZero, ErrorObject> {
+        let rejected = |m: String| ErrorObject::new(ErrorCode::Rejected, m);
+        let j = match p.joint {
+            1 | 2 => usize::from(p.joint - 1),
+            other => return Err(rejected(format!("joint {other}: the joints are 1 and 2"))),
+        };
+        if self.config.drives.homing_of(j).is_some() {
+            return Err(rejected(format!(
+                "joint {}'s drive homes it (`drives.homing`): its zero is the home position, home_deg",
+                p.joint
+            )));
+        }
+        // At rest: the same count (within the encoder's last count) over a while, whatever the
+        // controller estimates (it estimates nothing while disabled).
+        let counts = |t: &Telemetry| t.position_counts[j];
+        let first = self.latest().ok_or_else(not_run_yet)?;
+        tokio::time::sleep(ZERO_AT_REST_FOR).await;
+        let t = self.latest().ok_or_else(not_run_yet)?;
+        let still = counts(&first).zip(counts(&t)).is_some_and(|(a, b)| a.abs_diff(b) <= 1);
+        if !matches!(t.state, ArmState::Disabled | ArmState::Holding) || !still {
+            return Err(ErrorObject::new(
+                ErrorCode::WrongState,
+                format!("the arm is {}; a zero is taught with the joint at rest, disabled or holding", t.state),
+            ));
+        }
+        let raw_counts = counts(&t).expect("checked still");
+        let zero = zero::teach(&self.config, j, raw_counts, p.at_deg).map_err(|e| rejected(format!("{e:#}")))?;
+        let mut zeros = self.zero.lock().expect("zero lock");
+        zeros[j].next_start_offset_counts = Some(zero.offset_counts);
+        let file = self.config.state.as_ref().expect("teach needs one").directory.join(zero::ZERO_FILE);
+        Ok(TaughtZero {
+            joint: p.joint,
+            raw_counts,
+            offset_counts: zero.offset_counts,
+            offset_counts_now: zeros[j].offset_counts,
+            file,
+        })
     }
 
     /// Drains the control thread's telemetry and replies.
@@ -209,6 +265,7 @@ impl Shared {
             Stop::NAME => answer(params, |Stop {}| self.order(Command::Stop)).await,
             EStop::NAME => answer(params, |EStop {}| self.order(Command::EStop)).await,
             Reset::NAME => answer(params, |Reset {}| self.order(Command::Reset)).await,
+            Home::NAME => answer(params, |Home {}| self.order(Command::Home)).await,
             SetModeParams::NAME => answer(params, |p: SetModeParams| self.order(Command::SetMode(p.mode))).await,
             MoveParams::NAME => {
                 answer(params, |p: MoveParams| async move {
@@ -241,6 +298,7 @@ impl Shared {
             }
             RecordParams::NAME => answer(params, |p: RecordParams| async { self.record(p) }).await,
             IdentifyParams::NAME => answer(params, |p: IdentifyParams| self.identify(p)).await,
+            ZeroParams::NAME => answer(params, |p: ZeroParams| self.teach_zero(p)).await,
             SdoReadParams::NAME => {
                 answer(params, |p: SdoReadParams| async move {
                     let value = self.transfer(self.service.read(&p)).await?;
@@ -735,7 +793,7 @@ mod tests {
         let socket = dir.join("scarad.sock");
         tokio::spawn(serve(
             bind(&socket).unwrap(),
-            Shared::new(&config, recordings, budget, commands).unwrap(),
+            Shared::new(&config, TaughtZeros::default(), recordings, budget, commands).unwrap(),
             limits,
         ));
         socket

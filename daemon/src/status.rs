@@ -2,7 +2,7 @@
 //! histogram and overrun count, the bus accounting, and the status document `status` returns.
 
 use crate::messages::Telemetry;
-use crate::protocol::{BusStatus, Fault, LatencySummary, Status, StopCategory};
+use crate::protocol::{BusStatus, EncoderZero, Fault, LatencySummary, Status, StopCategory};
 use scarad_drivers::FrameSet;
 use std::time::Duration;
 
@@ -143,7 +143,7 @@ impl Tracker {
     }
 
     /// The status document.
-    pub fn status(&self, recording: Option<String>) -> Status {
+    pub fn status(&self, recording: Option<String>, zero: [EncoderZero; 2]) -> Status {
         Status {
             telemetry: self.latest,
             fault_text: self.latest.and_then(|t| Some(fault_text(&t.fault?, t.stop_category))),
@@ -153,6 +153,7 @@ impl Tracker {
             work: self.work.summary(),
             bus: self.bus.status(self.latest.as_ref()),
             recording,
+            zero,
         }
     }
 }

@@ -5,11 +5,13 @@
 //! the lines as pinned.
 
 use scarad::client::{Client, ClientError};
+use scarad::config::SdoType;
 use scarad::identify::{IdentifyReport, RawSamples, ResponsePoint};
 use scarad::protocol::{
-    ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorCode, ErrorObject, Fault, GetStatus, IdentifyParams,
-    JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordAction, RecordParams,
-    Recording, Request, Reset, Response, SetModeParams, Status, Stop, StopCategory, SubscribeParams, Telemetry,
+    ArmState, BusStatus, Disable, Done, EStop, Enable, EncoderZero, ErrorCode, ErrorObject, Fault, GetStatus, Home,
+    IdentifyParams, JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordAction,
+    RecordParams, Recording, Request, Reset, Response, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status,
+    Stop, StopCategory, SubscribeParams, TaughtZero, Telemetry, ZeroParams,
 };
 use scarad_control::identify::JointFit;
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, PathSpec};
@@ -72,6 +74,8 @@ fn status() -> (Status, Value) {
         at_limit: [false, true],
         guard_stop: false,
         drive_state: [Some(DriveState::OperationEnabled), None],
+        position_counts: [Some(-123_456), None],
+        homed: [None, Some(false)],
         missing: [false, true],
         brake_engaged: [Some(true), None],
         latency_us: 4.5,
@@ -99,6 +103,10 @@ fn status() -> (Status, Value) {
             max_cycle_rate_hz: 1934.5,
         },
         recording: Some("/tmp/run.csv".into()),
+        zero: [
+            EncoderZero { offset_counts: 1000, taught: true, next_start_offset_counts: Some(-7) },
+            EncoderZero::default(),
+        ],
     };
     let json = json!({
         "telemetry": {
@@ -127,6 +135,8 @@ fn status() -> (Status, Value) {
             "at_limit": [false, true],
             "guard_stop": false,
             "drive_state": ["operation-enabled", null],
+            "position_counts": [-123_456, null],
+            "homed": [null, false],
             "missing": [false, true],
             "brake_engaged": [true, null],
             "latency_us": 4.5,
@@ -152,6 +162,10 @@ fn status() -> (Status, Value) {
             "max_cycle_rate_hz": 1934.5,
         },
         "recording": "/tmp/run.csv",
+        "zero": [
+            { "offset_counts": 1000, "taught": true, "next_start_offset_counts": -7 },
+            { "offset_counts": 0, "taught": false },
+        ],
     });
     (status, json)
 }
@@ -289,6 +303,33 @@ fn every_method_round_trips_with_its_json() {
     let stop = RecordParams { action: RecordAction::Stop, name: None };
     let stopped = Recording { file: "/tmp/run.csv".into(), rows: Some(1200) };
     method("record", stop, json!({ "action": "stop" }), stopped, json!({ "file": "/tmp/run.csv", "rows": 1200 }));
+    method("home", Home {}, json!({}), Done {}, json!({}));
+    let taught = TaughtZero {
+        joint: 2,
+        raw_counts: 52_000,
+        offset_counts: 61_000,
+        offset_counts_now: 0,
+        file: "/var/lib/scarad/zero.toml".into(),
+    };
+    let taught_json = json!({ "joint": 2, "raw_counts": 52_000, "offset_counts": 61_000, "offset_counts_now": 0,
+                              "file": "/var/lib/scarad/zero.toml" });
+    method("zero", ZeroParams { joint: 2, at_deg: -3.0 }, json!({ "joint": 2, "at_deg": -3.0 }), taught, taught_json);
+    let read = SdoReadParams { node: 1, index: 0x1018, sub: 1 };
+    let value = SdoValue {
+        node: 1,
+        index: 0x1018,
+        sub: 1,
+        data_type: Some("Unsigned(32)".into()),
+        bytes: "d2040000".into(),
+        value: Some(1234),
+        text: None,
+    };
+    let value_json = json!({ "node": 1, "index": 4120, "sub": 1, "type": "Unsigned(32)", "bytes": "d2040000",
+                             "value": 1234 });
+    method("sdo_read", read, json!({ "node": 1, "index": 4120, "sub": 1 }), value, value_json);
+    let write = SdoWriteParams { node: 2, index: 0x2010, sub: 3, value: -5, data_type: Some(SdoType::I16) };
+    let write_json = json!({ "node": 2, "index": 8208, "sub": 3, "value": -5, "type": "i16" });
+    method("sdo_write", write, write_json, Done {}, json!({}));
     method("subscribe", SubscribeParams { rate_hz: 50.0 }, json!({ "rate_hz": 50.0 }), status, status_json);
 }
 
@@ -302,6 +343,8 @@ fn arm_states_are_named_on_the_wire_as_by_name_and_display() {
         (Moving, "moving"),
         (Jogging, "jogging"),
         (Stopping, "stopping"),
+        (Disabling, "disabling"),
+        (Homing, "homing"),
         (Fault, "fault"),
         (EStop, "e-stop"),
     ] {

@@ -239,6 +239,131 @@ fn sdo_reads_in_any_state_and_refuses_writes_that_could_move_the_arm_while_enabl
     assert!(mask().trim().ends_with("= 1 (0x1)"), "{}", mask());
 }
 
+/// `[state] directory = dir` in a configuration.
+fn state_in(dir: &Path) -> impl FnOnce(&mut toml::Table) + '_ {
+    move |config| {
+        let mut state = toml::Table::new();
+        state.insert("directory".into(), toml::Value::from(dir.to_str().expect("a UTF-8 path")));
+        config.insert("state".into(), toml::Value::Table(state));
+    }
+}
+
+#[test]
+fn a_taught_zero_shows_in_the_status_and_is_the_zero_after_a_restart() {
+    let state = tempfile::tempdir().expect("a state directory");
+    let (raw, q_before) = {
+        let daemon = Daemon::start_editing(state_in(state.path()));
+        let t = daemon.telemetry();
+        let raw = t.position_counts[1].expect("an encoder reading");
+        let out = daemon.ok(&["zero", "--joint", "2", "--at", "-30"]);
+        assert!(out.contains(&format!("at -30° the encoder reads {raw} counts")), "{out}");
+        let status = daemon.status();
+        let next = status.zero[1].next_start_offset_counts.expect("a zero for the next start");
+        assert!(!status.zero[1].taught);
+        let text = daemon.ok(&["status"]);
+        assert!(text.contains(&format!("{raw} counts (zero 0 configured; {next} from the next start)")), "{text}");
+        // Until the restart the zero in use stays.
+        assert_eq!(daemon.telemetry().q_rad[1], t.q_rad[1]);
+        (raw, t.q_rad)
+    };
+    let daemon = Daemon::start_editing(state_in(state.path()));
+    let t = daemon.telemetry();
+    assert_eq!(t.position_counts[1], Some(raw), "the arm did not move");
+    let count = std::f64::consts::TAU / 1_048_576.0;
+    assert!((t.q_rad[1] - (-30f64).to_radians()).abs() <= count, "joint 2 at {}°", t.q_rad[1].to_degrees());
+    assert_eq!(t.q_rad[0], q_before[0], "joint 1 keeps its zero");
+    let text = daemon.ok(&["status"]);
+    assert!(text.contains(&format!("{raw} counts (zero ")) && text.contains(" taught)"), "{text}");
+
+    // Not a joint the arm lacks; not without a state directory.
+    let refused = daemon.ctl(&["zero", "--joint", "3", "--at", "0"]);
+    assert_eq!(refused.code, Some(2), "clap refuses joint 3: {refused:?}");
+    drop(daemon);
+    let stateless = Daemon::start();
+    let refused = stateless.ctl(&["zero", "--joint", "1", "--at", "0"]);
+    assert_eq!(refused.code, Some(1), "{refused:?}");
+    assert!(refused.stderr.contains("no state directory is configured"), "{}", refused.stderr);
+}
+
+/// The simulated arm's joint 2 where it stands at power-on (rad).
+fn joint_2_at_power_on() -> f64 {
+    let config = vcan_sim::sim_config::SimConfig::default();
+    let sim = vcan_sim::sim::Sim::new(&config, vcan_sim::sim::TimeMode::Lockstep, Instant::now(), &mut Vec::new());
+    sim.plant().state().position[1]
+}
+
+/// Joint 2 on the commercial drive's data sheet behind 8:1, with an incremental encoder that
+/// reads 987 654 at power-on, a home switch 1° above where the joint starts and an index pulse
+/// at `index_counts` (plant counts): homed by method 4 (the first index at or above the switch's
+/// edge) to read `home_deg` there.
+fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_deg: f64) {
+    let sheets = format!("{EXAMPLES}/eds");
+    let eds = || {
+        toml::Value::Array(vec![
+            toml::Value::from(format!("{sheets}/vcan-sim-drive.eds")),
+            toml::Value::from(format!("{sheets}/example-geared-cst-drive.eds")),
+        ])
+    };
+    let pair = |a: f64, b: f64| toml::Value::Array(vec![toml::Value::from(a), toml::Value::from(b)]);
+    let drives = config["drives"].as_table_mut().expect("[drives]");
+    drives.insert("eds".into(), eds());
+    drives.insert("counts_per_rev".into(), toml::Value::Array(vec![1_048_576.into(), 131_072.into()]));
+    drives.insert("gear_ratio".into(), pair(1.0, 8.0));
+    drives.remove("rated_torque_nm");
+    let homing = format!(
+        "joint = 2\nmethod = 4\nswitch_speed_deg_s = 20.0\nzero_speed_deg_s = 2.0\nacceleration_deg_s2 = 200.0\n\
+         home_deg = {home_deg}\ntimeout_s = 20.0\n"
+    );
+    drives.insert("homing".into(), toml::Value::Array(vec![toml::Value::Table(homing.parse().expect("TOML"))]));
+    let sim_drives = format!(
+        "eds = {}\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\npower_on_counts = [0, 987654]\n\
+         home_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
+        eds(),
+        joint_2_at_power_on() + 1f64.to_radians(),
+        index_counts.rem_euclid(131_072)
+    );
+    let mut sim = toml::Table::new();
+    sim.insert("drives".into(), toml::Value::Table(sim_drives.parse().expect("TOML")));
+    config["bus"].as_table_mut().expect("[bus]").insert("sim".into(), toml::Value::Table(sim));
+}
+
+#[test]
+fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a_path() {
+    // The index 3° above where joint 2 starts, and home there (at its exact count).
+    let count_rad = std::f64::consts::TAU / 1_048_576.0;
+    let index_counts = ((joint_2_at_power_on() + 3f64.to_radians()) / count_rad).round() as i64;
+    let home_deg = (index_counts as f64 * count_rad).to_degrees();
+    let daemon = Daemon::start_editing(|config| geared_incremental_joint_2(config, index_counts, home_deg));
+    let t = daemon.telemetry();
+    assert_eq!(t.homed, [None, Some(false)]);
+    assert_eq!(t.position_counts[1], Some(987_654), "the encoder does not know where it is");
+    let refused = daemon.ctl(&["enable"]);
+    assert_eq!(refused.code, Some(1), "{refused:?}");
+    assert!(refused.stderr.contains("not homed yet: `scaractl home` first"), "{}", refused.stderr);
+    let refused = daemon.ctl(&["zero", "--joint", "2", "--at", "0"]);
+    assert!(refused.stderr.contains("joint 2's drive homes it"), "{}", refused.stderr);
+
+    let out = daemon.ok(&["home"]);
+    assert!(out.starts_with("homed: "), "{out}");
+    let t = daemon.telemetry();
+    assert_eq!((t.state, t.homed), (ArmState::Disabled, [None, Some(true)]));
+    assert!(
+        (t.q_rad[1] - home_deg.to_radians()).abs() <= count_rad,
+        "joint 2 reads {}°, home is {home_deg}°",
+        t.q_rad[1].to_degrees()
+    );
+    let refused = daemon.ctl(&["home"]);
+    assert!(refused.code == Some(0), "homing again from disabled is allowed: {refused:?}");
+
+    daemon.ok(&["enable"]);
+    let out = daemon.ok(&["move", "--xy", "0.4,0.4"]);
+    assert!(out.starts_with("move: done, holding at x 0.4000 m, y 0.4000 m"), "{out}");
+    let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
+    assert!(out.starts_with("path: done, holding"), "{out}");
+    let refused = daemon.ctl(&["home"]);
+    assert!(refused.code == Some(1) && refused.stderr.contains("this needs disabled"), "{refused:?}");
+}
+
 #[test]
 fn path_record_and_plot() {
     let daemon = Daemon::start();

@@ -74,6 +74,7 @@ pub mod canopen;
 pub mod cia402;
 mod cycle;
 mod frame;
+mod homing;
 mod master;
 pub mod service_sdo;
 
@@ -81,4 +82,5 @@ pub use bus::{MemoryBus, SocketCanBus};
 pub use bus_load::{frame_bits, FrameCount, FrameSet, Traffic};
 pub use cycle::{CycleError, DriveFeedback, Feedback, Sample};
 pub use frame::{CanId, Frame, FrameError};
+pub use homing::HomingFailure;
 pub use master::{BringUpError, FrameCounters, Master, MasterConfig, Probe};

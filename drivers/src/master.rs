@@ -20,6 +20,7 @@ use crate::cia402::{ConfigError, DriveConfig, ScaleError, MODES_OF_OPERATION_DIS
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::cia402::{Identity, TorqueScale, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
 use crate::frame::Frame;
+use crate::homing::HomingRun;
 use crate::service_sdo::{Progress, ServiceError, ServiceOutcome, ServiceRequest, ServiceSdo};
 
 // How often a waiting master wakes to produce its heartbeat.
@@ -216,6 +217,15 @@ pub struct Probe {
     pub rated_torque_mnm: u32,
 }
 
+/// Who started the service SDO transfer, and takes its outcome.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum ServiceOwner {
+    /// [`Master::start_service`]'s caller.
+    Operator,
+    /// The homing run's mode changes.
+    Homing,
+}
+
 /// Per-drive state kept by the master.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Drive {
@@ -248,12 +258,16 @@ pub struct Master<B: CanBus, const N: usize> {
     pub(crate) collecting: bool,
     traffic: Traffic,
     sdo: SdoClient,
-    /// Service access while the cycle runs, and the outcome of its last transfer until taken.
+    /// Service access while the cycle runs, and the outcome of its last transfer until its
+    /// owner takes it.
     service: ServiceSdo,
+    service_owner: ServiceOwner,
     service_outcome: Option<ServiceOutcome>,
+    /// The homing run in progress.
+    pub(crate) homing: Option<HomingRun>,
     cycle_period: Duration,
     boot_timeout: Duration,
-    enable_timeout: Duration,
+    pub(crate) enable_timeout: Duration,
     tpdo_proves_alive: bool,
 }
 
@@ -289,7 +303,9 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             traffic: Traffic::default(),
             sdo: config.sdo,
             service: ServiceSdo::new(config.sdo.timeout),
+            service_owner: ServiceOwner::Operator,
             service_outcome: None,
+            homing: None,
             cycle_period: config.cycle_period,
             boot_timeout: config.boot_timeout,
             enable_timeout: config.enable_timeout,
@@ -388,20 +404,36 @@ impl<B: CanBus, const N: usize> Master<B, N> {
 
     /// Starts a service SDO transfer on axis `axis`'s drive while the cycle runs: its frames
     /// go out as the drive answers, the outcome is [`Master::take_service_outcome`]'s. `false`
-    /// (nothing sent) while another transfer is in progress or for an unknown axis. Does not
-    /// allocate.
+    /// (nothing sent) while another transfer is in progress (a homing run's mode change
+    /// included) or for an unknown axis. Does not allocate.
     pub fn start_service(&mut self, axis: usize, request: ServiceRequest) -> bool {
-        let Some(node) = self.drives.get(axis).map(|d| d.config.node) else { return false };
+        axis < N && self.service_free() && self.start_service_for(ServiceOwner::Operator, axis, request)
+    }
+
+    /// The outcome of the service transfer [`Master::start_service`] started, once it has
+    /// ended; a transfer whose response is overdue ends here, aborted on the drive.
+    pub fn take_service_outcome(&mut self) -> Option<ServiceOutcome> {
+        self.take_outcome_of(ServiceOwner::Operator)
+    }
+
+    pub(crate) fn service_free(&self) -> bool {
+        !self.service.busy() && self.service_outcome.is_none()
+    }
+
+    pub(crate) fn start_service_for(&mut self, owner: ServiceOwner, axis: usize, request: ServiceRequest) -> bool {
+        let node = self.drives[axis].config.node;
         let Some(frame) = self.service.start(node, request, Instant::now()) else { return false };
+        self.service_owner = owner;
         if self.send(&frame).is_err() {
             self.end_service_unsent();
         }
         true
     }
 
-    /// The outcome of the service transfer that has ended since the last call, if one has; a
-    /// transfer whose response is overdue ends here, aborted on the drive.
-    pub fn take_service_outcome(&mut self) -> Option<ServiceOutcome> {
+    pub(crate) fn take_outcome_of(&mut self, owner: ServiceOwner) -> Option<ServiceOutcome> {
+        if self.service_owner != owner {
+            return None;
+        }
         if let Some(progress) = self.service.poll(Instant::now()) {
             self.carry_out(progress);
         }

@@ -4,10 +4,10 @@
 use scarad_drivers::bus::MemoryBus;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
-    Direction, DriveConfig, DriveState, DriveStop, DriveTarget, MasterHeartbeat, PositionScale, RpdoTransmission,
-    TorqueScale,
+    Direction, DriveConfig, DriveState, DriveStop, DriveTarget, Homing, HomingSpec, MasterHeartbeat, PositionScale,
+    RpdoTransmission, TorqueScale,
 };
-use scarad_drivers::{Master, MasterConfig};
+use scarad_drivers::{HomingFailure, Master, MasterConfig};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -214,4 +214,103 @@ fn the_drives_stop_the_arm_when_the_master_stops() {
         assert_eq!(sim.drive(axis).state(), DriveState::Fault, "axis {axis}");
         assert_eq!(sim.drive(axis).torque_nm(), 0.0);
     }
+}
+
+/// Joint 2 on the commercial drive behind 8:1 with an incremental encoder that reads
+/// `power_on` wherever the joint is, a home switch `switch_from_start_rad` above where it starts
+/// (none: no switch), and homing by `method` to the home position at `HOME_RAD`.
+fn incremental_joint_2(method: i8, switch_from_start_rad: Option<f64>) -> (SimConfig, impl Fn(&mut DriveConfig)) {
+    let dir = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/eds"));
+    let mut sim = SimConfig::default();
+    sim.drives.eds = Some([dir.join("vcan-sim-drive.eds"), dir.join("example-geared-cst-drive.eds")]);
+    sim.drives.gear_ratio = [1.0, 8.0];
+    sim.drives.motor_rated_torque_nm = Some([115.0, 1.875]);
+    sim.drives.power_on_counts = Some([0, POWER_ON]);
+    let start =
+        Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut Vec::new()).plant().state().position
+            [1];
+    sim.drives.home_switch_rad = switch_from_start_rad.map(|d| [10.0, start + d]);
+    let sim = sim.with_datasheets(std::path::Path::new("sim.toml"), "drives.eds").unwrap();
+    let geared = move |c: &mut DriveConfig| {
+        if c.node.raw() == 2 {
+            c.position = PositionScale::geared(131_072, 8.0, 0, Direction::Normal).unwrap();
+            c.torque = TorqueScale::for_joint_limit(1_000, 8.0, 15.0).unwrap();
+            c.rated_torque_from_drive = true;
+            let spec = HomingSpec {
+                method,
+                switch_speed_rad_s: 0.5,
+                zero_speed_rad_s: 0.1,
+                acceleration_rad_s2: 5.0,
+                home_rad: HOME_RAD,
+            };
+            c.homing = Some(Homing::new(&spec, &c.position).unwrap());
+        }
+    };
+    (sim, geared)
+}
+
+const POWER_ON: i32 = 4_321_000;
+const HOME_RAD: f64 = 0.25;
+const COUNT_RAD: f64 = std::f64::consts::TAU / 1_048_576.0;
+
+/// Homes joint 2 through the master's homing run, then enables both joints in CST: the run's
+/// outcome, joint 2's reading after it, and the simulated arm.
+fn home_joint_2(method: i8, switch_from_start_rad: Option<f64>) -> (Result<(), HomingFailure>, f64, Sim) {
+    let (sim, geared) = incremental_joint_2(method, switch_from_start_rad);
+    let bus = MemoryBus::new();
+    let mut master = master_with(&bus, RpdoTransmission::Synchronous, geared);
+    let drives = Drives::start_with(&bus, TimeMode::Lockstep, sim);
+    master.bring_up().expect("bring-up against the simulated drives");
+    assert!(master.await_quiet(Duration::from_millis(20), Duration::from_secs(2)).unwrap());
+    master.set_all_targets(DriveTarget::Disabled);
+    assert!(master.start_homing(1, Duration::from_secs(20)));
+    assert!(!master.start_homing(1, Duration::from_secs(20)), "one run at a time");
+    assert!(!master.start_homing(0, Duration::from_secs(20)), "joint 1 has no homing");
+    let mut outcome = None;
+    let mut reading = f64::NAN;
+    for _ in 0..60_000 {
+        let feedback = master.begin_cycle(Instant::now() + Duration::from_millis(50)).unwrap();
+        if let Some(sample) = feedback.drives[1].sample {
+            reading = sample.position_rad;
+        }
+        if let Some(done) = outcome {
+            // Both joints enabled in CST, holding by a little torque on joint 2.
+            let both =
+                feedback.drives.iter().all(|d| d.sample.and_then(|s| s.state) == Some(DriveState::OperationEnabled));
+            if both || done != Ok(()) {
+                break;
+            }
+        } else if let Some(done) = master.poll_homing(Instant::now()) {
+            assert_eq!(master.homing_axis(), None);
+            assert_ne!(master.drive_state(1), Some(DriveState::OperationEnabled), "the run ends disabled");
+            outcome = Some(done);
+            master.set_all_targets(DriveTarget::Enabled);
+        }
+        master.finish_cycle(&[0.0, 0.0]).unwrap();
+    }
+    let (sim, _) = drives.stop();
+    (outcome.expect("the homing ended"), reading, sim)
+}
+
+#[test]
+fn the_masters_homing_run_brings_an_incremental_joint_to_its_index_and_back_to_cst() {
+    // Method 34: the next index pulse upwards, one per motor revolution: 2π/8 at the joint.
+    let (outcome, reading, sim) = home_joint_2(34, None);
+    assert_eq!(outcome, Ok(()));
+    let q = sim.plant().state().position[1];
+    let start =
+        Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut Vec::new()).plant().state().position
+            [1];
+    let pitch = std::f64::consts::TAU / 8.0;
+    let index = (start / pitch).ceil() * pitch;
+    assert!((q - index).abs() <= COUNT_RAD, "joint 2 at {q} rad, the index above {start} rad is at {index} rad");
+    assert!((reading - HOME_RAD).abs() <= COUNT_RAD, "the drive reads {reading} rad there, home is {HOME_RAD} rad");
+    assert_eq!(sim.drive(1).state(), DriveState::OperationEnabled, "enabled again, in CST");
+    assert_eq!(sim.drive(1).od().int(0x6061, 0), 10);
+
+    // Method 3 with no home switch: the drive reports a homing error; the run still ends with
+    // the drive disabled and back in CST.
+    let (outcome, _, sim) = home_joint_2(3, None);
+    assert!(matches!(outcome, Err(HomingFailure::DriveError { .. })), "{outcome:?}");
+    assert_eq!(sim.drive(1).od().int(0x6061, 0), 10);
 }

@@ -7,9 +7,9 @@ use scarad::client::{Client, ClientError};
 use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, SdoAction, Wait};
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
-    self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, IdentifyParams, JogParams,
+    self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, Home, IdentifyParams, JogParams,
     LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SdoReadParams, SdoWriteParams,
-    SetModeParams, Status, Stop, SubscribeParams, Telemetry,
+    SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_config::{ArmSection, Scenario};
@@ -193,6 +193,7 @@ fn describe(s: &Status) -> String {
         format!("joints     {}", degrees(t.q_rad)),
         format!("tip        x {:.4} m, y {:.4} m", t.tip_m[0], t.tip_m[1]),
         format!("drives     joint 1 {}, joint 2 {}", drive(0), drive(1)),
+        format!("encoders   joint 1 {}; joint 2 {}", encoder(s, 0), encoder(s, 1)),
         format!("cycle      {} (t = {:.3} s)", t.cycle, t.t_s),
         format!("overruns   {} (telemetry records dropped: {})", s.overruns, t.telemetry_drops),
         format!("latency    {}", latency(&s.latency)),
@@ -202,6 +203,16 @@ fn describe(s: &Status) -> String {
         format!("recording  {}", s.recording.as_deref().unwrap_or("off")),
     ]
     .join("\n")
+}
+
+/// A joint's encoder: its count, the zero in use and where it comes from, a zero taught for
+/// the next start.
+fn encoder(s: &Status, j: usize) -> String {
+    let counts = s.telemetry.as_ref().and_then(|t| t.position_counts[j]).map_or("-".into(), |c| c.to_string());
+    let zero = &s.zero[j];
+    let source = if zero.taught { "taught" } else { "configured" };
+    let next = zero.next_start_offset_counts.map_or(String::new(), |n| format!("; {n} from the next start"));
+    format!("{counts} counts (zero {} {source}{next})", zero.offset_counts)
 }
 
 /// One `watch` line.
@@ -274,6 +285,13 @@ const ESTOP: Simple<EStop> = Simple {
     settle: Settle { done: &[ArmState::EStop], pending: &[], limit: Some(Duration::from_secs(5)) },
     done: "emergency stop: torque off, latched until `scaractl reset`",
 };
+/// Two joints' homing, each at most 600 s.
+const HOMING: Settle = Settle {
+    done: &[ArmState::Disabled, ArmState::Fault, ArmState::EStop],
+    pending: &[ArmState::Homing],
+    limit: Some(Duration::from_secs(1210)),
+};
+
 const RESET: Simple<Reset> = Simple {
     request: Reset {},
     // Disabled after a category-0 stop; still holding after a category-1 stop that holds.
@@ -454,6 +472,20 @@ impl Session {
         }
     }
 
+    /// `home`: until the drives have homed their joints; Ctrl-C stops the homing.
+    fn home(&mut self) -> Result<(), Failure> {
+        interrupt::catch();
+        self.request(&Home {})?;
+        let s = self.settle(&HOMING)?;
+        let Some(t) = s.status.telemetry.as_ref().filter(|t| t.state == ArmState::Disabled) else {
+            return Err(unexpected(&s));
+        };
+        if t.homed.contains(&Some(false)) {
+            return Err(anyhow::anyhow!("the homing was stopped before every joint was homed").into());
+        }
+        self.show(&s.document, format!("homed: {} (`scaractl enable` next)", degrees(t.q_rad)))
+    }
+
     fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
         match action {
             RecordAction::Start { name } => {
@@ -615,6 +647,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Stop => connect()?.simple(&STOP),
         Command::Estop => connect()?.simple(&ESTOP),
         Command::Reset => connect()?.simple(&RESET),
+        Command::Home => connect()?.home(),
         Command::Mode { mode } => {
             let mut session = connect()?;
             let done = session.request(&SetModeParams { mode })?;
@@ -644,6 +677,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Record { action } => connect()?.record(action),
         Command::Sdo { action } => connect()?.sdo(action),
+        Command::Zero { joint, at } => {
+            let mut session = connect()?;
+            let z = session.request(&ZeroParams { joint, at_deg: at })?;
+            let text = format!(
+                "joint {joint}: at {at}° the encoder reads {} counts: the zero is {} counts from the next start \
+                 of scarad (now {}); kept in {}",
+                z.raw_counts,
+                z.offset_counts,
+                z.offset_counts_now,
+                z.file.display()
+            );
+            session.show(&z, text)
+        }
     }
 }
 

@@ -41,6 +41,8 @@ methods! {
     SubscribeParams = "subscribe" => Status;
     SdoReadParams = "sdo_read" => SdoValue;
     SdoWriteParams = "sdo_write" => Done;
+    ZeroParams = "zero" => TaughtZero;
+    Home = "home" => Done;
 }
 
 /// Declares the params of the methods that take none. Their requests carry `{}`; the daemon
@@ -73,6 +75,9 @@ without_params! {
     EStop;
     /// `reset`: clear a latched fault or e-stop (to disabled).
     Reset;
+    /// `home`: the drives home the joints of `drives.homing`, one after the other, from
+    /// disabled; the state is `homing` until they are done (`stop` ends it).
+    Home;
 }
 
 /// A key a client may leave out but not set to `null` (the daemon has refused `null` there
@@ -336,4 +341,30 @@ pub struct SdoValue {
     /// As text, for a VISIBLE_STRING.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub text: Option<String>,
+}
+
+/// `zero`: teach a joint's absolute encoder its zero: the joint, at rest where it is, is at
+/// `at_deg`. Kept in the state directory and applied when scarad next starts.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZeroParams {
+    /// The joint (1 or 2).
+    pub joint: u8,
+    /// Its angle where it is now (degrees).
+    pub at_deg: f64,
+}
+
+/// `zero`'s reply.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct TaughtZero {
+    /// The joint.
+    pub joint: u8,
+    /// The encoder count it is at.
+    pub raw_counts: i32,
+    /// The count at 0° from the next start on.
+    pub offset_counts: i32,
+    /// The count at 0° until then.
+    pub offset_counts_now: i32,
+    /// The file it is kept in.
+    pub file: PathBuf,
 }

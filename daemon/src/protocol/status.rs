@@ -23,6 +23,21 @@ pub struct Status {
     pub bus: BusStatus,
     /// Whether a recording is being written, and where.
     pub recording: Option<String>,
+    /// Each joint's encoder zero.
+    #[serde(default)]
+    pub zero: [EncoderZero; 2],
+}
+
+/// A joint's encoder zero: the count at 0°.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+pub struct EncoderZero {
+    /// The zero in use (counts).
+    pub offset_counts: i32,
+    /// Taught with `scaractl zero` (else `drives.offset_counts`).
+    pub taught: bool,
+    /// A zero taught since scarad started, applied when it next starts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_start_offset_counts: Option<i32>,
 }
 
 /// cyclictest-style summary (µs).

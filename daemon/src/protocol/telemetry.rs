@@ -25,6 +25,8 @@ pub enum ArmState {
     Stopping,
     /// The holding brakes closing with the torque on; the torque goes off next.
     Disabling,
+    /// The drives homing their joints (`home`), one after the other.
+    Homing,
     /// A fault, latched until `reset`: its reaction ([`Fault::category`]) stops the arm.
     Fault,
     /// Emergency stop: torque off, latched until `reset`.
@@ -42,6 +44,7 @@ impl ArmState {
             ArmState::Jogging => "jogging",
             ArmState::Stopping => "stopping",
             ArmState::Disabling => "disabling",
+            ArmState::Homing => "homing",
             ArmState::Fault => "fault",
             ArmState::EStop => "e-stop",
         }
@@ -108,6 +111,55 @@ pub enum Fault {
     /// A motion's reference left the reachable, non-singular region (its validation missed
     /// it): the setpoint stopped dead.
     Unreachable,
+    /// A drive's homing failed; the run left the drive disabled.
+    Homing {
+        /// Node id.
+        node: u8,
+        /// How it failed.
+        error: HomingError,
+    },
+}
+
+/// How a homing failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HomingError {
+    /// The drive did not take homing mode.
+    Mode,
+    /// It did not enable in homing mode.
+    NotEnabled,
+    /// It reported a homing error.
+    DriveError,
+    /// The homing did not end in time.
+    Timeout,
+    /// The drive left Operation Enabled while homing.
+    LeftEnabled,
+}
+
+impl HomingError {
+    /// The kind of a homing run's failure.
+    pub fn of(failure: &scarad_drivers::HomingFailure) -> HomingError {
+        use scarad_drivers::HomingFailure as F;
+        match failure {
+            F::Mode { .. } => HomingError::Mode,
+            F::NotEnabled { .. } => HomingError::NotEnabled,
+            F::DriveError { .. } => HomingError::DriveError,
+            F::Timeout { .. } => HomingError::Timeout,
+            F::LeftEnabled { .. } | F::Aborted { .. } => HomingError::LeftEnabled,
+        }
+    }
+}
+
+impl fmt::Display for HomingError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            HomingError::Mode => "it did not take homing mode (0x6060 = 6)",
+            HomingError::NotEnabled => "it did not enable in homing mode",
+            HomingError::DriveError => "the drive reports a homing error (statusword bit 13)",
+            HomingError::Timeout => "it did not end within drives.homing timeout_s",
+            HomingError::LeftEnabled => "the drive left Operation Enabled",
+        })
+    }
 }
 
 /// A stop category of IEC 60204-1 §9.2.2: how a fault stops the arm.
@@ -133,7 +185,8 @@ impl Fault {
             | Fault::BusOff
             | Fault::ErrorPassive
             | Fault::BusSend
-            | Fault::EnableTimeout => StopCategory::Zero,
+            | Fault::EnableTimeout
+            | Fault::Homing { .. } => StopCategory::Zero,
             Fault::FollowingError { .. }
             | Fault::SoftLimit { .. }
             | Fault::NotSettled
@@ -171,6 +224,7 @@ impl fmt::Display for Fault {
             Fault::TelemetryLost => write!(f, "the daemon stopped taking the control thread's telemetry"),
             Fault::Planner => write!(f, "the path's braking could not be re-planned"),
             Fault::Unreachable => write!(f, "the motion's reference left the reachable workspace"),
+            Fault::Homing { node, error } => write!(f, "drive {node} homing failed: {error}"),
         }
     }
 }
@@ -231,6 +285,10 @@ pub struct Telemetry {
     pub guard_stop: bool,
     /// CiA 402 state of each drive (`None`: no TPDO this cycle).
     pub drive_state: [Option<DriveState>; 2],
+    /// Each encoder's position 0x6064 as the drive sent it (counts; `None`: no TPDO this cycle).
+    pub position_counts: [Option<i32>; 2],
+    /// Each joint homed by its drive: whether it is homed (`None`: it needs no homing).
+    pub homed: [Option<bool>; 2],
     /// TPDO missing this cycle.
     pub missing: [bool; 2],
     /// Each joint's holding brake as commanded: closed (`true`), open, or none (`None`).

@@ -4,6 +4,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+use super::homing::{Homing, HOME_OFFSET, HOMING_ACCELERATION, HOMING_METHOD, HOMING_SPEEDS};
 use super::scaling::{PositionScale, ScaleError, TorqueScale};
 use crate::canopen::pdo::{mapped_object, mapping_entry, PDO_INVALID};
 use crate::canopen::sdo::ObjectAddr;
@@ -139,6 +140,9 @@ pub struct DriveConfig {
     /// Extra start-up writes of the drive's commissioning, after the master's own, each read
     /// back; none of them may touch an object the master configures ([`DriveConfig::sdo_writes`]).
     pub startup: StartupSdos,
+    /// Homing by the drive (an incremental encoder): its method, speeds, acceleration and home
+    /// offset are written at bring-up, the run is [`Master::start_homing`](crate::Master::start_homing).
+    pub homing: Option<Homing>,
 }
 
 /// A configuration that cannot be written to a drive.
@@ -309,6 +313,7 @@ impl DriveConfig {
             brake: None,
             identity: None,
             startup: StartupSdos::default(),
+            homing: None,
         }
     }
 
@@ -436,6 +441,13 @@ impl DriveConfig {
             // Engaged before the master takes the output over, so it never opens on the way.
             w.push(SdoWrite::u32(0x60FE, 1, DIGITAL_OUTPUT_BRAKE));
             w.push(SdoWrite::u32(0x60FE, 2, DIGITAL_OUTPUT_BRAKE));
+        }
+        if let Some(h) = self.homing {
+            w.push(SdoWrite::new(HOMING_METHOD, &h.method.to_le_bytes()).expect("1 byte"));
+            w.push(SdoWrite::u32(HOMING_SPEEDS, 1, h.switch_speed_counts_s));
+            w.push(SdoWrite::u32(HOMING_SPEEDS, 2, h.zero_speed_counts_s));
+            w.push(SdoWrite::u32(HOMING_ACCELERATION.index, HOMING_ACCELERATION.sub, h.acceleration_counts_s2));
+            w.push(SdoWrite::new(HOME_OFFSET, &h.home_offset_counts.to_le_bytes()).expect("4 bytes"));
         }
         w.push(SdoWrite::u8(MODES_OF_OPERATION.index, MODES_OF_OPERATION.sub, MODE_CST as u8));
         Ok(w)

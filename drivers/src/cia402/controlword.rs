@@ -59,14 +59,26 @@ pub struct StateMachine {
     target: DriveTarget,
     reset_pending: bool,
     last: u16,
+    /// The operation-mode-specific bits (4 to 6, and halt, 8) of Enable operation.
+    operation_bits: u16,
 }
+
+/// The controlword bits a mode of operation gives its own meaning (CiA 402: 4, 5, 6 and halt, 8;
+/// homing start is bit 4).
+pub const OPERATION_MODE_BITS: u16 = 0x0170;
 
 const FAULT_RESET_BIT: u16 = 0x0080;
 
 impl StateMachine {
     /// A state machine targeting [`DriveTarget::Disabled`].
     pub const fn new() -> Self {
-        Self { target: DriveTarget::Disabled, reset_pending: false, last: 0 }
+        Self { target: DriveTarget::Disabled, reset_pending: false, last: 0, operation_bits: 0 }
+    }
+
+    /// Sets the operation-mode-specific bits ([`OPERATION_MODE_BITS`]; others are ignored) that
+    /// Enable operation carries, e.g. homing start.
+    pub fn set_operation_bits(&mut self, bits: u16) {
+        self.operation_bits = bits & OPERATION_MODE_BITS;
     }
 
     /// Sets the target.
@@ -101,7 +113,10 @@ impl StateMachine {
                     Command::FaultReset.bits()
                 }
             }
-            state => self.command_for(state).bits(),
+            state => match self.command_for(state) {
+                Command::EnableOperation => Command::EnableOperation.bits() | self.operation_bits,
+                command => command.bits(),
+            },
         };
         self.last = word;
         word
@@ -128,6 +143,20 @@ impl StateMachine {
 mod tests {
     use super::*;
     use DriveState::*;
+
+    #[test]
+    fn the_operation_bits_ride_on_enable_operation_only() {
+        let mut sm = StateMachine::new();
+        sm.set_target(DriveTarget::Enabled);
+        sm.set_operation_bits(0x0010 | 0x8000);
+        assert_eq!(sm.next(Statusword::of(OperationEnabled)), 0x001F, "homing start, and nothing outside bits 4-8");
+        assert_eq!(sm.next(Statusword::of(ReadyToSwitchOn)), 0x0007, "switch on carries none");
+        sm.set_target(DriveTarget::Disabled);
+        assert_eq!(sm.next(Statusword::of(OperationEnabled)), 0x0007);
+        sm.set_target(DriveTarget::Enabled);
+        sm.set_operation_bits(0);
+        assert_eq!(sm.next(Statusword::of(OperationEnabled)), 0x000F);
+    }
 
     #[test]
     fn walks_to_operation_enabled_one_transition_per_cycle() {

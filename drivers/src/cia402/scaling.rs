@@ -151,6 +151,25 @@ impl PositionScale {
         })
     }
 
+    /// The offset (the count at 0 rad) with which position reading `counts` is joint angle
+    /// `rad` (rounded to the nearest count): teaching an absolute encoder's zero.
+    pub fn offset_for(&self, counts: i32, rad: f64) -> Result<i32, ScaleError> {
+        let rel = to_units("position", rad, self.rad_per_count())?;
+        let offset = f64::from(counts) - rel * self.direction.sign() as f64;
+        fit_i32(offset).ok_or(ScaleError::OutOfRange {
+            quantity: "zero offset",
+            value: offset,
+            min: f64::from(i32::MIN),
+            max: f64::from(i32::MAX),
+            unit: "counts",
+        })
+    }
+
+    /// This scale with the zero at `offset` counts.
+    pub fn with_offset(self, offset: i32) -> Self {
+        Self { offset, ..self }
+    }
+
     /// Joint velocity in rad/s of a velocity reading in counts/s.
     pub fn velocity_to_rad_s(&self, counts_per_s: i32) -> f64 {
         (i64::from(counts_per_s) * self.direction.sign()) as f64 * self.rad_per_count()
@@ -317,6 +336,21 @@ mod tests {
         assert!(matches!(s.to_counts(f64::NAN), Err(ScaleError::NotFinite { .. })));
         assert!(matches!(s.to_counts(1e9), Err(ScaleError::OutOfRange { .. })));
         assert!(PositionScale::new(0, 0, Direction::Normal).is_err());
+    }
+
+    #[test]
+    fn a_taught_offset_reads_the_taught_angle_at_the_taught_count() {
+        for direction in [Direction::Normal, Direction::Reversed] {
+            let s = PositionScale::geared(131_072, 8.0, 12_345, direction).unwrap();
+            for (counts, rad) in [(0, 0.0), (-7_000_000, 1.25), (2_000_000_000, -2.5), (77, 1e-7)] {
+                let taught = s.with_offset(s.offset_for(counts, rad).unwrap());
+                assert!((taught.to_rad(counts) - rad).abs() <= 0.5 * s.rad_per_count(), "{direction:?} {counts} {rad}");
+                assert_eq!(taught.to_counts(rad), Ok(counts));
+            }
+        }
+        let s = PositionScale::new(1 << 20, 0, Direction::Normal).unwrap();
+        assert!(matches!(s.offset_for(i32::MAX, -1.0), Err(ScaleError::OutOfRange { .. })));
+        assert!(matches!(s.offset_for(0, f64::NAN), Err(ScaleError::NotFinite { .. })));
     }
 
     #[test]
