@@ -8,8 +8,9 @@ use scarad_drivers::canopen::eds::{DataType, Eds};
 use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
-    Direction, DriveConfig, DriveStop, HoldingBrake, Homing, HomingSpec, Identity, MasterHeartbeat, PositionScale,
-    RpdoTransmission, SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO, MAX_STARTUP_SDOS,
+    encoder_resolution_is_the_drives, Direction, DriveConfig, DriveStop, HoldingBrake, Homing, HomingSpec, Identity,
+    MasterHeartbeat, PositionScale, RpdoTransmission, SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO,
+    MAX_STARTUP_SDOS,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -148,6 +149,10 @@ pub struct DrivesSection {
     /// master's own at bring-up, in order, each read back.
     #[serde(default)]
     pub startup: Vec<StartupSdo>,
+    /// Map each drive's velocity actual 0x606C into TPDO2 (one more frame per drive and cycle):
+    /// its speed, as the drive measures it, in the telemetry.
+    #[serde(default)]
+    pub velocity_tpdo: [bool; 2],
     /// Joints homed by their drive (`[[drives.homing]]`: incremental encoders): `scaractl home`
     /// runs it, and until then the arm is not enabled.
     #[serde(default)]
@@ -535,6 +540,9 @@ impl Config {
         });
         config.brake = self.holding_brakes()[j];
         config.identity = d.datasheets.as_ref().and_then(|sheets| Identity::of(&sheets[j], d.eds_revision));
+        let resolution_is_the_drives = d.datasheets.as_ref().is_some_and(|s| encoder_resolution_is_the_drives(&s[j]));
+        config.encoder_resolution = resolution_is_the_drives.then_some(d.counts_per_rev[j]);
+        config.velocity_tpdo = d.velocity_tpdo[j];
         let writes = d.startup.iter().filter(|sdo| usize::from(sdo.joint) == j + 1).map(StartupSdo::write);
         let writes = writes.collect::<Result<Vec<_>, _>>()?;
         config.startup = StartupSdos::new(&writes)

@@ -653,6 +653,7 @@ impl<B: CanBus> ControlLoop<B> {
         let tpdo_wait = feedback.as_ref().map_or(Duration::ZERO, |f| f.tpdo_wait);
         let mut drive_state = [None; 2];
         let mut position_counts = [None; 2];
+        let mut drive_velocity_rad_s = [None; 2];
         let mut missing = [true; 2];
         if let Some(feedback) = &feedback {
             self.supervise_feedback(feedback);
@@ -662,6 +663,7 @@ impl<B: CanBus> ControlLoop<B> {
                     self.last_position[axis] = sample.position_rad;
                     drive_state[axis] = sample.state;
                     position_counts[axis] = Some(sample.raw.position);
+                    drive_velocity_rad_s[axis] = sample.velocity_rad_s;
                 } else {
                     // A missed sample (tolerated up to missing_tpdo_fault_cycles): carry the
                     // joint on at its last velocity, so that the DOB and the modifier do not
@@ -781,6 +783,7 @@ impl<B: CanBus> ControlLoop<B> {
             guard_stop,
             drive_state,
             position_counts,
+            drive_velocity_rad_s,
             homed: [0, 1].map(|j| self.supervision.homing_timeout[j].map(|_| self.homed[j])),
             missing,
             brake_engaged: [0, 1].map(|axis| self.master.brake_engaged(axis)),

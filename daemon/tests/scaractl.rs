@@ -310,6 +310,7 @@ fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_
     drives.insert("counts_per_rev".into(), toml::Value::Array(vec![1_048_576.into(), 131_072.into()]));
     drives.insert("gear_ratio".into(), pair(1.0, 8.0));
     drives.remove("rated_torque_nm");
+    drives.insert("velocity_tpdo".into(), toml::Value::Array(vec![true.into(), true.into()]));
     let homing = format!(
         "joint = 2\nmethod = 4\nswitch_speed_deg_s = 20.0\nzero_speed_deg_s = 2.0\nacceleration_deg_s2 = 200.0\n\
          home_deg = {home_deg}\ntimeout_s = 20.0\n"
@@ -356,8 +357,27 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     assert!(refused.code == Some(0), "homing again from disabled is allowed: {refused:?}");
 
     daemon.ok(&["enable"]);
-    let out = daemon.ok(&["move", "--xy", "0.4,0.4"]);
-    assert!(out.starts_with("move: done, holding at x 0.4000 m, y 0.4000 m"), "{out}");
+    // Both drives send their velocity (TPDO2): as the controller estimates it, while moving.
+    daemon.ok(&["move", "--xy", "0.4,0.4", "--no-wait"]);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let moving = loop {
+        let t = daemon.telemetry();
+        if t.qd_rad_s[1].abs() > 0.2 {
+            break t;
+        }
+        assert!(Instant::now() < deadline, "joint 2 did not move: {t:?}");
+    };
+    for j in 0..2 {
+        let measured = moving.drive_velocity_rad_s[j].expect("a velocity from the drive");
+        assert!(
+            (measured - moving.qd_rad_s[j]).abs() < 0.05 + 0.05 * moving.qd_rad_s[j].abs(),
+            "joint {j}: {moving:?}"
+        );
+    }
+    while daemon.state() != ArmState::Holding {
+        assert!(Instant::now() < deadline, "the move did not end");
+    }
+    assert!(distance(daemon.telemetry().tip_m, [0.4, 0.4]) < 1e-4, "{:?}", daemon.telemetry());
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
     assert!(out.starts_with("path: done, holding"), "{out}");
     let refused = daemon.ctl(&["home"]);

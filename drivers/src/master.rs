@@ -19,6 +19,7 @@ use crate::canopen::{Cob, DecodeError, NodeId};
 use crate::cia402::{ConfigError, DriveConfig, ScaleError, MODES_OF_OPERATION_DISPLAY, MODE_CST, RATED_TORQUE};
 use crate::cia402::{DriveState, DriveTarget, StateMachine, Statusword};
 use crate::cia402::{Identity, TorqueScale, DEVICE_TYPE, PRODUCT_CODE, PROFILE_402, REVISION_NUMBER, VENDOR_ID};
+use crate::cia402::{ENCODER_INCREMENTS, ENCODER_MOTOR_REVOLUTIONS};
 use crate::frame::Frame;
 use crate::homing::HomingRun;
 use crate::service_sdo::{Progress, ServiceError, ServiceOutcome, ServiceRequest, ServiceSdo};
@@ -169,6 +170,21 @@ pub enum BringUpError {
         rated_mnm: u32,
         /// Why the limit does not fit.
         source: ScaleError,
+    },
+    /// The drive's encoder resolution 0x608F is not the configured one.
+    #[error(
+        "{node}: position encoder resolution 0x608F reads {increments} increments per {revolutions} motor \
+         revolution(s); the configuration has {configured} counts per motor revolution"
+    )]
+    EncoderResolution {
+        /// The drive.
+        node: NodeId,
+        /// 0x608F:01.
+        increments: u32,
+        /// 0x608F:02.
+        revolutions: u32,
+        /// The configured counts per motor revolution.
+        configured: u32,
     },
     /// A start-up SDO of the drive's commissioning reads back otherwise than written.
     #[error("{node}: start-up SDO {addr} reads back {read:02x?} after {wrote:02x?} was written")]
@@ -765,6 +781,13 @@ impl<B: CanBus, const N: usize> Master<B, N> {
             // in them follows from it.
             let rated_mnm = self.read_u32(node, RATED_TORQUE)?;
             self.drives[axis].config.torque = joint_torque(&self.drives[axis].config, rated_mnm)?;
+        }
+        if let Some(configured) = self.drives[axis].config.encoder_resolution {
+            let increments = self.read_u32(node, ENCODER_INCREMENTS)?;
+            let revolutions = self.read_u32(node, ENCODER_MOTOR_REVOLUTIONS)?;
+            if u64::from(increments) != u64::from(configured) * u64::from(revolutions) {
+                return Err(BringUpError::EncoderResolution { node, increments, revolutions, configured });
+            }
         }
         let config = self.drives[axis].config;
         let sdo = self.sdo;

@@ -716,3 +716,32 @@ fn a_drive_whose_heartbeat_is_lost_is_not_waited_for() {
     assert_eq!(fb.missing().collect::<Vec<_>>(), [node(2)]);
     assert!(start.elapsed() < Duration::from_millis(100), "{:?}", start.elapsed());
 }
+
+#[test]
+fn a_drive_whose_encoder_resolution_is_not_the_configured_one_is_refused_before_enabling() {
+    // 0x608F: 131 072 increments per motor revolution, read-only in the drive.
+    let resolution = |od: &mut std::collections::BTreeMap<(u16, u8), Vec<u8>>| {
+        od.insert((0x608F, 1), 262_144u32.to_le_bytes().to_vec());
+        od.insert((0x608F, 2), 2u32.to_le_bytes().to_vec());
+    };
+    for (configured, ok) in [(131_072, true), (65_536, false)] {
+        let bus = MemoryBus::new();
+        let mut cfg = master_config();
+        cfg.drives[1].encoder_resolution = Some(configured);
+        let mut master = Master::new(bus.endpoint(), cfg).unwrap();
+        let _d1 = spawn_drive(&bus, 1);
+        let d2 = common::spawn_drive_edited(bus.endpoint(), 2, resolution);
+        let result = master.bring_up();
+        if ok {
+            result.unwrap();
+        } else {
+            let e = result.unwrap_err().to_string();
+            assert_eq!(
+                e,
+                "node 2: position encoder resolution 0x608F reads 262144 increments per 2 motor revolution(s); \
+                 the configuration has 65536 counts per motor revolution"
+            );
+            assert_ne!(d2.last_state(), Some(DriveState::OperationEnabled), "refused before enabling");
+        }
+    }
+}

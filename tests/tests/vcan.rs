@@ -184,8 +184,13 @@ fn offline_max_dev_mm(dir: &std::path::Path) -> (f64, std::path::PathBuf) {
 /// has held for 300 ms: the offline 1 kHz figure, and the simulator's recording row it
 /// started after.
 fn drive_paper_line(b: &Bench) -> (f64, usize) {
-    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
     enable(b);
+    follow_paper_line(b)
+}
+
+/// [`drive_paper_line`] on an arm already holding at the line's start.
+fn follow_paper_line(b: &Bench) -> (f64, usize) {
+    let (offline_mm, scenario) = offline_max_dev_mm(&b.dir);
     let rows_before = b.plant().len();
     b.ctl_ok(&["path", path(&scenario)]);
     b.wait_state(ArmState::Holding, T);
@@ -432,15 +437,29 @@ fn paper_line_on_a_geared_drive_of_another_make() {
     // checks it: another identity and PDO capacities, a 17-bit motor encoder behind 8:1 (2^20
     // counts per joint revolution, as the plant's encoder), and a motor rated 2.5 N m that the
     // drive keeps read-only: scarad reads it (no drives.rated_torque_nm) and expresses joint
-    // 2's 15 N m in it, 750 ‰ for max torque 0x6072 (its factory default is 3000 ‰).
+    // 2's 15 N m in it, 750 ‰ for max torque 0x6072 (its factory default is 3000 ‰). Its
+    // encoder is incremental: it reads 987 654 at power-on wherever the joint is, and the drive
+    // homes it (method 4: the first index pulse at or above its home switch, 1° above where the
+    // joint starts; the index 3° above, home there at its exact count).
     let sheets = workspace().join("examples/eds");
     let (own, geared) = (sheets.join("vcan-sim-drive.eds"), sheets.join("example-geared-cst-drive.eds"));
+    let start = TwoLink { l1: 0.45, l2: 0.45 }.inverse(&Cartesian::new(0.4, 0.4), scarad_control::Elbow::Up).unwrap();
+    let count_rad = std::f64::consts::TAU / 1_048_576.0;
+    let index_counts = ((start[1] + 3f64.to_radians()) / count_rad).round() as i64;
+    let home_deg = (index_counts as f64 * count_rad).to_degrees();
     let sim = format!(
-        "[drives]\neds = [\"{}\", \"{}\"]\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\n",
+        "[drives]\neds = [\"{}\", \"{}\"]\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\n\
+         power_on_counts = [0, 987654]\nhome_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
         own.display(),
-        geared.display()
+        geared.display(),
+        start[1] + 1f64.to_radians(),
+        index_counts.rem_euclid(131_072),
     );
     let both = format!("eds = [\"{0}\", \"{0}\"]", own.display());
+    let homing = format!(
+        "\n[[drives.homing]]\njoint = 2\nmethod = 4\nswitch_speed_deg_s = 20.0\nzero_speed_deg_s = 2.0\n\
+         acceleration_deg_s2 = 200.0\nhome_deg = {home_deg}\ntimeout_s = 30.0\n"
+    );
     let mut b = Bench::start_on("geared_drive", Some(&sim), |c| {
         let c = c
             .replace(&both, &format!("eds = [\"{}\", \"{}\"]", own.display(), geared.display()))
@@ -449,11 +468,36 @@ fn paper_line_on_a_geared_drive_of_another_make() {
                 "counts_per_rev = [1048576, 131072]\ngear_ratio = [1.0, 8.0]",
                 1,
             )
-            .replacen("rated_torque_nm = [115.0, 15.0]\n", "", 1);
-        assert!(c.contains("gear_ratio") && !c.contains("rated_torque_nm"), "{c}");
+            .replacen("rated_torque_nm = [115.0, 15.0]\n", "", 1)
+            .replacen("\n[cycle]", &format!("{homing}\n[cycle]"), 1);
+        assert!(c.contains("gear_ratio") && !c.contains("rated_torque_nm") && c.contains("[[drives.homing]]"), "{c}");
         c
     });
-    let (offline_mm, rows_before) = drive_paper_line(&b);
+    // The service channel reads the drives' identities over the bus: vendor-IDs 0 and 0x4D2.
+    let vendor = |node: &str| b.ctl_ok(&["--json", "sdo", "read", node, "0x1018", "1"]);
+    let vendors: Vec<Value> = ["1", "2"].iter().map(|n| serde_json::from_str(&vendor(n)).unwrap()).collect();
+    assert_eq!((vendors[0]["value"].as_i64(), vendors[1]["value"].as_i64()), (Some(0), Some(0x4D2)), "{vendors:?}");
+
+    let t = b.telemetry();
+    assert_eq!((t.homed, t.position_counts[1]), ([None, Some(false)], Some(987_654)), "{t:?}");
+    let refused = b.ctl(&["enable"]);
+    assert!(!refused.status.success(), "enabled before homing");
+    let homed = b.ctl_ok(&["home"]);
+    let t = b.telemetry();
+    assert_eq!((t.state, t.homed), (ArmState::Disabled, [None, Some(true)]), "{homed}");
+    assert!(
+        (t.q_rad[1] - home_deg.to_radians()).abs() <= count_rad,
+        "joint 2 reads {}°, home {home_deg}°",
+        t.q_rad[1].to_degrees()
+    );
+
+    enable(&b);
+    b.ctl_ok(&["move", "--xy", "0.4,0.4"]);
+    b.wait_state(ArmState::Holding, T);
+    // The simulator's recording lags by its write buffer (under 100 rows): holding a while, the
+    // move is in it before the path starts.
+    std::thread::sleep(Duration::from_millis(300));
+    let (offline_mm, rows_before) = follow_paper_line(&b);
     let drive = &b.sim_request(json!({ "query": "drives" }))["drives"][1];
     assert_eq!(
         (drive["rated_torque_mnm"].as_i64(), drive["max_torque_permille"].as_i64()),
@@ -461,8 +505,17 @@ fn paper_line_on_a_geared_drive_of_another_make() {
         "{drive}"
     );
     b.stop();
-    let m = paper_line_on_the_plant(&b.plant(), rows_before, offline_mm);
-    eprintln!("paper-line on the geared drive over vcan0: max_dev {:.3} mm (offline {offline_mm:.3} mm)", m.max_dev_mm);
+    let plant = b.plant();
+    // The true joint came to rest at home: 100 recorded cycles in a row within one count of it
+    // (between the homing and the move).
+    let at_home =
+        plant[..rows_before].windows(100).any(|w| w.iter().all(|r| (r[2] - home_deg.to_radians()).abs() <= count_rad));
+    assert!(at_home, "the simulated joint 2 never rested within a count of home ({home_deg}°)");
+    let m = paper_line_on_the_plant(&plant, rows_before, offline_mm);
+    eprintln!(
+        "paper-line on the geared drive over vcan0, homed first: max_dev {:.3} mm (offline {offline_mm:.3} mm)",
+        m.max_dev_mm
+    );
 }
 
 #[test]

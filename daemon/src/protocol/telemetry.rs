@@ -287,6 +287,9 @@ pub struct Telemetry {
     pub drive_state: [Option<DriveState>; 2],
     /// Each encoder's position 0x6064 as the drive sent it (counts; `None`: no TPDO this cycle).
     pub position_counts: [Option<i32>; 2],
+    /// Each joint's velocity as its drive measures it, 0x606C in TPDO2 (rad/s; `None` without
+    /// `drives.velocity_tpdo` or its TPDO this cycle).
+    pub drive_velocity_rad_s: [Option<f64>; 2],
     /// Each joint homed by its drive: whether it is homed (`None`: it needs no homing).
     pub homed: [Option<bool>; 2],
     /// TPDO missing this cycle.

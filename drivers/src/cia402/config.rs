@@ -10,6 +10,10 @@ use crate::canopen::pdo::{mapped_object, mapping_entry, PDO_INVALID};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::{Cob, NodeId};
 
+/// Position encoder resolution 0x608F:01: encoder increments ...
+pub const ENCODER_INCREMENTS: ObjectAddr = ObjectAddr::new(0x608F, 1);
+/// ... per 0x608F:02 motor revolutions.
+pub const ENCODER_MOTOR_REVOLUTIONS: ObjectAddr = ObjectAddr::new(0x608F, 2);
 /// Rated torque 0x6076 (mN m): the unit of the ‰ torque objects.
 pub const RATED_TORQUE: ObjectAddr = ObjectAddr::new(0x6076, 0);
 
@@ -140,6 +144,9 @@ pub struct DriveConfig {
     /// Extra start-up writes of the drive's commissioning, after the master's own, each read
     /// back; none of them may touch an object the master configures ([`DriveConfig::sdo_writes`]).
     pub startup: StartupSdos,
+    /// The drive's encoder resolution 0x608F, read-only in it, is checked at bring-up to be this
+    /// many counts per motor revolution (the position scale's).
+    pub encoder_resolution: Option<u32>,
     /// Homing by the drive (an incremental encoder): its method, speeds, acceleration and home
     /// offset are written at bring-up, the run is [`Master::start_homing`](crate::Master::start_homing).
     pub homing: Option<Homing>,
@@ -313,6 +320,7 @@ impl DriveConfig {
             brake: None,
             identity: None,
             startup: StartupSdos::default(),
+            encoder_resolution: None,
             homing: None,
         }
     }

@@ -7,7 +7,9 @@
 
 use thiserror::Error;
 
-use super::config::{ConfigError, DriveConfig, MODES_OF_OPERATION_DISPLAY, RATED_TORQUE};
+use super::config::{
+    ConfigError, DriveConfig, ENCODER_INCREMENTS, ENCODER_MOTOR_REVOLUTIONS, MODES_OF_OPERATION_DISPLAY, RATED_TORQUE,
+};
 use crate::canopen::eds::{Access, Eds};
 use crate::canopen::sdo::ObjectAddr;
 use crate::canopen::NodeId;
@@ -76,6 +78,14 @@ pub enum DatasheetError {
     },
 }
 
+/// Whether `eds` says the drive keeps its encoder resolution 0x608F itself (read-only): the
+/// master then checks it against the configured one at bring-up.
+pub fn encoder_resolution_is_the_drives(eds: &Eds) -> bool {
+    [ENCODER_INCREMENTS, ENCODER_MOTOR_REVOLUTIONS]
+        .iter()
+        .all(|a| eds.entry(a.index, a.sub).is_some_and(|e| e.access.readable() && !e.access.writable()))
+}
+
 impl DriveConfig {
     /// Checks that the drive `eds` describes has what this configuration writes, maps and
     /// reads.
@@ -133,7 +143,10 @@ impl DriveConfig {
             }
         }
         let rated = self.rated_torque_from_drive.then_some((RATED_TORQUE, "reads for the unit of the torques"));
-        for (addr, why) in rated.into_iter().chain([
+        let resolution = self.encoder_resolution.map(|_| "reads to check the encoder resolution");
+        let resolution =
+            resolution.into_iter().flat_map(|why| [(ENCODER_INCREMENTS, why), (ENCODER_MOTOR_REVOLUTIONS, why)]);
+        for (addr, why) in rated.into_iter().chain(resolution).chain([
             (MODES_OF_OPERATION_DISPLAY, "reads back to verify the mode"),
             (DEVICE_TYPE, "reads to check the profile"),
             (VENDOR_ID, "reads to check the identity"),
@@ -191,9 +204,18 @@ mod tests {
             torque: TorqueScale::for_joint_limit(14_375, 8.0, 115.0).unwrap(),
             rated_torque_from_drive: true,
             velocity_tpdo: true,
+            encoder_resolution: Some(131_072),
             ..config()
         };
         assert_eq!(geared.check_datasheet(&eds), Ok(()));
+        // Its encoder resolution is read-only: the master checks it; the simulated drive has none.
+        assert!(encoder_resolution_is_the_drives(&eds) && !encoder_resolution_is_the_drives(&sim_drive()));
+        let e =
+            DriveConfig { encoder_resolution: Some(1 << 20), ..config() }.check_datasheet(&sim_drive()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "node 1: the drive has no object 0x608f:01, which the master reads to check the encoder resolution"
+        );
         assert_eq!(
             Identity::of(&eds, true),
             Some(Identity { vendor_id: 0x4D2, product_code: 0x00C5_7A48, revision: Some(0x0002_0003) })
