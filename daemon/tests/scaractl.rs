@@ -285,11 +285,15 @@ fn a_taught_zero_shows_in_the_status_and_is_the_zero_after_a_restart() {
     assert!(refused.stderr.contains("no state directory is configured"), "{}", refused.stderr);
 }
 
-/// The simulated arm's joint 2 where it stands at power-on (rad).
-fn joint_2_at_power_on() -> f64 {
+/// The simulated arm's joints where they stand at power-on (rad).
+fn joints_at_power_on() -> [f64; 2] {
     let config = vcan_sim::sim_config::SimConfig::default();
     let sim = vcan_sim::sim::Sim::new(&config, vcan_sim::sim::TimeMode::Lockstep, Instant::now(), &mut Vec::new());
-    sim.plant().state().position[1]
+    sim.plant().state().position.into()
+}
+
+fn joint_2_at_power_on() -> f64 {
+    joints_at_power_on()[1]
 }
 
 /// Joint 2 on the commercial drive's data sheet behind 8:1, with an incremental encoder that
@@ -318,6 +322,7 @@ fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_
     drives.insert("homing".into(), toml::Value::Array(vec![toml::Value::Table(homing.parse().expect("TOML"))]));
     let sim_drives = format!(
         "eds = {}\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\npower_on_counts = [0, 987654]\n\
+         incremental = [false, true]\n\
          home_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
         eds(),
         joint_2_at_power_on() + 1f64.to_radians(),
@@ -338,6 +343,7 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     let t = daemon.telemetry();
     assert_eq!(t.homed, [None, Some(false)]);
     assert_eq!(t.position_counts[1], Some(987_654), "the encoder does not know where it is");
+    assert!((t.q_rad[0] - joints_at_power_on()[0]).abs() <= count_rad, "joint 1's absolute encoder knows: {t:?}");
     let refused = daemon.ctl(&["enable"]);
     assert_eq!(refused.code, Some(1), "{refused:?}");
     assert!(refused.stderr.contains("not homed yet: `scaractl home` first"), "{}", refused.stderr);
@@ -358,7 +364,7 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
 
     daemon.ok(&["enable"]);
     // Both drives send their velocity (TPDO2): as the controller estimates it, while moving.
-    daemon.ok(&["move", "--xy", "0.4,0.4", "--no-wait"]);
+    daemon.ok(&["move", "--xy", "0.55,0.1", "--no-wait"]);
     let deadline = Instant::now() + Duration::from_secs(10);
     let moving = loop {
         let t = daemon.telemetry();
@@ -377,7 +383,8 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     while daemon.state() != ArmState::Holding {
         assert!(Instant::now() < deadline, "the move did not end");
     }
-    assert!(distance(daemon.telemetry().tip_m, [0.4, 0.4]) < 1e-4, "{:?}", daemon.telemetry());
+    let out = daemon.ok(&["move", "--xy", "0.4,0.4"]);
+    assert!(out.starts_with("move: done, holding at x 0.4000 m, y 0.4000 m"), "{out}");
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
     assert!(out.starts_with("path: done, holding"), "{out}");
     let refused = daemon.ctl(&["home"]);

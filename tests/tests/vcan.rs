@@ -449,7 +449,7 @@ fn paper_line_on_a_geared_drive_of_another_make() {
     let home_deg = (index_counts as f64 * count_rad).to_degrees();
     let sim = format!(
         "[drives]\neds = [\"{}\", \"{}\"]\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\n\
-         power_on_counts = [0, 987654]\nhome_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
+         power_on_counts = [0, 987654]\nincremental = [false, true]\nhome_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
         own.display(),
         geared.display(),
         start[1] + 1f64.to_radians(),

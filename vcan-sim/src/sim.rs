@@ -204,7 +204,7 @@ impl Sim {
                 gear_ratio,
                 quick_stop_damping_nms: d.quick_stop_damping_nms[j],
                 quick_stop_done_rad_s: 0.01,
-                power_on_counts: d.power_on_counts.map(|counts| counts[j]),
+                power_on_counts: d.power_on_counts.filter(|_| d.incremental[j]).map(|counts| counts[j]),
                 homing: HomingParams {
                     home_switch_counts: d.home_switch_rad.map(|edge| edge[j] * f64::from(counts_per_rev) / TAU),
                     index_phase_counts: d.index_phase_counts[j],

@@ -88,6 +88,9 @@ pub struct DrivesSection {
     /// reset of the node (counts), whatever the joint's angle, until homing references it. By
     /// default absolute encoders, reading the joint's counts.
     pub power_on_counts: Option<[i32; 2]>,
+    /// With `power_on_counts`: which joints' encoders are incremental (the others stay
+    /// absolute). By default both.
+    pub incremental: [bool; 2],
     /// Each joint's home switch, a positive one: active at joint angles at and above this
     /// (rad), read by the drive's homing methods 3 and 4 and in 0x60FD bit 2. By default none.
     pub home_switch_rad: Option<[f64; 2]>,
@@ -117,6 +120,7 @@ impl Default for DrivesSection {
             gear_ratio: [1.0, 1.0],
             motor_rated_torque_nm: None,
             power_on_counts: None,
+            incremental: [true, true],
             home_switch_rad: None,
             index_phase_counts: [0, 0],
             homing_stiffness_nm_per_rad: [1e5, 2e4],
@@ -319,6 +323,9 @@ mod tests {
             parse("[drives]\npower_on_counts = [-5, 7]\nhome_switch_rad = [0.5, -1.0]\nindex_phase_counts = [3, 4]\n")
                 .unwrap();
         assert_eq!((c.drives.power_on_counts, c.drives.home_switch_rad), (Some([-5, 7]), Some([0.5, -1.0])));
+        assert_eq!(c.drives.incremental, [true, true], "both, unless said");
+        let c = parse("[drives]\npower_on_counts = [0, 7]\nincremental = [false, true]\n").unwrap();
+        assert_eq!(c.drives.incremental, [false, true]);
         for (drives, key, why) in [
             ("home_switch_rad = [nan, 0.0]", "drives.home_switch_rad", "finite"),
             ("home_switch_rad = [0.0, inf]", "drives.home_switch_rad", "finite"),

@@ -226,6 +226,7 @@ fn incremental_joint_2(method: i8, switch_from_start_rad: Option<f64>) -> (SimCo
     sim.drives.gear_ratio = [1.0, 8.0];
     sim.drives.motor_rated_torque_nm = Some([115.0, 1.875]);
     sim.drives.power_on_counts = Some([0, POWER_ON]);
+    sim.drives.incremental = [false, true];
     let start =
         Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut Vec::new()).plant().state().position
             [1];
@@ -268,6 +269,13 @@ fn home_joint_2(method: i8, switch_from_start_rad: Option<f64>) -> (Result<(), H
     assert!(!master.start_homing(0, Duration::from_secs(20)), "joint 1 has no homing");
     let mut outcome = None;
     let mut reading = f64::NAN;
+    // Joint 1's encoder stays absolute: it reads where the joint is.
+    let first = master.begin_cycle(Instant::now() + Duration::from_millis(50)).unwrap();
+    let start =
+        Sim::new(&SimConfig::default(), TimeMode::Lockstep, Instant::now(), &mut Vec::new()).plant().state().position
+            [0];
+    assert!((first.drives[0].sample.unwrap().position_rad - start).abs() <= COUNT_RAD, "{first:?}");
+    master.finish_cycle(&[0.0, 0.0]).unwrap();
     for _ in 0..60_000 {
         let feedback = master.begin_cycle(Instant::now() + Duration::from_millis(50)).unwrap();
         if let Some(sample) = feedback.drives[1].sample {
