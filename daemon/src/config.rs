@@ -1164,6 +1164,44 @@ mod tests {
     }
 
     #[test]
+    fn a_homing_is_written_in_the_drives_counts_and_bad_ones_are_refused_naming_them() {
+        let table = |joint: u8, edit: &str| {
+            let table = format!(
+                "\n[[drives.homing]]\njoint = {joint}\nmethod = 34\nswitch_speed_deg_s = 10.0\nzero_speed_deg_s = 1.0\n\
+                 acceleration_deg_s2 = 100.0\nhome_deg = 90.0\ntimeout_s = 30.0\n"
+            );
+            edit.split_once('=').map_or(table.clone(), |(key, _)| {
+                let line = table.lines().find(|l| l.starts_with(key)).expect("a key of the table");
+                table.replacen(line, edit, 1)
+            })
+        };
+        let with = |tables: &str| REAL_ARM.replacen("\n[cycle]", &format!("{tables}\n[cycle]"), 1);
+        let homing = |joint: u8, edit: &str| with(&table(joint, edit));
+        let config = Config::parse(&homing(2, ""), Path::new("scarad.toml")).unwrap();
+        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let h = drive.homing.expect("joint 2 is homed by its drive");
+        // 2^20 counts per revolution: 90° is 2^18, 10°/s 29 127 counts/s.
+        assert_eq!((h.method, h.home_offset_counts, h.switch_speed_counts_s), (34, 262_144, 29_127));
+        assert!(config.drive_config(0, Duration::from_millis(150)).unwrap().homing.is_none());
+        let owned = scarad_drivers::canopen::sdo::ObjectAddr::new(0x607C, 0);
+        assert!(drive.is_masters(owned), "the home offset is the master's");
+        for (joint, edit, says) in [
+            (3, "", "`drives.homing`: [0]: joint 3 is not 1 or 2"),
+            (2, "zero_speed_deg_s = 0.0", "`drives.homing`: [0] zero_speed_deg_s = 0 must be positive"),
+            (2, "acceleration_deg_s2 = nan", "[0] acceleration_deg_s2 = NaN must be positive"),
+            (2, "home_deg = 151.0", "[0] home_deg = 151 is outside joint 2's soft limits [-150, 150]°"),
+            (2, "timeout_s = 0.0", "[0] timeout_s = 0 is outside (0, 600] s"),
+            (2, "method = 300", "method"),
+        ] {
+            let e = Config::parse(&homing(joint, edit), Path::new("scarad.toml")).unwrap_err().to_string();
+            assert!(e.contains(says), "{edit}: {e}");
+        }
+        let twice = with(&(table(1, "") + &table(1, "")));
+        let e = Config::parse(&twice, Path::new("scarad.toml")).unwrap_err().to_string();
+        assert!(e.contains("[1]: joint 1 is homed twice"), "{e}");
+    }
+
+    #[test]
     fn a_geared_joint_scales_its_counts_and_torques_by_the_gear() {
         // Joint 2 on a 10 000-count motor encoder behind 50:1, its motor rated 0.3 N m.
         let text = REAL_ARM

@@ -178,7 +178,8 @@ impl<B: CanBus> ControlLoop<B> {
     /// (inside a loaded User-Mode Linux, the set-up of the control thread between the two took
     /// longer than the simulated drives' 100 ms). Blocks for up to the bring-up's timeouts.
     pub fn bring_up(&mut self) -> anyhow::Result<()> {
-        self.master.bring_up().context("bringing up the drives")?;
+        let report = |step: scarad_drivers::BringUpStep| tracing::info!("bring-up: {step}");
+        self.master.bring_up_reporting(report).context("bringing up the drives")?;
         if self.pacing == Pacing::Lockstep {
             // Bring-up runs its cycles on the wall clock: a simulated arm slower than that answers
             // their SYNCs late, and lockstep must start on its answer to its own SYNC.

@@ -160,3 +160,95 @@ fn a_bus_off_is_a_fault_that_takes_the_torque_off() {
     drop(control);
     sim.stop();
 }
+
+/// examples/scarad-sim.toml with joint 2 on the commercial drive's data sheet behind 8:1, its
+/// encoder incremental and homed by its drive (method 37: where it is).
+fn geared_incremental_joint_2() -> scarad::config::Config {
+    let sheets = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/eds");
+    let eds = format!("eds = [\"{sheets}/vcan-sim-drive.eds\", \"{sheets}/example-geared-cst-drive.eds\"]");
+    let text = common::SIM_CONFIG
+        .replacen(
+            "counts_per_rev = [1048576, 1048576]",
+            &format!("{eds}\ncounts_per_rev = [1048576, 131072]\ngear_ratio = [1.0, 8.0]"),
+            1,
+        )
+        .replacen("rated_torque_nm = [115.0, 15.0]\n", "", 1)
+        .replacen(
+            "\n[cycle]",
+            "\n[[drives.homing]]\njoint = 2\nmethod = 37\nswitch_speed_deg_s = 10.0\nzero_speed_deg_s = 1.0\n\
+             acceleration_deg_s2 = 100.0\nhome_deg = 100.0\ntimeout_s = 10.0\n\n[cycle]",
+            1,
+        )
+        .replacen(
+            "\n[cycle]",
+            &format!(
+                "\n[bus.sim.drives]\n{eds}\ngear_ratio = [1.0, 8.0]\nmotor_rated_torque_nm = [115.0, 2.5]\n\
+                 power_on_counts = [0, 5000]\nincremental = [false, true]\n\n[cycle]"
+            ),
+            1,
+        );
+    scarad::config::Config::parse(&text, std::path::Path::new("scarad-sim.toml")).unwrap()
+}
+
+#[test]
+fn the_run_loop_homes_and_serves_sdo_transfers_without_allocating() {
+    use scarad::messages::Request;
+    use scarad_drivers::canopen::sdo::ObjectAddr;
+    use scarad_drivers::cia402::SdoWrite;
+    use scarad_drivers::service_sdo::ServiceRequest;
+    let config = geared_incremental_joint_2();
+    let bus = scarad_drivers::MemoryBus::new();
+    let sim = scarad::embedded_sim::EmbeddedSim::start(&config, &bus).unwrap();
+    let mut control = scarad::daemon::control_loop(&config, bus.endpoint()).unwrap();
+    control.bring_up().unwrap();
+    let TestQueues { mut queues, mut commands, mut replies, mut telemetry, .. } = test_queues(4, 100_000);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // The operator's side, on its own thread: home, read joint 2's vendor-ID, enable, a write
+    // that could move the arm (refused), then stop the loop.
+    let operator = {
+        let stop = std::sync::Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let mut id = 0;
+            let mut ask = |command: Command| {
+                id += 1;
+                commands.push(Request { id, command }).unwrap();
+                let deadline = Instant::now() + Duration::from_secs(10);
+                loop {
+                    if let Ok(reply) = replies.pop() {
+                        assert_eq!(reply.id, id);
+                        return reply;
+                    }
+                    assert!(Instant::now() < deadline, "no reply to {command:?}");
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            };
+            let mut wait_for = |what: &str, done: &dyn Fn(&scarad::messages::Telemetry) -> bool| {
+                let deadline = Instant::now() + Duration::from_secs(10);
+                loop {
+                    if telemetry.pop().is_ok_and(|t| done(&t)) {
+                        return;
+                    }
+                    assert!(Instant::now() < deadline, "{what}");
+                }
+            };
+            assert!(ask(Command::Home).result.is_ok());
+            wait_for("homed", &|t| t.homed == [None, Some(true)] && t.state == ArmState::Disabled);
+            let read = ServiceRequest::Read(ObjectAddr::new(0x1018, 1));
+            let reply = ask(Command::Sdo { axis: 1, request: read, moves_the_arm: false });
+            let value = reply.service.expect("a transfer's outcome").expect("read").expect("a value");
+            assert_eq!(value.as_bytes(), &0x4D2u32.to_le_bytes());
+            assert!(ask(Command::Enable).result.is_ok());
+            wait_for("holding", &|t| t.state == ArmState::Holding);
+            let write = SdoWrite::new(ObjectAddr::new(0x6091, 1), &8u32.to_le_bytes()).unwrap();
+            let reply = ask(Command::Sdo { axis: 1, request: ServiceRequest::Write(write), moves_the_arm: true });
+            assert!(reply.result.is_err() && reply.service.is_none(), "{reply:?}");
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+    };
+    let mut master = None;
+    let allocations = count_allocations(|| master = Some(control.run(&mut queues, &stop)));
+    operator.join().unwrap();
+    assert_eq!(allocations, 0, "{allocations} allocations in the run loop");
+    drop(master);
+    sim.stop();
+}

@@ -83,4 +83,4 @@ pub use bus_load::{frame_bits, FrameCount, FrameSet, Traffic};
 pub use cycle::{CycleError, DriveFeedback, Feedback, Sample};
 pub use frame::{CanId, Frame, FrameError};
 pub use homing::HomingFailure;
-pub use master::{BringUpError, FrameCounters, Master, MasterConfig, Probe};
+pub use master::{BringUpError, BringUpStep, FrameCounters, Master, MasterConfig, Probe};

@@ -218,6 +218,58 @@ pub enum BringUpError {
     },
 }
 
+/// A step of [`Master::bring_up_reporting`] done.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BringUpStep {
+    /// A drive was found: by its boot-up or heartbeat, or (booted before the master, silent)
+    /// by an SDO read of its device type.
+    Found {
+        /// The drive.
+        node: NodeId,
+        /// Found by SDO.
+        by_sdo: bool,
+        /// How long it took.
+        after: Duration,
+    },
+    /// A drive's identity was checked and its configuration written and verified.
+    Configured {
+        /// The drive.
+        node: NodeId,
+        /// The SDO writes (the master's and the start-up SDOs).
+        writes: usize,
+        /// Its rated torque (mN m), the unit of its ‰ torques.
+        rated_mnm: u32,
+        /// How long it took.
+        after: Duration,
+    },
+    /// Every drive was started and reached Operation Enabled.
+    Enabled {
+        /// How long enabling took.
+        after: Duration,
+    },
+}
+
+impl core::fmt::Display for BringUpStep {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            BringUpStep::Found { node, by_sdo, after } => {
+                let how = if by_sdo {
+                    "answering an SDO (it booted before the master)"
+                } else {
+                    "by its boot-up or heartbeat"
+                };
+                write!(f, "{node}: found {how} after {after:.0?}")
+            }
+            BringUpStep::Configured { node, writes, rated_mnm, after } => write!(
+                f,
+                "{node}: a CiA 402 drive as configured, {writes} SDO writes taken, rated torque {rated_mnm} mN m \
+                 ({after:.0?})"
+            ),
+            BringUpStep::Enabled { after } => write!(f, "every drive operational and enabled ({after:.0?})"),
+        }
+    }
+}
+
 /// What [`Master::probe`] read of a drive.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Probe {
@@ -647,21 +699,37 @@ impl<B: CanBus, const N: usize> Master<B, N> {
     /// Every holding brake is engaged throughout and stays so: releasing it is the caller's.
     /// Blocks for up to the configured boot, SDO and enable timeouts; allocates.
     pub fn bring_up(&mut self) -> Result<(), BringUpError> {
+        self.bring_up_reporting(|_| {})
+    }
+
+    /// [`Master::bring_up`], telling `progress` each drive's steps as they are done.
+    pub fn bring_up_reporting(&mut self, mut progress: impl FnMut(BringUpStep)) -> Result<(), BringUpError> {
         for d in &mut self.drives {
             d.brake_engaged = true;
         }
         let mut device_types = [None; N];
         for (axis, device_type) in device_types.iter_mut().enumerate() {
+            let since = Instant::now();
             *device_type = self.await_boot(axis)?;
+            let node = self.drives[axis].config.node;
+            progress(BringUpStep::Found { node, by_sdo: device_type.is_some(), after: since.elapsed() });
         }
         for (axis, device_type) in device_types.into_iter().enumerate() {
+            let since = Instant::now();
             self.configure(axis, device_type)?;
+            let config = &self.drives[axis].config;
+            let writes = config.sdo_writes()?.len() + config.startup.iter().count();
+            let (node, rated_mnm) = (config.node, config.torque.rated_mnm());
+            progress(BringUpStep::Configured { node, writes, rated_mnm, after: since.elapsed() });
         }
         for axis in 0..N {
             let node = self.drives[axis].config.node;
             self.nmt(NmtCommand::Start, NmtTarget::Node(node))?;
         }
-        self.enable_all()
+        let since = Instant::now();
+        self.enable_all()?;
+        progress(BringUpStep::Enabled { after: since.elapsed() });
+        Ok(())
     }
 
     /// Reads what every drive says it is, by SDO only (no NMT command, no write, no cycle;

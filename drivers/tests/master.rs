@@ -745,3 +745,22 @@ fn a_drive_whose_encoder_resolution_is_not_the_configured_one_is_refused_before_
         }
     }
 }
+
+#[test]
+fn bring_up_reports_each_drives_steps_in_order() {
+    let bus = MemoryBus::new();
+    let mut master = Master::new(bus.endpoint(), master_config()).unwrap();
+    let _drives = [spawn_drive(&bus, 1), spawn_drive(&bus, 2)];
+    let mut steps = Vec::new();
+    master.bring_up_reporting(|step| steps.push(step)).unwrap();
+    let shown: Vec<String> = steps.iter().map(|s| s.to_string()).collect();
+    assert_eq!(shown.len(), 5, "{shown:#?}");
+    assert!(shown[0].starts_with("node 1: found by its boot-up or heartbeat after "), "{shown:#?}");
+    assert!(shown[1].starts_with("node 2: found by its boot-up"), "{shown:#?}");
+    assert!(
+        shown[2].starts_with("node 1: a CiA 402 drive as configured, ") && shown[2].contains(" SDO writes taken"),
+        "{shown:#?}"
+    );
+    assert!(shown[3].starts_with("node 2: a CiA 402 drive as configured"), "{shown:#?}");
+    assert!(shown[4].starts_with("every drive operational and enabled"), "{shown:#?}");
+}
