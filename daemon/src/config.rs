@@ -1183,7 +1183,7 @@ mod tests {
         // 2^20 counts per revolution: 90° is 2^18, 10°/s 29 127 counts/s.
         assert_eq!((h.method, h.home_offset_counts, h.switch_speed_counts_s), (34, 262_144, 29_127));
         assert!(config.drive_config(0, Duration::from_millis(150)).unwrap().homing.is_none());
-        let owned = scarad_drivers::canopen::sdo::ObjectAddr::new(0x607C, 0);
+        let owned = ObjectAddr::new(0x607C, 0);
         assert!(drive.is_masters(owned), "the home offset is the master's");
         for (joint, edit, says) in [
             (3, "", "`drives.homing`: [0]: joint 3 is not 1 or 2"),
