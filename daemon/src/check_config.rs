@@ -14,13 +14,16 @@ use std::time::Duration;
 
 /// The report on `file`, or why it is unusable (or, probing, why a drive is not what it says).
 pub fn report(file: &Path, probe: bool) -> anyhow::Result<String> {
-    let config = Config::load(file)?;
+    let mut config = Config::load(file)?;
+    // The zeros the daemon would apply at start, checked as it checks them.
+    let zeros = crate::zero::apply(&mut config)?;
     let mut out = format!("{}: valid\n", file.display());
     let master_timeout = Duration::from_millis(config.drives.master_heartbeat_timeout_ms);
     let drives: Vec<DriveConfig> =
         (0..2).map(|j| config.drive_config(j, master_timeout).map_err(anyhow::Error::msg)).collect::<Result<_, _>>()?;
     for (j, drive) in drives.iter().enumerate() {
-        writeln!(out, "joint {}: {}", j + 1, describe(&config, j, drive)).expect("a String");
+        let taught = zeros.joint(j).is_some();
+        writeln!(out, "joint {}: {}", j + 1, describe(&config, j, drive, taught)).expect("a String");
     }
     if probe {
         let probes = probe_drives(&config)?;
@@ -32,7 +35,7 @@ pub fn report(file: &Path, probe: bool) -> anyhow::Result<String> {
 }
 
 /// What the configuration writes to and expects of joint `j`'s drive.
-fn describe(config: &Config, j: usize, drive: &DriveConfig) -> String {
+fn describe(config: &Config, j: usize, drive: &DriveConfig, zeros_taught: bool) -> String {
     let d = &config.drives;
     let sheet = match (&d.eds, &drive.identity) {
         (Some(paths), Some(id)) => format!(
@@ -49,13 +52,20 @@ fn describe(config: &Config, j: usize, drive: &DriveConfig) -> String {
     } else {
         format!("rated torque 0x6076 = {} mN m written", drive.torque.rated_mnm())
     };
+    let zero = match (drive.homing, zeros_taught) {
+        (Some(h), _) => {
+            format!("homed by the drive (method {}, home offset {} counts)", h.method, h.home_offset_counts)
+        }
+        (None, true) => format!("zero taught at {} counts (`scaractl zero`)", d.offset_counts[j]),
+        (None, false) => format!("zero at {} counts (drives.offset_counts)", d.offset_counts[j]),
+    };
     let stop = match drive.stop {
         Some(DriveStop::QuickStop { deceleration_rad_s2 }) => format!("quick stop at {deceleration_rad_s2:.1} rad/s²"),
         Some(DriveStop::TorqueOff) => "torque off".into(),
         None => "its own stop".into(),
     };
     format!(
-        "node {}, {sheet}; {} counts per joint revolution ({} per motor revolution × gear {}); {rated}; \
+        "node {}, {sheet}; {} counts per joint revolution ({} per motor revolution × gear {}), {zero}; {rated}; \
          max torque {:.3} N m at the joint; on a fault or a silent master: {stop}",
         drive.node.raw(),
         drive.position.counts_per_joint_rev(),
@@ -127,9 +137,36 @@ mod tests {
         assert!(out.contains("joint 2: node 2, no data sheet (any CiA 402 drive); 1048576 counts"), "{out}");
         assert!(out.contains("rated torque 0x6076 = 15000 mN m written"), "{out}");
         assert!(
+            out.contains("(1048576 per motor revolution × gear 1), zero at 0 counts (drives.offset_counts)"),
+            "{out}"
+        );
+        assert!(
             out.contains("node 2: device type 0x00020192 (CiA 402), vendor-ID 0x00000000, product code 0x53434152"),
             "{out}"
         );
+    }
+
+    #[test]
+    fn taught_zeros_and_homing_are_described_and_a_stale_zero_refused() {
+        let state = tempfile::tempdir().unwrap();
+        let with_state = format!("{SIM}\n[state]\ndirectory = \"{}\"\n", state.path().display());
+        let config = Config::parse(&with_state, Path::new("scarad.toml")).unwrap();
+        crate::zero::teach(&config, 0, 4000, 10.0).unwrap();
+        let out = report_on(&with_state, false).unwrap();
+        let offset = 4000 - (10.0 / 360.0 * 1_048_576.0f64).round() as i32;
+        assert!(out.contains(&format!("joint 1: node 1, no data sheet (any CiA 402 drive); 1048576 counts per joint revolution (1048576 per motor revolution × gear 1), zero taught at {offset} counts")), "{out}");
+        let geared =
+            with_state.replacen("counts_per_rev = [1048576, 1048576]", "counts_per_rev = [524288, 1048576]", 1);
+        let e = format!("{:#}", report_on(&geared, false).unwrap_err());
+        assert!(e.contains("zero.toml: joint 1's zero was taught on node 1, 1048576 counts per revolution"), "{e}");
+        let homed = with_state.replacen(
+            "\n[cycle]",
+            "\n[[drives.homing]]\njoint = 2\nmethod = 37\nswitch_speed_deg_s = 1.0\nzero_speed_deg_s = 1.0\n\
+             acceleration_deg_s2 = 10.0\nhome_deg = 90.0\ntimeout_s = 5.0\n\n[cycle]",
+            1,
+        );
+        let out = report_on(&homed, false).unwrap();
+        assert!(out.contains("homed by the drive (method 37, home offset 262144 counts)"), "{out}");
     }
 
     #[test]
