@@ -13,7 +13,7 @@ use scarad_control::{
     StepOutput, TwoLink, REPLAN_LATENCY_S,
 };
 use scarad_drivers::bus::{BusFault, CanBus};
-use scarad_drivers::cia402::{DriveState, DriveTarget};
+use scarad_drivers::cia402::{DriveState, DriveTarget, Statusword, HOMING_ATTAINED};
 use scarad_drivers::service_sdo::ServiceRequest;
 use scarad_drivers::{Feedback, HomingFailure, Master, Traffic};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -118,6 +118,8 @@ pub struct ControlLoop<B: CanBus> {
     /// The joints still to home in the homing under way (`scaractl home`), and those homed.
     homing_pending: [bool; 2],
     homed: [bool; 2],
+    /// Where the joint being homed was when its run started (rad, as its encoder read then).
+    homing_from: f64,
 }
 
 /// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
@@ -168,6 +170,7 @@ impl<B: CanBus> ControlLoop<B> {
             service_asked_by: None,
             homing_pending: [false; 2],
             homed: [false; 2],
+            homing_from: 0.0,
         }
     }
 
@@ -459,17 +462,31 @@ impl<B: CanBus> ControlLoop<B> {
 
     /// Moves the homing on by one cycle: the next joint's run, and each run's end. A failed
     /// run is a fault (the run has left its drive disabled).
-    fn run_homing(&mut self, now: Instant) {
-        if self.supervisor.fault().is_some() || self.supervisor.state() == ArmState::EStop {
+    fn run_homing(&mut self, now: Instant, statuswords: &[Option<Statusword>; 2]) {
+        let stopping = self.supervisor.fault().is_some() || self.supervisor.state() == ArmState::EStop;
+        if stopping || self.shutdown_at.is_some() {
             self.end_homing();
         }
         if self.master.homing_axis().is_none() {
             if let Some(axis) = (0..2).find(|&a| self.homing_pending[a]) {
                 let timeout = self.supervision.homing_timeout[axis].expect("pending joints have one");
                 self.master.start_homing(axis, timeout);
+                self.homing_from = self.last_position[axis];
             }
         }
         let Some(axis) = self.master.homing_axis() else { return };
+        // Searching (homing not attained: the drive's count has not been re-referenced), the
+        // joint may not travel further than its whole soft-limit range: a switch or index it
+        // does not find is not searched for into the hard stops.
+        let searching = statuswords[axis].is_some_and(|s| s.0 & HOMING_ATTAINED == 0);
+        let range = self.supervision.joint_max_rad[axis] - self.supervision.joint_min_rad[axis];
+        let too_far = (self.last_position[axis] - self.homing_from).abs() > range;
+        if searching && too_far && self.supervisor.fault().is_none() {
+            self.end_homing();
+            let node = self.master.drive_config(axis).map_or(0, |c| c.node.raw());
+            self.raise(Fault::Homing { node, error: HomingError::Travel });
+        }
+        // Also after an abort: the run ends the drive disabled and back in CST.
         match self.master.poll_homing(now) {
             None => {}
             Some(Ok(())) => {
@@ -655,6 +672,7 @@ impl<B: CanBus> ControlLoop<B> {
         let mut drive_state = [None; 2];
         let mut position_counts = [None; 2];
         let mut drive_velocity_rad_s = [None; 2];
+        let mut statuswords = [None; 2];
         let mut missing = [true; 2];
         if let Some(feedback) = &feedback {
             self.supervise_feedback(feedback);
@@ -665,6 +683,7 @@ impl<B: CanBus> ControlLoop<B> {
                     drive_state[axis] = sample.state;
                     position_counts[axis] = Some(sample.raw.position);
                     drive_velocity_rad_s[axis] = sample.velocity_rad_s;
+                    statuswords[axis] = Some(sample.statusword);
                 } else {
                     // A missed sample (tolerated up to missing_tpdo_fault_cycles): carry the
                     // joint on at its last velocity, so that the DOB and the modifier do not
@@ -673,7 +692,7 @@ impl<B: CanBus> ControlLoop<B> {
                 }
             }
         }
-        self.run_homing(woke);
+        self.run_homing(woke, &statuswords);
         let q = self.last_position;
         let both_enabled = drive_state.iter().all(|s| *s == Some(DriveState::OperationEnabled));
 

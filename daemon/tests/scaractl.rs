@@ -5,6 +5,7 @@
 
 use scarad::protocol::{ArmState, ErrorCode, ErrorObject, Status, Telemetry};
 use scarad_control::{Mode, MotionKind};
+use scarad_drivers::cia402::DriveState;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -301,6 +302,19 @@ fn joint_2_at_power_on() -> f64 {
 /// at `index_counts` (plant counts): homed by method 4 (the first index at or above the switch's
 /// edge) to read `home_deg` there.
 fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_deg: f64) {
+    homed_by(config, index_counts, home_deg, Search { method: 4, switch_deg: 1.0, switch_speed_deg_s: 20.0 });
+}
+
+/// How joint 2's drive searches: its method, where its home switch is (° above where the joint
+/// starts), the speed it searches the switch at.
+struct Search {
+    method: u8,
+    switch_deg: f64,
+    switch_speed_deg_s: f64,
+}
+
+fn homed_by(config: &mut toml::Table, index_counts: i64, home_deg: f64, search: Search) {
+    let Search { method, switch_deg, switch_speed_deg_s } = search;
     let sheets = format!("{EXAMPLES}/eds");
     let eds = || {
         toml::Value::Array(vec![
@@ -316,7 +330,8 @@ fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_
     drives.remove("rated_torque_nm");
     drives.insert("velocity_tpdo".into(), toml::Value::Array(vec![true.into(), true.into()]));
     let homing = format!(
-        "joint = 2\nmethod = 4\nswitch_speed_deg_s = 20.0\nzero_speed_deg_s = 2.0\nacceleration_deg_s2 = 200.0\n\
+        "joint = 2\nmethod = {method}\nswitch_speed_deg_s = {switch_speed_deg_s}\nzero_speed_deg_s = 2.0\n\
+         acceleration_deg_s2 = 2000.0\n\
          home_deg = {home_deg}\ntimeout_s = 20.0\n"
     );
     drives.insert("homing".into(), toml::Value::Array(vec![toml::Value::Table(homing.parse().expect("TOML"))]));
@@ -325,7 +340,7 @@ fn geared_incremental_joint_2(config: &mut toml::Table, index_counts: i64, home_
          incremental = [false, true]\n\
          home_switch_rad = [10.0, {}]\nindex_phase_counts = [0, {}]\n",
         eds(),
-        joint_2_at_power_on() + 1f64.to_radians(),
+        joint_2_at_power_on() + switch_deg.to_radians(),
         index_counts.rem_euclid(131_072)
     );
     let mut sim = toml::Table::new();
@@ -389,6 +404,27 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     assert!(out.starts_with("path: done, holding"), "{out}");
     let refused = daemon.ctl(&["home"]);
     assert!(refused.code == Some(1) && refused.stderr.contains("this needs disabled"), "{refused:?}");
+}
+
+#[test]
+fn a_homing_that_does_not_find_its_switch_within_the_joints_range_is_a_fault_and_ends_disabled() {
+    // The switch 400° away: joint 2's soft limits span 300°.
+    let search = Search { method: 3, switch_deg: 400.0, switch_speed_deg_s: 360.0 };
+    let daemon = Daemon::start_editing(|config| homed_by(config, 0, 0.0, search));
+    let failed = daemon.ctl(&["home"]);
+    assert_eq!(failed.code, Some(1), "{failed:?}");
+    let says = "drive 2 homing failed: the joint travelled further than its soft-limit range while searching";
+    assert!(failed.stderr.contains(says), "{}", failed.stderr);
+    let t = daemon.telemetry();
+    assert_eq!((t.state, t.homed[1]), (ArmState::Fault, Some(false)));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while daemon.telemetry().drive_state[1] != Some(DriveState::SwitchOnDisabled) {
+        assert!(Instant::now() < deadline, "the drive was not disabled: {:?}", daemon.telemetry());
+    }
+    let mode = daemon.ok(&["sdo", "read", "2", "0x6061"]);
+    assert!(mode.trim().ends_with("= 10 (0xa)"), "back in CST: {mode}");
+    daemon.ok(&["reset"]);
+    assert!(daemon.ctl(&["enable"]).stderr.contains("not homed yet"));
 }
 
 #[test]

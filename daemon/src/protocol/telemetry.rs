@@ -134,6 +134,8 @@ pub enum HomingError {
     Timeout,
     /// The drive left Operation Enabled while homing.
     LeftEnabled,
+    /// The joint travelled further than its whole soft-limit range while searching.
+    Travel,
 }
 
 impl HomingError {
@@ -158,6 +160,7 @@ impl fmt::Display for HomingError {
             HomingError::DriveError => "the drive reports a homing error (statusword bit 13)",
             HomingError::Timeout => "it did not end within drives.homing timeout_s",
             HomingError::LeftEnabled => "the drive left Operation Enabled",
+            HomingError::Travel => "the joint travelled further than its soft-limit range while searching",
         })
     }
 }
