@@ -386,9 +386,10 @@ impl DriveConfig {
         Ok(writes)
     }
 
-    /// Whether the master configures `addr` ([`DriveConfig::owns`]): a write there by anyone
-    /// else would undo its configuration or fight its cycle. (A configuration the master
-    /// cannot write owns everything.)
+    /// Whether the master configures `addr`: it is in the communication profile area
+    /// (0x1000–0x1FFF), or the master writes it at start-up, maps it into a PDO or reads it back.
+    /// A write there by anyone else would undo its configuration or fight its cycle. (A
+    /// configuration the master cannot write owns everything.)
     pub fn is_masters(&self, addr: ObjectAddr) -> bool {
         self.own_writes().map_or(true, |writes| self.owns(addr, &writes))
     }
