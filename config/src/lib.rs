@@ -11,9 +11,14 @@
 mod checks;
 mod controller;
 mod file;
+mod gcode;
 mod scenario;
 
 pub use checks::{check, in_range, non_negative, positive, positive_at_most};
 pub use controller::{ControllerSection, Rates};
 pub use file::{load, parse, BadKey, FileError, Validated};
+pub use gcode::{
+    GcodeError, GcodeProblem, Motion, Piece, Program, ProgramStep, ARC_RADIUS_TOLERANCE_MM, DEFAULT_BLEND_TOLERANCE_MM,
+    MAX_NUMBER,
+};
 pub use scenario::{AmplifierSection, ArmSection, EncoderSection, ProfileSection, RatesSection, RunSection, Scenario};
