@@ -741,6 +741,11 @@ impl<B: CanBus> ControlLoop<B> {
         };
         let effects = self.supervisor.on_feedback(&seen);
         self.carry_out(effects, None);
+        if !self.supervisor.is_powered() {
+            // The torque went off in this cycle's feedback (a disable's brakes have closed): no
+            // torque is commanded, and the telemetry says so.
+            torque = JointVector::zeros();
+        }
         if self.master.finish_cycle(&[torque[0], torque[1]]).is_err() {
             self.raise(Fault::BusSend);
         }

@@ -111,3 +111,42 @@ fn in_lockstep_a_planner_slower_than_the_drives_watchdogs_does_not_lose_them() {
     drop(control);
     sim.stop();
 }
+
+#[test]
+fn the_cycle_whose_disable_takes_the_torque_off_reports_no_torque() {
+    // With brakes: the torque holds while they close, and goes off in a later cycle's feedback.
+    let (_config, _bus, sim, mut control) = common::control_bench_with(|config| {
+        config.drives.brake = [true, true];
+        config.drives.brake_engage_ms = Some([30; 2]);
+        config.drives.brake_release_ms = Some([60; 2]);
+        config.bus.sim.get_or_insert_with(Default::default).drives.brake_torque_nm = [150.0, 30.0];
+    });
+    control.apply(Command::Enable).unwrap();
+    let mut states = Vec::new();
+    for _ in 0..200 {
+        let t = control.cycle_once(Instant::now(), Duration::ZERO);
+        states.push(t.state);
+        if t.state == ArmState::Holding && states.len() > 50 {
+            break;
+        }
+    }
+    assert_eq!(states.last(), Some(&ArmState::Holding));
+    // A disable while the arm moves: it stops under control, the brakes close with the torque
+    // on, then the torque goes off.
+    let q0 = scarad_control::JointVector::<2>::new(-0.1057, 1.7822);
+    let limits = scarad_control::JointVector::repeat(2.0);
+    let to = q0 + scarad_control::JointVector::<2>::new(0.3, -0.3);
+    let joint_move = scarad_control::JointMove::new(q0, to, &limits, &(limits * 10.0)).unwrap();
+    control.apply(Command::Start(Motion::Joint(joint_move))).unwrap();
+    for _ in 0..100 {
+        control.cycle_once(Instant::now(), Duration::ZERO);
+    }
+    control.apply(Command::Disable).unwrap();
+    let first_disabled = (0..200)
+        .map(|_| control.cycle_once(Instant::now(), Duration::ZERO))
+        .find(|t| t.state == ArmState::Disabled)
+        .expect("disabled");
+    assert_eq!(first_disabled.torque_nm, [0.0, 0.0], "{first_disabled:?}");
+    drop(control);
+    sim.stop();
+}

@@ -163,7 +163,15 @@ pub fn reset_after_the_stop(c: &mut Client) {
 /// The control loop on the shipped simulated-arm configuration over the in-memory bus, its
 /// drives brought up on the embedded simulated arm, for tests that run its cycles themselves.
 pub fn control_bench() -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {
-    let config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml")).unwrap();
+    control_bench_with(|_| {})
+}
+
+/// [`control_bench`] on the configuration as `edit` changes it.
+pub fn control_bench_with(
+    edit: impl FnOnce(&mut Config),
+) -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {
+    let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml")).unwrap();
+    edit(&mut config);
     let bus = MemoryBus::new();
     let sim = EmbeddedSim::start(&config, &bus).unwrap();
     let control = control_loop(&config, bus.endpoint()).unwrap();
