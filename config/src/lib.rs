@@ -12,6 +12,7 @@ mod checks;
 mod controller;
 mod file;
 mod gcode;
+mod path_file;
 mod scenario;
 
 pub use checks::{check, in_range, non_negative, positive, positive_at_most};
@@ -21,4 +22,5 @@ pub use gcode::{
     GcodeError, GcodeProblem, Motion, Piece, Program, ProgramStep, ARC_RADIUS_TOLERANCE_MM, DEFAULT_BLEND_TOLERANCE_MM,
     MAX_NUMBER,
 };
+pub use path_file::PathFile;
 pub use scenario::{AmplifierSection, ArmSection, EncoderSection, ProfileSection, RatesSection, RunSection, Scenario};

@@ -180,7 +180,7 @@ impl EncoderSection {
 }
 
 /// `[profile]`: trapezoidal speed profile.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProfileSection {
     /// Cruise speed (m/s).

@@ -93,7 +93,7 @@ the daemon brings the arm to rest when the lease lapses.
     Move(MoveArgs),
     /// A straight line of the tip from where it is to X,Y (m)
     Line(LineArgs),
-    /// Follow the path and speed profile of a scenario file (the tip must be at its start)
+    /// Follow a path file's path and speed profile ([path] and [profile]; the tip must be at its start)
     Path(PathArgs),
     /// Record telemetry (CSV, one row per control cycle) in the daemon's recording directory
     Record {
@@ -300,8 +300,9 @@ pub struct LineArgs {
 
 #[derive(Args)]
 pub struct PathArgs {
-    /// Scenario file (TOML, e.g. examples/paper-line.toml): its [path] and [profile]
-    #[arg(value_name = "SCENARIO.toml")]
+    /// A path file (TOML): its [path] and [profile] alone, or a whole scenario (e.g.
+    /// examples/paper-line.toml)
+    #[arg(value_name = "PATH.toml")]
     pub file: PathBuf,
     #[command(flatten)]
     pub wait: Wait,

@@ -19,6 +19,7 @@ pub mod daemon;
 pub mod demo;
 #[cfg(feature = "sim")]
 pub mod embedded_sim;
+pub mod error_text;
 pub mod identify;
 #[cfg(feature = "sim")]
 pub mod inprocess;

@@ -556,6 +556,26 @@ fn bad_numbers_and_bad_scenarios_are_refused_before_connecting() {
     let ran = scaractl(&["--socket", "/nonexistent.sock", "path", scenario.to_str().unwrap()]);
     assert_eq!(ran.code, Some(1), "{ran:?}");
     assert!(ran.stderr.contains("typo.toml") && ran.stderr.contains("sped_m_s"), "{}", ran.stderr);
+    assert_eq!(ran.stderr.matches("unknown field `sped_m_s`").count(), 1, "said once: {}", ran.stderr);
+    let ran = scaractl(&["--socket", "/nonexistent.sock", "path", "/nonexistent/path.toml"]);
+    assert_eq!(ran.stderr.matches("No such file or directory").count(), 1, "said once: {}", ran.stderr);
+}
+
+#[test]
+fn a_path_file_of_just_its_path_and_profile_is_followed() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("line.toml");
+    let text = "[path]\nkind = \"line\"\nelbow = \"up\"\nstart_m = [0.4, 0.4]\ndirection = [18.0, -80.0]\n\
+                length_m = 0.2\n\n[profile]\nspeed_m_s = 0.5\naccel_m_s2 = 5.0\n";
+    std::fs::write(&file, text).unwrap();
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    let out = daemon.ok(&["path", file.to_str().unwrap()]);
+    assert!(out.starts_with("path: done, holding"), "{out}");
+    let tip = daemon.telemetry().tip_m;
+    let norm = 18.0f64.hypot(-80.0);
+    let expected = [0.4 + 0.2 * 18.0 / norm, 0.4 - 0.2 * 80.0 / norm];
+    assert!(distance(tip, expected) < 5e-4, "ended at {tip:?}, the line ends at {expected:?}");
 }
 
 /// The number after `label` in `text`.

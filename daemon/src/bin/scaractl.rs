@@ -12,7 +12,7 @@ use scarad::protocol::{
     SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
 };
 use scarad::recording::{LineMotion, Span};
-use scarad_config::{ArmSection, Scenario};
+use scarad_config::{ArmSection, PathFile, Scenario};
 use scarad_control::identify::MeasurementChain;
 use scarad_drivers::cia402::DriveState;
 use serde::Serialize;
@@ -76,7 +76,7 @@ impl Failure {
             }
             Failure::StdoutClosed => ExitCode::SUCCESS,
             Failure::Other(e) => {
-                eprintln!("scaractl: {e:#}");
+                eprintln!("scaractl: {}", scarad::error_text::one_line(&e));
                 ExitCode::from(1)
             }
         }
@@ -672,8 +672,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
             connect()?.motion(&params, &args.wait)
         }
         Command::Path(args) => {
-            let scenario = Scenario::load(&args.file).map_err(anyhow::Error::from)?;
-            connect()?.motion(&PathParams::from(&scenario), &args.wait)
+            let file = PathFile::load(&args.file).map_err(anyhow::Error::from)?;
+            connect()?.motion(&PathParams::from(&file), &args.wait)
         }
         Command::Record { action } => connect()?.record(action),
         Command::Sdo { action } => connect()?.sdo(action),

@@ -4,7 +4,7 @@
 use super::{Method, Status};
 use crate::config::SdoType;
 use crate::identify::IdentifyReport;
-use scarad_config::Scenario;
+use scarad_config::{PathFile, Scenario};
 use scarad_control::{Mode, PathSpec};
 use serde::de::IgnoredAny;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -140,13 +140,16 @@ pub struct PathParams {
 }
 
 impl From<&Scenario> for PathParams {
-    /// A scenario's `[path]` and `[profile]` (`scaractl path` sends them).
+    /// A scenario's `[path]` and `[profile]`.
     fn from(scenario: &Scenario) -> Self {
-        PathParams {
-            path: scenario.path.clone(),
-            speed_m_s: scenario.profile.speed_m_s,
-            accel_m_s2: scenario.profile.accel_m_s2,
-        }
+        PathParams::from(&PathFile { path: scenario.path.clone(), profile: scenario.profile })
+    }
+}
+
+impl From<&PathFile> for PathParams {
+    /// A path file's `[path]` and `[profile]` (`scaractl path` sends them).
+    fn from(file: &PathFile) -> Self {
+        PathParams { path: file.path.clone(), speed_m_s: file.profile.speed_m_s, accel_m_s2: file.profile.accel_m_s2 }
     }
 }
 
