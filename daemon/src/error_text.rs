@@ -21,7 +21,6 @@ pub fn one_line(error: &anyhow::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use anyhow::Context;
 
     #[test]
     fn a_cause_already_in_the_message_is_said_once_and_the_others_in_order() {
