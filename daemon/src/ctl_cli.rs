@@ -319,9 +319,15 @@ pub struct Wait {
 pub enum RecordAction {
     /// Start recording
     Start {
-        /// File name in the recording directory [default: scarad-UNIXTIME.csv]
+        /// File name in the recording directory, ending in .csv [default: scarad-UNIXTIME.csv]
         #[arg(long, value_name = "FILE.csv")]
         name: Option<String>,
+        /// Stop by itself after this long (s, of the arm's time)
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+        /// Keep one cycle in N (1 to 10000): at 1 kHz, 10 keeps 100 rows a second
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        decimate: Option<u32>,
     },
     /// Stop recording; prints the file and its rows
     Stop,

@@ -6,7 +6,7 @@
 
 use crate::client::Client;
 use crate::inprocess::{self, paper_line, t_s, wait_for, InProcess};
-use crate::protocol::{GetStatus, LatencySummary, PathParams, RecordAction, RecordParams, Status};
+use crate::protocol::{GetStatus, LatencySummary, PathParams, RecordParams, Status};
 use crate::recording::{LineMotion, Span};
 use anyhow::Context;
 use scarad_config::Scenario;
@@ -66,11 +66,11 @@ fn drive_modes(
         let settle = t_s(&client.request(&GetStatus {})?) + 0.5;
         wait_for(client, "the arm to settle", |s| t_s(s) >= settle)?;
         let file = format!("{}.csv", mode.name());
-        client.request(&RecordParams { action: RecordAction::Start, name: Some(file.clone()) })?;
+        client.request(&RecordParams::start(Some(file.clone())))?;
         let started = t_s(&client.request(&GetStatus {})?);
         client.request(&path)?;
         wait_for(client, "the run to end", |s| t_s(s) >= started + scenario.run.duration_s + 0.01)?;
-        client.request(&RecordParams { action: RecordAction::Stop, name: None })?;
+        client.request(&RecordParams::stop())?;
         inprocess::disable(client)?;
         let motion = LineMotion::read(&out.join(&file), Span::Seconds(scenario.run.duration_s))?;
         runs.push(Run { t_opt_s: Some(t_opt_s), ..motion.run(&geometry, &kinematics, period_s) });

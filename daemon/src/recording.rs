@@ -116,6 +116,8 @@ impl RecordingDirectory {
             || name.starts_with('.')
             || name.contains('/')
             || name.chars().any(char::is_control)
+            || !name.ends_with(".csv")
+            || name == ".csv"
         {
             return Err(CreateError::Name(name.into()));
         }
@@ -132,7 +134,22 @@ impl RecordingDirectory {
             })?;
         let mut writer = csv::Writer::from_writer(BufWriter::new(file));
         writer.write_record(COLUMNS).map_err(|e| CreateError::Io(path.clone(), e.into()))?;
-        Ok(Recorder { path, writer, rows: 0 })
+        Ok(Recorder { path, writer, rows: 0, every: Every::default(), seen: 0, until: None, complete: false })
+    }
+}
+
+/// Which cycles a recording keeps, and for how long.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Every {
+    /// One cycle in this many (1: every cycle).
+    pub decimate: u32,
+    /// Stop after this long of the arm's time (s) from the first row; `None`: until `stop`.
+    pub duration_s: Option<f64>,
+}
+
+impl Default for Every {
+    fn default() -> Self {
+        Every { decimate: 1, duration_s: None }
     }
 }
 
@@ -141,7 +158,8 @@ impl RecordingDirectory {
 pub enum CreateError {
     /// The name is not a plain file name.
     #[error(
-        "`{0}` is not a plain file name (1 to {MAX_NAME_BYTES} bytes, no `/`, no control characters, not starting with `.`)"
+        "`{0}` is not a plain .csv file name (1 to {MAX_NAME_BYTES} bytes ending in `.csv`, no `/`, no control \
+         characters, not starting with `.`)"
     )]
     Name(String),
     /// Something is there already (a file, a directory, a link).
@@ -157,6 +175,13 @@ pub struct Recorder {
     path: PathBuf,
     writer: csv::Writer<BufWriter<File>>,
     rows: u64,
+    every: Every,
+    /// Cycles offered so far, kept or not.
+    seen: u64,
+    /// The arm's time (s) the recording ends at: its first cycle's plus the duration.
+    until: Option<f64>,
+    /// The duration has passed: no more rows.
+    complete: bool,
 }
 
 impl Recorder {
@@ -170,8 +195,34 @@ impl Recorder {
         self.rows
     }
 
-    /// One cycle.
+    /// Keeps one cycle in `every.decimate`, for `every.duration_s`.
+    pub fn keeping(self, every: Every) -> Recorder {
+        Recorder { every, ..self }
+    }
+
+    /// Whether its duration has passed: it takes no more rows.
+    pub fn is_complete(&self) -> bool {
+        self.complete
+    }
+
+    /// Offers one cycle: a row if the decimation keeps it (the first cycle, and one in
+    /// `decimate` after it) and the duration has not passed.
     pub fn write(&mut self, t: &Telemetry) -> std::io::Result<()> {
+        let duration = self.every.duration_s;
+        let until = *self.until.get_or_insert_with(|| duration.map_or(f64::INFINITY, |d| t.t_s + d));
+        if self.complete || t.t_s >= until {
+            self.complete = true;
+            return Ok(());
+        }
+        let kept = self.seen % u64::from(self.every.decimate.max(1)) == 0;
+        self.seen += 1;
+        if kept {
+            self.write_row(t)?;
+        }
+        Ok(())
+    }
+
+    fn write_row(&mut self, t: &Telemetry) -> std::io::Result<()> {
         let n = |v: f64| v.to_string();
         let b = |v: bool| u8::from(v).to_string();
         let row = [

@@ -11,7 +11,7 @@ use crate::protocol::{
     Method, MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams,
     SdoValue, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
-use crate::recording::{CreateError, Recorder, RecordingDirectory};
+use crate::recording::{CreateError, Every, Recorder, RecordingDirectory};
 use crate::requests::Validator;
 use crate::service::{ServiceAccess, Transfer};
 use crate::status::{BusBudget, Tracker};
@@ -32,6 +32,11 @@ use tokio::net::unix::OwnedReadHalf;
 use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::{mpsc, oneshot, OwnedSemaphorePermit, Semaphore};
 use tokio::task::JoinHandle;
+
+/// The most cycles a recording's decimation skips between rows.
+const MAX_DECIMATE: u32 = 10_000;
+/// The longest recording a `duration_s` asks for (s): a day.
+const MAX_RECORD_S: f64 = 86_400.0;
 
 /// A joint whose count stays put (within one) this long is at rest for teaching its zero.
 const ZERO_AT_REST_FOR: Duration = Duration::from_millis(100);
@@ -154,6 +159,13 @@ impl Shared {
                 if let Err(e) = r.write(&t) {
                     tracing::error!("recording to {} failed, stopped: {e}", r.path().display());
                     *recorder = None;
+                } else if r.is_complete() {
+                    match finish(recorder.take().expect("recording")) {
+                        Ok(Recording { file, rows }) => {
+                            tracing::info!("recording {} done, {} rows", file.display(), rows.unwrap_or(0));
+                        }
+                        Err(e) => tracing::error!("{e}"),
+                    }
                 }
             }
         }
@@ -395,6 +407,15 @@ impl Shared {
                         format!("already recording to {}", r.path().display()),
                     ));
                 }
+                let every = Every { decimate: p.decimate.unwrap_or(1), duration_s: p.duration_s };
+                if !(1..=MAX_DECIMATE).contains(&every.decimate) {
+                    let message = format!("decimate {} is outside 1..={MAX_DECIMATE}", every.decimate);
+                    return Err(ErrorObject::new(ErrorCode::InvalidParams, message));
+                }
+                if every.duration_s.is_some_and(|d| !(d > 0.0 && d <= MAX_RECORD_S)) {
+                    let message = format!("duration_s {:?} is outside (0, {MAX_RECORD_S}] s", every.duration_s);
+                    return Err(ErrorObject::new(ErrorCode::InvalidParams, message));
+                }
                 let name = p.name.unwrap_or_else(|| {
                     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH);
                     format!("scarad-{}.csv", now.map_or(0, |d| d.as_secs()))
@@ -408,7 +429,7 @@ impl Shared {
                     ErrorObject::new(code, e.to_string())
                 })?;
                 let file = r.path().into();
-                *recorder = Some(r);
+                *recorder = Some(r.keeping(every));
                 Ok(Recording { file, rows: None })
             }
             RecordAction::Stop => {

@@ -7,8 +7,7 @@ use scarad::config::{AfterStop, Config};
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
     ArmState, Disable, EStop, Enable, ErrorCode, ErrorObject, Fault, GetStatus, IdentifyParams, JogParams,
-    JogSpaceName, LineParams, MoveParams, PathParams, RecordAction, RecordParams, Reset, SetModeParams, Stop,
-    StopCategory,
+    JogSpaceName, LineParams, MoveParams, PathParams, RecordParams, Reset, SetModeParams, Stop, StopCategory,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, TwoLink};
@@ -145,14 +144,14 @@ fn an_unknown_payload_is_identified_and_lookahead_keeps_to_the_line() {
     let (start, direction) = (Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0));
     let tip = telemetry(&mut c).tip_m;
     assert!((tip[0] - start.x).hypot(tip[1] - start.y) < 1e-4, "{tip:?}");
-    c.request(&RecordParams { action: RecordAction::Start, name: Some("payload.csv".into()) }).unwrap();
+    c.request(&RecordParams::start(Some("payload.csv".into()))).unwrap();
     c.request(&line_path([start.x, start.y], [direction.x, direction.y], 0.8, 2.0, 82.0)).unwrap();
     // The request's reply comes once the motion shows in the telemetry; in lockstep the whole
     // path may be over before the next poll, so what it identified is read from the recording,
     // which has every cycle.
     let settled = wait_state(&mut c, ArmState::Holding).t_s + 0.5;
     wait_for(&mut c, "the arm to settle", |s| s.telemetry.is_some_and(|t| t.t_s >= settled));
-    c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
+    c.request(&RecordParams::stop()).unwrap();
     let recording = daemon._dir.path().join("payload.csv");
     let motion = LineMotion::read(&recording, Span::Seconds(1.0)).unwrap();
     let mass = motion.identified_tip_mass_kg().expect("a tip mass identified during the motion");
@@ -460,4 +459,22 @@ fn identify_scales_its_default_amplitude_to_a_tight_following_error_limit() {
     // The band's lower edge went up rather than the amplitude down (friction needs it).
     assert!(r.band_hz[0] > 2.0 && r.peak_torque_nm > 7.0, "{:?} {}", r.band_hz, r.peak_torque_nm);
     assert!((r.fit.inertia_kgm2 / M22 - 1.0).abs() < 0.05, "{:?}", r.fit);
+}
+
+#[test]
+fn a_recording_keeps_one_cycle_in_n_and_ends_by_itself_after_its_duration() {
+    let daemon = Daemon::start();
+    let mut c = daemon.client();
+    let start =
+        RecordParams { duration_s: Some(0.5), decimate: Some(10), ..RecordParams::start(Some("short.csv".into())) };
+    let file = c.request(&start).unwrap().file;
+    wait_for(&mut c, "the recording to end by itself", |s| s.recording.is_none());
+    let text = std::fs::read_to_string(&file).unwrap();
+    let times: Vec<f64> =
+        text.lines().skip(1).map(|l| l.split(',').nth(1).expect("t_s").parse().expect("a number")).collect();
+    // 0.5 s at 1 kHz, one cycle in ten: 50 rows 10 ms apart.
+    assert_eq!(times.len(), 50, "{} rows", times.len());
+    assert!(times.windows(2).all(|w| ((w[1] - w[0]) - 0.01).abs() < 1e-9), "{times:?}");
+    let e = c.request(&RecordParams::stop()).unwrap_err().to_string();
+    assert!(e.contains("not recording"), "{e}");
 }

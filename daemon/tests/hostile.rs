@@ -4,9 +4,7 @@
 #![cfg(feature = "sim")]
 
 use scarad::client::{Client, ClientError};
-use scarad::protocol::{
-    ArmState, EStop, ErrorCode, ErrorObject, GetStatus, RecordAction, RecordParams, Request, Response,
-};
+use scarad::protocol::{ArmState, EStop, ErrorCode, ErrorObject, GetStatus, RecordParams, Request, Response};
 use scarad::server::{ESTOP_WINDOW, ESTOP_WINDOWS, MAX_CONNECTIONS};
 use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
 use std::os::unix::net::UnixStream;
@@ -249,8 +247,8 @@ fn a_recording_never_replaces_a_file_nor_follows_a_link() {
     let daemon = Daemon::start();
     let dir = daemon._dir.path();
     let mut c = daemon.client();
-    let start = |name: &str| RecordParams { action: RecordAction::Start, name: Some(name.into()) };
-    let stop = RecordParams { action: RecordAction::Stop, name: None };
+    let start = |name: &str| RecordParams::start(Some(name.into()));
+    let stop = RecordParams::stop();
     c.request(&start("run.csv")).unwrap();
     std::thread::sleep(Duration::from_millis(50));
     let rows = c.request(&stop).unwrap().rows.unwrap();
@@ -269,9 +267,19 @@ fn a_recording_never_replaces_a_file_nor_follows_a_link() {
     assert!(e.code == ErrorCode::Rejected && e.message.contains("link.csv exists"), "{}", e.message);
     assert_eq!(std::fs::read_to_string(&target).unwrap(), "precious");
 
-    for name in ["../up.csv", "sub/run.csv", "..", ""] {
+    for name in ["../up.csv", "sub/run.csv", "..", "", "a.svg", "run.csv.txt", ".csv"] {
         let e = refused(c.request(&start(name)));
-        assert!(e.code == ErrorCode::InvalidParams && e.message.contains("not a plain file name"), "{name}: {e:?}");
+        assert!(
+            e.code == ErrorCode::InvalidParams && e.message.contains("not a plain .csv file name"),
+            "{name}: {e:?}"
+        );
     }
+    for (duration_s, decimate) in
+        [(Some(0.0), None), (Some(-1.0), None), (Some(1e9), None), (None, Some(0)), (None, Some(10_001))]
+    {
+        let e = refused(c.request(&RecordParams { duration_s, decimate, ..start("other.csv") }));
+        assert_eq!(e.code, ErrorCode::InvalidParams, "{duration_s:?} {decimate:?}: {e:?}");
+    }
+    assert!(!dir.join("other.csv").exists(), "a refused recording creates no file");
     assert!(c.request(&GetStatus {}).unwrap().recording.is_none(), "nothing is recording");
 }

@@ -41,7 +41,10 @@ fn recorded(file: &Path) -> Vec<(f64, [f64; 2], [f64; 2])> {
 }
 
 fn record(daemon: &mut InProcess, action: RecordAction, name: Option<&str>) {
-    daemon.client.request(&RecordParams { action, name: name.map(Into::into) }).unwrap();
+    daemon
+        .client
+        .request(&RecordParams { action, name: name.map(Into::into), duration_s: None, decimate: None })
+        .unwrap();
 }
 
 /// The real arm's configuration (systemd/scarad.toml): its controller and its limits.

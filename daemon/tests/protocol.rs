@@ -9,9 +9,9 @@ use scarad::config::SdoType;
 use scarad::identify::{IdentifyReport, RawSamples, ResponsePoint};
 use scarad::protocol::{
     ArmState, BusStatus, Disable, Done, EStop, Enable, EncoderZero, ErrorCode, ErrorObject, Fault, GetStatus, Home,
-    IdentifyParams, JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordAction,
-    RecordParams, Recording, Request, Reset, Response, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status,
-    Stop, StopCategory, SubscribeParams, TaughtZero, Telemetry, ZeroParams,
+    IdentifyParams, JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams,
+    Recording, Request, Reset, Response, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status, Stop,
+    StopCategory, SubscribeParams, TaughtZero, Telemetry, ZeroParams,
 };
 use scarad_control::identify::JointFit;
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, PathSpec};
@@ -293,7 +293,7 @@ fn every_method_round_trips_with_its_json() {
         IdentifyParams { joint: 2, amplitude_nm: Some(6.0), band_hz: Some([2.0, 40.0]), duration_s: Some(5.0) };
     let identify_json = json!({ "joint": 2, "amplitude_nm": 6.0, "band_hz": [2.0, 40.0], "duration_s": 5.0 });
     method("identify", identify, identify_json, report, report_json);
-    let start = RecordParams { action: RecordAction::Start, name: Some("run.csv".into()) };
+    let start = RecordParams::start(Some("run.csv".into()));
     let started = Recording { file: "/tmp/run.csv".into(), rows: None };
     method(
         "record",
@@ -302,7 +302,7 @@ fn every_method_round_trips_with_its_json() {
         started,
         json!({ "file": "/tmp/run.csv" }),
     );
-    let stop = RecordParams { action: RecordAction::Stop, name: None };
+    let stop = RecordParams::stop();
     let stopped = Recording { file: "/tmp/run.csv".into(), rows: Some(1200) };
     method("record", stop, json!({ "action": "stop" }), stopped, json!({ "file": "/tmp/run.csv", "rows": 1200 }));
     method("home", Home {}, json!({}), Done {}, json!({}));

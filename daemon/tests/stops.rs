@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use scarad::client::Client;
-use scarad::protocol::{ArmState, Fault, MoveParams, RecordAction, RecordParams, StopCategory};
+use scarad::protocol::{ArmState, Fault, MoveParams, RecordParams, StopCategory};
 use scarad_control::{ArmModel, JointVector, MotionKind};
 use scarad_drivers::cia402::DriveState;
 use serde_json::json;
@@ -62,7 +62,7 @@ const TORQUE_LIMIT_NM: [f64; 2] = [115.0, 15.0];
 /// Starts a joint-1 move at 2 rad/s, recorded, and waits until it cruises.
 fn cruise_joint_1(daemon: &Daemon, c: &mut Client, name: &str) {
     enable(c);
-    c.request(&RecordParams { action: RecordAction::Start, name: Some(name.into()) }).unwrap();
+    c.request(&RecordParams::start(Some(name.into()))).unwrap();
     let q2 = telemetry(c).q_rad[1].to_degrees();
     // At a quarter of joint 1's 8 rad/s limit.
     c.request(&MoveParams { joint_deg: Some([150.0, q2]), speed_scale: Some(0.25), ..MoveParams::default() }).unwrap();
@@ -92,7 +92,7 @@ fn a_following_error_while_moving_stops_joint_1_within_the_braking_distance_of_i
     let t = wait_state(&mut c, ArmState::Fault);
     assert!(matches!(t.fault, Some(Fault::FollowingError { .. })), "{t:?}");
     wait_for(&mut c, "holding after the stop", |s| s.telemetry.is_some_and(|t| t.motion == MotionKind::Hold));
-    c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
+    c.request(&RecordParams::stop()).unwrap();
     let (travelled, allowed, v0) = Joint1::read(&daemon._dir.path().join("following.csv")).braking("fault", 50.0);
     assert!(v0.abs() > 0.5, "braked from {v0} rad/s");
     assert!(travelled <= 1.2 * allowed, "{travelled:.4} rad past the stop, {allowed:.4} rad allowed");
@@ -103,7 +103,7 @@ fn a_50_kg_payload_mid_path_ends_in_a_controlled_stop_and_a_fault_within_the_set
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.request(&RecordParams { action: RecordAction::Start, name: Some("heavy.csv".into()) }).unwrap();
+    c.request(&RecordParams::start(Some("heavy.csv".into()))).unwrap();
     // paper-line's route, slower (in lockstep the simulated time runs ahead of the test's),
     // planned to take length/speed + speed/accel.
     let (length, speed, accel) = (0.8, 0.5, 5.0);
@@ -116,7 +116,7 @@ fn a_50_kg_payload_mid_path_ends_in_a_controlled_stop_and_a_fault_within_the_set
     reset_after_the_stop(&mut c);
     let t = wait_state(&mut c, ArmState::Disabled);
     assert_eq!(t.stop_category, None);
-    c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
+    c.request(&RecordParams::stop()).unwrap();
     let mut reader = csv::Reader::from_path(daemon._dir.path().join("heavy.csv")).unwrap();
     let rows: Vec<(String, f64)> =
         reader.records().map(|r| r.unwrap()).map(|r| (r[2].to_string(), r[1].parse().unwrap())).collect();
@@ -178,7 +178,7 @@ fn the_brakes_open_before_a_motion_and_close_before_the_torque_goes_off() {
     let t = wait_for(&mut c, "the drives off", |s| s.telemetry.as_ref().is_some_and(|t| off(t) || t.t_s > within));
     assert!(t.telemetry.as_ref().is_some_and(off), "{:?}", t.telemetry);
     assert_eq!(brakes_hold(&daemon), [true, true], "{:?}", daemon.query_drives());
-    c.request(&RecordParams { action: RecordAction::Stop, name: None }).unwrap();
+    c.request(&RecordParams::stop()).unwrap();
     let j = Joint1::read(&daemon._dir.path().join("brakes.csv"));
     let first = |state: &str| j.state.iter().position(|s| s == state).unwrap_or_else(|| panic!("never {state}"));
     let (stopping, disabling, disabled) = (first("stopping"), first("disabling"), first("disabled"));

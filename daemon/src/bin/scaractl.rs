@@ -488,13 +488,16 @@ impl Session {
 
     fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
         match action {
-            RecordAction::Start { name } => {
-                let recording = self.request(&RecordParams { action: protocol::RecordAction::Start, name })?;
+            RecordAction::Start { name, duration, decimate } => {
+                let params =
+                    RecordParams { action: protocol::RecordAction::Start, name, duration_s: duration, decimate };
+                let recording = self.request(&params)?;
                 let file = recording.file.display();
                 self.show(&recording, format!("recording to {file}; `scaractl record stop` ends it"))
             }
             RecordAction::Stop => {
-                let recording = self.request(&RecordParams { action: protocol::RecordAction::Stop, name: None })?;
+                let stop = RecordParams::stop();
+                let recording = self.request(&stop)?;
                 let (file, rows) = (recording.file.display(), recording.rows.map_or("?".into(), |r| r.to_string()));
                 self.show(&recording, format!("wrote {file} ({rows} rows)"))
             }

@@ -218,14 +218,32 @@ pub enum RecordAction {
 }
 
 /// `record`: telemetry to a CSV file in the daemon's recording directory.
-#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordParams {
     /// Start or stop.
     pub action: RecordAction,
-    /// Start: a plain file name; default `scarad-UNIXTIME.csv`.
+    /// Start: a plain file name ending in `.csv`; default `scarad-UNIXTIME.csv`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
+    /// Start: stop after this long (s, of the arm's time); default at `stop`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
+    /// Start: keep one cycle in this many (1 to 10 000); default every cycle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decimate: Option<u32>,
+}
+
+impl RecordParams {
+    /// Start recording into `name` (or the default), every cycle until `stop`.
+    pub fn start(name: Option<String>) -> Self {
+        RecordParams { action: RecordAction::Start, name, duration_s: None, decimate: None }
+    }
+
+    /// Stop recording.
+    pub fn stop() -> Self {
+        RecordParams { action: RecordAction::Stop, name: None, duration_s: None, decimate: None }
+    }
 }
 
 /// The `record` reply: the file, and once stopped the rows it holds.
