@@ -619,13 +619,16 @@ mod tests {
         std::os::unix::fs::symlink(&target, dir.path().join("link.csv")).unwrap();
         assert!(matches!(recordings.create("link.csv"), Err(CreateError::Exists(_))));
         assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep");
-        std::fs::create_dir(dir.path().join("sub")).unwrap();
-        assert!(matches!(recordings.create("sub"), Err(CreateError::Exists(_))));
-        let long = "x".repeat(MAX_NAME_BYTES + 1);
-        for name in ["", ".", "..", ".hidden", "a/b", "../up.csv", "line\nbreak", &long] {
+        std::fs::create_dir(dir.path().join("sub.csv")).unwrap();
+        assert!(matches!(recordings.create("sub.csv"), Err(CreateError::Exists(_))));
+        let long = "x".repeat(MAX_NAME_BYTES - 3) + ".csv";
+        let plot = "run.svg";
+        for name in
+            ["", ".", "..", ".hidden.csv", "a/b.csv", "../up.csv", "line\nbreak.csv", &long, plot, ".csv", "run"]
+        {
             assert!(matches!(recordings.create(name), Err(CreateError::Name(_))), "{name:?}");
         }
-        assert!(recordings.create(&"x".repeat(MAX_NAME_BYTES)).is_ok());
+        assert!(recordings.create(&("x".repeat(MAX_NAME_BYTES - 4) + ".csv")).is_ok());
     }
 
     #[test]
