@@ -3,7 +3,7 @@
 
 pub use scarad_config::FileError as ConfigError;
 use scarad_config::{check, in_range, positive, positive_at_most, BadKey, ControllerSection, Rates, Validated};
-use scarad_control::{ControllerConfig, JointVector, TwoLink};
+use scarad_control::{ControllerConfig, JointVector, Mode, TwoLink};
 use scarad_drivers::canopen::eds::{DataType, Eds};
 use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
@@ -20,6 +20,10 @@ use vcan_sim::sim_config::SimConfig;
 /// Without the simulator, `bus.sim` is only read to be refused.
 #[cfg(not(feature = "sim"))]
 type SimConfig = toml::Table;
+
+/// The controller modes the daemon runs: `topp` needs a full rigid-body model of the arm,
+/// which scarad does not have (it is for the offline comparison).
+pub const DAEMON_MODES: [Mode; 4] = [Mode::Pd, Mode::PdDob, Mode::Proposed, Mode::Lookahead];
 
 /// The whole file.
 #[derive(Debug, Clone, Deserialize)]

@@ -5,7 +5,7 @@
 // for the operator, not a link.
 #![allow(missing_docs, rustdoc::broken_intra_doc_links)]
 
-use crate::config::SdoType;
+use crate::config::{SdoType, DAEMON_MODES};
 use crate::protocol::JogSpaceName;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::error::ErrorKind;
@@ -76,8 +76,9 @@ before and after. Until the joints are homed scarad does not enable the arm. Ctr
     Home,
     /// Switch the controller (while disabled or holding)
     Mode {
-        /// pd: PD only; pd-dob: PD with the disturbance observer; proposed: also the
-        /// acceleration modifier
+        /// lookahead (the default): PD with the disturbance observer, the path's speed scaled
+        /// ahead to stay within the torque limits; proposed: the paper's acceleration modifier
+        /// instead; pd-dob: PD with the disturbance observer; pd: PD only
         #[arg(value_parser = mode())]
         mode: Mode,
     },
@@ -437,8 +438,9 @@ fn rate_hz(text: &str) -> Result<f64, String> {
     number(text).and_then(|v| if (1.0..=100.0).contains(&v) { Ok(v) } else { Err("must be in 1..=100".into()) })
 }
 
+/// The modes the daemon runs, by name.
 fn mode() -> impl TypedValueParser<Value = Mode> {
-    PossibleValuesParser::new(Mode::ALL.map(|m| m.name())).try_map(|name| name.parse::<Mode>())
+    PossibleValuesParser::new(DAEMON_MODES.map(|m| m.name())).try_map(|name| name.parse::<Mode>())
 }
 
 /// A jog, checked against its space.

@@ -152,9 +152,9 @@ pub fn t_s(status: &Status) -> f64 {
     status.telemetry.as_ref().map_or(0.0, |t| t.t_s)
 }
 
-/// Every mode the daemon runs: `topp` needs a full arm model, which scarad does not have.
+/// Every mode the daemon runs ([`DAEMON_MODES`](crate::config::DAEMON_MODES)).
 pub fn daemon_modes() -> impl Iterator<Item = Mode> + Clone {
-    Mode::ALL.into_iter().filter(|m| *m != Mode::Topp)
+    crate::config::DAEMON_MODES.into_iter()
 }
 
 /// Enables the arm in `mode` and brings it to the scenario's start point, at rest (or stops

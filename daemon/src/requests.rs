@@ -309,7 +309,17 @@ impl Validator {
                     }
                 };
                 if !within || v.iter().any(|x| !x.is_finite()) {
-                    return Err(format!("jog velocity {:?} exceeds the {:?} speed limits", [v[0], v[1]], p.space));
+                    let limit = match p.space {
+                        JogSpaceName::Joint => format!(
+                            "the joint speed limits {:.3}, {:.3} rad/s ({:.1}, {:.1} °/s)",
+                            self.joint_speed[0],
+                            self.joint_speed[1],
+                            self.joint_speed[0].to_degrees(),
+                            self.joint_speed[1].to_degrees()
+                        ),
+                        JogSpaceName::Cartesian => format!("the tip speed limit {:.3} m/s", self.tip_speed),
+                    };
+                    return Err(format!("jog velocity {:?} exceeds {limit}", [v[0], v[1]]));
                 }
                 let lease_ms = p.lease_ms.unwrap_or(DEFAULT_LEASE_MS);
                 if lease_ms == 0 || lease_ms > 5000 {
@@ -386,6 +396,25 @@ mod tests {
     /// Joint 1 at 175°, past its upper soft limit of 170°.
     fn outside() -> JointVector<2> {
         JointVector::<2>::new(175f64.to_radians(), 90f64.to_radians())
+    }
+
+    #[test]
+    fn a_jog_over_the_speed_limits_says_the_limits() {
+        let (v, now) = (validator(), Instant::now());
+        let inside = JointVector::<2>::new(0.0, 1.0);
+        let e = v.jog(&jog([100.0, 0.0], None), &inside, now).unwrap_err();
+        let limit = v.joint_speed;
+        let says = format!(
+            "jog velocity [100.0, 0.0] exceeds the joint speed limits {:.3}, {:.3} rad/s ({:.1}, {:.1} °/s)",
+            limit[0],
+            limit[1],
+            limit[0].to_degrees(),
+            limit[1].to_degrees()
+        );
+        assert_eq!(e, says);
+        let tip = JogParams { space: JogSpaceName::Cartesian, ..jog([5.0, 0.0], None) };
+        let e = v.jog(&tip, &inside, now).unwrap_err();
+        assert_eq!(e, format!("jog velocity [5.0, 0.0] exceeds the tip speed limit {:.3} m/s", v.tip_speed));
     }
 
     #[test]

@@ -511,3 +511,12 @@ fn the_client_writes_the_request_lines_and_reads_the_replies_as_pinned() {
         ]
     );
 }
+
+#[test]
+fn a_drive_fault_says_its_emcy_codes_meaning() {
+    let shown = |code| Fault::DriveFault { node: 2, code }.to_string();
+    assert_eq!(shown(0x2310), "drive 2 fault: EMCY 0x2310 continuous over-current (motor side)");
+    assert_eq!(shown(0x8250), "drive 2 fault: EMCY 0x8250 RPDO timeout");
+    assert_eq!(shown(0x4381), "drive 2 fault: EMCY 0x4381 temperature error", "its class where the code is not listed");
+    assert_eq!(shown(0), "drive 2 fault: it left Operation Enabled by itself (no EMCY)");
+}

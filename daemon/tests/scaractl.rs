@@ -544,6 +544,8 @@ fn bad_numbers_and_bad_scenarios_are_refused_before_connecting() {
         (&["line", "0.4"][..], "<X,Y>"),
         (&["jog", "--joint", "1", "--velocity", "0.1,0.2"][..], "--velocity"),
         (&["jog", "--cartesian", "--step", "0.1"][..], "--step"),
+        // Only the modes the daemon runs: topp needs a full model of the arm.
+        (&["mode", "topp"][..], "[possible values: pd, pd-dob, proposed, lookahead]"),
     ] {
         let ran = scaractl(&[&["--socket", "/nonexistent.sock"][..], args].concat());
         assert_eq!(ran.code, Some(2), "{args:?}: {ran:?}");

@@ -2,6 +2,7 @@
 //! cycle's telemetry record, as the status document carries them.
 
 use scarad_control::{Mode, MotionKind};
+use scarad_drivers::canopen::emcy::describe_error_code;
 use scarad_drivers::cia402::DriveState;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -210,7 +211,12 @@ impl Fault {
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            Fault::DriveFault { node, code } => write!(f, "drive {node} fault (EMCY {code:#06x})"),
+            Fault::DriveFault { node, code: 0 } => {
+                write!(f, "drive {node} fault: it left Operation Enabled by itself (no EMCY)")
+            }
+            Fault::DriveFault { node, code } => {
+                write!(f, "drive {node} fault: EMCY {code:#06x} {}", describe_error_code(code))
+            }
             Fault::DriveLost { node } => write!(f, "drive {node} lost: no heartbeat"),
             Fault::MissingTpdo { node, cycles } => write!(f, "drive {node}: TPDO missing for {cycles} cycles"),
             Fault::BusOff => write!(f, "CAN bus-off"),
