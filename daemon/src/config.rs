@@ -910,7 +910,7 @@ mod tests {
     fn the_shipped_real_arm_configuration_loads_with_or_without_the_simulator() {
         let config = Config::parse(REAL_ARM, Path::new("systemd/scarad.toml")).unwrap();
         assert_eq!(config.bus.kind, BusKind::Socketcan);
-        assert_eq!(config.controller.mode(), scarad_control::Mode::Lookahead);
+        assert_eq!(config.controller.mode(), Mode::Lookahead);
     }
 
     #[cfg(not(feature = "sim"))]
