@@ -80,7 +80,10 @@ pub(crate) fn on_the_bus<U: OnTheBus>(user: U) -> anyhow::Result<U::Output> {
     match config.bus.kind {
         BusKind::Socketcan => {
             let interface = config.bus.interface.clone().expect("validated");
-            let bus = SocketCanBus::open(&interface).with_context(|| format!("opening CAN interface {interface}"))?;
+            let bus = SocketCanBus::open(&interface).map_err(|e| match open_hint(&interface, &e) {
+                Some(hint) => anyhow::anyhow!("{e}: {hint}"),
+                None => anyhow::Error::from(e),
+            })?;
             user.run(bus)
         }
         #[cfg(feature = "sim")]
@@ -94,6 +97,21 @@ pub(crate) fn on_the_bus<U: OnTheBus>(user: U) -> anyhow::Result<U::Output> {
         #[cfg(not(feature = "sim"))]
         BusKind::Sim => bail!("this scarad was built without the embedded simulated arm (cargo feature `sim`)"),
     }
+}
+
+/// What to do about a CAN interface that would not open, for the common causes.
+fn open_hint(interface: &str, error: &scarad_drivers::bus::BusError) -> Option<String> {
+    let scarad_drivers::bus::BusError::Open { source, .. } = error else { return None };
+    Some(match source.raw_os_error()? {
+        libc::ENODEV => format!(
+            "there is no interface {interface} (`ip link show` lists them): load the adapter's driver, or for a \
+             virtual bus `modprobe vcan; ip link add dev {interface} type vcan`"
+        ),
+        libc::ENETDOWN => format!("{interface} is down: `ip link set {interface} up type can bitrate 1000000`"),
+        libc::EAFNOSUPPORT => "this kernel has no SocketCAN: `modprobe can can-raw` (CONFIG_CAN)".into(),
+        libc::EACCES | libc::EPERM => "permission denied: run scarad as its user from the systemd unit".into(),
+        _ => return None,
+    })
 }
 
 pub(crate) fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
@@ -366,5 +384,21 @@ impl Signals {
 
     async fn next(&mut self) -> Option<&'static str> {
         self.0.recv().await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_interface_that_does_not_open_gets_a_hint_for_its_cause() {
+        let open = |errno| scarad_drivers::bus::BusError::Open {
+            interface: "can0".into(),
+            source: std::io::Error::from_raw_os_error(errno),
+        };
+        let hint = |errno| super::open_hint("can0", &open(errno)).unwrap_or_default();
+        assert!(hint(libc::ENODEV).starts_with("there is no interface can0"), "{}", hint(libc::ENODEV));
+        assert!(hint(libc::ENETDOWN).contains("ip link set can0 up type can bitrate"), "{}", hint(libc::ENETDOWN));
+        assert!(hint(libc::EAFNOSUPPORT).contains("no SocketCAN"));
+        assert_eq!(super::open_hint("can0", &open(libc::EIO)), None);
     }
 }
