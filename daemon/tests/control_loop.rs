@@ -150,3 +150,33 @@ fn the_cycle_whose_disable_takes_the_torque_off_reports_no_torque() {
     drop(control);
     sim.stop();
 }
+
+#[test]
+fn the_drives_velocities_come_with_velocity_tpdo_and_agree_with_the_estimate() {
+    let (_config, _bus, sim, mut control) =
+        common::control_bench_with(|config| config.drives.velocity_tpdo = [true, true]);
+    control.apply(Command::Enable).unwrap();
+    for _ in 0..60 {
+        control.cycle_once(Instant::now(), Duration::ZERO);
+    }
+    let q0 = scarad_control::JointVector::<2>::new(-0.1057, 1.7822);
+    let limits = scarad_control::JointVector::repeat(2.0);
+    let to = q0 + scarad_control::JointVector::<2>::new(0.5, -0.5);
+    let joint_move = scarad_control::JointMove::new(q0, to, &limits, &(limits * 10.0)).unwrap();
+    control.apply(Command::Start(Motion::Joint(joint_move))).unwrap();
+    let moving: Vec<Telemetry> = (0..400)
+        .map(|_| control.cycle_once(Instant::now(), Duration::ZERO))
+        .filter(|t| t.qd_rad_s[1].abs() > 0.5)
+        .collect();
+    assert!(moving.len() > 100, "{} cycles moving", moving.len());
+    for t in &moving {
+        for j in 0..2 {
+            let measured = t.drive_velocity_rad_s[j].expect("TPDO2 every cycle");
+            // The drive's velocity is sampled at the SYNC, the estimate is of the same sample:
+            // within the encoder's velocity quantum and the estimator's lag.
+            assert!((measured - t.qd_rad_s[j]).abs() < 0.05 + 0.05 * t.qd_rad_s[j].abs(), "joint {j}: {t:?}");
+        }
+    }
+    drop(control);
+    sim.stop();
+}

@@ -378,26 +378,10 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     assert!(refused.code == Some(0), "homing again from disabled is allowed: {refused:?}");
 
     daemon.ok(&["enable"]);
-    // Both drives send their velocity (TPDO2): as the controller estimates it, while moving.
-    daemon.ok(&["move", "--xy", "0.55,0.1", "--no-wait"]);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let moving = loop {
-        let t = daemon.telemetry();
-        if t.qd_rad_s[1].abs() > 0.2 {
-            break t;
-        }
-        assert!(Instant::now() < deadline, "joint 2 did not move: {t:?}");
-    };
-    for j in 0..2 {
-        let measured = moving.drive_velocity_rad_s[j].expect("a velocity from the drive");
-        assert!(
-            (measured - moving.qd_rad_s[j]).abs() < 0.05 + 0.05 * moving.qd_rad_s[j].abs(),
-            "joint {j}: {moving:?}"
-        );
-    }
-    while daemon.state() != ArmState::Holding {
-        assert!(Instant::now() < deadline, "the move did not end");
-    }
+    // Both drives send their velocity (TPDO2; compared with the estimate while moving in
+    // daemon/tests/control_loop.rs): at rest, none.
+    assert_eq!(daemon.telemetry().drive_velocity_rad_s, [Some(0.0), Some(0.0)]);
+    daemon.ok(&["move", "--xy", "0.55,0.1"]);
     let out = daemon.ok(&["move", "--xy", "0.4,0.4"]);
     assert!(out.starts_with("move: done, holding at x 0.4000 m, y 0.4000 m"), "{out}");
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
