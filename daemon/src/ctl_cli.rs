@@ -103,7 +103,8 @@ the daemon brings the arm to rest when the lease lapses.
     },
     /// Plot a recording as SVG files (local: no daemon needed)
     #[command(long_about = "Plot the first line motion (`line` or `path`) of a recording as SVG files, and print
-its metrics (deviation from the line, end error, arrival, saturation).
+its metrics (deviation from the line, end error, arrival, saturation); or, with --signals,
+time plots of the signals named, for any recording.
 
 --out is a directory: plot writes path.svg (tip path), deviation.svg (deviation along the
 path) and MODE-speed.svg, MODE-torque.svg into it, the plots of `scarad demo`.
@@ -347,8 +348,14 @@ pub struct PlotArgs {
     pub path: Option<PathBuf>,
     /// Torque limits drawn on the torque plots (N m) [default: the scenario's amplifier
     /// limits with --path, else the simulated arm's, 115,15]
-    #[arg(long, value_name = "T1,T2", value_parser = pair)]
+    #[arg(long, value_name = "T1,T2", value_parser = pair, conflicts_with = "signals")]
     pub torque_limit_nm: Option<[f64; 2]>,
+    /// Time plots of these signals instead, for any recording (a jog, a move, an
+    /// identification): signals.svg in --out. q1 q2 qd1 qd2 q_est1 q_est2 q_set1 q_set2 (°, °/s),
+    /// tau1 tau2 dhat1 dhat2 (N m), tip_x tip_y ref_x ref_y (m), ref_speed mod_speed (m/s),
+    /// alpha, latency compute (µs), tip_mass (kg)
+    #[arg(long, value_name = "NAME,…", value_delimiter = ',', conflicts_with = "path")]
+    pub signals: Option<Vec<String>>,
 }
 
 #[derive(Args)]

@@ -400,6 +400,81 @@ impl Header {
     }
 }
 
+/// The signals `plot --signals` draws: a short name, its column, its unit on the plot and the
+/// factor from the column's unit to it (joint angles in degrees, as scaractl shows them).
+const SIGNALS: [(&str, &str, &str, f64); 22] = [
+    ("q1", "q1_rad", "°", DEGREES),
+    ("q2", "q2_rad", "°", DEGREES),
+    ("qd1", "qd1_rad_s", "°/s", DEGREES),
+    ("qd2", "qd2_rad_s", "°/s", DEGREES),
+    ("q_est1", "q_est1_rad", "°", DEGREES),
+    ("q_est2", "q_est2_rad", "°", DEGREES),
+    ("q_set1", "qd1_set_rad", "°", DEGREES),
+    ("q_set2", "qd2_set_rad", "°", DEGREES),
+    ("tau1", "tau1_nm", "N m", 1.0),
+    ("tau2", "tau2_nm", "N m", 1.0),
+    ("dhat1", "dhat1_nm", "N m", 1.0),
+    ("dhat2", "dhat2_nm", "N m", 1.0),
+    ("tip_x", "tip_x_m", "m", 1.0),
+    ("tip_y", "tip_y_m", "m", 1.0),
+    ("ref_x", "ref_x_m", "m", 1.0),
+    ("ref_y", "ref_y_m", "m", 1.0),
+    ("ref_speed", "ref_speed_m_s", "m/s", 1.0),
+    ("mod_speed", "mod_speed_m_s", "m/s", 1.0),
+    ("alpha", "alpha", "1", 1.0),
+    ("latency", "latency_us", "µs", 1.0),
+    ("compute", "compute_us", "µs", 1.0),
+    ("tip_mass", "identified_tip_mass_kg", "kg", 1.0),
+];
+const DEGREES: f64 = 180.0 / std::f64::consts::PI;
+
+/// The names `plot --signals` takes.
+pub fn signal_names() -> impl Iterator<Item = &'static str> {
+    SIGNALS.iter().map(|s| s.0)
+}
+
+/// The signals `names` (short names, [`signal_names`]) of every row of `file`, against its time
+/// from the first row, in their plot units. An unknown name, or one the recording lacks, is
+/// refused naming it.
+pub fn read_signals(file: &Path, names: &[String]) -> anyhow::Result<Vec<scarad_record::TimeSignal>> {
+    let wanted = names
+        .iter()
+        .map(|name| {
+            SIGNALS.iter().find(|s| s.0 == name).ok_or_else(|| {
+                let known: Vec<&str> = signal_names().collect();
+                anyhow::anyhow!("no signal `{name}`; the signals are {}", known.join(", "))
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let context = || format!("reading the recording {}", file.display());
+    let mut reader = csv::Reader::from_path(file).with_context(context)?;
+    let header = Header::new(reader.headers().with_context(context)?).with_context(context)?;
+    if let Some((name, column, ..)) = wanted.iter().find(|s| !header.0.contains_key(s.1)) {
+        bail!("{}: the recording has no `{column}` (signal `{name}`): it was made by an older scarad", file.display());
+    }
+    let mut signals: Vec<scarad_record::TimeSignal> = wanted
+        .iter()
+        .map(|(name, _, unit, _)| scarad_record::TimeSignal {
+            name: (*name).into(),
+            y_label: format!("{name} ({unit})"),
+            points: Vec::new(),
+        })
+        .collect();
+    let mut t0 = None;
+    for record in reader.records() {
+        let record = record.with_context(context)?;
+        let at = || format!("{}: line {}", file.display(), record.position().map_or(0, |p| p.line()));
+        let t = header.number(&record, "t_s").with_context(at)?;
+        let t0 = *t0.get_or_insert(t);
+        for (signal, (_, column, _, factor)) in signals.iter_mut().zip(&wanted) {
+            if let Some(v) = header.optional(&record, column).with_context(at)? {
+                signal.points.push((t - t0, v * factor));
+            }
+        }
+    }
+    Ok(signals)
+}
+
 /// The samples of joint `joint` (0-based) over the first identification in `file`, and the
 /// control period (s).
 pub fn read_identification(file: &Path, joint: usize) -> anyhow::Result<(crate::identify::Samples, f64)> {

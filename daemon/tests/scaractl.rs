@@ -611,3 +611,24 @@ fn identify_plots_writes_the_config_and_reads_its_recording_back() {
     let offline = scaractl(&["identify", "--from-csv", csv.to_str().unwrap(), "--joint", "2"]);
     assert_eq!(number_after(offline.ok(), "M̂22 ="), measured, "{offline:?}");
 }
+
+#[test]
+fn plot_draws_time_plots_of_the_signals_of_a_jog_recording() {
+    let daemon = Daemon::start();
+    daemon.ok(&["record", "start", "--name", "jog.csv"]);
+    daemon.ok(&["enable"]);
+    daemon.ok(&["jog", "--joint", "1", "--step", "0.1"]);
+    daemon.ok(&["record", "stop"]);
+    let recording = daemon.dir.path().join("jog.csv");
+    let out = daemon.dir.path().join("plots");
+    let (file, plots) = (recording.to_str().unwrap(), out.to_str().unwrap());
+    let said = daemon.ok(&["plot", file, "--out", plots, "--signals", "q1,qd1,tau1,dhat1"]);
+    assert!(said.starts_with("wrote ") && said.contains("signals.svg (q1, qd1, tau1, dhat1 over "), "{said}");
+    let svg = std::fs::read_to_string(out.join("signals.svg")).unwrap();
+    for label in ["jog.csv: q1", "q1 (°)", "qd1 (°/s)", "tau1 (N m)", "dhat1 (N m)"] {
+        assert!(svg.contains(label), "no {label} in the plot");
+    }
+    let refused = daemon.ctl(&["plot", file, "--out", plots, "--signals", "q1,torque"]);
+    assert_eq!(refused.code, Some(1), "{refused:?}");
+    assert!(refused.stderr.contains("no signal `torque`; the signals are q1, q2, qd1"), "{}", refused.stderr);
+}

@@ -7,6 +7,8 @@ mod plots;
 mod report;
 mod run;
 
-pub use plots::{write_bode_plot, write_run_plots, write_sweep_plot, BodeCurve, PlotResult};
+pub use plots::{
+    write_bode_plot, write_run_plots, write_sweep_plot, write_time_plot, BodeCurve, PlotResult, TimeSignal,
+};
 pub use report::{arrival_cell, metrics_json, metrics_table, ratio_cell, write_csv, ReportRow};
 pub use run::{Record, Run};

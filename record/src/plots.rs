@@ -264,6 +264,34 @@ pub fn write_sweep_plot(
     save_in_style(file, (900, 500), &[Chart { title, x_label, y_label, series: series.collect() }], Style::Points)
 }
 
+/// One signal of a time plot: its name, its unit and its `(t s, value)` samples.
+pub struct TimeSignal {
+    /// The signal's name (`q1`, `tau2`, …): the chart's title and the curve's legend.
+    pub name: String,
+    /// Its axis label, with the unit (`q1 (°)`).
+    pub y_label: String,
+    /// The samples.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Writes `file`: each of `signals` against time, one chart under the other.
+pub fn write_time_plot(file: &Path, title: &str, signals: &[TimeSignal]) -> PlotResult {
+    let titles: Vec<String> = signals.iter().map(|s| format!("{title}: {}", s.name)).collect();
+    let charts: Vec<Chart<'_>> = signals
+        .iter()
+        .zip(&titles)
+        .zip(PALETTE.iter().cycle())
+        .map(|((signal, title), color)| Chart {
+            title,
+            x_label: "t (s)",
+            y_label: &signal.y_label,
+            series: vec![series(signal.name.clone(), *color, signal.points.clone())],
+        })
+        .collect();
+    let height = 60 + 280 * u32::try_from(charts.len()).unwrap_or(u32::MAX / 280);
+    save_in_style(file, (900, height), &charts, Style::Curves)
+}
+
 /// One curve of a Bode plot: `(frequency Hz, magnitude dB, phase °)` per point; measured data
 /// are drawn as dots, a model as a line.
 pub struct BodeCurve {
@@ -326,6 +354,21 @@ mod tests {
         }
         let torque = std::fs::read_to_string(dir.path().join("lookahead-torque.svg")).unwrap();
         assert!(torque.contains("joint 1 torque") && torque.contains("joint 2 torque"));
+    }
+
+    #[test]
+    fn a_time_plot_draws_each_signal_in_its_own_chart() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("time.svg");
+        let signal = |name: &str, unit: &str| TimeSignal {
+            name: name.into(),
+            y_label: format!("{name} ({unit})"),
+            points: vec![(0.0, 0.0), (0.5, 1.0), (1.0, -0.5)],
+        };
+        write_time_plot(&file, "jog.csv", &[signal("q1", "°"), signal("tau1", "N m")]).unwrap();
+        let svg = std::fs::read_to_string(&file).unwrap();
+        assert!(svg.starts_with("<svg"));
+        assert!(svg.contains("jog.csv: q1") && svg.contains("jog.csv: tau1") && svg.contains("tau1 (N m)"), "{svg}");
     }
 
     #[test]

@@ -515,6 +515,22 @@ fn unexpected(s: &Snapshot) -> Failure {
     anyhow::anyhow!("the arm is {}{fault}{hint}", s.state_name()).into()
 }
 
+/// `plot --signals`: time plots of the signals named, in `--out`/signals.svg.
+fn plot_signals(args: &PlotArgs, names: &[String], json: bool) -> Result<(), Failure> {
+    let signals = scarad::recording::read_signals(&args.recording, names)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let file = args.out.join("signals.svg");
+    let title = args.recording.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+    scarad_record::write_time_plot(&file, &title, &signals)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", file.display()))?;
+    let rows = signals.first().map_or(0, |s| s.points.len());
+    let shown = serde_json::json!({ "file": file, "signals": names, "samples": rows });
+    if json {
+        return say(format!("{shown:#}"));
+    }
+    say(format!("wrote {} ({} over {rows} samples)", file.display(), names.join(", ")))
+}
+
 /// `plot`: the recording's run, its metrics on standard output and its SVG plots in `--out`.
 fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
     if args.out.is_file() || args.out.extension().is_some_and(|e| e == "svg") {
@@ -523,6 +539,9 @@ fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
             args.out.display()
         )
         .into());
+    }
+    if let Some(names) = &args.signals {
+        return plot_signals(args, names, json);
     }
     let (run, line, limits) = match &args.path {
         Some(file) => {
