@@ -58,6 +58,7 @@ pub fn run(settings: Settings) -> anyhow::Result<Report> {
     let (rounds, status) = (rounds?, status?);
     stopped?;
     let latency = status.latency.context("the status has no latency samples")?;
+    check_workload(rounds.moves, rounds.faults, started.elapsed())?;
     Ok(Report {
         period_us: settings.period.as_micros() as u64,
         duration_s: started.elapsed().as_secs_f64(),
@@ -68,6 +69,19 @@ pub fn run(settings: Settings) -> anyhow::Result<Report> {
         faults: rounds.faults,
         latency,
     })
+}
+
+/// Latency figures are only those of a working controller: a run whose paper-line moves did
+/// not run, or faulted, is refused with what went wrong instead of being reported.
+fn check_workload(moves: u64, faults: u64, ran: Duration) -> anyhow::Result<()> {
+    if moves == 0 || faults > 0 {
+        anyhow::bail!(
+            "the workload failed ({moves} paper-line moves, {faults} faults in {:.1} s): its latency figures would \
+             not be those of a working controller; see the log (RUST_LOG=info) and run it again on a quieter machine",
+            ran.as_secs_f64()
+        );
+    }
+    Ok(())
 }
 
 impl fmt::Display for Report {
@@ -85,5 +99,20 @@ impl fmt::Display for Report {
              overruns {}",
             l.samples, l.min_us, l.mean_us, l.p50_us, l.p99_us, l.p999_us, l.max_us, self.overruns
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_whose_workload_failed_is_not_reported() {
+        let ran = Duration::from_secs(30);
+        assert!(check_workload(12, 0, ran).is_ok());
+        let e = check_workload(0, 13, ran).unwrap_err().to_string();
+        assert!(e.starts_with("the workload failed (0 paper-line moves, 13 faults in 30.0 s)"), "{e}");
+        assert!(check_workload(12, 1, ran).is_err(), "a fault");
+        assert!(check_workload(0, 0, ran).is_err(), "no move");
     }
 }
