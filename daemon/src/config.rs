@@ -9,7 +9,7 @@ use scarad_drivers::canopen::sdo::ObjectAddr;
 use scarad_drivers::canopen::NodeId;
 use scarad_drivers::cia402::{
     encoder_resolution_is_the_drives, Direction, DriveConfig, DriveStop, HoldingBrake, Homing, HomingSpec, Identity,
-    MasterHeartbeat, PositionScale, RpdoTransmission, SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO,
+    MasterHeartbeat, PositionScale, RpdoTransmission, ScaleError, SdoWrite, StartupSdos, TorqueScale, MAX_GEAR_RATIO,
     MAX_STARTUP_SDOS,
 };
 use serde::{Deserialize, Serialize};
@@ -188,6 +188,16 @@ pub struct HomingSection {
 const MAX_HOMING_TIMEOUT_S: f64 = 600.0;
 
 impl DrivesSection {
+    /// Joint `j`'s encoder counts ↔ joint angle: counts per motor revolution, gear, zero and
+    /// direction.
+    pub fn position_scale(&self, j: usize) -> Result<PositionScale, ScaleError> {
+        let direction = match self.direction[j] {
+            DirectionName::Normal => Direction::Normal,
+            DirectionName::Reversed => Direction::Reversed,
+        };
+        PositionScale::geared(self.counts_per_rev[j], self.gear_ratio[j], self.offset_counts[j], direction)
+    }
+
     /// Joint `j`'s homing, if its drive homes it.
     pub fn homing_of(&self, j: usize) -> Option<&HomingSection> {
         self.homing.iter().find(|h| usize::from(h.joint) == j + 1)
@@ -498,9 +508,8 @@ impl Config {
                 RpdoName::Asynchronous => 0,
             },
             encoder_resolution_rad: std::array::from_fn(|j| {
-                let d = &self.drives;
-                let scale = PositionScale::geared(d.counts_per_rev[j], d.gear_ratio[j], 0, Direction::Normal);
-                std::f64::consts::TAU / scale.expect("validated").counts_per_joint_rev()
+                let scale = self.drives.position_scale(j).expect("validated");
+                std::f64::consts::TAU / scale.counts_per_joint_rev()
             }),
         };
         // The daemon knows M̂, not a full rigid-body model: `topp` is for offline comparison.
@@ -511,13 +520,8 @@ impl Config {
     pub fn drive_config(&self, j: usize, master_timeout: Duration) -> Result<DriveConfig, String> {
         let d = &self.drives;
         let node = NodeId::new(d.nodes[j]).map_err(|e| e.to_string())?;
-        let direction = match d.direction[j] {
-            DirectionName::Normal => Direction::Normal,
-            DirectionName::Reversed => Direction::Reversed,
-        };
         let gear = d.gear_ratio[j];
-        let position = PositionScale::geared(d.counts_per_rev[j], gear, d.offset_counts[j], direction)
-            .map_err(|e| e.to_string())?;
+        let position = d.position_scale(j).map_err(|e| e.to_string())?;
         // Read from the drive, the rated torque is replaced at bring-up; until then the limit is
         // 1000 ‰ of a provisional one.
         let rated_mnm = match d.rated_torque_nm {

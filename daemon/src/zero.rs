@@ -9,7 +9,7 @@
 
 use crate::config::{Config, DirectionName};
 use anyhow::{bail, Context};
-use scarad_drivers::cia402::{Direction, PositionScale};
+use scarad_drivers::cia402::PositionScale;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -89,11 +89,7 @@ impl TaughtZeros {
 /// Joint `j`'s position scale as `config` has it, and what a zero must have been taught under.
 fn scale(config: &Config, j: usize) -> anyhow::Result<(PositionScale, (u8, u32, f64, DirectionName))> {
     let d = &config.drives;
-    let direction = match d.direction[j] {
-        DirectionName::Normal => Direction::Normal,
-        DirectionName::Reversed => Direction::Reversed,
-    };
-    let scale = PositionScale::geared(d.counts_per_rev[j], d.gear_ratio[j], d.offset_counts[j], direction)?;
+    let scale = d.position_scale(j)?;
     Ok((scale, (d.nodes[j], d.counts_per_rev[j], d.gear_ratio[j], d.direction[j])))
 }
 
