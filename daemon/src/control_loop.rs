@@ -122,6 +122,12 @@ pub struct ControlLoop<B: CanBus> {
     homing_from: f64,
 }
 
+/// Whether a drive reporting `state` has its power stage off, not only its torque (Switch On
+/// Disabled, Fault, Not Ready).
+fn power_stage_off(state: Option<DriveState>) -> bool {
+    matches!(state, Some(DriveState::SwitchOnDisabled | DriveState::Fault | DriveState::NotReadyToSwitchOn))
+}
+
 /// Under lockstep pacing the loop starts once the drives have sent nothing for this long...
 const LOCKSTEP_QUIET: Duration = Duration::from_millis(20);
 /// ... or this long after the bring-up, whichever comes first.
@@ -314,10 +320,7 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     fn drives_disabled(&self, t: &Telemetry) -> bool {
-        // Switch On Disabled: the power stage is off, not only the torque.
-        t.drive_state.iter().all(|s| {
-            matches!(s, Some(DriveState::SwitchOnDisabled | DriveState::Fault | DriveState::NotReadyToSwitchOn))
-        })
+        t.drive_state.iter().all(|s| power_stage_off(*s))
     }
 
     fn handle_commands(&mut self, queues: &mut Queues) {
@@ -348,10 +351,8 @@ impl<B: CanBus> ControlLoop<B> {
     /// Starts a service SDO transfer; a write that could move the arm only while every drive's
     /// power stage is off, as the drives report it, and the supervisor keeps it off.
     fn start_service(&mut self, axis: usize, request: ServiceRequest, moves_the_arm: bool) -> Result<(), Refusal> {
-        let off = |s: Option<DriveState>| {
-            matches!(s, Some(DriveState::SwitchOnDisabled | DriveState::Fault | DriveState::NotReadyToSwitchOn))
-        };
-        if moves_the_arm && !(self.supervisor.is_off() && (0..2).all(|a| off(self.master.drive_state(a)))) {
+        let drives_off = (0..2).all(|a| power_stage_off(self.master.drive_state(a)));
+        if moves_the_arm && !(self.supervisor.is_off() && drives_off) {
             return Err(Refusal::WrongState {
                 state: self.supervisor.state(),
                 needs: "every drive disabled: this object could move the arm",
