@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use crate::canopen::sdo::command::*;
-use crate::canopen::sdo::{encode_abort, AbortCode, ObjectAddr};
+use crate::canopen::sdo::{
+    encode_abort, expedited_download, expedited_length, request_frame, segment_length, AbortCode, ObjectAddr,
+};
 use crate::canopen::{Cob, NodeId};
 use crate::cia402::SdoWrite;
 use crate::frame::Frame;
@@ -134,12 +136,7 @@ impl ServiceSdo {
         }
         let (command, data) = match request {
             ServiceRequest::Read(_) => (CCS_INITIATE_UPLOAD, [0; 4]),
-            ServiceRequest::Write(w) => {
-                let mut data = [0; 4];
-                data[..w.value().len()].copy_from_slice(w.value());
-                let unused = ((4 - w.value().len()) as u8) << 2;
-                (CCS_INITIATE_DOWNLOAD | unused | EXPEDITED | SIZE_INDICATED, data)
-            }
+            ServiceRequest::Write(w) => expedited_download(w.value()),
         };
         let transfer =
             Transfer { node, request, deadline: now + self.timeout, segment: None, value: ServiceValue::EMPTY };
@@ -186,12 +183,7 @@ impl ServiceSdo {
 
 impl Transfer {
     fn frame(&self, command: u8, data: [u8; 4]) -> Frame {
-        let addr = self.request.addr();
-        let [i0, i1] = addr.index.to_le_bytes();
-        Frame::with_payload(
-            Cob::SdoRequest(self.node).id(),
-            [command, i0, i1, addr.sub, data[0], data[1], data[2], data[3]],
-        )
+        request_frame(self.node, self.request.addr(), command, data)
     }
 
     fn echoes_addr(&self, d: &[u8; 8]) -> bool {
@@ -211,8 +203,7 @@ impl Transfer {
                     return Err(AbortCode::INVALID_COMMAND);
                 }
                 if command & EXPEDITED != 0 {
-                    let len = if command & SIZE_INDICATED != 0 { 4 - usize::from((command >> 2) & 0x3) } else { 4 };
-                    self.value.extend(&d[4..4 + len]);
+                    self.value.extend(&d[4..4 + expedited_length(command)]);
                     return Ok(None);
                 }
                 let announced = (command & SIZE_INDICATED != 0).then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]));
@@ -229,8 +220,7 @@ impl Transfer {
                 if command & TOGGLE != toggle {
                     return Err(AbortCode::TOGGLE_BIT);
                 }
-                let len = 7 - usize::from((command >> 1) & 0x7);
-                if !self.value.extend(&d[1..1 + len]) {
+                if !self.value.extend(&d[1..1 + segment_length(command)]) {
                     return Err(ABORT_OUT_OF_MEMORY);
                 }
                 if command & LAST_SEGMENT == 0 {

@@ -188,6 +188,35 @@ pub fn encode_abort(to: Cob, addr: ObjectAddr, code: AbortCode) -> Frame {
     Frame::with_payload(to.id(), [CS_ABORT, i0, i1, addr.sub, c0, c1, c2, c3])
 }
 
+/// A request frame to `node`'s SDO server: `command` on `addr` with 4 data bytes. (The
+/// service client of the cycle, [`crate::service_sdo`], builds its frames with the same.)
+pub(crate) fn request_frame(node: NodeId, addr: ObjectAddr, command: u8, data: [u8; 4]) -> Frame {
+    let [i0, i1] = addr.index.to_le_bytes();
+    Frame::with_payload(Cob::SdoRequest(node).id(), [command, i0, i1, addr.sub, data[0], data[1], data[2], data[3]])
+}
+
+/// The command and data of an expedited download of `value` (1 to 4 bytes), size indicated.
+pub(crate) fn expedited_download(value: &[u8]) -> (u8, [u8; 4]) {
+    let mut data = [0u8; 4];
+    data[..value.len()].copy_from_slice(value);
+    let unused = ((4 - value.len()) as u8) << 2;
+    (CCS_INITIATE_DOWNLOAD | unused | EXPEDITED | SIZE_INDICATED, data)
+}
+
+/// The data bytes an expedited initiate-upload response `command` carries.
+pub(crate) fn expedited_length(command: u8) -> usize {
+    if command & SIZE_INDICATED != 0 {
+        4 - usize::from((command >> 2) & 0x3)
+    } else {
+        4
+    }
+}
+
+/// The data bytes a segment `command` carries.
+pub(crate) fn segment_length(command: u8) -> usize {
+    7 - usize::from((command >> 1) & 0x7)
+}
+
 /// An SDO client with a per-response timeout.
 #[derive(Clone, Copy, Debug)]
 pub struct SdoClient {
@@ -215,11 +244,7 @@ struct Transfer<'a, B: CanBus> {
 
 impl<B: CanBus> Transfer<'_, B> {
     fn request(&self, cmd: u8, data: [u8; 4]) -> Frame {
-        let [i0, i1] = self.addr.index.to_le_bytes();
-        Frame::with_payload(
-            Cob::SdoRequest(self.node).id(),
-            [cmd, i0, i1, self.addr.sub, data[0], data[1], data[2], data[3]],
-        )
+        request_frame(self.node, self.addr, cmd, data)
     }
 
     fn bus_err(&self, source: BusError) -> SdoError {
@@ -271,8 +296,7 @@ impl<B: CanBus> Transfer<'_, B> {
         self.expect(&d, SCS_INITIATE_UPLOAD, true)?;
         let cmd = d[0];
         if cmd & EXPEDITED != 0 {
-            let len = if cmd & SIZE_INDICATED != 0 { 4 - ((cmd >> 2) & 0x3) as usize } else { 4 };
-            return Ok(d[4..4 + len].to_vec());
+            return Ok(d[4..4 + expedited_length(cmd)].to_vec());
         }
         let announced = (cmd & SIZE_INDICATED != 0).then(|| u32::from_le_bytes([d[4], d[5], d[6], d[7]]) as usize);
         let mut data = Vec::with_capacity(announced.unwrap_or(0).min(4096));
@@ -283,8 +307,7 @@ impl<B: CanBus> Transfer<'_, B> {
             if seg[0] & TOGGLE != toggle {
                 return Err(self.abort(AbortCode::TOGGLE_BIT));
             }
-            let len = 7 - ((seg[0] >> 1) & 0x7) as usize;
-            data.extend_from_slice(&seg[1..1 + len]);
+            data.extend_from_slice(&seg[1..1 + segment_length(seg[0])]);
             if seg[0] & LAST_SEGMENT != 0 {
                 break;
             }
@@ -298,10 +321,8 @@ impl<B: CanBus> Transfer<'_, B> {
 
     fn download(&mut self, value: &[u8]) -> Result<(), SdoError> {
         if value.len() <= 4 {
-            let mut buf = [0u8; 4];
-            buf[..value.len()].copy_from_slice(value);
-            let unused = ((4 - value.len()) as u8) << 2;
-            let d = self.exchange(self.request(CCS_INITIATE_DOWNLOAD | unused | EXPEDITED | SIZE_INDICATED, buf))?;
+            let (command, data) = expedited_download(value);
+            let d = self.exchange(self.request(command, data))?;
             return self.expect(&d, SCS_INITIATE_DOWNLOAD, true);
         }
         let size = u32::try_from(value.len()).unwrap_or(u32::MAX).to_le_bytes();
