@@ -185,7 +185,7 @@ pub struct HomingSection {
 }
 
 /// The longest a homing may be given (s).
-const MAX_HOMING_TIMEOUT_S: f64 = 600.0;
+pub const MAX_HOMING_TIMEOUT_S: f64 = 600.0;
 
 impl DrivesSection {
     /// Joint `j`'s encoder counts ↔ joint angle: counts per motor revolution, gear, zero and

@@ -132,10 +132,10 @@ impl Shared {
             ));
         }
         let raw_counts = counts(&t).expect("checked still");
-        let zero = zero::teach(&self.config, j, raw_counts, p.at_deg).map_err(|e| rejected(format!("{e:#}")))?;
+        let (zero, file) =
+            zero::teach(&self.config, j, raw_counts, p.at_deg).map_err(|e| rejected(format!("{e:#}")))?;
         let mut zeros = self.zero.lock().expect("zero lock");
         zeros[j].next_start_offset_counts = Some(zero.offset_counts);
-        let file = self.config.state.as_ref().expect("teach needs one").directory.join(zero::ZERO_FILE);
         Ok(TaughtZero {
             joint: p.joint,
             raw_counts,

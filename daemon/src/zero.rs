@@ -128,8 +128,8 @@ pub fn apply(config: &mut Config) -> anyhow::Result<TaughtZeros> {
 }
 
 /// Teaches joint `j`'s zero: the encoder, at `raw_counts` now, is at `at_deg`. Stores it for
-/// the next start (the running daemon keeps its zero) and returns it.
-pub fn teach(config: &Config, j: usize, raw_counts: i32, at_deg: f64) -> anyhow::Result<JointZero> {
+/// the next start (the running daemon keeps its zero); returns it and the file it is in.
+pub fn teach(config: &Config, j: usize, raw_counts: i32, at_deg: f64) -> anyhow::Result<(JointZero, PathBuf)> {
     let Some(state) = &config.state else {
         bail!("no state directory is configured (`[state] directory`): there is nowhere to keep a zero")
     };
@@ -143,8 +143,8 @@ pub fn teach(config: &Config, j: usize, raw_counts: i32, at_deg: f64) -> anyhow:
         JointZero { offset_counts, raw_counts, at_deg, node, counts_per_rev, gear_ratio, direction, taught_unix_s };
     let mut zeros = TaughtZeros::load(&state.directory)?;
     zeros.set(j, zero);
-    zeros.store(&state.directory)?;
-    Ok(zero)
+    let file = zeros.store(&state.directory)?;
+    Ok((zero, file))
 }
 
 #[cfg(test)]
@@ -162,7 +162,8 @@ mod tests {
     #[test]
     fn a_taught_zero_reads_its_angle_at_its_count_once_applied() {
         let dir = tempfile::tempdir().unwrap();
-        let taught = teach(&config(dir.path()), 1, -40_000, -90.0).unwrap();
+        let (taught, file) = teach(&config(dir.path()), 1, -40_000, -90.0).unwrap();
+        assert_eq!(file, dir.path().join(ZERO_FILE));
         let mut applied = config(dir.path());
         let zeros = apply(&mut applied).unwrap();
         assert_eq!(zeros.joint(1), Some(&taught));

@@ -716,9 +716,8 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         }
         for (axis, device_type) in device_types.into_iter().enumerate() {
             let since = Instant::now();
-            self.configure(axis, device_type)?;
+            let writes = self.configure(axis, device_type)?;
             let config = &self.drives[axis].config;
-            let writes = config.sdo_writes()?.len() + config.startup.iter().count();
             let (node, rated_mnm) = (config.node, config.torque.rated_mnm());
             progress(BringUpStep::Configured { node, writes, rated_mnm, after: since.elapsed() });
         }
@@ -840,7 +839,8 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         Ok(())
     }
 
-    fn configure(&mut self, axis: usize, device_type: Option<u32>) -> Result<(), BringUpError> {
+    /// Checks and configures one drive; returns the SDO writes it took.
+    fn configure(&mut self, axis: usize, device_type: Option<u32>) -> Result<usize, BringUpError> {
         self.check_identity(axis, device_type)?;
         let node = self.drives[axis].config.node;
         self.nmt(NmtCommand::EnterPreOperational, NmtTarget::Node(node))?;
@@ -859,7 +859,8 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         }
         let config = self.drives[axis].config;
         let sdo = self.sdo;
-        for w in config.sdo_writes()? {
+        let writes = config.sdo_writes()?;
+        for w in &writes {
             sdo.download(&mut Serviced(self), node, w.addr, w.value())?;
         }
         for w in config.startup.iter() {
@@ -873,7 +874,7 @@ impl<B: CanBus, const N: usize> Master<B, N> {
         if mode as i8 != MODE_CST {
             return Err(BringUpError::WrongMode { node, got: mode as i8 });
         }
-        Ok(())
+        Ok(writes.len() + config.startup.iter().count())
     }
 
     fn enable_all(&mut self) -> Result<(), BringUpError> {

@@ -285,11 +285,12 @@ const ESTOP: Simple<EStop> = Simple {
     settle: Settle { done: &[ArmState::EStop], pending: &[], limit: Some(Duration::from_secs(5)) },
     done: "emergency stop: torque off, latched until `scaractl reset`",
 };
-/// Two joints' homing, each at most 600 s.
+/// Two joints' homing, each at most `MAX_HOMING_TIMEOUT_S`.
 const HOMING: Settle = Settle {
     done: &[ArmState::Disabled, ArmState::Fault, ArmState::EStop],
     pending: &[ArmState::Homing],
-    limit: Some(Duration::from_secs(1210)),
+    // Both joints at their longest homing, and the mode changes around them.
+    limit: Some(Duration::from_secs(2 * scarad::config::MAX_HOMING_TIMEOUT_S as u64 + 10)),
 };
 
 const RESET: Simple<Reset> = Simple {
