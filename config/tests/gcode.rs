@@ -65,7 +65,7 @@ fn rounded_square_is_one_blended_motion_of_four_lines() {
     assert_near(*to_m, [0.35, -0.075], 1e-12);
     assert_eq!(square.start_m, *to_m);
     assert_eq!(square.speed_m_s, 0.1);
-    assert_eq!(square.blend_tolerance_m, Some(5e-4));
+    assert_eq!(square.blend_tolerance_m, Some(2e-4));
     let corners: Vec<[f64; 2]> = square.pieces.iter().map(Piece::to_m).collect();
     let expected = [[0.5, -0.075], [0.5, 0.075], [0.35, 0.075], [0.35, -0.075]];
     for (corner, expected) in corners.iter().zip(expected) {

@@ -47,7 +47,9 @@ pub use metrics::{evaluate, MetricSample, PathMetrics, ARRIVAL_TOLERANCE_M, END_
 pub use modifier::{affine_interval, alpha_interval, AccelerationModifier, AlphaInterval, RecoveryGains};
 pub use motion::{Brake, Jog, JogLimits, JogSpace, JointMove, Motion, MotionKind};
 pub use online_model::{CorrectionEstimate, CorrectionEstimator, IDENTIFICATION_BANDWIDTH_RAD_S};
-pub use path::{Path, PathError, PathKind, PathPoint, PathSpec, Segment, MAX_SEGMENTS};
+pub use path::{
+    Path, PathError, PathKind, PathPoint, PathSpec, Segment, JOIN_TOLERANCE_M, MAX_SEGMENTS, TANGENT_TOLERANCE_RAD,
+};
 pub use path_motion::{
     task_sample, Braking, BrakingReplan, PathMotion, PathMotionError, Route, Timing, REPLAN_LATENCY_S,
 };

@@ -14,6 +14,14 @@ use std::f64::consts::PI;
 /// 2n − 3).
 pub const MAX_SEGMENTS: usize = 32;
 
+/// How far apart a piece's end and the next piece's start may be in [`Path::blended`] (m): a
+/// G-code arc ends within 2 µm of its programmed end point, where the next piece starts.
+pub const JOIN_TOLERANCE_M: f64 = 1e-5;
+
+/// The largest change of direction where a piece meets an arc that [`Path::blended`] takes as
+/// tangent (rad, 0.06°): the tip's velocity turns by 0.1 % of the speed there.
+pub const TANGENT_TOLERANCE_RAD: f64 = 1e-3;
+
 /// Why a path could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -32,6 +40,9 @@ pub enum PathError {
         /// Which quantity.
         what: &'static str,
     },
+    /// A line segment's direction is not a unit vector.
+    #[error("a line segment's direction must be a unit vector; its length is {0}")]
+    NotUnit(f64),
     /// An arc's start point is its centre.
     #[error("an arc's start point must differ from its centre")]
     ZeroRadius,
@@ -44,6 +55,13 @@ pub enum PathError {
     /// The polyline turns back on itself at a point; no tangent arc blends a cusp.
     #[error("the polyline reverses direction at point {0}")]
     Reversal(usize),
+    /// Piece `0` does not start where the piece before it ends.
+    #[error("piece {0} does not start where piece {prev} ends", prev = .0 - 1)]
+    Gap(usize),
+    /// The pieces before and after corner `0` (the start of piece `0`) meet at an angle, and
+    /// one of them is an arc: only corners between two lines are blended.
+    #[error("piece {0} meets an arc at an angle: only corners between lines are blended")]
+    Corner(usize),
     /// More segments than a path holds.
     #[error("the path would have {0} segments; at most {MAX_SEGMENTS} are supported")]
     TooManySegments(usize),
@@ -115,6 +133,29 @@ impl Segment {
     /// Fills the unused slots of fixed-capacity arrays.
     const UNUSED: Segment =
         Segment::Line { start: Cartesian::new(0.0, 0.0), direction: Cartesian::new(1.0, 0.0), length_m: 0.0 };
+
+    /// Refuses a segment with a coordinate that is not finite, a direction that is not a unit
+    /// vector, a length or radius that is not positive, or a sweep of more than a turn.
+    fn check(&self) -> Result<(), PathError> {
+        match *self {
+            Segment::Line { start, direction, length_m } => {
+                finite_point("line start", start)?;
+                if !((direction.norm() - 1.0).abs() < 1e-9) {
+                    return Err(PathError::NotUnit(direction.norm()));
+                }
+                positive("line length (m)", length_m).map(drop)
+            }
+            Segment::Arc { center, radius_m, start_angle_rad, sweep_rad } => {
+                finite_point("arc centre", center)?;
+                positive("arc radius (m)", radius_m)?;
+                if !start_angle_rad.is_finite() {
+                    return Err(PathError::NotFinite { what: "arc start angle" });
+                }
+                positive("arc sweep (rad)", sweep_rad.abs())?;
+                positive("2π minus the arc sweep (rad)", 2.0 * PI + 1e-12 - sweep_rad.abs()).map(drop)
+            }
+        }
+    }
 
     /// Length (m).
     pub fn length_m(&self) -> f64 {
@@ -248,73 +289,105 @@ impl Path {
     /// too short for that arc, the arc is made smaller (it then passes closer to the corner):
     /// each arc uses at most half of each segment next to it.
     pub fn polyline(points: &[Cartesian], blend_tolerance_m: f64) -> Result<Path, PathError> {
-        let tolerance = positive("blend tolerance (m)", blend_tolerance_m)?;
         if points.len() < 2 {
             return Err(PathError::TooFewPoints(points.len()));
         }
-        for p in points {
-            finite_point("polyline point", *p)?;
-        }
-        let mut directions = [Cartesian::zeros(); MAX_SEGMENTS + 1];
-        let mut lengths = [0.0; MAX_SEGMENTS + 1];
         let legs = points.len() - 1;
         if legs > MAX_SEGMENTS {
             return Err(PathError::TooManySegments(legs));
         }
+        let mut lines = [Segment::UNUSED; MAX_SEGMENTS];
         for i in 0..legs {
-            let d = points[i + 1] - points[i];
+            let (a, b) = (finite_point("polyline point", points[i])?, finite_point("polyline point", points[i + 1])?);
+            let d = b - a;
             if d.norm() == 0.0 {
                 return Err(PathError::CoincidentPoints(i, i + 1));
             }
-            lengths[i] = d.norm();
-            directions[i] = d / lengths[i];
+            lines[i] = Segment::Line { start: a, direction: d / d.norm(), length_m: d.norm() };
         }
-        // How far each interior corner's arc reaches back and forward from the corner (m).
+        Path::blended(&lines[..legs], blend_tolerance_m)
+    }
+
+    /// The chain of `pieces`, each starting where the one before ends (within
+    /// [`JOIN_TOLERANCE_M`]), with every corner between two lines replaced by the tangent arc
+    /// that passes `blend_tolerance_m` from the corner point (made smaller where the lines are
+    /// short, as in [`Path::polyline`]). A corner next to an arc is not blended: it must be
+    /// tangent within [`TANGENT_TOLERANCE_RAD`], or the chain is refused with
+    /// [`PathError::Corner`] naming it, for the caller to stop there instead.
+    pub fn blended(pieces: &[Segment], blend_tolerance_m: f64) -> Result<Path, PathError> {
+        let tolerance = positive("blend tolerance (m)", blend_tolerance_m)?;
+        let n = pieces.len();
+        if n == 0 {
+            return Err(PathError::TooFewPoints(0));
+        }
+        if n > MAX_SEGMENTS {
+            return Err(PathError::TooManySegments(n));
+        }
+        for piece in pieces {
+            piece.check()?;
+        }
+        // How far the corner before each piece (index k: between k − 1 and k) cuts into the
+        // pieces on either side (m), and the fillet arc's radius and turn there.
         let mut cut = [0.0; MAX_SEGMENTS + 1];
-        let mut arcs = [None; MAX_SEGMENTS + 1];
-        for k in 1..legs {
-            let (a, b) = (directions[k - 1], directions[k]);
-            let cross = a.x * b.y - a.y * b.x;
-            let turn = cross.atan2(a.dot(&b));
-            if turn.abs() < 1e-9 {
-                continue;
+        let mut fillets = [None; MAX_SEGMENTS + 1];
+        for k in 1..n {
+            let (before, after) = (pieces[k - 1].at(f64::INFINITY), pieces[k].at(0.0));
+            if (before.position - after.position).norm() > JOIN_TOLERANCE_M {
+                return Err(PathError::Gap(k));
             }
+            let (a, b) = (before.tangent, after.tangent);
+            let turn = (a.x * b.y - a.y * b.x).atan2(a.dot(&b));
+            let lines = matches!((pieces[k - 1], pieces[k]), (Segment::Line { .. }, Segment::Line { .. }));
             if PI - turn.abs() < 1e-6 {
                 return Err(PathError::Reversal(k));
+            }
+            if !lines {
+                if turn.abs() > TANGENT_TOLERANCE_RAD {
+                    return Err(PathError::Corner(k));
+                }
+                continue;
+            }
+            if turn.abs() < 1e-9 {
+                continue;
             }
             let half = 0.5 * turn.abs();
             // Distance from the corner to the arc's midpoint is r (1/cos(φ/2) − 1).
             let by_tolerance = tolerance / (1.0 / half.cos() - 1.0);
-            let by_room = 0.5 * lengths[k - 1].min(lengths[k]) / half.tan();
+            let by_room = 0.5 * pieces[k - 1].length_m().min(pieces[k].length_m()) / half.tan();
             let radius = by_tolerance.min(by_room);
             cut[k] = radius * half.tan();
-            arcs[k] = Some((radius, turn));
+            fillets[k] = Some((radius, turn));
         }
-        let mut segments = [Segment::UNUSED; 2 * MAX_SEGMENTS + 1];
-        let mut n = 0;
-        for i in 0..legs {
-            let length = lengths[i] - cut[i] - cut[i + 1];
-            if length > 1e-12 {
-                segments[n] = Segment::Line {
-                    start: points[i] + directions[i] * cut[i],
-                    direction: directions[i],
-                    length_m: length,
-                };
-                n += 1;
+        let mut segments = [Segment::UNUSED; 2 * MAX_SEGMENTS];
+        let mut count = 0;
+        let mut push = |segment: Segment| -> Result<(), PathError> {
+            if count == MAX_SEGMENTS {
+                return Err(PathError::TooManySegments(count + 1));
             }
-            if let Some((radius, turn)) = arcs[i + 1] {
-                let a = directions[i];
+            segments[count] = segment;
+            count += 1;
+            Ok(())
+        };
+        for (i, piece) in pieces.iter().enumerate() {
+            match *piece {
+                Segment::Line { start, direction, length_m } => {
+                    let length = length_m - cut[i] - cut[i + 1];
+                    if length > 1e-12 {
+                        push(Segment::Line { start: start + direction * cut[i], direction, length_m: length })?;
+                    }
+                }
+                arc @ Segment::Arc { .. } => push(arc)?,
+            }
+            if let (Some((radius, turn)), Segment::Line { start, direction: a, length_m }) = (fillets[i + 1], *piece) {
                 // The centre is on the inside of the turn, at r from the arc's start point.
                 let inward = Cartesian::new(-a.y, a.x) * turn.signum();
-                let arc_start = points[i + 1] - a * cut[i + 1];
+                let arc_start = start + a * (length_m - cut[i + 1]);
                 let center = arc_start + inward * radius;
                 let r = arc_start - center;
-                segments[n] =
-                    Segment::Arc { center, radius_m: radius, start_angle_rad: r.y.atan2(r.x), sweep_rad: turn };
-                n += 1;
+                push(Segment::Arc { center, radius_m: radius, start_angle_rad: r.y.atan2(r.x), sweep_rad: turn })?;
             }
         }
-        Path::from_segments(&segments[..n])
+        Path::from_segments(&segments[..count])
     }
 
     /// The segments, in order.
@@ -564,6 +637,57 @@ mod tests {
         // Shorter than the polyline by the corner cuts.
         let raw: f64 = points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
         assert!(path.length_m() < raw && path.length_m() > raw - 0.02);
+    }
+
+    /// A slot: two lines joined by tangent half circles, and a corner blended between two of
+    /// its lines; the arcs are kept as they are, the lines' corner is cut.
+    #[test]
+    fn blended_chain_keeps_tangent_arcs_and_blends_line_corners() {
+        let line = |from: Cartesian, to: Cartesian| Segment::Line {
+            start: from,
+            direction: (to - from).normalize(),
+            length_m: (to - from).norm(),
+        };
+        let half_turn = |center: Cartesian, start_angle_rad: f64| Segment::Arc {
+            center,
+            radius_m: 0.05,
+            start_angle_rad,
+            sweep_rad: PI,
+        };
+        let slot = [
+            line(p(0.3, -0.05), p(0.5, -0.05)),
+            half_turn(p(0.5, 0.0), -PI / 2.0),
+            line(p(0.5, 0.05), p(0.4, 0.05)),
+            line(p(0.4, 0.05), p(0.4, 0.15)),
+        ];
+        // Fillets of a few millimetres are beyond the finite differences' accuracy.
+        let tol = 0.01;
+        let path = Path::blended(&slot, tol).unwrap();
+        assert_eq!(path.segments().len(), 5, "{:?}", path.segments());
+        check_derivatives(&path);
+        check_continuity(&path, true);
+        assert_eq!(path.segments()[1], slot[1]);
+        assert!((path.distance(&p(0.4, 0.05)) - tol).abs() < 1e-9);
+        assert!((path.end() - p(0.4, 0.15)).norm() < 1e-12);
+        // The same through `polyline` and `blended`.
+        let points = [p(0.3, 0.3), p(0.6, 0.3), p(0.6, 0.0)];
+        let lines = [line(points[0], points[1]), line(points[1], points[2])];
+        assert_eq!(Path::polyline(&points, tol).unwrap(), Path::blended(&lines, tol).unwrap());
+
+        // A line meeting the arc at a right angle is a corner; a gap is a gap.
+        let kinked = [slot[0], half_turn(p(0.55, -0.05), PI)];
+        assert_eq!(Path::blended(&kinked, tol).unwrap_err(), PathError::Corner(1));
+        let apart = [slot[0], line(p(0.5, -0.049), p(0.6, -0.049))];
+        assert_eq!(Path::blended(&apart, tol).unwrap_err(), PathError::Gap(1));
+        let back = [slot[0], line(p(0.5, -0.05), p(0.4, -0.05))];
+        assert_eq!(Path::blended(&back, tol).unwrap_err(), PathError::Reversal(1));
+        let bad = [Segment::Line { start: p(0.3, 0.0), direction: p(2.0, 0.0), length_m: 0.1 }];
+        assert_eq!(Path::blended(&bad, tol).unwrap_err(), PathError::NotUnit(2.0));
+        // 17 lines zig-zagging need 33 segments with their fillets: one more than a path holds.
+        let corners: Vec<Cartesian> = (0..18).map(|i| p(0.3 + 0.01 * i as f64, 0.01 * (i % 2) as f64)).collect();
+        let zigzag: Vec<Segment> = corners.windows(2).map(|w| line(w[0], w[1])).collect();
+        assert_eq!(Path::blended(&zigzag, 1e-4).unwrap_err(), PathError::TooManySegments(33));
+        assert_eq!(Path::blended(&zigzag[..16], 1e-4).unwrap().segments().len(), 31);
     }
 
     #[test]

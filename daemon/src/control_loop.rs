@@ -120,6 +120,9 @@ pub struct ControlLoop<B: CanBus> {
     homed: [bool; 2],
     /// Where the joint being homed was when its run started (rad, as its encoder read then).
     homing_from: f64,
+    /// The last cycle left the arm at rest with nothing to follow: lockstep then keeps the
+    /// wall clock.
+    idle: bool,
 }
 
 /// Whether a drive reporting `state` has its power stage off, not only its torque (Switch On
@@ -177,6 +180,7 @@ impl<B: CanBus> ControlLoop<B> {
             homing_pending: [false; 2],
             homed: [false; 2],
             homing_from: 0.0,
+            idle: false,
         }
     }
 
@@ -220,6 +224,11 @@ impl<B: CanBus> ControlLoop<B> {
                     Instant::now()
                 }
                 Pacing::Lockstep => {
+                    // While nothing moves, simulated time keeps the wall clock: an idle
+                    // lockstep daemon does not spin.
+                    if self.idle {
+                        sleep_until(deadline);
+                    }
                     let now = Instant::now();
                     deadline = now;
                     now
@@ -237,6 +246,11 @@ impl<B: CanBus> ControlLoop<B> {
                 self.carry_out(effects, None);
             }
             let telemetry = self.cycle_once(woke, latency);
+            self.idle = telemetry.motion == MotionKind::Hold
+                && matches!(
+                    telemetry.state,
+                    ArmState::Disabled | ArmState::Holding | ArmState::Fault | ArmState::EStop
+                );
             self.exchange_replans(queues);
             self.push_telemetry(queues, telemetry, woke);
             if let Some(t) = shutting_down {
@@ -255,7 +269,7 @@ impl<B: CanBus> ControlLoop<B> {
                         deadline += self.period * (behind as u32 + 1);
                     }
                 }
-                Pacing::Lockstep => {}
+                Pacing::Lockstep => deadline += self.period,
             }
         }
     }

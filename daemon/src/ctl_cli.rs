@@ -20,12 +20,13 @@ Examples:
   scaractl move --xy 0.45,0.3              to a tip position (m); waits until it is there
   scaractl line 0.5,0.1 --speed 0.5        a straight line of the tip from where it is
   scaractl path examples/paper-line.toml   a scenario's path and speed profile
+  scaractl run examples/rounded-square.ngc a G-code program, checked whole before it moves
   scaractl jog --joint 1 --velocity 0.2    turn joint 1 at 0.2 rad/s until Ctrl-C
   scaractl record start --name run.csv     ... then `scaractl record stop`
   scaractl plot /var/lib/scarad/recordings/run.csv --out plots
   scaractl identify --joint 2 --at 0,90 --out ident --write-config
 
-Ctrl-C while move, line, path or jog waits stops the arm (controlled stop).
+Ctrl-C while move, line, path, run or jog waits stops the arm (controlled stop).
 Exit status: 0 done; 1 the daemon refused, or the motion did not end holding; 2 bad command
 line, or no daemon at the socket; 130 interrupted.";
 
@@ -96,6 +97,20 @@ the daemon brings the arm to rest when the lease lapses.
     Line(LineArgs),
     /// Follow a path file's path and speed profile ([path] and [profile]; the tip must be at its start)
     Path(PathArgs),
+    /// Run a G-code program (.ngc) from where the tip is; waits until it ends
+    #[command(long_about = "Run a G-code program: the LinuxCNC/RS-274 subset a 2-D arm needs. G0 (straight, at
+--rapid-speed), G1 (line), G2/G3 (arc by I J or R), F (mm/min), G17 G21 G90 G91 G94,
+G64 P (blend tolerance, mm) and G61 (exact stop), G4 P (dwell, s), M2/M30, N, ( ) and ;
+comments. X and Y are the tip's position in millimetres, from the arm's base; the program
+starts where the tip is, on the elbow the arm is on.
+
+The daemon checks the whole program before the arm moves (every line read; every move inside
+the workspace, the soft limits and the singularity margin; every feed within the speed
+limits) and refuses it naming the line. Blended feed moves are one path the arm follows
+without stopping; it stops at a G0, G4 or G61, a change of F or G64, and at a corner next to
+an arc. While it runs, scaractl shows the step, line and the tip's deviation from the path;
+Ctrl-C or `scaractl stop` stops the arm and ends the program.")]
+    Run(RunArgs),
     /// Record telemetry (CSV, one row per control cycle) in the daemon's recording directory
     Record {
         #[command(subcommand)]
@@ -311,6 +326,22 @@ pub struct PathArgs {
 }
 
 #[derive(Args)]
+pub struct RunArgs {
+    /// The program (G-code text, e.g. examples/rounded-square.ngc)
+    #[arg(value_name = "PROGRAM.ngc")]
+    pub file: PathBuf,
+    /// Tip speed of G0 moves (m/s) [default: half the tip speed limit]
+    #[arg(long, value_name = "M_S", value_parser = positive_number)]
+    pub rapid_speed: Option<f64>,
+    /// Tip acceleration of every move (m/s²) [default: half the tip acceleration limit]
+    #[arg(long, value_name = "M_S2", value_parser = positive_number)]
+    pub accel: Option<f64>,
+    /// Check and plan the program, and move nothing
+    #[arg(long)]
+    pub check: bool,
+}
+
+#[derive(Args)]
 pub struct Wait {
     /// Return once the daemon accepted the motion, without waiting for it to end
     #[arg(long)]
@@ -439,6 +470,10 @@ fn seconds(text: &str) -> Result<Duration, String> {
         v if v > 0.0 => Duration::try_from_secs_f64(v).map_err(|e| e.to_string()),
         _ => Err("must be positive".into()),
     }
+}
+
+fn positive_number(text: &str) -> Result<f64, String> {
+    number(text).and_then(|v| if v > 0.0 { Ok(v) } else { Err("must be positive".into()) })
 }
 
 fn rate_hz(text: &str) -> Result<f64, String> {

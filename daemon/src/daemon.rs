@@ -24,7 +24,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The TPDO deadline under lockstep pacing: only a silent simulated drive misses it, so it is
+/// How often the main thread takes the control thread's telemetry and replies: often enough
+/// that a command's answer is not noticeably late, seldom enough that an idle daemon's main
+/// thread sleeps.
+const PUMP_PERIOD: Duration = Duration::from_millis(10);
+
+/// The TPDO deadline under lockstep pacing and on the embedded simulated arm: only a silent
+/// simulated drive misses it, so it is
 /// long enough that a simulator stalled by its machine (a one-CPU User-Mode Linux under load
 /// stalled 150 ms, three 50 ms cycles, and faulted a disabled arm) is not taken for one.
 const LOCKSTEP_TPDO_DEADLINE: Duration = Duration::from_millis(200);
@@ -124,11 +130,18 @@ pub(crate) fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> 
         SdoClient { timeout: Duration::from_millis(config.drives.sdo_timeout_ms), retries: config.drives.sdo_retries };
     // Three heartbeats per consumer time, so one lost frame does not trip the drives.
     m.heartbeat_period = master_timeout / 3;
-    // In lockstep (simulated drives only) a drive that answers the SYNCs is alive: its
-    // process and ours stall each other on a loaded machine, and a late heartbeat there is
-    // not a lost drive. A silent one is still caught by its missing TPDOs.
-    m.tpdo_proves_alive = config.cycle.pacing == Pacing::Lockstep;
+    // In lockstep (simulated drives only), and with the embedded simulated drives, a drive
+    // that answers the SYNCs is alive: its process (or thread) and ours stall each other on a
+    // loaded machine, and a late heartbeat there is not a lost drive. A silent one is still
+    // caught by its missing TPDOs.
+    m.tpdo_proves_alive = simulated_timing(config);
     Ok(m)
+}
+
+/// Whether the drives' answers keep simulated time, not the wall clock's: in lockstep, and on
+/// the embedded simulated arm, which steps once per SYNC whatever the pacing.
+fn simulated_timing(config: &Config) -> bool {
+    config.cycle.pacing == Pacing::Lockstep || config.bus.kind == BusKind::Sim
 }
 
 fn notify(states: &[NotifyState<'_>]) {
@@ -161,11 +174,13 @@ fn build_control_loop<B: CanBus>(config: &Config, bus: B) -> anyhow::Result<Cont
         supervisor: supervisor_config(config, &master),
         homing_timeout: [0, 1].map(|j| config.drives.homing_of(j).map(|h| Duration::from_secs_f64(h.timeout_s))),
     };
-    // In lockstep simulated time does not follow the wall clock: a TPDO is late only when
-    // the simulated drive is silent, so the deadline only bounds how long that takes to see.
-    let tpdo_deadline = match config.cycle.pacing {
-        Pacing::Clock => Duration::from_micros(config.cycle.tpdo_deadline_us),
-        Pacing::Lockstep => LOCKSTEP_TPDO_DEADLINE,
+    // In lockstep simulated time does not follow the wall clock, and the embedded simulated
+    // drives answer each SYNC when their thread gets the CPU: a TPDO is late only when the
+    // simulated drive is silent, so the deadline only bounds how long that takes to see.
+    let tpdo_deadline = if simulated_timing(config) {
+        LOCKSTEP_TPDO_DEADLINE
+    } else {
+        Duration::from_micros(config.cycle.tpdo_deadline_us)
     };
     Ok(ControlLoop::new(master, controller, supervision, config.period(), config.cycle.pacing, tpdo_deadline))
 }
@@ -303,7 +318,8 @@ async fn supervise(
     let watchdog = sd_notify::watchdog_enabled().map(|timeout| timeout / 2);
     let mut last_watchdog = Instant::now();
     let mut cycles_at_watchdog = 0;
-    let mut tick = tokio::time::interval(Duration::from_millis(2));
+    // The telemetry queue holds 16 s of cycles; a command's reply waits for the next pump.
+    let mut tick = tokio::time::interval(PUMP_PERIOD);
     let mut last_state = None;
     while !stop.load(Ordering::Relaxed) {
         tokio::select! {

@@ -24,10 +24,10 @@ impl EmbeddedSim {
         let mut sim_config = config.bus.sim.clone().unwrap_or_default();
         sim_config.time.cycle_hz = config.cycle.rate_hz;
         sim_config.drives.nodes = config.drives.nodes;
-        let mode = match config.cycle.pacing {
-            Pacing::Lockstep => TimeMode::Lockstep,
-            Pacing::Clock => TimeMode::RealTime,
-        };
+        // One step of the plant per SYNC, whatever the pacing: clock-paced SYNCs then keep
+        // it on the wall clock, and the drives never answer late the way a simulated drive on
+        // the wall clock would when the PC is busy (real drives answer in microseconds).
+        let mode = TimeMode::Lockstep;
         let stop = Arc::new(AtomicBool::new(false));
         let stop_thread = Arc::clone(&stop);
         let (requests, injections) = std::sync::mpsc::channel();
@@ -40,7 +40,7 @@ impl EmbeddedSim {
         };
         // Clock-paced, the simulated drives stand in for hardware, which answers on time
         // whatever else the controller PC does: just below the control thread's priority.
-        let priority = (mode == TimeMode::RealTime).then(|| (config.realtime.priority - 1).max(1));
+        let priority = (config.cycle.pacing == Pacing::Clock).then(|| (config.realtime.priority - 1).max(1));
         let thread = std::thread::Builder::new()
             .name("embedded-sim".into())
             .spawn(move || {

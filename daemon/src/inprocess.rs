@@ -18,10 +18,12 @@ pub const SIM_CONFIG: &str = include_str!("../../examples/scarad-sim.toml");
 /// `examples/paper-line.toml`: the paper's experiment.
 pub const PAPER_LINE: &str = include_str!("../../examples/paper-line.toml");
 
-/// The simulated-arm configuration with its socket and recordings in this process's own
-/// temporary places (so that two runs do not meet).
+/// The simulated-arm configuration in lockstep (deterministic, and faster than the wall
+/// clock), with its socket and recordings in this process's own temporary places (so that two
+/// runs do not meet).
 pub fn sim_config() -> anyhow::Result<Config> {
     let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml"))?;
+    config.cycle.pacing = Pacing::Lockstep;
     config.socket.path = std::env::temp_dir().join(format!("scarad-inprocess-{}.sock", std::process::id()));
     Ok(config)
 }

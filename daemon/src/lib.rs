@@ -14,6 +14,7 @@ pub mod client;
 pub mod config;
 pub mod control_loop;
 pub mod ctl_cli;
+pub mod ctl_progress;
 pub mod daemon;
 #[cfg(feature = "sim")]
 pub mod demo;
@@ -29,6 +30,7 @@ pub mod latency;
 pub mod memory;
 pub mod messages;
 pub mod planner;
+pub mod program;
 pub mod protocol;
 pub mod realtime;
 pub mod recording;

@@ -19,10 +19,10 @@ pub use envelope::{Request, Response};
 pub use error::{ErrorCode, ErrorObject};
 pub use methods::{
     Disable, Done, EStop, Enable, GetStatus, Home, IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams,
-    PathParams, RecordAction, RecordParams, Recording, Reset, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams,
-    Stop, SubscribeParams, TaughtZero, ZeroParams,
+    PathParams, ProgramPlan, RecordAction, RecordParams, Recording, Reset, RunParams, SdoReadParams, SdoValue,
+    SdoWriteParams, SetModeParams, Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
-pub use status::{BusStatus, EncoderZero, LatencySummary, Status};
+pub use status::{BusStatus, EncoderZero, LatencySummary, PathProgress, ProgramState, ProgramStatus, Status};
 pub use telemetry::{ArmState, Fault, HomingError, StopCategory, Telemetry};
 
 use serde::de::DeserializeOwned;

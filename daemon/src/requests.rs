@@ -11,8 +11,8 @@ use crate::messages::Command;
 use crate::protocol::{IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams, PathParams};
 use scarad_control::identify::{Identification, IdentifyError, IdentifySpec, EXCURSION_SAFETY};
 use scarad_control::{
-    Cartesian, ControllerConfig, Elbow, Jog, JogLimits, JogSpace, JointMove, JointVector, Mode, Motion, PathMotion,
-    PathSpec, TwoLink,
+    Cartesian, ControllerConfig, Elbow, Jog, JogLimits, JogSpace, JointMove, JointVector, Mode, Motion, Path,
+    PathMotion, PathSpec, TwoLink,
 };
 use std::f64::consts::PI;
 use std::time::{Duration, Instant};
@@ -118,7 +118,7 @@ impl Validator {
 
     /// Refuses any motion but a recovery jog from `from` (rad) with a joint outside its soft
     /// limits, saying how to bring it back.
-    fn check_inside(&self, from: &JointVector<2>) -> Result<(), String> {
+    pub fn check_inside(&self, from: &JointVector<2>) -> Result<(), String> {
         match (0..2).find_map(|j| self.way_back_in(j, from[j]).map(|sign| (j, sign))) {
             None => Ok(()),
             Some((j, sign)) => Err(format!(
@@ -199,30 +199,54 @@ impl Validator {
         if elbow != Elbow::of(from) {
             return Err(format!("the path is for elbow {:?} but the arm is elbow {:?}", elbow, Elbow::of(from)));
         }
-        if !(p.speed_m_s > 0.0 && p.speed_m_s <= self.tip_speed && p.accel_m_s2 > 0.0 && p.accel_m_s2 <= self.tip_accel)
-        {
+        let motion = self.plan_route(path, elbow, p.speed_m_s, p.accel_m_s2, mode, &|s| {
+            if s < path.length_m() {
+                format!("at {s:.3} m along the path")
+            } else {
+                "end point".into()
+            }
+        })?;
+        Ok(Command::Start(Motion::Path(motion)))
+    }
+
+    /// Checks `path`, followed on `elbow` at `speed_m_s` and `accel_m_s2`, against the limits
+    /// and plans it for `mode`. The path's start is not checked against the arm's position:
+    /// the caller knows where the arm will be. `at(s)` names the place at arc length `s` in
+    /// an error (`s` = the length: the end point).
+    pub fn plan_route(
+        &self,
+        path: Path,
+        elbow: Elbow,
+        speed_m_s: f64,
+        accel_m_s2: f64,
+        mode: Mode,
+        at: &dyn Fn(f64) -> String,
+    ) -> Result<PathMotion, String> {
+        if !(speed_m_s > 0.0 && speed_m_s <= self.tip_speed && accel_m_s2 > 0.0 && accel_m_s2 <= self.tip_accel) {
             return Err(format!(
-                "speed {} m/s and acceleration {} m/s² must be positive and within the limits {} m/s and {} m/s²",
-                p.speed_m_s, p.accel_m_s2, self.tip_speed, self.tip_accel
+                "speed {speed_m_s} m/s and acceleration {accel_m_s2} m/s² must be positive and within the limits {} m/s \
+                 and {} m/s²",
+                self.tip_speed, self.tip_accel
             ));
         }
         // The end first: an unreachable target is named as such, not by what fails on the way.
-        let end = self.kinematics.inverse(&path.end(), elbow).map_err(|e| format!("end point: {e}"))?;
-        self.check_configuration(&end, "end point")?;
-        let steps = (path.length_m() / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
+        let length = path.length_m();
+        let end = self.kinematics.inverse(&path.end(), elbow).map_err(|e| format!("{}: {e}", at(length)))?;
+        self.check_configuration(&end, &at(length))?;
+        let steps = (length / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
         for k in 0..=steps {
-            let s = path.length_m() * k as f64 / steps as f64;
-            let what = format!("at {s:.3} m along the path");
+            let s = length * k as f64 / steps as f64;
             let point = path.at(s);
-            let q = self.kinematics.inverse(&point.position, elbow).map_err(|e| format!("{what}: {e}"))?;
-            self.check_configuration(&q, &what)?;
+            let q = self.kinematics.inverse(&point.position, elbow).map_err(|e| format!("{}: {e}", at(s)))?;
+            self.check_configuration(&q, &at(s))?;
             // At the cruise speed, the joints turn at q'(s) ṡ = J⁻¹ p'(s) ṡ.
             if let Some(j_inv) = self.kinematics.jacobian(&q).try_inverse() {
-                let rates = j_inv * point.tangent * p.speed_m_s;
+                let rates = j_inv * point.tangent * speed_m_s;
                 for j in 0..2 {
                     if rates[j].abs() > self.joint_speed[j] {
                         return Err(format!(
-                            "{what}: joint {} would turn at {:.2} rad/s, over its limit {:.2} rad/s; go slower",
+                            "{}: joint {} would turn at {:.2} rad/s, over its limit {:.2} rad/s; go slower",
+                            at(s),
                             j + 1,
                             rates[j].abs(),
                             self.joint_speed[j]
@@ -232,8 +256,17 @@ impl Validator {
             }
         }
         let config = ControllerConfig { mode, ..self.controller };
-        let motion = PathMotion::plan(&config, path, elbow, p.speed_m_s, p.accel_m_s2).map_err(|e| e.to_string())?;
-        Ok(Command::Start(Motion::Path(motion)))
+        PathMotion::plan(&config, path, elbow, speed_m_s, accel_m_s2).map_err(|e| e.to_string())
+    }
+
+    /// The arm's kinematics.
+    pub fn kinematics(&self) -> &TwoLink {
+        &self.kinematics
+    }
+
+    /// The tip's speed and acceleration limits (m/s, m/s²).
+    pub fn tip_limits(&self) -> (f64, f64) {
+        (self.tip_speed, self.tip_accel)
     }
 
     /// The controller's configuration (rates, nominal inertias, limits).

@@ -5,12 +5,13 @@
 use crate::config::Config;
 use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
-use crate::protocol::EncoderZero;
+use crate::program::{self, Planned};
 use crate::protocol::{
     Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, Home, IdentifyParams, JogParams, LineParams,
     Method, MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams,
     SdoValue, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
+use crate::protocol::{EncoderZero, PathProgress, ProgramPlan, ProgramState, ProgramStatus, RunParams};
 use crate::recording::{CreateError, Every, Recorder, RecordingDirectory};
 use crate::requests::Validator;
 use crate::service::{ServiceAccess, Transfer};
@@ -24,8 +25,8 @@ use std::collections::HashMap;
 use std::future::Future;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, Weak};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::unix::OwnedReadHalf;
@@ -59,6 +60,12 @@ pub struct Shared {
     recorder: Mutex<Option<Recorder>>,
     /// The identification in progress, fed from telemetry like the recorder.
     identification: Mutex<Option<Collector>>,
+    /// The G-code program in progress, or the last one.
+    program: Mutex<Option<ProgramStatus>>,
+    /// A stop, disable or e-stop came while the program ran: it ends.
+    program_cancelled: AtomicBool,
+    /// This, for the tasks it starts (a program's runner).
+    me: Weak<Shared>,
 }
 
 impl Shared {
@@ -70,9 +77,10 @@ impl Shared {
         bus: BusBudget,
         commands: rtrb::Producer<RtRequest>,
     ) -> anyhow::Result<Arc<Shared>> {
-        Ok(Arc::new(Shared {
+        let service = ServiceAccess::new(config)?;
+        Ok(Arc::new_cyclic(|me| Shared {
             validator: Validator::new(config),
-            service: ServiceAccess::new(config)?,
+            service,
             config: config.clone(),
             zero: Mutex::new([0, 1].map(|j| EncoderZero {
                 offset_counts: config.drives.offset_counts[j],
@@ -86,6 +94,9 @@ impl Shared {
             next_id: AtomicU64::new(1),
             recorder: Mutex::new(None),
             identification: Mutex::new(None),
+            program: Mutex::new(None),
+            program_cancelled: AtomicBool::new(false),
+            me: me.clone(),
         }))
     }
 
@@ -102,11 +113,13 @@ impl Shared {
     fn status(&self) -> Status {
         let recording = self.recorder.lock().expect("recorder lock").as_ref().map(|r| r.path().display().to_string());
         let zero = *self.zero.lock().expect("zero lock");
-        self.tracker.lock().expect("tracker lock").status(recording, zero)
+        let program = self.program.lock().expect("program lock").clone();
+        self.tracker.lock().expect("tracker lock").status(recording, zero, program)
     }
 
     /// Teaches a joint's zero where it is now, for the next start.
     async fn teach_zero(&self, p: ZeroParams) -> Result<TaughtZero, ErrorObject> {
+        self.refuse_while_a_program_runs()?;
         let rejected = |m: String| ErrorObject::new(ErrorCode::Rejected, m);
         let j = match p.joint {
             1 | 2 => usize::from(p.joint - 1),
@@ -234,9 +247,107 @@ impl Shared {
         self.command(command).await.map(|()| Done {})
     }
 
+    /// A stop, disable or e-stop: it also ends the program in progress.
+    async fn order_ending_the_program(&self, command: Command) -> Result<Done, ErrorObject> {
+        self.cancel_program();
+        self.order(command).await
+    }
+
+    /// [`Shared::order`], refused while a program runs.
+    async fn order_unless_a_program_runs(&self, command: Command) -> Result<Done, ErrorObject> {
+        self.refuse_while_a_program_runs()?;
+        self.order(command).await
+    }
+
     /// Sends a validated motion, or says why validation rejected it.
     async fn start(&self, validated: Result<Command, String>) -> Result<Done, ErrorObject> {
-        self.order(validated.map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?).await
+        self.refuse_while_a_program_runs()?;
+        self.start_motion(validated.map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?).await.map(|()| Done {})
+    }
+
+    /// Sends a motion; the status follows a path motion from its first cycle.
+    pub async fn start_motion(&self, command: Command) -> Result<(), ErrorObject> {
+        if let Command::Start(Motion::Path(m)) = &command {
+            self.tracker.lock().expect("tracker lock").follow(m.route.path);
+        }
+        self.command(command).await
+    }
+
+    /// While a program runs, nothing else moves the arm or changes how: a program's next step
+    /// starts from where the last one ended, planned for the mode it was planned for.
+    fn refuse_while_a_program_runs(&self) -> Result<(), ErrorObject> {
+        match self.program.lock().expect("program lock").as_ref() {
+            Some(p) if p.state == ProgramState::Running => Err(ErrorObject::new(
+                ErrorCode::WrongState,
+                format!("program {} is running (line {}); `scaractl stop` ends it", p.name, p.line),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Ends the program in progress, if any: the arm is being stopped.
+    fn cancel_program(&self) {
+        self.program_cancelled.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether a stop, disable or e-stop came since the program started.
+    pub fn program_cancelled(&self) -> bool {
+        self.program_cancelled.load(Ordering::SeqCst)
+    }
+
+    /// Changes the program's status.
+    pub fn update_program(&self, change: impl FnOnce(&mut ProgramStatus)) {
+        if let Some(p) = self.program.lock().expect("program lock").as_mut() {
+            change(p);
+        }
+    }
+
+    /// The path motion's progress, as the status shows it.
+    pub fn path_progress(&self) -> Option<PathProgress> {
+        self.tracker.lock().expect("tracker lock").path_progress()
+    }
+
+    /// Checks and plans a program, and unless `check_only` starts it.
+    async fn run_program(&self, p: RunParams) -> Result<ProgramPlan, ErrorObject> {
+        self.refuse_while_a_program_runs()?;
+        let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+        let validator = self.validator;
+        // Planning takes milliseconds a motion: off the runtime's thread, which pumps telemetry.
+        let check_only = p.check_only;
+        let planned = tokio::task::spawn_blocking(move || program::plan(&validator, &p, &from, mode))
+            .await
+            .map_err(|e| ErrorObject::new(ErrorCode::Internal, format!("planning the program: {e}")))?
+            .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
+        let plan = planned.plan;
+        if check_only {
+            return Ok(plan);
+        }
+        {
+            // Checked again: another client may have started one while this one was planned.
+            self.refuse_while_a_program_runs()?;
+            let t = self.latest().ok_or_else(not_run_yet)?;
+            if t.state != ArmState::Holding || JointVector::from(t.setpoint_rad) != from || t.mode != mode {
+                return Err(ErrorObject::new(
+                    ErrorCode::WrongState,
+                    "the arm moved or changed mode while the program was planned; run it again",
+                ));
+            }
+            let line = planned.steps.first().map_or(0, Planned::line);
+            *self.program.lock().expect("program lock") = Some(ProgramStatus {
+                name: planned.name.clone(),
+                step: 1,
+                steps: planned.steps.len(),
+                line,
+                state: ProgramState::Running,
+                message: None,
+                max_deviation_m: 0.0,
+            });
+            self.program_cancelled.store(false, Ordering::SeqCst);
+        }
+        let me = self.me.upgrade().expect("the shared state outlives its requests");
+        tracing::info!("program {}: {} steps, {:.3} m, started", planned.name, plan.steps, plan.length_m);
+        tokio::spawn(program::execute(me, planned));
+        Ok(plan)
     }
 
     /// The current joint setpoint, for validating a motion from where the arm is.
@@ -273,12 +384,15 @@ impl Shared {
         match method {
             GetStatus::NAME => answer(params, |GetStatus {}| async { Ok(self.status()) }).await,
             Enable::NAME => answer(params, |Enable {}| self.order(Command::Enable)).await,
-            Disable::NAME => answer(params, |Disable {}| self.order(Command::Disable)).await,
-            Stop::NAME => answer(params, |Stop {}| self.order(Command::Stop)).await,
-            EStop::NAME => answer(params, |EStop {}| self.order(Command::EStop)).await,
+            Disable::NAME => answer(params, |Disable {}| self.order_ending_the_program(Command::Disable)).await,
+            Stop::NAME => answer(params, |Stop {}| self.order_ending_the_program(Command::Stop)).await,
+            EStop::NAME => answer(params, |EStop {}| self.order_ending_the_program(Command::EStop)).await,
             Reset::NAME => answer(params, |Reset {}| self.order(Command::Reset)).await,
-            Home::NAME => answer(params, |Home {}| self.order(Command::Home)).await,
-            SetModeParams::NAME => answer(params, |p: SetModeParams| self.order(Command::SetMode(p.mode))).await,
+            Home::NAME => answer(params, |Home {}| self.order_unless_a_program_runs(Command::Home)).await,
+            SetModeParams::NAME => {
+                answer(params, |p: SetModeParams| self.order_unless_a_program_runs(Command::SetMode(p.mode))).await
+            }
+            RunParams::NAME => answer(params, |p: RunParams| self.run_program(p)).await,
             MoveParams::NAME => {
                 answer(params, |p: MoveParams| async move {
                     let from = self.current_setpoint(true)?;
@@ -333,6 +447,7 @@ impl Shared {
 
     /// Runs an identification from Holding and answers with its report.
     async fn identify(&self, p: IdentifyParams) -> Result<IdentifyReport, ErrorObject> {
+        self.refuse_while_a_program_runs()?;
         let id = self
             .validator
             .identify(&p, &self.current_setpoint(true)?)

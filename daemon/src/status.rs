@@ -2,7 +2,10 @@
 //! histogram and overrun count, the bus accounting, and the status document `status` returns.
 
 use crate::messages::Telemetry;
-use crate::protocol::{BusStatus, EncoderZero, Fault, LatencySummary, Status, StopCategory};
+use crate::protocol::{
+    ArmState, BusStatus, EncoderZero, Fault, LatencySummary, PathProgress, ProgramStatus, Status, StopCategory,
+};
+use scarad_control::{Cartesian, MotionKind, Path};
 use scarad_drivers::FrameSet;
 use std::time::Duration;
 
@@ -96,6 +99,46 @@ impl BusBudget {
     }
 }
 
+/// Follows a path motion's telemetry: how far along the reference is, and how far the tip is
+/// from the path.
+#[derive(Debug, Clone, Copy)]
+struct PathFollower {
+    path: Path,
+    /// The last cycle taken (s, controller time).
+    last_t_s: Option<f64>,
+    progress: PathProgress,
+}
+
+impl PathFollower {
+    fn new(path: Path) -> Self {
+        let progress = PathProgress { length_m: path.length_m(), along_m: 0.0, deviation_m: 0.0, max_deviation_m: 0.0 };
+        PathFollower { path, last_t_s: None, progress }
+    }
+
+    /// Takes a cycle of the motion: while it follows the path and while it stops along it.
+    fn observe(&mut self, t: &Telemetry) {
+        let following = matches!(t.motion, MotionKind::Path | MotionKind::Stopping)
+            && matches!(t.state, ArmState::Moving | ArmState::Stopping);
+        if !following {
+            return;
+        }
+        // The reference's arc length, from its speed: a closed path's end is its start.
+        if let Some(last) = self.last_t_s {
+            let along = self.progress.along_m + t.modified_speed_m_s * (t.t_s - last).max(0.0);
+            self.progress.along_m = along.min(self.progress.length_m);
+        }
+        self.last_t_s = Some(t.t_s);
+        let deviation = self.path.distance(&Cartesian::from(t.tip_m));
+        self.progress.deviation_m = deviation;
+        self.progress.max_deviation_m = self.progress.max_deviation_m.max(deviation);
+    }
+
+    /// Once the arm holds at the end: all the way along.
+    fn arrived(&mut self) {
+        self.progress.along_m = self.progress.length_m;
+    }
+}
+
 /// Everything the daemon knows about the control thread's recent past.
 #[derive(Debug)]
 pub struct Tracker {
@@ -106,6 +149,8 @@ pub struct Tracker {
     overruns: u64,
     cycles_seen: u64,
     bus: BusBudget,
+    /// The path motion in progress, or the last one.
+    path: Option<PathFollower>,
 }
 
 impl Tracker {
@@ -119,6 +164,7 @@ impl Tracker {
             overruns: 0,
             cycles_seen: 0,
             bus,
+            path: None,
         }
     }
 
@@ -129,7 +175,24 @@ impl Tracker {
         self.work.record(t.compute_us - t.tpdo_wait_us);
         self.overruns += u64::from(t.overrun);
         self.cycles_seen += 1;
+        if let Some(f) = self.path.as_mut() {
+            let was_moving = self.latest.is_some_and(|l| l.state == ArmState::Moving);
+            f.observe(t);
+            if was_moving && t.state == ArmState::Holding {
+                f.arrived();
+            }
+        }
         self.latest = Some(*t);
+    }
+
+    /// Follows `path` from the next cycle of a path motion on: the motion about to start.
+    pub fn follow(&mut self, path: Path) {
+        self.path = Some(PathFollower::new(path));
+    }
+
+    /// The path motion in progress, or the last one.
+    pub fn path_progress(&self) -> Option<PathProgress> {
+        self.path.map(|f| f.progress)
     }
 
     /// The latest telemetry.
@@ -143,7 +206,7 @@ impl Tracker {
     }
 
     /// The status document.
-    pub fn status(&self, recording: Option<String>, zero: [EncoderZero; 2]) -> Status {
+    pub fn status(&self, recording: Option<String>, zero: [EncoderZero; 2], program: Option<ProgramStatus>) -> Status {
         Status {
             telemetry: self.latest,
             fault_text: self.latest.and_then(|t| Some(fault_text(&t.fault?, t.stop_category))),
@@ -154,6 +217,8 @@ impl Tracker {
             bus: self.bus.status(self.latest.as_ref()),
             recording,
             zero,
+            path: self.path_progress(),
+            program,
         }
     }
 }

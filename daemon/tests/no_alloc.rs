@@ -187,7 +187,9 @@ fn geared_incremental_joint_2() -> scarad::config::Config {
             ),
             1,
         );
-    scarad::config::Config::parse(&text, std::path::Path::new("scarad-sim.toml")).unwrap()
+    let mut config = scarad::config::Config::parse(&text, std::path::Path::new("scarad-sim.toml")).unwrap();
+    config.cycle.pacing = scarad::config::Pacing::Lockstep;
+    config
 }
 
 #[test]

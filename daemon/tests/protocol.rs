@@ -9,9 +9,10 @@ use scarad::config::SdoType;
 use scarad::identify::{IdentifyReport, RawSamples, ResponsePoint};
 use scarad::protocol::{
     ArmState, BusStatus, Disable, Done, EStop, Enable, EncoderZero, ErrorCode, ErrorObject, Fault, GetStatus, Home,
-    IdentifyParams, JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams,
-    Recording, Request, Reset, Response, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status, Stop,
-    StopCategory, SubscribeParams, TaughtZero, Telemetry, ZeroParams,
+    IdentifyParams, JogParams, JogSpaceName, LatencySummary, LineParams, Method, MoveParams, PathParams, PathProgress,
+    ProgramPlan, ProgramState, ProgramStatus, RecordParams, Recording, Request, Reset, Response, RunParams,
+    SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status, Stop, StopCategory, SubscribeParams, TaughtZero,
+    Telemetry, ZeroParams,
 };
 use scarad_control::identify::JointFit;
 use scarad_control::{Cartesian, Elbow, Mode, MotionKind, PathSpec};
@@ -108,6 +109,16 @@ fn status() -> (Status, Value) {
             EncoderZero { offset_counts: 1000, taught: true, next_start_offset_counts: Some(-7) },
             EncoderZero::default(),
         ],
+        path: Some(PathProgress { length_m: 0.5, along_m: 0.25, deviation_m: 1e-4, max_deviation_m: 2.5e-4 }),
+        program: Some(ProgramStatus {
+            name: "square.ngc".into(),
+            step: 2,
+            steps: 3,
+            line: 7,
+            state: ProgramState::Failed,
+            message: Some("ended at line 7: the arm is fault".into()),
+            max_deviation_m: 2.5e-4,
+        }),
     };
     let json = json!({
         "telemetry": {
@@ -168,6 +179,11 @@ fn status() -> (Status, Value) {
             { "offset_counts": 1000, "taught": true, "next_start_offset_counts": -7 },
             { "offset_counts": 0, "taught": false },
         ],
+        "path": { "length_m": 0.5, "along_m": 0.25, "deviation_m": 1e-4, "max_deviation_m": 2.5e-4 },
+        "program": {
+            "name": "square.ngc", "step": 2, "steps": 3, "line": 7, "state": "failed",
+            "message": "ended at line 7: the arm is fault", "max_deviation_m": 2.5e-4,
+        },
     });
     (status, json)
 }
@@ -306,6 +322,18 @@ fn every_method_round_trips_with_its_json() {
     let stopped = Recording { file: "/tmp/run.csv".into(), rows: Some(1200) };
     method("record", stop, json!({ "action": "stop" }), stopped, json!({ "file": "/tmp/run.csv", "rows": 1200 }));
     method("home", Home {}, json!({}), Done {}, json!({}));
+    let run = RunParams {
+        name: "square.ngc".into(),
+        program: "G1 X400 F3000\nM2\n".into(),
+        rapid_speed_m_s: None,
+        accel_m_s2: Some(2.0),
+        check_only: true,
+    };
+    let run_json =
+        json!({ "name": "square.ngc", "program": "G1 X400 F3000\nM2\n", "accel_m_s2": 2.0, "check_only": true });
+    let plan = ProgramPlan { steps: 3, motions: 2, length_m: 0.6, dwell_s: 0.5 };
+    let plan_json = json!({ "steps": 3, "motions": 2, "length_m": 0.6, "dwell_s": 0.5 });
+    method("run", run, run_json, plan, plan_json);
     let taught = TaughtZero {
         joint: 2,
         raw_counts: 52_000,

@@ -87,6 +87,7 @@ impl Daemon {
             table.insert(key.into(), toml::Value::from(value.to_str().expect("a UTF-8 path")));
         };
         set(&mut config, "socket", "path", &dir.path().join("scarad.sock"));
+        config["cycle"].as_table_mut().expect("[cycle]").insert("pacing".into(), "lockstep".into());
         set(&mut config, "recording", "directory", dir.path());
         edit(&mut config);
         let file = dir.path().join("scarad.toml");
@@ -385,7 +386,7 @@ fn an_incremental_geared_joint_is_homed_before_the_arm_is_enabled_then_follows_a
     let out = daemon.ok(&["move", "--xy", "0.4,0.4"]);
     assert!(out.starts_with("move: done, holding at x 0.4000 m, y 0.4000 m"), "{out}");
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
-    assert!(out.starts_with("path: done, holding"), "{out}");
+    assert!(out.starts_with("path: done, the tip within "), "{out}");
     let refused = daemon.ctl(&["home"]);
     assert!(refused.code == Some(1) && refused.stderr.contains("this needs disabled"), "{refused:?}");
 }
@@ -423,7 +424,7 @@ fn path_record_and_plot() {
     assert!(daemon.status().recording.is_some());
 
     let out = daemon.ok(&["path", &format!("{EXAMPLES}/paper-line.toml")]);
-    assert!(out.starts_with("path: done, holding at"), "{out}");
+    assert!(out.starts_with("path: done, the tip within "), "{out}");
     let t = daemon.telemetry();
     assert_eq!((t.state, t.motion), (ArmState::Holding, MotionKind::Hold));
 
@@ -557,7 +558,7 @@ fn a_path_file_of_just_its_path_and_profile_is_followed() {
     let daemon = Daemon::start();
     daemon.ok(&["enable"]);
     let out = daemon.ok(&["path", file.to_str().unwrap()]);
-    assert!(out.starts_with("path: done, holding"), "{out}");
+    assert!(out.starts_with("path: done, the tip within "), "{out}");
     let tip = daemon.telemetry().tip_m;
     let norm = 18.0f64.hypot(-80.0);
     let expected = [0.4 + 0.2 * 18.0 / norm, 0.4 - 0.2 * 80.0 / norm];
@@ -631,4 +632,133 @@ fn plot_draws_time_plots_of_the_signals_of_a_jog_recording() {
     let refused = daemon.ctl(&["plot", file, "--out", plots, "--signals", "q1,torque"]);
     assert_eq!(refused.code, Some(1), "{refused:?}");
     assert!(refused.stderr.contains("no signal `torque`; the signals are q1, q2, qd1"), "{}", refused.stderr);
+}
+
+/// The tip's largest distance from the polyline through `corners` (m), over `tips`.
+fn farthest_from_polyline(tips: &[[f64; 2]], corners: &[[f64; 2]]) -> f64 {
+    let to_segment = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        let (d, v) = ([b[0] - a[0], b[1] - a[1]], [p[0] - a[0], p[1] - a[1]]);
+        let t = ((v[0] * d[0] + v[1] * d[1]) / (d[0] * d[0] + d[1] * d[1])).clamp(0.0, 1.0);
+        distance(p, [a[0] + t * d[0], a[1] + t * d[1]])
+    };
+    let nearest = |p: [f64; 2]| corners.windows(2).map(|w| to_segment(p, w[0], w[1])).fold(f64::INFINITY, f64::min);
+    tips.iter().map(|&p| nearest(p)).fold(0.0, f64::max)
+}
+
+#[test]
+fn a_gcode_program_follows_the_rounded_square_within_half_a_millimetre_of_its_corners() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["move", "--xy", "0.35,-0.075"]);
+    daemon.ok(&["record", "start", "--name", "square.csv"]);
+    let program = format!("{EXAMPLES}/rounded-square.ngc");
+    // Not on a terminal: the plan, then the result; no progress line.
+    let ran = daemon.ctl(&["run", &program]);
+    let out = ran.ok();
+    assert!(out.starts_with("rounded-square.ngc: "), "{out}");
+    assert!(out.contains(": running\n") && out.contains("rounded-square.ngc: completed, the tip within "), "{out}");
+    assert!(ran.stderr.is_empty(), "progress on a pipe: {:?}", ran.stderr);
+    daemon.ok(&["record", "stop"]);
+    let reported = number_after(out, "the tip within ") * 1e-3;
+
+    let csv = daemon.dir.path().join("square.csv");
+    let names = ["tip_x".to_string(), "tip_y".to_string()];
+    let signals = scarad::recording::read_signals(&csv, &names).expect("the recording");
+    let tips: Vec<[f64; 2]> = signals[0].points.iter().zip(&signals[1].points).map(|(x, y)| [x.1, y.1]).collect();
+    // From the square's programmed corners (G64 P0.2 cuts them by 0.2 mm), not the blended path.
+    let corners = [[0.35, -0.075], [0.5, -0.075], [0.5, 0.075], [0.35, 0.075], [0.35, -0.075]];
+    let farthest = farthest_from_polyline(&tips, &corners);
+    assert!(farthest < 0.5e-3, "the tip was {:.3} mm from the programmed square", farthest * 1e3);
+    assert!(reported > 0.0 && reported < farthest + 0.2e-3 + 1e-6, "reported {reported}, measured {farthest}");
+    // It went all the way round: to each corner's neighbourhood.
+    for corner in &corners[1..4] {
+        let closest = tips.iter().map(|&p| distance(p, *corner)).fold(f64::INFINITY, f64::min);
+        assert!(closest < 0.6e-3, "the tip came no closer than {closest} m to {corner:?}");
+    }
+    let status = daemon.status();
+    let p = status.program.expect("the program's status");
+    // The square, after a rapid of the few micrometres from where the move ended, if any.
+    assert!(p.state == scarad::protocol::ProgramState::Completed && p.step == p.steps && p.steps <= 2, "{p:?}");
+}
+
+#[test]
+fn a_program_with_an_error_or_leaving_the_workspace_is_refused_before_the_arm_moves() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["move", "--xy", "0.35,-0.075"]);
+    let before = daemon.telemetry().setpoint_rad;
+    let square = std::fs::read_to_string(format!("{EXAMPLES}/rounded-square.ngc")).unwrap();
+    let edited = |line: usize, text: &str| {
+        let mut lines: Vec<&str> = square.lines().collect();
+        lines[line - 1] = text;
+        let file = daemon.dir.path().join(format!("edited-{line}.ngc"));
+        std::fs::write(&file, lines.join("\n")).unwrap();
+        file
+    };
+    for (file, expected) in [
+        (edited(7, "G1 X500 Y-75 F6000 G2"), "edited-7.ngc: line 7, column 20: "),
+        (edited(9, "G1 X990 Y75"), "edited-9.ngc: line 9: at ("),
+    ] {
+        let ran = daemon.ctl(&["run", file.to_str().unwrap()]);
+        assert_eq!(ran.code, Some(1), "{ran:?}");
+        assert!(ran.stderr.starts_with(&format!("scaractl: run: {expected}")), "{ran:?}");
+        assert_eq!(ran.stderr.lines().count(), 1, "said once: {ran:?}");
+        let t = daemon.telemetry();
+        assert_eq!((t.state, t.setpoint_rad), (ArmState::Holding, before), "the arm moved");
+    }
+    // --check plans it and moves nothing.
+    let out = daemon.ok(&["run", "--check", &format!("{EXAMPLES}/circle.ngc")]);
+    assert!(out.starts_with("circle.ngc: checked: 2 steps") && out.contains("nothing moved"), "{out}");
+    assert_eq!(daemon.telemetry().setpoint_rad, before);
+}
+
+/// Runs scaractl with its standard error on a pseudo-terminal; what it drew there.
+fn on_a_terminal(args: &[&str]) -> (Option<i32>, String) {
+    use std::io::Read;
+    use std::os::fd::{FromRawFd, OwnedFd};
+    let (mut controller, mut device) = (0, 0);
+    // SAFETY: openpty writes two descriptors, owned from here on; no name, termios or size.
+    let opened = unsafe {
+        libc::openpty(&mut controller, &mut device, std::ptr::null_mut(), std::ptr::null(), std::ptr::null())
+    };
+    assert_eq!(opened, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: just opened, and owned by nothing else.
+    let (controller, device) = unsafe { (OwnedFd::from_raw_fd(controller), OwnedFd::from_raw_fd(device)) };
+    let mut child = Command::new(SCARACTL)
+        .args(args)
+        .env_remove("SCARAD_SOCKET")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(device))
+        .spawn()
+        .expect("scaractl starts");
+    let mut reader = std::fs::File::from(controller);
+    let drawn = std::thread::spawn(move || {
+        let mut bytes = Vec::new();
+        // Ends with EIO once scaractl, the last holder of the device, has exited.
+        let _ = reader.read_to_end(&mut bytes);
+        String::from_utf8_lossy(&bytes).into_owned()
+    });
+    let status = child.wait().expect("scaractl ends");
+    (status.code(), drawn.join().expect("the reader"))
+}
+
+#[test]
+fn on_a_terminal_a_program_and_a_path_show_their_progress_and_deviation() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["move", "--xy", "0.53,0.05"]);
+    let socket = daemon.socket();
+    let socket = socket.to_str().unwrap();
+    // The circle at a slow feed, so that the bar is drawn a few times.
+    let circle = std::fs::read_to_string(format!("{EXAMPLES}/circle.ngc")).unwrap().replace("F6000", "F1500");
+    let file = daemon.dir.path().join("slow-circle.ngc");
+    std::fs::write(&file, circle).unwrap();
+    let (code, drawn) = on_a_terminal(&["--socket", socket, "run", file.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{drawn}");
+    assert!(drawn.contains("slow-circle.ngc [") && drawn.contains(", line 7: "), "{drawn}");
+    assert!(drawn.contains(" of 503 mm, deviation ") && drawn.contains(" mm (max "), "{drawn}");
+    // With --json nothing is drawn.
+    let (code, drawn) = on_a_terminal(&["--socket", socket, "--json", "run", file.to_str().unwrap()]);
+    assert_eq!((code, drawn.as_str()), (Some(0), ""));
 }

@@ -10,12 +10,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::SIM_CONFIG;
 
 /// Runs the daemon with the simulated-arm configuration `edit` makes (its files in `dir`) and
 /// returns its error, failing if it takes more than 5 s or starts.
 fn start_fails(dir: &Path, edit: impl FnOnce(&mut Config)) -> String {
-    let mut config = Config::parse(SIM_CONFIG, Path::new("scarad-sim.toml")).unwrap();
+    let mut config = common::lockstep_sim_config();
     config.socket.path = dir.join("scarad.sock");
     config.recording.directory = dir.into();
     config.bus.sim_control_socket = Some(dir.join("sim.sock"));

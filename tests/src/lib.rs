@@ -137,7 +137,7 @@ pub fn wait_for_file(path: &Path, timeout: Duration) {
     }
 }
 
-/// The daemon's configuration for the vcan bench: examples/scarad-sim.toml on vcan0, with
+/// The daemon's configuration for the vcan bench: examples/scarad-sim.toml on vcan0 in lockstep, with
 /// the simulated drive's data sheet for both drives, this test's socket and recording
 /// directory, and `edit` applied to the text.
 pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf {
@@ -146,6 +146,7 @@ pub fn daemon_config(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf
     let text = text
         .replacen("[drives]\n", &format!("[drives]\neds = [\"{0}\", \"{0}\"]\n", sheet.display()), 1)
         .replace("kind = \"sim\"", &format!("kind = \"socketcan\"\ninterface = \"{IFACE}\""))
+        .replacen("pacing = \"clock\"", "pacing = \"lockstep\"", 1)
         .replace("path = \"/tmp/scarad-sim.sock\"", &format!("path = \"{}\"", dir.join("scarad.sock").display()))
         .replace("directory = \"/tmp/scarad-sim-recordings\"", &format!("directory = \"{}\"", dir.display()));
     let file = dir.join("scarad.toml");

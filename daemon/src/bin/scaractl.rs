@@ -4,12 +4,13 @@
 use anyhow::Context;
 use clap::Parser;
 use scarad::client::{Client, ClientError};
-use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, SdoAction, Wait};
+use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, RunArgs, SdoAction, Wait};
+use scarad::ctl_progress::{self, Live};
 use scarad::identify::IdentifyReport;
 use scarad::protocol::{
     self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, Home, IdentifyParams, JogParams,
-    LatencySummary, LineParams, Method, MoveParams, PathParams, RecordParams, Reset, SdoReadParams, SdoWriteParams,
-    SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
+    LatencySummary, LineParams, Method, MoveParams, PathParams, ProgramState, RecordParams, Reset, RunParams,
+    SdoReadParams, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
 };
 use scarad::recording::{LineMotion, Span};
 use scarad_config::{ArmSection, PathFile, Scenario};
@@ -354,10 +355,16 @@ impl Session {
     /// Waits for a state of `settle.done`, in a cycle after the request was answered (the
     /// status may still show the cycle before it).
     fn settle(&mut self, settle: &Settle) -> Result<Snapshot, Failure> {
+        self.settle_showing(settle, |_| {})
+    }
+
+    /// [`Session::settle`], showing each status on the way.
+    fn settle_showing(&mut self, settle: &Settle, mut show: impl FnMut(&Snapshot)) -> Result<Snapshot, Failure> {
         let answered = self.status()?.cycle();
         let deadline = settle.limit.map(|limit| Instant::now() + limit);
         loop {
             let s = self.status()?;
+            show(&s);
             if s.cycle() > answered {
                 if s.state().is_some_and(|state| settle.done.contains(&state)) {
                     return Ok(s);
@@ -396,13 +403,89 @@ impl Session {
         }
         interrupt::catch();
         self.request(params)?;
-        let s = self.settle(&MOTION)?;
-        self.arrived(M::NAME, &s)
+        // A path motion's status follows it; a joint move or a jog shows where the joints are.
+        let along_a_path = matches!(M::NAME, PathParams::NAME | LineParams::NAME);
+        let live = if along_a_path { Live::bar(M::NAME, self.json) } else { Live::spinner(M::NAME, self.json) };
+        let s = self.settle_showing(&MOTION, |s| match (along_a_path, &s.status.path, &s.status.telemetry) {
+            (true, Some(p), _) => {
+                let (fraction, text) = ctl_progress::path_line(p);
+                live.show(fraction, text);
+            }
+            (_, _, Some(t)) => live.say(format!("at {}", position(t))),
+            _ => {}
+        })?;
+        drop(live);
+        match (along_a_path, s.status.path) {
+            (true, Some(p)) => {
+                let deviation = format!("the tip within {:.3} mm of the path", p.max_deviation_m * 1e3);
+                self.arrived(&format!("{}: done, {deviation}", M::NAME), &s)
+            }
+            _ => self.arrived(&format!("{}: done", M::NAME), &s),
+        }
     }
 
     fn arrived(&self, what: &str, s: &Snapshot) -> Result<(), Failure> {
         let at = s.status.telemetry.as_ref().map_or(String::new(), position);
-        self.show(&s.document, format!("{what}: done, holding at {at}"))
+        self.show(&s.document, format!("{what}, holding at {at}"))
+    }
+
+    /// `run`: a G-code program, checked by the daemon, then followed to its end.
+    fn run_program(&mut self, args: &RunArgs) -> Result<(), Failure> {
+        let file = args.file.display();
+        let text = std::fs::read_to_string(&args.file).with_context(|| format!("reading {file}"))?;
+        let name = args.file.file_name().map_or_else(|| file.to_string(), |n| n.to_string_lossy().into_owned());
+        let params = RunParams {
+            name: name.clone(),
+            program: text,
+            rapid_speed_m_s: args.rapid_speed,
+            accel_m_s2: args.accel,
+            check_only: args.check,
+        };
+        // The request is one line of at most MAX_LINE_BYTES, its envelope included.
+        let bytes = serde_json::to_string(&params).context("the program as JSON")?.len();
+        let room = protocol::Request::MAX_LINE_BYTES - 256;
+        if bytes > room {
+            return Err(anyhow::anyhow!(
+                "{file}: the program is {bytes} bytes as JSON; the daemon takes at most {room} in one request: split it"
+            )
+            .into());
+        }
+        interrupt::catch();
+        let plan = self.request(&params)?;
+        let summary = format!(
+            "{} steps ({} motions from rest to rest), {:.3} m, {:.1} s of dwell",
+            plan.steps, plan.motions, plan.length_m, plan.dwell_s
+        );
+        if args.check {
+            return self.show(&plan, format!("{name}: checked: {summary}; nothing moved"));
+        }
+        if !self.json {
+            say(format!("{name}: {summary}: running"))?;
+        }
+        let live = Live::bar(&name, self.json);
+        let s = loop {
+            let s = self.status()?;
+            match &s.status.program {
+                Some(p) if p.state == ProgramState::Running => {
+                    let (fraction, text) = ctl_progress::program_line(p, &s.status);
+                    live.show(fraction, text);
+                }
+                Some(_) => break s,
+                None => return Err(anyhow::anyhow!("the daemon shows no program after starting one").into()),
+            }
+            if interrupt::requested() {
+                self.request(&Stop {})?;
+                return Err(Failure::Interrupted);
+            }
+            std::thread::sleep(POLL);
+        };
+        drop(live);
+        let p = s.status.program.as_ref().expect("matched above");
+        let deviation = format!("the tip within {:.3} mm of the path", p.max_deviation_m * 1e3);
+        match p.state {
+            ProgramState::Completed => self.arrived(&format!("{name}: completed, {deviation}"), &s),
+            _ => Err(anyhow::anyhow!("{name}: {}", p.message.as_deref().unwrap_or("ended early")).into()),
+        }
     }
 
     fn watch(&mut self, rate: f64) -> Result<(), Failure> {
@@ -451,7 +534,7 @@ impl Session {
         }
         self.request(&Stop {})?;
         let s = self.settle(&STOP.settle)?;
-        self.arrived("jog", &s)
+        self.arrived("jog: done", &s)
     }
 
     fn sdo(&mut self, action: SdoAction) -> Result<(), Failure> {
@@ -698,6 +781,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let file = PathFile::load(&args.file).map_err(anyhow::Error::from)?;
             connect()?.motion(&PathParams::from(&file), &args.wait)
         }
+        Command::Run(args) => connect()?.run_program(&args),
         Command::Record { action } => connect()?.record(action),
         Command::Sdo { action } => connect()?.sdo(action),
         Command::Zero { joint, at } => {

@@ -43,6 +43,7 @@ methods! {
     SdoWriteParams = "sdo_write" => Done;
     ZeroParams = "zero" => TaughtZero;
     Home = "home" => Done;
+    RunParams = "run" => ProgramPlan;
 }
 
 /// Declares the params of the methods that take none. Their requests carry `{}`; the daemon
@@ -151,6 +152,42 @@ impl From<&PathFile> for PathParams {
     fn from(file: &PathFile) -> Self {
         PathParams { path: file.path.clone(), speed_m_s: file.profile.speed_m_s, accel_m_s2: file.profile.accel_m_s2 }
     }
+}
+
+/// `run`: a G-code program (`scarad_config::gcode`'s LinuxCNC subset), from Holding. The
+/// daemon reads it from the tip's position, checks every move and plans every motion before
+/// the arm moves, and answers when the first motion has started (or, with `check_only`,
+/// without moving); `status.program` follows it to its end.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunParams {
+    /// What the status and the log call it (the file's name), at most
+    /// [`MAX_PROGRAM_NAME`](crate::program::MAX_PROGRAM_NAME) characters.
+    pub name: String,
+    /// The program's text.
+    pub program: String,
+    /// Tip speed of `G0` moves (m/s); default half the tip speed limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rapid_speed_m_s: Option<f64>,
+    /// Tip acceleration of every move (m/s²); default half the tip acceleration limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel_m_s2: Option<f64>,
+    /// Check and plan the program, and move nothing.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub check_only: bool,
+}
+
+/// The reply of `run`: what the program makes the arm do.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+pub struct ProgramPlan {
+    /// Motions (each from rest to rest) and dwells, in order.
+    pub steps: usize,
+    /// Of them, motions.
+    pub motions: usize,
+    /// Length of the tip's path, rapids included (m).
+    pub length_m: f64,
+    /// Time the dwells take (s).
+    pub dwell_s: f64,
 }
 
 /// Jog space, as written in requests.

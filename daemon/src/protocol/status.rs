@@ -26,6 +26,59 @@ pub struct Status {
     /// Each joint's encoder zero.
     #[serde(default)]
     pub zero: [EncoderZero; 2],
+    /// The path motion in progress, or the last one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathProgress>,
+    /// The G-code program in progress, or the last one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub program: Option<ProgramStatus>,
+}
+
+/// How far along its path a path motion is, and how far the tip has been from the path.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+pub struct PathProgress {
+    /// The path's length (m).
+    pub length_m: f64,
+    /// How far along it the reference is (m).
+    pub along_m: f64,
+    /// The tip's distance from the path now (m).
+    pub deviation_m: f64,
+    /// ... and at most, so far (m).
+    pub max_deviation_m: f64,
+}
+
+/// Where a G-code program is.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+pub struct ProgramStatus {
+    /// Its name, as `run` gave it.
+    pub name: String,
+    /// The step running (1-based; the last one once it has ended).
+    pub step: usize,
+    /// Its steps.
+    pub steps: usize,
+    /// The source line of the step running.
+    pub line: usize,
+    /// Running, or how it ended.
+    pub state: ProgramState,
+    /// Why it stopped or failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+    /// The tip's largest distance from the program's paths so far (m).
+    pub max_deviation_m: f64,
+}
+
+/// A program's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProgramState {
+    /// Its steps are running.
+    Running,
+    /// It ran to its end.
+    Completed,
+    /// A stop, a disable or an e-stop ended it.
+    Stopped,
+    /// A fault, or a motion the control thread refused, ended it.
+    Failed,
 }
 
 /// A joint's encoder zero: the count at 0°.

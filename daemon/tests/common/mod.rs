@@ -22,6 +22,14 @@ use std::time::{Duration, Instant};
 
 pub const SIM_CONFIG: &str = include_str!("../../../examples/scarad-sim.toml");
 
+/// examples/scarad-sim.toml in lockstep, as the tests run it: deterministic, and faster than
+/// the wall clock.
+pub fn lockstep_sim_config() -> Config {
+    let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml")).unwrap();
+    config.cycle.pacing = scarad::config::Pacing::Lockstep;
+    config
+}
+
 /// A daemon on its own thread, stopped (as SIGTERM stops it) when dropped.
 pub struct Daemon {
     pub _dir: tempfile::TempDir,
@@ -34,7 +42,7 @@ pub struct Daemon {
 impl Daemon {
     pub fn start_with(edit: impl FnOnce(&mut Config)) -> Daemon {
         let dir = tempfile::tempdir().unwrap();
-        let mut config = Config::parse(SIM_CONFIG, Path::new("scarad-sim.toml")).unwrap();
+        let mut config = lockstep_sim_config();
         config.socket.path = dir.path().join("scarad.sock");
         config.recording.directory = dir.path().into();
         config.bus.sim_control_socket = Some(dir.path().join("sim.sock"));
@@ -170,7 +178,7 @@ pub fn control_bench() -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEnd
 pub fn control_bench_with(
     edit: impl FnOnce(&mut Config),
 ) -> (Config, MemoryBus, EmbeddedSim, ControlLoop<MemoryEndpoint>) {
-    let mut config = Config::parse(SIM_CONFIG, Path::new("examples/scarad-sim.toml")).unwrap();
+    let mut config = lockstep_sim_config();
     edit(&mut config);
     let bus = MemoryBus::new();
     let sim = EmbeddedSim::start(&config, &bus).unwrap();
