@@ -140,7 +140,9 @@ impl Segment {
         match *self {
             Segment::Line { start, direction, length_m } => {
                 finite_point("line start", start)?;
-                if !((direction.norm() - 1.0).abs() < 1e-9) {
+                // A NaN component makes the length NaN: refused too.
+                let unit = (direction.norm() - 1.0).abs() < 1e-9;
+                if !unit {
                     return Err(PathError::NotUnit(direction.norm()));
                 }
                 positive("line length (m)", length_m).map(drop)

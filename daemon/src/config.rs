@@ -52,6 +52,11 @@ pub struct Config {
     pub state: Option<StateSection>,
 }
 
+/// The shortest heartbeat consumer times on the embedded simulated arm: its drives and the
+/// master share the PC, and a PC that stalls (a virtual machine whose CPU the host takes
+/// away for a few hundred milliseconds) silences both without either being lost.
+pub const SIM_STALL_ALLOWANCE: Duration = Duration::from_secs(1);
+
 /// `[bus]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -479,7 +484,7 @@ impl Config {
             return Err(bad(why));
         };
         self.drives.datasheets = Some([first, second]);
-        let master_timeout = Duration::from_millis(self.drives.master_heartbeat_timeout_ms);
+        let master_timeout = self.master_heartbeat_timeout();
         for (j, path) in paths.iter().enumerate() {
             let drive = self.drive_config(j, master_timeout).map_err(&bad)?;
             let sheet = &self.drives.datasheets.as_ref().expect("just read")[j];
@@ -536,7 +541,7 @@ impl Config {
             RpdoName::Asynchronous => RpdoTransmission::Asynchronous,
         };
         config.heartbeat_period = Duration::from_millis(d.heartbeat_ms);
-        config.heartbeat_timeout = Duration::from_millis(d.heartbeat_timeout_ms);
+        config.heartbeat_timeout = self.drive_heartbeat_timeout();
         config.master_heartbeat = Some(MasterHeartbeat {
             master: NodeId::new(d.master_node).map_err(|e| e.to_string())?,
             timeout: master_timeout,
@@ -567,6 +572,27 @@ impl Config {
         }
         config.sdo_writes().map_err(|e| e.to_string())?;
         Ok(config)
+    }
+
+    /// How long the drives wait for the master's heartbeat before they stop the arm
+    /// (`drives.master_heartbeat_timeout_ms`, written to their 0x1016; at least
+    /// [`SIM_STALL_ALLOWANCE`] on the embedded arm).
+    pub fn master_heartbeat_timeout(&self) -> Duration {
+        self.allowing_sim_stalls(self.drives.master_heartbeat_timeout_ms)
+    }
+
+    /// How long the master waits for a drive's heartbeat before it takes the drive for lost
+    /// (`drives.heartbeat_timeout_ms`; at least [`SIM_STALL_ALLOWANCE`] on the embedded arm).
+    pub fn drive_heartbeat_timeout(&self) -> Duration {
+        self.allowing_sim_stalls(self.drives.heartbeat_timeout_ms)
+    }
+
+    fn allowing_sim_stalls(&self, ms: u64) -> Duration {
+        let configured = Duration::from_millis(ms);
+        match self.bus.kind {
+            BusKind::Sim => configured.max(SIM_STALL_ALLOWANCE),
+            BusKind::Socketcan => configured,
+        }
     }
 
     /// The cycle period.
@@ -813,7 +839,7 @@ impl Config {
     /// deceleration.
     fn validate_drive_configs(&self) -> Result<(), BadKey> {
         for j in 0..2 {
-            self.drive_config(j, Duration::from_millis(self.drives.master_heartbeat_timeout_ms))
+            self.drive_config(j, self.master_heartbeat_timeout())
                 .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
         }
         Ok(())

@@ -44,6 +44,10 @@ pub struct Cli {
     /// Print JSON: the result, or the status document once a command that waits is done
     #[arg(long, global = true, help_heading = "Global options")]
     pub json: bool,
+    /// Joint angles in radians (rad, rad/s) instead of degrees, in what scaractl reads and
+    /// prints (JSON documents are always in the protocol's units)
+    #[arg(long, global = true, help_heading = "Global options")]
+    pub rad: bool,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -52,11 +56,16 @@ pub struct Cli {
 pub enum Command {
     /// The arm's state, fault, position, drives, cycle timing and recording
     Status,
-    /// Follow the status, one line per update, until Ctrl-C
+    /// Follow the status, one line per update, until Ctrl-C; or chosen signals (--signals)
     Watch {
         /// Updates per second (1 to 100)
         #[arg(long, value_name = "HZ", default_value_t = 10.0, value_parser = rate_hz)]
         rate: f64,
+        /// Show these signals instead (the names of `plot --signals`, e.g. q1,qd1,tau1,dhat1):
+        /// on a terminal, each with its value and a sparkline of its last seconds; otherwise one
+        /// line of values per update
+        #[arg(long, value_name = "NAME,…", value_delimiter = ',')]
+        signals: Option<Vec<String>>,
     },
     /// Enable the drives; the arm then holds where it is
     Enable,
@@ -256,7 +265,7 @@ pub struct JogArgs {
 #[derive(Args)]
 #[group(required = true, multiple = false)]
 struct JogSpace {
-    /// Jog joint J (1 or 2): --velocity RAD_S or --step RAD
+    /// Jog joint J (1 or 2): --velocity DEG_S or --step DEG (rad/s, rad with --rad)
     #[arg(long, value_name = "J", value_parser = clap::value_parser!(u8).range(1..=2))]
     joint: Option<u8>,
     /// Jog the tip: --velocity VX,VY (m/s) or --step DX,DY (m)
@@ -267,10 +276,11 @@ struct JogSpace {
 #[derive(Args)]
 #[group(required = true, multiple = false)]
 struct JogAmount {
-    /// Continuous jog at this velocity: RAD_S with --joint, VX,VY (m/s) with --cartesian
+    /// Continuous jog at this velocity: °/s with --joint (rad/s with --rad), VX,VY (m/s) with
+    /// --cartesian
     #[arg(long, value_name = "V", value_parser = one_or_two, allow_hyphen_values = true)]
     velocity: Option<Amount>,
-    /// Move by this much: RAD with --joint, DX,DY (m) with --cartesian
+    /// Move by this much: degrees with --joint (rad with --rad), DX,DY (m) with --cartesian
     #[arg(long, value_name = "D", value_parser = one_or_two, allow_hyphen_values = true)]
     step: Option<Amount>,
 }
@@ -289,12 +299,9 @@ pub struct MoveArgs {
 #[derive(Args)]
 #[group(required = true, multiple = false)]
 pub struct MoveTarget {
-    /// Joint angles (rad)
+    /// Joint angles (degrees; radians with --rad)
     #[arg(long, value_name = "Q1,Q2", value_parser = pair, allow_hyphen_values = true)]
     pub joint: Option<[f64; 2]>,
-    /// Joint angles (degrees)
-    #[arg(long, value_name = "A1,A2", value_parser = pair, allow_hyphen_values = true)]
-    pub joint_deg: Option<[f64; 2]>,
     /// Tip position (m), reached on the current elbow
     #[arg(long, value_name = "X,Y", value_parser = pair, allow_hyphen_values = true)]
     pub xy: Option<[f64; 2]>,
@@ -403,7 +410,7 @@ pub struct IdentifyArgs {
     /// How long to excite (s) [default: 10]
     #[arg(long, value_name = "S", value_parser = number, conflicts_with = "from_csv")]
     pub duration: Option<f64>,
-    /// First move to these joint angles (degrees), e.g. 0,90
+    /// First move to these joint angles (degrees, e.g. 0,90; radians with --rad)
     #[arg(long, value_name = "A1,A2", value_parser = pair, allow_hyphen_values = true, conflicts_with = "from_csv")]
     pub at: Option<[f64; 2]>,
     /// Write the Bode plot (SVG, measured response and fit) and the data (CSV) into this directory
@@ -492,17 +499,25 @@ pub enum Jog {
 }
 
 impl JogArgs {
-    pub fn resolve(self) -> Result<Jog, clap::Error> {
+    /// The jog, in the protocol's units: a joint's in rad/s or rad, read as degrees unless
+    /// `rad`.
+    pub fn resolve(self, rad: bool) -> Result<Jog, clap::Error> {
+        let to_rad = |v: f64| if rad { v } else { v.to_radians() };
         let (flag, amount) = match (self.amount.velocity, self.amount.step) {
             (Some(v), _) => ("--velocity", v),
             (None, Some(d)) => ("--step", d),
             (None, None) => return Err(usage_error("jog", "give --velocity or --step".into())),
         };
         let (space, vector) = match (self.space.joint, amount) {
-            (Some(j), Amount::One(v)) => (JogSpaceName::Joint, if j == 1 { [v, 0.0] } else { [0.0, v] }),
+            (Some(j), Amount::One(v)) => {
+                (JogSpaceName::Joint, if j == 1 { [to_rad(v), 0.0] } else { [0.0, to_rad(v)] })
+            }
             (None, Amount::Two(v)) => (JogSpaceName::Cartesian, v),
             (Some(_), Amount::Two(_)) => {
-                return Err(usage_error("jog", format!("{flag} takes one number with --joint (rad/s or rad)")))
+                return Err(usage_error(
+                    "jog",
+                    format!("{flag} takes one number with --joint (°/s or °; rad/s or rad with --rad)"),
+                ))
             }
             (None, Amount::One(_)) => {
                 return Err(usage_error("jog", format!("{flag} takes two numbers X,Y with --cartesian (m/s or m)")))

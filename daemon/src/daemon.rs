@@ -94,7 +94,11 @@ pub(crate) fn on_the_bus<U: OnTheBus>(user: U) -> anyhow::Result<U::Output> {
         }
         #[cfg(feature = "sim")]
         BusKind::Sim => {
-            let bus = scarad_drivers::bus::MemoryBus::new();
+            // Lockstep's cycles follow each other at once: there both sides spin for the answer.
+            let bus = match config.cycle.pacing {
+                Pacing::Lockstep => scarad_drivers::bus::MemoryBus::new(),
+                Pacing::Clock => scarad_drivers::bus::MemoryBus::blocking(),
+            };
             let sim = crate::embedded_sim::EmbeddedSim::start(config, &bus)?;
             let result = user.run(bus.endpoint());
             sim.stop();
@@ -121,7 +125,7 @@ fn open_hint(interface: &str, error: &scarad_drivers::bus::BusError) -> Option<S
 }
 
 pub(crate) fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
-    let master_timeout = Duration::from_millis(config.drives.master_heartbeat_timeout_ms);
+    let master_timeout = config.master_heartbeat_timeout();
     let drives = [0, 1].map(|j| config.drive_config(j, master_timeout));
     let [Ok(d1), Ok(d2)] = drives else { bail!("drive configuration: {drives:?}") };
     let mut m = MasterConfig::new(NodeId::new(config.drives.master_node).expect("validated"), [d1, d2]);

@@ -45,14 +45,19 @@ pub struct Report {
     pub latency: LatencySummary,
 }
 
-/// Runs the measurement.
-pub fn run(settings: Settings) -> anyhow::Result<Report> {
+/// Runs the measurement; `progress` hears, after each move, the fraction of the duration
+/// gone and the moves so far.
+pub fn run(settings: Settings, mut progress: impl FnMut(f64, u64)) -> anyhow::Result<Report> {
     let mut config = inprocess::clock_config(settings.period, settings.priority)?;
     config.realtime.cpu = settings.cpu;
     let scenario = inprocess::paper_line()?;
     let mut daemon = InProcess::start(&config)?;
     let started = Instant::now();
-    let rounds = inprocess::demo_moves(&mut daemon.client, &scenario, started + settings.duration, |_| {});
+    let mut moves = 0;
+    let rounds = inprocess::demo_moves(&mut daemon.client, &scenario, started + settings.duration, |_| {
+        moves += 1;
+        progress(started.elapsed().as_secs_f64() / settings.duration.as_secs_f64(), moves);
+    });
     let status = daemon.status();
     let stopped = daemon.stop();
     let (rounds, status) = (rounds?, status?);

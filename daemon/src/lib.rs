@@ -14,7 +14,6 @@ pub mod client;
 pub mod config;
 pub mod control_loop;
 pub mod ctl_cli;
-pub mod ctl_progress;
 pub mod daemon;
 #[cfg(feature = "sim")]
 pub mod demo;
@@ -26,6 +25,7 @@ pub mod identify;
 pub mod inprocess;
 #[cfg(feature = "sim")]
 pub mod latency;
+pub mod live;
 #[cfg(feature = "sim")]
 pub mod memory;
 pub mod messages;

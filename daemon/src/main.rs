@@ -83,7 +83,12 @@ fn subcommand(command: scarad::cli::Command) -> anyhow::Result<()> {
             // Warnings only (the one-time word on missing real-time privileges); not the
             // simulated arm's about its bus, which a measurement does not need.
             init_logging(QUIET);
-            let report = scarad::latency::run(scarad::latency::Settings { period, duration, priority, cpu })?;
+            let settings = scarad::latency::Settings { period, duration, priority, cpu };
+            let live = scarad::live::Live::bar("latency", json);
+            let report =
+                scarad::latency::run(settings, |fraction, moves| live.show(fraction, format!("{moves} moves")));
+            drop(live);
+            let report = report?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {

@@ -20,7 +20,7 @@ use std::time::Duration;
 /// Longest program name (characters).
 pub const MAX_PROGRAM_NAME: usize = 255;
 /// Most steps (motions and dwells) a program may have: its planned motions are held in
-/// memory, about 8 kB each.
+/// memory, about 6 kB each.
 pub const MAX_PROGRAM_STEPS: usize = 1000;
 
 /// A program checked and planned, ready to run.
@@ -35,12 +35,12 @@ pub struct PlannedProgram {
 }
 
 /// One step of a planned program.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum Planned {
     /// A path motion from rest to rest.
     Motion {
-        /// The motion, planned for the mode in force.
-        motion: PathMotion,
+        /// The motion, planned for the mode in force (boxed: a few kilobytes).
+        motion: Box<PathMotion>,
         /// The source line of its first move.
         line: usize,
     },
@@ -111,7 +111,7 @@ pub fn plan(
                     .plan_route(path, elbow, rapid_speed, accel, mode, &at)
                     .map_err(|e| format!("{name}: {e}"))?;
                 plan.length_m += path.length_m();
-                add(Planned::Motion { motion, line: *line }, &mut steps)?;
+                add(Planned::Motion { motion: Box::new(motion), line: *line }, &mut steps)?;
             }
             ProgramStep::Move(moves) => {
                 let first = moves.pieces[0].line();
@@ -128,7 +128,7 @@ pub fn plan(
                         .plan_route(chunk.path, elbow, moves.speed_m_s, accel, mode, &at)
                         .map_err(|e| format!("{name}: {e}"))?;
                     plan.length_m += chunk.path.length_m();
-                    add(Planned::Motion { motion, line: chunk.lines[0] }, &mut steps)?;
+                    add(Planned::Motion { motion: Box::new(motion), line: chunk.lines[0] }, &mut steps)?;
                 }
             }
             ProgramStep::Dwell { duration_s, line } => {
@@ -233,9 +233,9 @@ async fn steps(shared: &Shared, program: &PlannedProgram) -> Result<(), Ended> {
         if shared.program_cancelled() {
             return Err(stopped(line));
         }
-        match *step {
+        match step {
             Planned::Motion { motion, .. } => {
-                let start = Command::Start(scarad_control::Motion::Path(motion));
+                let start = Command::Start(scarad_control::Motion::Path(**motion));
                 shared
                     .start_motion(start)
                     .await
@@ -253,7 +253,7 @@ async fn steps(shared: &Shared, program: &PlannedProgram) -> Result<(), Ended> {
                     }
                 }
             }
-            Planned::Dwell { duration_s, .. } => {
+            &Planned::Dwell { duration_s, .. } => {
                 let started_s = latest(shared)?.t_s;
                 loop {
                     tokio::time::sleep(POLL).await;

@@ -18,9 +18,9 @@ mod telemetry;
 pub use envelope::{Request, Response};
 pub use error::{ErrorCode, ErrorObject};
 pub use methods::{
-    Disable, Done, EStop, Enable, GetStatus, Home, IdentifyParams, JogParams, JogSpaceName, LineParams, MoveParams,
-    PathParams, ProgramPlan, RecordAction, RecordParams, Recording, Reset, RunParams, SdoReadParams, SdoValue,
-    SdoWriteParams, SetModeParams, Stop, SubscribeParams, TaughtZero, ZeroParams,
+    Disable, Done, EStop, Enable, GetStatus, Home, IdentifyParams, IdentifyPlan, JogParams, JogSpaceName, LineParams,
+    MoveParams, PathParams, PlanIdentify, ProgramPlan, RecordAction, RecordParams, Recording, Reset, RunParams,
+    SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Stop, SubscribeParams, TaughtZero, ZeroParams,
 };
 pub use status::{BusStatus, EncoderZero, LatencySummary, PathProgress, ProgramState, ProgramStatus, Status};
 pub use telemetry::{ArmState, Fault, HomingError, StopCategory, Telemetry};

@@ -223,46 +223,7 @@ impl Recorder {
     }
 
     fn write_row(&mut self, t: &Telemetry) -> std::io::Result<()> {
-        let n = |v: f64| v.to_string();
-        let b = |v: bool| u8::from(v).to_string();
-        let row = [
-            t.cycle.to_string(),
-            n(t.t_s),
-            t.state.name().to_string(),
-            t.mode.name().to_string(),
-            t.motion.name().to_string(),
-            n(t.q_rad[0]),
-            n(t.q_rad[1]),
-            n(t.qd_rad_s[0]),
-            n(t.qd_rad_s[1]),
-            n(t.torque_nm[0]),
-            n(t.torque_nm[1]),
-            n(t.disturbance_nm[0]),
-            n(t.disturbance_nm[1]),
-            n(t.setpoint_rad[0]),
-            n(t.setpoint_rad[1]),
-            n(t.reference_m[0]),
-            n(t.reference_m[1]),
-            n(t.modified_m[0]),
-            n(t.modified_m[1]),
-            n(t.tip_m[0]),
-            n(t.tip_m[1]),
-            n(t.reference_speed_m_s),
-            n(t.modified_speed_m_s),
-            n(t.alpha),
-            b(t.saturated),
-            b(t.at_limit[0]),
-            b(t.at_limit[1]),
-            n(t.latency_us),
-            n(t.compute_us),
-            b(t.overrun),
-            t.identified_tip_mass_kg.map_or(String::new(), n),
-            t.identified_coupling_kgm2.map_or(String::new(), n),
-            n(t.q_est_rad[0]),
-            n(t.q_est_rad[1]),
-            b(t.holding[0]),
-            b(t.holding[1]),
-        ];
+        let row = row(t);
         self.writer.write_record(&row)?;
         self.rows += 1;
         Ok(())
@@ -428,6 +389,86 @@ const SIGNALS: [(&str, &str, &str, f64); 22] = [
 ];
 const DEGREES: f64 = 180.0 / std::f64::consts::PI;
 
+/// One cycle's row: the values of [`COLUMNS`], as written.
+fn row(t: &Telemetry) -> [String; COLUMNS.len()] {
+    let n = |v: f64| v.to_string();
+    let b = |v: bool| u8::from(v).to_string();
+    [
+        t.cycle.to_string(),
+        n(t.t_s),
+        t.state.name().to_string(),
+        t.mode.name().to_string(),
+        t.motion.name().to_string(),
+        n(t.q_rad[0]),
+        n(t.q_rad[1]),
+        n(t.qd_rad_s[0]),
+        n(t.qd_rad_s[1]),
+        n(t.torque_nm[0]),
+        n(t.torque_nm[1]),
+        n(t.disturbance_nm[0]),
+        n(t.disturbance_nm[1]),
+        n(t.setpoint_rad[0]),
+        n(t.setpoint_rad[1]),
+        n(t.reference_m[0]),
+        n(t.reference_m[1]),
+        n(t.modified_m[0]),
+        n(t.modified_m[1]),
+        n(t.tip_m[0]),
+        n(t.tip_m[1]),
+        n(t.reference_speed_m_s),
+        n(t.modified_speed_m_s),
+        n(t.alpha),
+        b(t.saturated),
+        b(t.at_limit[0]),
+        b(t.at_limit[1]),
+        n(t.latency_us),
+        n(t.compute_us),
+        b(t.overrun),
+        t.identified_tip_mass_kg.map_or(String::new(), n),
+        t.identified_coupling_kgm2.map_or(String::new(), n),
+        n(t.q_est_rad[0]),
+        n(t.q_est_rad[1]),
+        b(t.holding[0]),
+        b(t.holding[1]),
+    ]
+}
+
+/// A signal of [`signal_names`]: its column, unit and scale.
+#[derive(Debug, Clone, Copy)]
+pub struct Signal {
+    name: &'static str,
+    column: usize,
+    unit: &'static str,
+    scale: f64,
+}
+
+impl Signal {
+    /// The signal called `name`, or an error that lists them.
+    pub fn named(name: &str) -> anyhow::Result<Signal> {
+        let (name, column, unit, scale) = *SIGNALS.iter().find(|s| s.0 == name).ok_or_else(|| {
+            let known: Vec<&str> = signal_names().collect();
+            anyhow::anyhow!("no signal `{name}`; the signals are {}", known.join(", "))
+        })?;
+        let column = COLUMNS.iter().position(|c| *c == column).expect("every signal is a column");
+        Ok(Signal { name, column, unit, scale })
+    }
+
+    /// Its short name.
+    pub fn name(&self) -> &'static str {
+        self.name
+    }
+
+    /// Its unit.
+    pub fn unit(&self) -> &'static str {
+        self.unit
+    }
+
+    /// Its value in a cycle, in its unit (`None` where the cycle has none).
+    pub fn value(&self, t: &Telemetry) -> Option<f64> {
+        row(t)[self.column].parse::<f64>().ok().map(|v| v * self.scale)
+    }
+}
+
 /// The names `plot --signals` takes.
 pub fn signal_names() -> impl Iterator<Item = &'static str> {
     SIGNALS.iter().map(|s| s.0)
@@ -437,26 +478,19 @@ pub fn signal_names() -> impl Iterator<Item = &'static str> {
 /// from the first row, in their plot units. An unknown name, or one the recording lacks, is
 /// refused naming it.
 pub fn read_signals(file: &Path, names: &[String]) -> anyhow::Result<Vec<scarad_record::TimeSignal>> {
-    let wanted = names
-        .iter()
-        .map(|name| {
-            SIGNALS.iter().find(|s| s.0 == name).ok_or_else(|| {
-                let known: Vec<&str> = signal_names().collect();
-                anyhow::anyhow!("no signal `{name}`; the signals are {}", known.join(", "))
-            })
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let wanted = names.iter().map(|name| Signal::named(name)).collect::<anyhow::Result<Vec<_>>>()?;
     let context = || format!("reading the recording {}", file.display());
     let mut reader = csv::Reader::from_path(file).with_context(context)?;
     let header = Header::new(reader.headers().with_context(context)?).with_context(context)?;
-    if let Some((name, column, ..)) = wanted.iter().find(|s| !header.0.contains_key(s.1)) {
+    if let Some(s) = wanted.iter().find(|s| !header.0.contains_key(COLUMNS[s.column])) {
+        let (column, name) = (COLUMNS[s.column], s.name);
         bail!("{}: the recording has no `{column}` (signal `{name}`): it was made by an older scarad", file.display());
     }
     let mut signals: Vec<scarad_record::TimeSignal> = wanted
         .iter()
-        .map(|(name, _, unit, _)| scarad_record::TimeSignal {
-            name: (*name).into(),
-            y_label: format!("{name} ({unit})"),
+        .map(|s| scarad_record::TimeSignal {
+            name: s.name.into(),
+            y_label: format!("{} ({})", s.name, s.unit),
             points: Vec::new(),
         })
         .collect();
@@ -466,9 +500,9 @@ pub fn read_signals(file: &Path, names: &[String]) -> anyhow::Result<Vec<scarad_
         let at = || format!("{}: line {}", file.display(), record.position().map_or(0, |p| p.line()));
         let t = header.number(&record, "t_s").with_context(at)?;
         let t0 = *t0.get_or_insert(t);
-        for (signal, (_, column, _, factor)) in signals.iter_mut().zip(&wanted) {
-            if let Some(v) = header.optional(&record, column).with_context(at)? {
-                signal.points.push((t - t0, v * factor));
+        for (signal, s) in signals.iter_mut().zip(&wanted) {
+            if let Some(v) = header.optional(&record, COLUMNS[s.column]).with_context(at)? {
+                signal.points.push((t - t0, v * s.scale));
             }
         }
     }

@@ -7,9 +7,10 @@ use crate::identify::{Collector, Ending, IdentifyReport};
 use crate::messages::{ArmState, Command, Refusal, Reply, Request as RtRequest, Telemetry};
 use crate::program::{self, Planned};
 use crate::protocol::{
-    Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, Home, IdentifyParams, JogParams, LineParams,
-    Method, MoveParams, PathParams, RecordAction, RecordParams, Recording, Request, Reset, Response, SdoReadParams,
-    SdoValue, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, TaughtZero, ZeroParams,
+    Disable, Done, EStop, Enable, ErrorCode, ErrorObject, GetStatus, Home, IdentifyParams, IdentifyPlan, JogParams,
+    LineParams, Method, MoveParams, PathParams, PlanIdentify, RecordAction, RecordParams, Recording, Request, Reset,
+    Response, SdoReadParams, SdoValue, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, TaughtZero,
+    ZeroParams,
 };
 use crate::protocol::{EncoderZero, PathProgress, ProgramPlan, ProgramState, ProgramStatus, RunParams};
 use crate::recording::{CreateError, Every, Recorder, RecordingDirectory};
@@ -424,6 +425,7 @@ impl Shared {
             }
             RecordParams::NAME => answer(params, |p: RecordParams| async { self.record(p) }).await,
             IdentifyParams::NAME => answer(params, |p: IdentifyParams| self.identify(p)).await,
+            PlanIdentify::NAME => answer(params, |p: PlanIdentify| async move { self.plan_identify(&p.0) }).await,
             ZeroParams::NAME => answer(params, |p: ZeroParams| self.teach_zero(p)).await,
             SdoReadParams::NAME => {
                 answer(params, |p: SdoReadParams| async move {
@@ -443,6 +445,25 @@ impl Shared {
                 format!("unknown method `{method}` (see `scaractl --help` for the methods)"),
             )),
         }
+    }
+
+    /// What an identification would do, from where the arm holds.
+    fn plan_identify(&self, p: &IdentifyParams) -> Result<IdentifyPlan, ErrorObject> {
+        let id = self
+            .validator
+            .identify(p, &self.current_setpoint(true)?)
+            .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
+        let inertia = self.validator.controller().dob.nominal_inertia_kgm2[id.joint];
+        let period = u64::from(id.excitation.period_samples());
+        let peak = (0..period).map(|k| id.excitation.sample_nm(k).abs()).fold(0.0, f64::max);
+        Ok(IdentifyPlan {
+            joint: p.joint,
+            band_hz: id.band_hz,
+            duration_s: id.duration_s(),
+            peak_torque_nm: peak,
+            excursion_bound_deg: id.excitation.excursion_bound_rad(inertia).to_degrees(),
+            allowed_deg: id.allowed_rad.map(f64::to_degrees),
+        })
     }
 
     /// Runs an identification from Holding and answers with its report.

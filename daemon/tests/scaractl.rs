@@ -450,9 +450,15 @@ fn jog_by_steps_and_continuously_until_interrupted() {
     let daemon = Daemon::start();
     daemon.ok(&["enable"]);
     let start = daemon.telemetry().q_rad;
-    daemon.ok(&["jog", "--joint", "2", "--step", "-0.1"]);
+    // Degrees, unless --rad.
+    daemon.ok(&["jog", "--joint", "2", "--step", "-5"]);
     let stepped = daemon.telemetry().q_rad;
-    assert!((stepped[1] - (start[1] - 0.1)).abs() < 1e-3 && (stepped[0] - start[0]).abs() < 1e-3, "{stepped:?}");
+    let expected = start[1] - 5f64.to_radians();
+    assert!((stepped[1] - expected).abs() < 1e-3 && (stepped[0] - start[0]).abs() < 1e-3, "{stepped:?}");
+    let out = daemon.ok(&["--rad", "jog", "--joint", "2", "--step", "0.1"]);
+    let back = daemon.telemetry().q_rad;
+    assert!((back[1] - (stepped[1] + 0.1)).abs() < 1e-3, "{back:?}");
+    assert!(out.contains(&format!("q2 {:.4} rad", back[1])), "{out}");
 
     let before = daemon.telemetry().tip_m;
     let out = daemon.ok(&["jog", "--cartesian", "--velocity", "0.02,0", "--duration", "0.3"]);
@@ -463,7 +469,7 @@ fn jog_by_steps_and_continuously_until_interrupted() {
     // An open-ended jog ends with Ctrl-C: the arm is stopped and scaractl succeeds.
     let socket = daemon.socket();
     let mut jog = Command::new(SCARACTL)
-        .args(["--socket", socket.to_str().unwrap(), "jog", "--joint", "1", "--velocity", "0.05"])
+        .args(["--socket", socket.to_str().unwrap(), "jog", "--joint", "1", "--velocity", "3"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -525,7 +531,7 @@ fn without_a_daemon_the_error_says_where_it_looked_and_what_to_do() {
 fn bad_numbers_and_bad_scenarios_are_refused_before_connecting() {
     for (args, flag) in [
         (&["move", "--xy", "0.4"][..], "--xy"),
-        (&["move", "--joint-deg", "10,x"][..], "--joint-deg"),
+        (&["move", "--joint", "10,x"][..], "--joint"),
         (&["line", "0.4"][..], "<X,Y>"),
         (&["jog", "--joint", "1", "--velocity", "0.1,0.2"][..], "--velocity"),
         (&["jog", "--cartesian", "--step", "0.1"][..], "--step"),
@@ -594,6 +600,12 @@ fn identify_plots_writes_the_config_and_reads_its_recording_back() {
         config_arg,
     ]);
     daemon.ok(&["record", "stop"]);
+    // The plan first, before the arm moved; then the report, whose peak torque it predicted.
+    let at = printed.find("identify joint 2: ").unwrap_or_else(|| panic!("no plan: {printed}"));
+    let plan = printed[at..].lines().next().unwrap();
+    assert!(plan.ends_with(": running") && printed[at..].contains("M̂22 ="), "{printed}");
+    let (planned, ran) = (number_after(plan, "peak torque"), number_after(&printed[at + plan.len()..], "peak torque"));
+    assert!((planned / ran - 1.0).abs() < 0.05, "{printed}");
     let measured = number_after(&printed, "M̂22 =");
     assert!((measured / 0.1019395 - 1.0).abs() < 0.05, "{printed}");
     assert!(printed.contains("coherence min") && printed.contains("0.1 ->"), "{printed}");
@@ -618,7 +630,7 @@ fn plot_draws_time_plots_of_the_signals_of_a_jog_recording() {
     let daemon = Daemon::start();
     daemon.ok(&["record", "start", "--name", "jog.csv"]);
     daemon.ok(&["enable"]);
-    daemon.ok(&["jog", "--joint", "1", "--step", "0.1"]);
+    daemon.ok(&["jog", "--joint", "1", "--step", "5"]);
     daemon.ok(&["record", "stop"]);
     let recording = daemon.dir.path().join("jog.csv");
     let out = daemon.dir.path().join("plots");
@@ -761,4 +773,22 @@ fn on_a_terminal_a_program_and_a_path_show_their_progress_and_deviation() {
     // With --json nothing is drawn.
     let (code, drawn) = on_a_terminal(&["--socket", socket, "--json", "run", file.to_str().unwrap()]);
     assert_eq!((code, drawn.as_str()), (Some(0), ""));
+}
+
+#[test]
+fn the_example_configuration_runs_in_real_time_a_jog_turns_by_its_velocity_times_its_duration() {
+    // examples/scarad-sim.toml as shipped: clock-paced, as the README starts it.
+    let daemon = Daemon::start_editing(|config| {
+        config["cycle"].as_table_mut().unwrap().insert("pacing".into(), "clock".into());
+    });
+    daemon.ok(&["enable"]);
+    let (before, started) = (daemon.telemetry(), Instant::now());
+    let out = daemon.ok(&["jog", "--joint", "1", "--velocity", "11.5", "--duration", "1"]);
+    let (after, took) = (daemon.telemetry(), started.elapsed());
+    let turned = (after.q_rad[0] - before.q_rad[0]).to_degrees();
+    assert!((turned - 11.5).abs() < 1.0, "joint 1 turned {turned:.2}°: {out}");
+    // Simulated time kept the wall clock (within what the status round trips add).
+    let simulated = after.t_s - before.t_s;
+    assert!((simulated - took.as_secs_f64()).abs() < 0.25, "{simulated} s simulated in {took:?}");
+    assert_eq!(after.fault, None);
 }

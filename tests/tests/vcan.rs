@@ -300,10 +300,10 @@ fn jogs_and_moves_end_where_asked() {
     b.ctl_ok(&["move", "--xy", "0.45,0.3"]);
     let p = b.wait_state(ArmState::Holding, T).tip_m;
     assert!((p[0] - 0.45).hypot(p[1] - 0.3) < 1e-4, "{p:?}");
-    b.ctl_ok(&["move", "--joint-deg", "-20,100"]);
+    b.ctl_ok(&["move", "--joint", "-20,100"]);
     let j = b.wait_state(ArmState::Holding, T).q_rad;
     assert!((j[0] - (-20f64).to_radians()).abs() < 1e-3 && (j[1] - 100f64.to_radians()).abs() < 1e-3, "{j:?}");
-    b.ctl_ok(&["jog", "--joint", "2", "--step", "0.02"]);
+    b.ctl_ok(&["--rad", "jog", "--joint", "2", "--step", "0.02"]);
     let t = b.wait_state(ArmState::Holding, T);
     let j2 = t.q_rad;
     assert!((j2[1] - j[1] - 0.02).abs() < 1e-3, "{j:?} → {j2:?}");

@@ -5,14 +5,14 @@ use anyhow::Context;
 use clap::Parser;
 use scarad::client::{Client, ClientError};
 use scarad::ctl_cli::{usage_error, Cli, Command, IdentifyArgs, Jog, PlotArgs, RecordAction, RunArgs, SdoAction, Wait};
-use scarad::ctl_progress::{self, Live};
 use scarad::identify::IdentifyReport;
+use scarad::live::{self, Live};
 use scarad::protocol::{
     self, ArmState, BusStatus, Disable, Done, EStop, Enable, ErrorObject, GetStatus, Home, IdentifyParams, JogParams,
-    LatencySummary, LineParams, Method, MoveParams, PathParams, ProgramState, RecordParams, Reset, RunParams,
-    SdoReadParams, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
+    LatencySummary, LineParams, Method, MoveParams, PathParams, PlanIdentify, ProgramState, RecordParams, Reset,
+    RunParams, SdoReadParams, SdoWriteParams, SetModeParams, Status, Stop, SubscribeParams, Telemetry, ZeroParams,
 };
-use scarad::recording::{LineMotion, Span};
+use scarad::recording::{LineMotion, Signal, Span};
 use scarad_config::{ArmSection, PathFile, Scenario};
 use scarad_control::identify::MeasurementChain;
 use scarad_drivers::cia402::DriveState;
@@ -151,9 +151,32 @@ impl Snapshot {
     }
 }
 
-fn degrees(q: [f64; 2]) -> String {
-    format!("q1 {:.2}°, q2 {:.2}°", q[0].to_degrees(), q[1].to_degrees())
+/// Joint angles as scaractl prints them: degrees, or radians with `--rad`.
+mod angles {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    static RADIANS: AtomicBool = AtomicBool::new(false);
+
+    /// Print in radians from now on (`--rad`).
+    pub fn use_radians() {
+        RADIANS.store(true, Ordering::Relaxed);
+    }
+
+    /// `q` (rad) in the unit in use, with it.
+    pub fn angle(q: f64) -> String {
+        if RADIANS.load(Ordering::Relaxed) {
+            format!("{q:.4} rad")
+        } else {
+            format!("{:.2}°", q.to_degrees())
+        }
+    }
+
+    /// Both joints' angles.
+    pub fn joints(q: [f64; 2]) -> String {
+        format!("q1 {}, q2 {}", angle(q[0]), angle(q[1]))
+    }
 }
+use angles::joints as degrees;
 
 fn position(t: &Telemetry) -> String {
     format!("x {:.4} m, y {:.4} m ({})", t.tip_m[0], t.tip_m[1], degrees(t.q_rad))
@@ -223,17 +246,31 @@ fn summary(s: &Status) -> String {
     let fault = s.fault_text.as_ref().map_or(String::new(), |f| format!("  FAULT {f}"));
     let recording = if s.recording.is_some() { "  rec" } else { "" };
     format!(
-        "{:10.3} s  {:<9} {:<8} {:<10} q {:8.2}° {:8.2}°  tip {:7.4} {:7.4} m{p99}  overruns {}{fault}{recording}",
+        "{:10.3} s  {:<9} {:<8} {:<10} q {:>10} {:>10}  tip {:7.4} {:7.4} m{p99}  overruns {}{fault}{recording}",
         t.t_s,
         t.state.name(),
         t.mode.name(),
         t.motion.name(),
-        t.q_rad[0].to_degrees(),
-        t.q_rad[1].to_degrees(),
+        angles::angle(t.q_rad[0]),
+        angles::angle(t.q_rad[1]),
         t.tip_m[0],
         t.tip_m[1],
         s.overruns
     )
+}
+
+/// How many of each signal's last values `watch --signals` draws as a sparkline.
+const SPARK_SAMPLES: usize = 60;
+
+/// `values` as a line of block characters, lowest to highest of them.
+fn sparkline(values: &std::collections::VecDeque<f64>) -> String {
+    const BLOCKS: [char; 8] = ['▁', '▂', '▃', '▄', '▅', '▆', '▇', '█'];
+    let (low, high) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+    let span = high - low;
+    values
+        .iter()
+        .map(|v| if span > 0.0 { BLOCKS[(((v - low) / span) * 7.0).round() as usize] } else { BLOCKS[0] })
+        .collect()
 }
 
 /// What a command waits for once the daemon accepted it.
@@ -408,7 +445,7 @@ impl Session {
         let live = if along_a_path { Live::bar(M::NAME, self.json) } else { Live::spinner(M::NAME, self.json) };
         let s = self.settle_showing(&MOTION, |s| match (along_a_path, &s.status.path, &s.status.telemetry) {
             (true, Some(p), _) => {
-                let (fraction, text) = ctl_progress::path_line(p);
+                let (fraction, text) = live::path_line(p);
                 live.show(fraction, text);
             }
             (_, _, Some(t)) => live.say(format!("at {}", position(t))),
@@ -467,7 +504,7 @@ impl Session {
             let s = self.status()?;
             match &s.status.program {
                 Some(p) if p.state == ProgramState::Running => {
-                    let (fraction, text) = ctl_progress::program_line(p, &s.status);
+                    let (fraction, text) = live::program_line(p, &s.status);
                     live.show(fraction, text);
                 }
                 Some(_) => break s,
@@ -494,6 +531,57 @@ impl Session {
             say(if self.json { document.to_string() } else { summary(&status) })?;
             let next = self.client.next_document::<SubscribeParams>();
             (document, status) = next.map_err(|e| self.failure(SubscribeParams::NAME, e))?;
+        }
+    }
+
+    /// `watch --signals`: a line of values per update; on a terminal (without `--json`), a
+    /// block redrawn in place with a sparkline of each signal's last [`SPARK_SAMPLES`] values.
+    fn watch_signals(&mut self, rate: f64, signals: &[Signal]) -> Result<(), Failure> {
+        use std::io::IsTerminal;
+        let redraw = !self.json && std::io::stdout().is_terminal();
+        let mut history: Vec<std::collections::VecDeque<f64>> = vec![Default::default(); signals.len()];
+        let mut status = self.request(&SubscribeParams { rate_hz: rate })?;
+        let mut drawn = false;
+        loop {
+            if let Some(t) = status.telemetry.as_ref() {
+                let values: Vec<Option<f64>> = signals.iter().map(|s| s.value(t)).collect();
+                if self.json {
+                    let row: serde_json::Map<String, Value> =
+                        signals.iter().zip(&values).map(|(s, v)| (s.name().to_string(), json!(v))).collect();
+                    say(json!({ "t_s": t.t_s, "signals": row }))?;
+                } else if redraw {
+                    for (h, v) in history.iter_mut().zip(&values) {
+                        h.extend(*v);
+                        while h.len() > SPARK_SAMPLES {
+                            h.pop_front();
+                        }
+                    }
+                    let mut block = if drawn { format!("\x1b[{}A", signals.len() + 1) } else { String::new() };
+                    block.push_str(&format!("\x1b[2Kt = {:.3} s, {}\n", t.t_s, t.state));
+                    for ((s, v), h) in signals.iter().zip(&values).zip(&history) {
+                        let value = v.map_or("—".to_string(), |v| format!("{v:.4}"));
+                        block.push_str(&format!(
+                            "\x1b[2K{:<10} {value:>12} {:<4} {}\n",
+                            s.name(),
+                            s.unit(),
+                            sparkline(h)
+                        ));
+                    }
+                    print!("{block}");
+                    drawn = true;
+                } else {
+                    let fields: Vec<String> = signals
+                        .iter()
+                        .zip(&values)
+                        .map(|(s, v)| {
+                            format!("{} {} {}", s.name(), v.map_or("—".to_string(), |v| format!("{v:.4}")), s.unit())
+                        })
+                        .collect();
+                    say(format!("t {:.3} s  {}", t.t_s, fields.join("  ")))?;
+                }
+            }
+            let next = self.client.next_document::<SubscribeParams>();
+            (_, status) = next.map_err(|e| self.failure(SubscribeParams::NAME, e))?;
         }
     }
 
@@ -667,7 +755,7 @@ fn plot(args: &PlotArgs, json: bool) -> Result<(), Failure> {
 
 /// `identify`: run one through the daemon (or analyse a recording of one), print the fit, and
 /// with `--out` and `--write-config` write the plot, the data and the configuration.
-fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Failure> {
+fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool, rad: bool) -> Result<(), Failure> {
     let joint = usize::from(args.joint - 1);
     let report = match &args.from_csv {
         Some(file) => {
@@ -680,8 +768,7 @@ fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Fail
         None => {
             let mut session = Session::connect(socket.clone(), json)?;
             if let Some(at) = args.at {
-                session
-                    .motion(&MoveParams { joint_deg: Some(at), ..MoveParams::default() }, &Wait { no_wait: false })?;
+                session.motion(&joint_target(at, rad), &Wait { no_wait: false })?;
             }
             let params = IdentifyParams {
                 joint: args.joint,
@@ -689,18 +776,47 @@ fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Fail
                 band_hz: args.band,
                 duration_s: args.duration,
             };
+            // What it will do, before it moves.
+            let plan = session.request(&PlanIdentify(params))?;
+            if !json {
+                say(format!(
+                    "identify joint {}: {:.1}..{:.1} Hz for {:.2} s, peak torque {:.2} N m, excursion at most {:.2}° \
+                     (it ends early outside {:.1}°..{:.1}°): running",
+                    plan.joint,
+                    plan.band_hz[0],
+                    plan.band_hz[1],
+                    plan.duration_s,
+                    plan.peak_torque_nm,
+                    plan.excursion_bound_deg,
+                    plan.allowed_deg[0],
+                    plan.allowed_deg[1]
+                ))?;
+            }
             // The run blocks its connection; Ctrl-C meanwhile stops it through another.
             interrupt::catch();
             let mut runner = Session::connect(socket, json)?;
+            let started_s = session.status()?.status.telemetry.map_or(0.0, |t| t.t_s);
             let run = std::thread::spawn(move || runner.request(&params));
+            let live = Live::bar(&format!("identify joint {}", plan.joint), json);
             let mut stopped = false;
             while !run.is_finished() {
                 if !stopped && interrupt::requested() {
                     session.request(&Stop {})?;
                     stopped = true;
                 }
+                if let Some(t) = session.status()?.status.telemetry {
+                    let elapsed = t.t_s - started_s;
+                    let text = format!(
+                        "{elapsed:.1} of {:.1} s, q{} {}",
+                        plan.duration_s,
+                        plan.joint,
+                        angles::angle(t.q_rad[joint])
+                    );
+                    live.show(elapsed / plan.duration_s, text);
+                }
                 std::thread::sleep(POLL);
             }
+            drop(live);
             let report = run.join().map_err(|_| anyhow::anyhow!("the identify request's thread panicked"))?;
             if stopped {
                 return Err(Failure::Interrupted);
@@ -729,6 +845,15 @@ fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool) -> Result<(), Fail
     Ok(())
 }
 
+/// A move to joint angles `q`, in degrees unless `rad`.
+fn joint_target(q: [f64; 2], rad: bool) -> MoveParams {
+    if rad {
+        MoveParams { joint: Some(q), ..MoveParams::default() }
+    } else {
+        MoveParams { joint_deg: Some(q), ..MoveParams::default() }
+    }
+}
+
 fn socket(cli: &Cli) -> PathBuf {
     cli.socket
         .clone()
@@ -737,17 +862,24 @@ fn socket(cli: &Cli) -> PathBuf {
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
+    if cli.rad {
+        angles::use_radians();
+    }
     let socket = socket(&cli);
     let connect = || Session::connect(socket.clone(), cli.json);
     match cli.command {
         Command::Plot(args) => plot(&args, cli.json),
-        Command::Identify(args) => identify(&args, socket, cli.json),
+        Command::Identify(args) => identify(&args, socket, cli.json, cli.rad),
         Command::Status => {
             let mut session = connect()?;
             let s = session.status()?;
             session.show(&s.document, describe(&s.status))
         }
-        Command::Watch { rate } => connect()?.watch(rate),
+        Command::Watch { rate, signals: None } => connect()?.watch(rate),
+        Command::Watch { rate, signals: Some(names) } => {
+            let signals = names.iter().map(|n| Signal::named(n)).collect::<anyhow::Result<Vec<_>>>()?;
+            connect()?.watch_signals(rate, &signals)
+        }
         Command::Enable => connect()?.simple(&ENABLE),
         Command::Disable => connect()?.simple(&DISABLE),
         Command::Stop => connect()?.simple(&STOP),
@@ -760,16 +892,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
             session.show(&done, format!("controller mode: {mode}"))
         }
         Command::Jog(args) => {
-            let jog = args.resolve().unwrap_or_else(|e| e.exit());
+            let jog = args.resolve(cli.rad).unwrap_or_else(|e| e.exit());
             connect()?.jog(jog)
         }
         Command::Move(args) => {
             let t = &args.target;
-            let target = match (t.joint, t.joint_deg, t.xy) {
-                (Some(q), _, _) => MoveParams { joint: Some(q), ..MoveParams::default() },
-                (_, Some(q), _) => MoveParams { joint_deg: Some(q), ..MoveParams::default() },
-                (_, _, Some(xy)) => MoveParams { xy: Some(xy), ..MoveParams::default() },
-                _ => usage_error("move", "give --joint, --joint-deg or --xy".into()).exit(),
+            let target = match (t.joint, t.xy) {
+                (Some(q), _) => joint_target(q, cli.rad),
+                (_, Some(xy)) => MoveParams { xy: Some(xy), ..MoveParams::default() },
+                _ => usage_error("move", "give --joint or --xy".into()).exit(),
             };
             connect()?.motion(&MoveParams { speed_scale: args.speed_scale, ..target }, &args.wait)
         }

@@ -44,6 +44,7 @@ methods! {
     ZeroParams = "zero" => TaughtZero;
     Home = "home" => Done;
     RunParams = "run" => ProgramPlan;
+    PlanIdentify = "identify_plan" => IdentifyPlan;
 }
 
 /// Declares the params of the methods that take none. Their requests carry `{}`; the daemon
@@ -152,6 +153,29 @@ impl From<&PathFile> for PathParams {
     fn from(file: &PathFile) -> Self {
         PathParams { path: file.path.clone(), speed_m_s: file.profile.speed_m_s, accel_m_s2: file.profile.accel_m_s2 }
     }
+}
+
+/// `identify_plan`: what `identify` with these params would do, checked as `identify` checks
+/// them; nothing moves.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(transparent)]
+pub struct PlanIdentify(pub IdentifyParams);
+
+/// The reply of `identify_plan`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+pub struct IdentifyPlan {
+    /// The joint (1 or 2).
+    pub joint: u8,
+    /// The band (Hz), as adapted to the limits.
+    pub band_hz: [f64; 2],
+    /// How long it excites the joint (s).
+    pub duration_s: f64,
+    /// The excitation's peak torque (N m).
+    pub peak_torque_nm: f64,
+    /// The joint's largest excursion from where it is, on the configured inertia (degrees).
+    pub excursion_bound_deg: f64,
+    /// It ends early if the joint leaves this range (degrees).
+    pub allowed_deg: [f64; 2],
 }
 
 /// `run`: a G-code program (`scarad_config::gcode`'s LinuxCNC subset), from Holding. The

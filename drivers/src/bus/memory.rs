@@ -3,7 +3,8 @@
 //! Every endpoint receives every frame the *other* endpoints send, in send order, as on a
 //! real bus. Each endpoint has a fixed-capacity inbox allocated when it attaches, so sending
 //! and receiving never allocate. Synchronisation is a `Mutex` + `Condvar` per inbox, and a
-//! receiver spins on an atomic delivery count for up to [`SPIN`] before it blocks: that is
+//! receiver spins on an atomic delivery count for up to [`SPIN`] before it blocks (unless the
+//! bus is [`MemoryBus::blocking`]): that is
 //! fine for tests and the no-hardware default, but it is a lock on the cycle path, so the
 //! real-time guarantees of DESIGN.md §5 hold only on SocketCAN.
 
@@ -47,6 +48,8 @@ struct Hub {
     endpoints: Mutex<Vec<(u64, Arc<Inbox>)>>,
     next_id: AtomicU64,
     capacity: usize,
+    /// How long a receiver spins before it blocks.
+    spin: Duration,
 }
 
 struct Inbox {
@@ -107,13 +110,20 @@ impl MemoryBus {
     /// A new bus whose endpoints each buffer up to `capacity` undelivered events
     /// (at least 1); further frames are dropped and reported as [`BusFault::RxOverflow`].
     pub fn with_capacity(capacity: usize) -> Self {
-        Self {
-            hub: Arc::new(Hub {
-                endpoints: Mutex::new(Vec::new()),
-                next_id: AtomicU64::new(0),
-                capacity: capacity.max(1),
-            }),
-        }
+        Self::built(capacity, SPIN)
+    }
+
+    /// A new bus, with the default inbox capacity, whose receivers block at once instead of
+    /// spinning first: for clock-paced cycles, which have their period to wait in, where the
+    /// spin would only burn the CPU the waiting side leaves idle.
+    pub fn blocking() -> Self {
+        Self::built(DEFAULT_CAPACITY, Duration::ZERO)
+    }
+
+    fn built(capacity: usize, spin: Duration) -> Self {
+        let hub =
+            Hub { endpoints: Mutex::new(Vec::new()), next_id: AtomicU64::new(0), capacity: capacity.max(1), spin };
+        Self { hub: Arc::new(hub) }
     }
 
     /// Attaches a new endpoint. It receives frames sent after this call.
@@ -193,7 +203,7 @@ impl CanBus for MemoryEndpoint {
             // inter-processor interrupt on another CPU) for it.
             let seen = self.inbox.delivered.load(Ordering::Acquire);
             drop(st);
-            let spin_until = deadline.min(now + SPIN);
+            let spin_until = deadline.min(now + self.hub.spin);
             while self.inbox.delivered.load(Ordering::Acquire) == seen && Instant::now() < spin_until {
                 std::hint::spin_loop();
             }

@@ -1,4 +1,4 @@
-//! scaractl's live progress while a command waits: a bar (or a spinner where the end is not
+//! The live progress of scaractl's and scarad's long commands: a bar (or a spinner where the end is not
 //! known) with a line of what the arm does, on standard error. It is drawn only on a
 //! terminal and never with `--json`: piped or scripted, scaractl prints only its results.
 
