@@ -310,8 +310,7 @@ impl Shared {
 
     /// Checks and plans a program, and unless `check_only` starts it.
     async fn run_program(&self, p: RunParams) -> Result<ProgramPlan, ErrorObject> {
-        self.refuse_while_a_program_runs()?;
-        let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+        let (from, mode) = (self.motion_from(true)?, self.current_mode()?);
         let validator = self.validator;
         // Planning takes milliseconds a motion: off the runtime's thread, which pumps telemetry.
         let check_only = p.check_only;
@@ -366,6 +365,12 @@ impl Shared {
         Ok(JointVector::from(t.setpoint_rad))
     }
 
+    /// Where a motion asked for now starts: refused while a program runs.
+    fn motion_from(&self, needs_holding: bool) -> Result<JointVector<2>, ErrorObject> {
+        self.refuse_while_a_program_runs()?;
+        self.current_setpoint(needs_holding)
+    }
+
     /// The controller's mode now: paths are planned for it.
     fn current_mode(&self) -> Result<Mode, ErrorObject> {
         let t = self.latest().ok_or_else(not_run_yet)?;
@@ -396,21 +401,21 @@ impl Shared {
             RunParams::NAME => answer(params, |p: RunParams| self.run_program(p)).await,
             MoveParams::NAME => {
                 answer(params, |p: MoveParams| async move {
-                    let from = self.current_setpoint(true)?;
+                    let from = self.motion_from(true)?;
                     self.start(self.validator.move_to(&p, &from)).await
                 })
                 .await
             }
             LineParams::NAME => {
                 answer(params, |p: LineParams| async move {
-                    let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+                    let (from, mode) = (self.motion_from(true)?, self.current_mode()?);
                     self.start(self.validator.line(&p, &from, mode)).await
                 })
                 .await
             }
             PathParams::NAME => {
                 answer(params, |p: PathParams| async move {
-                    let (from, mode) = (self.current_setpoint(true)?, self.current_mode()?);
+                    let (from, mode) = (self.motion_from(true)?, self.current_mode()?);
                     self.start(self.validator.path(&p, &from, mode)).await
                 })
                 .await
@@ -418,7 +423,7 @@ impl Shared {
             JogParams::NAME => {
                 answer(params, |p: JogParams| async move {
                     // A continuous jog is renewed while it jogs: only a step needs Holding.
-                    let from = self.current_setpoint(p.velocity.is_none())?;
+                    let from = self.motion_from(p.velocity.is_none())?;
                     self.start(self.validator.jog(&p, &from, Instant::now())).await
                 })
                 .await
@@ -451,7 +456,7 @@ impl Shared {
     fn plan_identify(&self, p: &IdentifyParams) -> Result<IdentifyPlan, ErrorObject> {
         let id = self
             .validator
-            .identify(p, &self.current_setpoint(true)?)
+            .identify(p, &self.motion_from(true)?)
             .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
         let inertia = self.validator.controller().dob.nominal_inertia_kgm2[id.joint];
         let period = u64::from(id.excitation.period_samples());
@@ -468,10 +473,9 @@ impl Shared {
 
     /// Runs an identification from Holding and answers with its report.
     async fn identify(&self, p: IdentifyParams) -> Result<IdentifyReport, ErrorObject> {
-        self.refuse_while_a_program_runs()?;
         let id = self
             .validator
-            .identify(&p, &self.current_setpoint(true)?)
+            .identify(&p, &self.motion_from(true)?)
             .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
         {
             let mut slot = self.identification.lock().expect("identification lock");

@@ -365,9 +365,11 @@ fn status_accounts_for_the_bus() {
     std::thread::sleep(Duration::from_millis(500));
     let bus = c.request(&GetStatus {}).unwrap().bus;
     assert_eq!(bus.bitrate_bit_s, 1_000_000);
-    // SYNC 55 + 2 × RPDO 95 + 2 × TPDO 135 = 515 bit, plus three 65-bit heartbeats per 100 ms.
+    // SYNC 55 + 2 × RPDO 95 + 2 × TPDO 135 = 515 bit, plus the drives' two 65-bit heartbeats
+    // per 100 ms and the master's per 333 ms (a third of its consumer time, at least 1 s on the
+    // embedded arm).
     let expected = bus.expected_bits_per_cycle;
-    assert!((expected - 516.95).abs() < 1e-6, "{bus:?}");
+    assert!((expected - (515.0 + 1.3 + 65.0 * 3.0 / 1000.0)).abs() < 1e-6, "{bus:?}");
     assert_eq!(bus.expected_load_percent.round(), 52.0, "{bus:?}");
     assert!((1930.0..1942.0).contains(&bus.max_cycle_rate_hz), "{bus:?}");
     // Measured: the cycle's 515 bit, and heartbeats counted per cycle (fewer per cycle than

@@ -513,6 +513,49 @@ fn watch_prints_a_status_per_line() {
         .map(|s| s.telemetry.expect("telemetry").cycle)
         .collect();
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "{cycles:?}");
+
+    // Chosen signals: off a terminal, a line of values per update, in their units.
+    let mut watch = Command::new(SCARACTL)
+        .args(["--socket", socket.to_str().unwrap(), "watch", "--rate", "50", "--signals", "q2,tau2,latency"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let lines: Vec<String> =
+        BufReader::new(watch.stdout.take().expect("stdout")).lines().take(3).map(|l| l.unwrap()).collect();
+    let _ = watch.kill();
+    let _ = watch.wait();
+    for line in &lines {
+        let q2 = number_after(line, "q2 ");
+        assert!(line.starts_with("t ") && line.contains("° ") && line.contains(" N m  latency "), "{line}");
+        assert!((q2 - daemon.telemetry().q_rad[1].to_degrees()).abs() < 1.0, "{line}");
+    }
+    let refused = daemon.ctl(&["watch", "--signals", "q2,torque"]);
+    assert!(refused.code == Some(1) && refused.stderr.contains("no signal `torque`"), "{refused:?}");
+}
+
+/// The CPU time `pid` has used (s): user and system, from /proc.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("the process's stat");
+    // The fields after the command's closing parenthesis: utime and stime are the 12th and 13th.
+    let fields: Vec<&str> = stat[stat.rfind(')').unwrap() + 2..].split(' ').collect();
+    let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+#[test]
+fn an_idle_lockstep_daemon_keeps_the_wall_clock_and_does_not_spin() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    let (before, cpu_before, started) = (daemon.telemetry(), cpu_seconds(daemon.child.id()), Instant::now());
+    std::thread::sleep(Duration::from_secs(2));
+    let (after, cpu_after, took) = (daemon.telemetry(), cpu_seconds(daemon.child.id()), started.elapsed());
+    let simulated = after.t_s - before.t_s;
+    // Holding still: a cycle a period, not as fast as the simulated drives answer (that ran
+    // simulated time 1.4–15 times faster, and used a whole core or more).
+    assert!(simulated < 1.1 * took.as_secs_f64() + 0.05, "{simulated} s simulated in {took:?}");
+    let busy = (cpu_after - cpu_before) / took.as_secs_f64();
+    assert!(busy < 0.6, "an idle daemon used {:.0} % of a core", busy * 100.0);
 }
 
 #[test]
@@ -685,7 +728,7 @@ fn a_gcode_program_follows_the_rounded_square_within_half_a_millimetre_of_its_co
     // It went all the way round: to each corner's neighbourhood.
     for corner in &corners[1..4] {
         let closest = tips.iter().map(|&p| distance(p, *corner)).fold(f64::INFINITY, f64::min);
-        assert!(closest < 0.6e-3, "the tip came no closer than {closest} m to {corner:?}");
+        assert!(closest < 0.5e-3, "the tip came no closer than {closest} m to {corner:?}");
     }
     let status = daemon.status();
     let p = status.program.expect("the program's status");
@@ -773,6 +816,10 @@ fn on_a_terminal_a_program_and_a_path_show_their_progress_and_deviation() {
     // With --json nothing is drawn.
     let (code, drawn) = on_a_terminal(&["--socket", socket, "--json", "run", file.to_str().unwrap()]);
     assert_eq!((code, drawn.as_str()), (Some(0), ""));
+    // A line shows how far along it the arm is, and its deviation.
+    let (code, drawn) = on_a_terminal(&["--socket", socket, "line", "0.53,0.25", "--speed", "0.05"]);
+    assert_eq!(code, Some(0), "{drawn}");
+    assert!(drawn.contains("line [") && drawn.contains(" of 200 mm, deviation "), "{drawn}");
 }
 
 #[test]
@@ -791,4 +838,44 @@ fn the_example_configuration_runs_in_real_time_a_jog_turns_by_its_velocity_times
     let simulated = after.t_s - before.t_s;
     assert!((simulated - took.as_secs_f64()).abs() < 0.25, "{simulated} s simulated in {took:?}");
     assert_eq!(after.fault, None);
+}
+
+#[test]
+fn while_a_program_runs_nothing_else_moves_the_arm_and_stop_ends_it() {
+    let daemon = Daemon::start();
+    daemon.ok(&["enable"]);
+    daemon.ok(&["move", "--xy", "0.53,0.05"]);
+    // The circle slowly: 50 s of simulated time.
+    let circle = std::fs::read_to_string(format!("{EXAMPLES}/circle.ngc")).unwrap().replace("F6000", "F600");
+    let file = daemon.dir.path().join("slow-circle.ngc");
+    std::fs::write(&file, circle).unwrap();
+    let socket = daemon.socket();
+    let run = Command::new(SCARACTL)
+        .args(["--socket", socket.to_str().unwrap(), "run", file.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    // On the circle (line 7), after the rapid of a few micrometres from where the move ended.
+    while daemon.status().program.is_none_or(|p| p.state != scarad::protocol::ProgramState::Running || p.line != 7) {
+        assert!(Instant::now() < deadline, "the program did not start");
+    }
+    for args in [&["move", "--xy", "0.45,0.3"][..], &["mode", "pd"], &["jog", "--joint", "1", "--step", "1"]] {
+        let refused = daemon.ctl(args);
+        assert_eq!(refused.code, Some(1), "{args:?}: {refused:?}");
+        assert!(
+            refused.stderr.contains("program slow-circle.ngc is running (line 7); `scaractl stop` ends it"),
+            "{refused:?}"
+        );
+    }
+    daemon.ok(&["stop"]);
+    let output = run.wait_with_output().expect("scaractl run ends");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{output:?}");
+    assert!(stderr.contains("slow-circle.ngc: stopped at line 7 by a stop, disable or e-stop"), "{stderr}");
+    let p = daemon.status().program.expect("the program's status");
+    assert_eq!(p.state, scarad::protocol::ProgramState::Stopped);
+    // Stopped, the arm takes other motions again.
+    daemon.ok(&["move", "--xy", "0.45,0.3"]);
 }
