@@ -60,7 +60,10 @@ fn drive_modes(
     let kinematics = scenario.arm_model().kinematics();
     let t_opt_s = scenario.t_opt_s();
     let mut runs = Vec::new();
-    for mode in modes {
+    let modes: Vec<Mode> = modes.collect();
+    let live = crate::live::Live::bar("demo", false);
+    for (i, &mode) in modes.iter().enumerate() {
+        live.show(i as f64 / modes.len() as f64, format!("{mode} on {}", scenario.name));
         inprocess::to_start(client, scenario, mode, None)?;
         // Let the arm settle at the start, as the offline runs start from rest.
         let settle = t_s(&client.request(&GetStatus {})?) + 0.5;

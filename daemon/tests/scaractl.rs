@@ -494,19 +494,25 @@ fn jog_by_steps_and_continuously_until_interrupted() {
     assert_eq!(daemon.state(), ArmState::Holding);
 }
 
+/// The first three lines `scaractl --socket SOCKET ARGS…` prints, then it is killed.
+fn first_lines(socket: &Path, args: &[&str]) -> Vec<String> {
+    let mut watch = Command::new(SCARACTL)
+        .args(["--socket", socket.to_str().unwrap()])
+        .args(args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("scaractl starts");
+    let lines = BufReader::new(watch.stdout.take().expect("stdout")).lines().take(3).map(|l| l.unwrap()).collect();
+    let _ = watch.kill();
+    let _ = watch.wait();
+    lines
+}
+
 #[test]
 fn watch_prints_a_status_per_line() {
     let daemon = Daemon::start();
     let socket = daemon.socket();
-    let mut watch = Command::new(SCARACTL)
-        .args(["--socket", socket.to_str().unwrap(), "--json", "watch", "--rate", "50"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("scaractl starts");
-    let lines: Vec<String> =
-        BufReader::new(watch.stdout.take().expect("stdout")).lines().take(3).map(|l| l.unwrap()).collect();
-    let _ = watch.kill();
-    let _ = watch.wait();
+    let lines = first_lines(&socket, &["--json", "watch", "--rate", "50"]);
     let cycles: Vec<u64> = lines
         .iter()
         .map(|line| serde_json::from_str::<Status>(line).expect("one status document per line"))
@@ -515,16 +521,7 @@ fn watch_prints_a_status_per_line() {
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "{cycles:?}");
 
     // Chosen signals: off a terminal, a line of values per update, in their units.
-    let mut watch = Command::new(SCARACTL)
-        .args(["--socket", socket.to_str().unwrap(), "watch", "--rate", "50", "--signals", "q2,tau2,latency"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("scaractl starts");
-    let lines: Vec<String> =
-        BufReader::new(watch.stdout.take().expect("stdout")).lines().take(3).map(|l| l.unwrap()).collect();
-    let _ = watch.kill();
-    let _ = watch.wait();
-    for line in &lines {
+    for line in &first_lines(&socket, &["watch", "--rate", "50", "--signals", "q2,tau2,latency"]) {
         let q2 = number_after(line, "q2 ");
         assert!(line.starts_with("t ") && line.contains("° ") && line.contains(" N m  latency "), "{line}");
         assert!((q2 - daemon.telemetry().q_rad[1].to_degrees()).abs() < 1.0, "{line}");

@@ -648,7 +648,18 @@ impl Session {
     fn home(&mut self) -> Result<(), Failure> {
         interrupt::catch();
         self.request(&Home {})?;
-        let s = self.settle(&HOMING)?;
+        let live = Live::spinner("home", self.json);
+        let s = self.settle_showing(&HOMING, |s| {
+            if let Some(t) = &s.status.telemetry {
+                let homed = t.homed.map(|h| match h {
+                    Some(true) => "homed",
+                    Some(false) => "not homed",
+                    None => "absolute",
+                });
+                live.say(format!("{}; joint 1 {}, joint 2 {}", degrees(t.q_rad), homed[0], homed[1]));
+            }
+        })?;
+        drop(live);
         let Some(t) = s.status.telemetry.as_ref().filter(|t| t.state == ArmState::Disabled) else {
             return Err(unexpected(&s));
         };
