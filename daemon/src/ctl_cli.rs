@@ -179,8 +179,8 @@ use stays. `scaractl status` shows the encoders' counts and both zeros."
         /// The joint (1 or 2)
         #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
         joint: u8,
-        /// Its angle where it is now (degrees)
-        #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+        /// Its angle where it is now (degrees; radians with --rad)
+        #[arg(long, value_name = "ANGLE", allow_negative_numbers = true)]
         at: f64,
     },
 }

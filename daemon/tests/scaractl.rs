@@ -258,7 +258,7 @@ fn a_taught_zero_shows_in_the_status_and_is_the_zero_after_a_restart() {
         let t = daemon.telemetry();
         let raw = t.position_counts[1].expect("an encoder reading");
         let out = daemon.ok(&["zero", "--joint", "2", "--at", "-30"]);
-        assert!(out.contains(&format!("at -30° the encoder reads {raw} counts")), "{out}");
+        assert!(out.contains(&format!("at -30.00° the encoder reads {raw} counts")), "{out}");
         let status = daemon.status();
         let next = status.zero[1].next_start_offset_counts.expect("a zero for the next start");
         assert!(!status.zero[1].taught);

@@ -928,10 +928,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Sdo { action } => connect()?.sdo(action),
         Command::Zero { joint, at } => {
             let mut session = connect()?;
-            let z = session.request(&ZeroParams { joint, at_deg: at })?;
+            let at_deg = if cli.rad { at.to_degrees() } else { at };
+            let z = session.request(&ZeroParams { joint, at_deg })?;
             let text = format!(
-                "joint {joint}: at {at}° the encoder reads {} counts: the zero is {} counts from the next start \
+                "joint {joint}: at {} the encoder reads {} counts: the zero is {} counts from the next start \
                  of scarad (now {}); kept in {}",
+                angles::angle(at_deg.to_radians()),
                 z.raw_counts,
                 z.offset_counts,
                 z.offset_counts_now,
