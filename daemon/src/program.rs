@@ -285,7 +285,8 @@ fn ended_by(state: ArmState, line: usize) -> Ended {
     (how, format!("ended at line {line}: the arm is {state}"))
 }
 
-#[cfg(test)]
+// On the embedded arm's example configuration, which a daemon without the simulator refuses.
+#[cfg(all(test, feature = "sim"))]
 mod tests {
     use super::*;
     use crate::config::Config;

@@ -65,6 +65,9 @@ pub struct Shared {
     program: Mutex<Option<ProgramStatus>>,
     /// A stop, disable or e-stop came while the program ran: it ends.
     program_cancelled: AtomicBool,
+    /// A program is being checked and planned: one at a time, since that takes a core for up
+    /// to seconds.
+    planning: AtomicBool,
     /// This, for the tasks it starts (a program's runner).
     me: Weak<Shared>,
 }
@@ -97,6 +100,7 @@ impl Shared {
             identification: Mutex::new(None),
             program: Mutex::new(None),
             program_cancelled: AtomicBool::new(false),
+            planning: AtomicBool::new(false),
             me: me.clone(),
         }))
     }
@@ -314,6 +318,9 @@ impl Shared {
         let validator = self.validator;
         // Planning takes milliseconds a motion: off the runtime's thread, which pumps telemetry.
         let check_only = p.check_only;
+        let Some(_planning) = Flag::raise(&self.planning) else {
+            return Err(ErrorObject::new(ErrorCode::WrongState, "another program is being planned; try again"));
+        };
         let planned = tokio::task::spawn_blocking(move || program::plan(&validator, &p, &from, mode))
             .await
             .map_err(|e| ErrorObject::new(ErrorCode::Internal, format!("planning the program: {e}")))?
@@ -589,6 +596,22 @@ impl Shared {
                 Err(e) => tracing::error!("{e}"),
             }
         }
+    }
+}
+
+/// A flag raised while its guard lives, however the holder ends (a dropped request too).
+struct Flag<'a>(&'a AtomicBool);
+
+impl<'a> Flag<'a> {
+    /// Raises `flag`, unless it is up already.
+    fn raise(flag: &'a AtomicBool) -> Option<Flag<'a>> {
+        (!flag.swap(true, Ordering::SeqCst)).then_some(Flag(flag))
+    }
+}
+
+impl Drop for Flag<'_> {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::SeqCst);
     }
 }
 

@@ -480,3 +480,54 @@ fn a_recording_keeps_one_cycle_in_n_and_ends_by_itself_after_its_duration() {
     let e = c.request(&RecordParams::stop()).unwrap_err().to_string();
     assert!(e.contains("not recording"), "{e}");
 }
+
+#[test]
+fn one_program_is_planned_at_a_time() {
+    let daemon = Daemon::start();
+    let mut c = daemon.client();
+    enable(&mut c);
+    let from = telemetry(&mut c).tip_m;
+    // 1000 motions, each its own feed: seconds of planning.
+    let mut program = String::from("G21 G91 G64 P0.1\n");
+    for k in 0..1000 {
+        let dx = if k % 2 == 0 { 100.0 } else { -100.0 };
+        program.push_str(&format!("G1 X{dx} F{}\n", 3000 + k));
+    }
+    let run = |check_only| scarad::protocol::RunParams {
+        name: "heavy.ngc".into(),
+        program: program.clone(),
+        rapid_speed_m_s: None,
+        accel_m_s2: None,
+        check_only,
+    };
+    // Eight clients at once, each connected first: one is planned, the others arrive while it is.
+    let barrier = std::sync::Arc::new(std::sync::Barrier::new(8));
+    let clients: Vec<_> = (0..8)
+        .map(|_| {
+            let (mut client, params, barrier) = (daemon.client(), run(true), barrier.clone());
+            std::thread::spawn(move || {
+                barrier.wait();
+                client.request(&params)
+            })
+        })
+        .collect();
+    let (mut planned, mut refused) = (0, 0);
+    for client in clients {
+        match client.join().unwrap() {
+            Ok(plan) => {
+                assert_eq!((plan.steps, plan.motions), (1000, 1000));
+                planned += 1;
+            }
+            Err(ClientError::Refused(e)) => {
+                assert_eq!(e.code, ErrorCode::WrongState);
+                assert!(e.message.contains("another program is being planned"), "{e:?}");
+                refused += 1;
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    assert!(planned >= 1 && refused >= 1, "{planned} planned, {refused} refused");
+    // Planned, the next may be.
+    assert_eq!(c.request(&run(true)).unwrap().steps, 1000);
+    assert_eq!(telemetry(&mut c).tip_m, from, "check_only moved the arm");
+}
