@@ -380,10 +380,12 @@ impl Path {
                 }
                 arc @ Segment::Arc { .. } => push(arc)?,
             }
-            if let (Some((radius, turn)), Segment::Line { start, direction: a, length_m }) = (fillets[i + 1], *piece) {
-                // The centre is on the inside of the turn, at r from the arc's start point.
+            if let (Some((radius, turn)), Segment::Line { direction: a, .. }) = (fillets[i + 1], *piece) {
+                // The centre is on the inside of the turn, at r from the arc's start point. The
+                // corner is the next line's start, as given (a polyline's point, exactly).
                 let inward = Cartesian::new(-a.y, a.x) * turn.signum();
-                let arc_start = start + a * (length_m - cut[i + 1]);
+                let corner = pieces[i + 1].at(0.0).position;
+                let arc_start = corner - a * cut[i + 1];
                 let center = arc_start + inward * radius;
                 let r = arc_start - center;
                 push(Segment::Arc { center, radius_m: radius, start_angle_rad: r.y.atan2(r.x), sweep_rad: turn })?;
