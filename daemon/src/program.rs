@@ -240,9 +240,18 @@ async fn steps(shared: &Shared, program: &PlannedProgram) -> Result<(), Ended> {
                     .start_motion(start)
                     .await
                     .map_err(|e| (ProgramState::Failed, format!("line {line}: {}", e.message)))?;
+                let mut stop_sent = false;
                 loop {
                     tokio::time::sleep(POLL).await;
                     let t = latest(shared)?;
+                    // A stop that came between the check above and this motion's start stopped
+                    // nothing, and the arm moves on: it is stopped here.
+                    if shared.program_cancelled() && t.state == ArmState::Moving && !stop_sent {
+                        if let Err(e) = shared.command(Command::Stop).await {
+                            tracing::warn!("program {}: stopping line {line}: {}", program.name, e.message);
+                        }
+                        stop_sent = true;
+                    }
                     let deviation = shared.path_progress().map_or(0.0, |p| p.max_deviation_m);
                     shared.update_program(|p| p.max_deviation_m = p.max_deviation_m.max(deviation));
                     match t.state {
