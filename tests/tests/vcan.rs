@@ -100,7 +100,9 @@ fn bring_ups_in_real_time_one_after_another() {
                     stalls += 1;
                     eprintln!("bring-up {run}: {fault} after it, reset");
                     if b.ctl(&["reset"]).status.success() {
-                        b.wait_state(ArmState::Disabled, T);
+                        // Disabled, or faulted again by a drive still silent: the next round
+                        // sees that.
+                        wait_for_state_or_fault(&b, ArmState::Disabled);
                     } else {
                         // A drive still lost: its heartbeat comes back, then the reset takes.
                         std::thread::sleep(Duration::from_millis(500));
@@ -144,13 +146,18 @@ fn stalled(fault: &Fault) -> bool {
 
 /// Polls until the arm holds or is in fault; the telemetry then.
 fn wait_holding_or_fault(b: &Bench) -> scarad::protocol::Telemetry {
+    wait_for_state_or_fault(b, ArmState::Holding)
+}
+
+/// Waits until the arm is in `state` or in a fault (within `T`).
+fn wait_for_state_or_fault(b: &Bench, state: ArmState) -> scarad::protocol::Telemetry {
     let deadline = Instant::now() + T;
     loop {
         let t = b.telemetry();
-        if t.state == ArmState::Holding || t.fault.is_some() {
+        if t.state == state || t.fault.is_some() {
             return t;
         }
-        assert!(Instant::now() < deadline, "neither holding nor in fault: {t:?}");
+        assert!(Instant::now() < deadline, "neither {state} nor in fault: {t:?}");
         std::thread::sleep(Duration::from_millis(20));
     }
 }
