@@ -10,7 +10,6 @@ use scarad_drivers::cia402::{DriveConfig, DriveStop};
 use scarad_drivers::{Master, Probe};
 use std::fmt::Write;
 use std::path::Path;
-use std::time::Duration;
 
 /// The report on `file`, or why it is unusable (or, probing, why a drive is not what it says).
 pub fn report(file: &Path, probe: bool) -> anyhow::Result<String> {
@@ -18,9 +17,8 @@ pub fn report(file: &Path, probe: bool) -> anyhow::Result<String> {
     // The zeros the daemon would apply at start, checked as it checks them.
     let zeros = crate::zero::apply(&mut config)?;
     let mut out = format!("{}: valid\n", file.display());
-    let master_timeout = Duration::from_millis(config.drives.master_heartbeat_timeout_ms);
     let drives: Vec<DriveConfig> =
-        (0..2).map(|j| config.drive_config(j, master_timeout).map_err(anyhow::Error::msg)).collect::<Result<_, _>>()?;
+        (0..2).map(|j| config.drive_config(j).map_err(anyhow::Error::msg)).collect::<Result<_, _>>()?;
     for (j, drive) in drives.iter().enumerate() {
         let taught = zeros.joint(j).is_some();
         writeln!(out, "joint {}: {}", j + 1, describe(&config, j, drive, taught)).expect("a String");

@@ -484,9 +484,8 @@ impl Config {
             return Err(bad(why));
         };
         self.drives.datasheets = Some([first, second]);
-        let master_timeout = self.master_heartbeat_timeout();
         for (j, path) in paths.iter().enumerate() {
-            let drive = self.drive_config(j, master_timeout).map_err(&bad)?;
+            let drive = self.drive_config(j).map_err(&bad)?;
             let sheet = &self.drives.datasheets.as_ref().expect("just read")[j];
             drive.check_datasheet(sheet).map_err(|e| bad(format!("[{j}] {}: {e}", path.display())))?;
             if drive.identity.is_none() {
@@ -522,7 +521,7 @@ impl Config {
     }
 
     /// The CiA 402 configuration of joint `j`'s drive.
-    pub fn drive_config(&self, j: usize, master_timeout: Duration) -> Result<DriveConfig, String> {
+    pub fn drive_config(&self, j: usize) -> Result<DriveConfig, String> {
         let d = &self.drives;
         let node = NodeId::new(d.nodes[j]).map_err(|e| e.to_string())?;
         let gear = d.gear_ratio[j];
@@ -544,7 +543,7 @@ impl Config {
         config.heartbeat_timeout = self.drive_heartbeat_timeout();
         config.master_heartbeat = Some(MasterHeartbeat {
             master: NodeId::new(d.master_node).map_err(|e| e.to_string())?,
-            timeout: master_timeout,
+            timeout: self.master_heartbeat_timeout(),
         });
         config.stop = Some(match self.faults.drive_stop {
             // The drive's own stop brakes at what the controller's would.
@@ -839,8 +838,7 @@ impl Config {
     /// deceleration.
     fn validate_drive_configs(&self) -> Result<(), BadKey> {
         for j in 0..2 {
-            self.drive_config(j, self.master_heartbeat_timeout())
-                .map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
+            self.drive_config(j).map_err(|e| ("drives", format!("joint {}: {e}", j + 1)))?;
         }
         Ok(())
     }
@@ -1116,7 +1114,7 @@ mod tests {
     fn the_drives_data_sheets_are_read_checked_and_give_the_identity() {
         let dir = tempfile::tempdir().unwrap();
         let config = with_datasheets(dir.path(), r#"["sim.eds", "sim.eds"]"#, str::to_string).unwrap();
-        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let drive = config.drive_config(1).unwrap();
         assert_eq!(drive.identity, Some(Identity { vendor_id: 0, product_code: 0x5343_4152, revision: None }));
         // A syntax error names the data sheet and its line; a missing one its path.
         let broken = |t: &str| t.replacen("[6071]", "[6071", 1);
@@ -1147,7 +1145,7 @@ mod tests {
         let file = dir.path().join("scarad.toml");
         std::fs::write(&file, text.replacen("[drives]\n", "[drives]\neds = [\"sim.eds\", \"sim.eds\"]\n", 1)).unwrap();
         let config = Config::load(&file).unwrap();
-        let drive = config.drive_config(0, Duration::from_millis(150)).unwrap();
+        let drive = config.drive_config(0).unwrap();
         assert!(drive.rated_torque_from_drive && (drive.torque.limit_nm() - 115.0).abs() < 1e-9, "{drive:?}");
     }
 
@@ -1164,7 +1162,7 @@ mod tests {
                 + &entry(1, "0x2012", 1, "u8", "7")),
         );
         let config = parse(&text).unwrap();
-        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let drive = config.drive_config(1).unwrap();
         let writes: Vec<_> = drive.startup.iter().map(|w| (w.addr, w.value().to_vec())).collect();
         assert_eq!(
             writes,
@@ -1173,7 +1171,7 @@ mod tests {
                 (ObjectAddr::new(0x2011, 1), (-5i32).to_le_bytes().to_vec())
             ]
         );
-        assert_eq!(config.drive_config(0, Duration::from_millis(150)).unwrap().startup.iter().count(), 1);
+        assert_eq!(config.drive_config(0).unwrap().startup.iter().count(), 1);
         for (entries, says) in [
             (entry(3, "0x2010", 1, "u16", "1"), "`drives.startup`: [0]: joint 3 is not 1 or 2"),
             (entry(1, "0x2010", 1, "u16", "70000"), "`drives.startup`: [0] 0x2010:01: 70000 does not fit u16"),
@@ -1212,11 +1210,11 @@ mod tests {
         let with = |tables: &str| REAL_ARM.replacen("\n[cycle]", &format!("{tables}\n[cycle]"), 1);
         let homing = |joint: u8, edit: &str| with(&table(joint, edit));
         let config = Config::parse(&homing(2, ""), Path::new("scarad.toml")).unwrap();
-        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let drive = config.drive_config(1).unwrap();
         let h = drive.homing.expect("joint 2 is homed by its drive");
         // 2^20 counts per revolution: 90° is 2^18, 10°/s 29 127 counts/s.
         assert_eq!((h.method, h.home_offset_counts, h.switch_speed_counts_s), (34, 262_144, 29_127));
-        assert!(config.drive_config(0, Duration::from_millis(150)).unwrap().homing.is_none());
+        assert!(config.drive_config(0).unwrap().homing.is_none());
         let owned = ObjectAddr::new(0x607C, 0);
         assert!(drive.is_masters(owned), "the home offset is the master's");
         for (joint, edit, says) in [
@@ -1243,7 +1241,7 @@ mod tests {
             .replacen("gear_ratio = [1.0, 1.0]", "gear_ratio = [1.0, 50.0]", 1)
             .replacen("rated_torque_nm = [115.0, 15.0]", "rated_torque_nm = [115.0, 0.3]", 1);
         let config = Config::parse(&text, Path::new("scarad.toml")).unwrap();
-        let drive = config.drive_config(1, Duration::from_millis(150)).unwrap();
+        let drive = config.drive_config(1).unwrap();
         assert_eq!(drive.position.counts_per_joint_rev(), 500_000.0);
         assert!(!drive.rated_torque_from_drive);
         assert_eq!((drive.torque.rated_mnm(), drive.torque.max_permille()), (300, 1000));

@@ -126,7 +126,7 @@ fn open_hint(interface: &str, error: &scarad_drivers::bus::BusError) -> Option<S
 
 pub(crate) fn master_config(config: &Config) -> anyhow::Result<MasterConfig<2>> {
     let master_timeout = config.master_heartbeat_timeout();
-    let drives = [0, 1].map(|j| config.drive_config(j, master_timeout));
+    let drives = [0, 1].map(|j| config.drive_config(j));
     let [Ok(d1), Ok(d2)] = drives else { bail!("drive configuration: {drives:?}") };
     let mut m = MasterConfig::new(NodeId::new(config.drives.master_node).expect("validated"), [d1, d2]);
     m.cycle_period = config.period();
