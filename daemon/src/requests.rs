@@ -109,11 +109,15 @@ impl Validator {
         )
     }
 
-    fn check_configuration(&self, q: &JointVector<2>, what: &str) -> Result<(), String> {
+    /// Refuses `q` outside the soft limits or the singularity margin; `what()` names it, and
+    /// is only called for the error (a path names each millimetre it checks).
+    fn check_configuration(&self, q: &JointVector<2>, what: impl FnOnce() -> String) -> Result<(), String> {
         if let Some(j) = (0..2).find(|&j| self.way_back_in(j, q[j]).is_some()) {
-            return Err(format!("{what}: {}", self.outside_limits(j, q[j])));
+            return Err(format!("{}: {}", what(), self.outside_limits(j, q[j])));
         }
-        self.kinematics.check_away_from_singularity(q, self.singularity_margin_rad).map_err(|e| format!("{what}: {e}"))
+        self.kinematics
+            .check_away_from_singularity(q, self.singularity_margin_rad)
+            .map_err(|e| format!("{}: {e}", what()))
     }
 
     /// Refuses any motion but a recovery jog from `from` (rad) with a joint outside its soft
@@ -161,7 +165,7 @@ impl Validator {
         if target.iter().any(|v| !v.is_finite()) {
             return Err("the target must be finite".into());
         }
-        self.check_configuration(&target, "target")?;
+        self.check_configuration(&target, || "target".into())?;
         // The elbow moves linearly: it must not pass through 0 or ±180° on the way.
         if Elbow::of(&target) != Elbow::of(from) {
             return Err("the move would pass the elbow through a singularity (other elbow); not allowed".into());
@@ -232,13 +236,13 @@ impl Validator {
         // The end first: an unreachable target is named as such, not by what fails on the way.
         let length = path.length_m();
         let end = self.kinematics.inverse(&path.end(), elbow).map_err(|e| format!("{}: {e}", at(length)))?;
-        self.check_configuration(&end, &at(length))?;
+        self.check_configuration(&end, || at(length))?;
         let steps = (length / LINE_CHECK_STEP_M).ceil().max(1.0) as usize;
         for k in 0..=steps {
             let s = length * k as f64 / steps as f64;
             let point = path.at(s);
             let q = self.kinematics.inverse(&point.position, elbow).map_err(|e| format!("{}: {e}", at(s)))?;
-            self.check_configuration(&q, &at(s))?;
+            self.check_configuration(&q, || at(s))?;
             // At the cruise speed, the joints turn at q'(s) ṡ = J⁻¹ p'(s) ṡ.
             if let Some(j_inv) = self.kinematics.jacobian(&q).try_inverse() {
                 let rates = j_inv * point.tangent * speed_m_s;
