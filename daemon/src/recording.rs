@@ -117,7 +117,6 @@ impl RecordingDirectory {
             || name.contains('/')
             || name.chars().any(char::is_control)
             || !name.ends_with(".csv")
-            || name == ".csv"
         {
             return Err(CreateError::Name(name.into()));
         }

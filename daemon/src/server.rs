@@ -264,9 +264,9 @@ impl Shared {
         self.order(command).await
     }
 
-    /// Sends a validated motion, or says why validation rejected it.
+    /// Sends a validated motion, or says why validation rejected it. (Its caller took `from`
+    /// with [`Shared::motion_from`], which refuses while a program runs, with no await since.)
     async fn start(&self, validated: Result<Command, String>) -> Result<Done, ErrorObject> {
-        self.refuse_while_a_program_runs()?;
         self.start_motion(validated.map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?).await.map(|()| Done {})
     }
 
@@ -330,8 +330,8 @@ impl Shared {
             return Ok(plan);
         }
         {
-            // Checked again: another client may have started one while this one was planned.
-            self.refuse_while_a_program_runs()?;
+            // No other program started meanwhile (only this holds `planning`), but a motion
+            // may have.
             let t = self.latest().ok_or_else(not_run_yet)?;
             if t.state != ArmState::Holding || JointVector::from(t.setpoint_rad) != from || t.mode != mode {
                 return Err(ErrorObject::new(
