@@ -462,9 +462,11 @@ impl Signal {
         self.unit
     }
 
-    /// Its value in a cycle, in its unit (`None` where the cycle has none).
-    pub fn value(&self, t: &Telemetry) -> Option<f64> {
-        row(t)[self.column].parse::<f64>().ok().map(|v| v * self.scale)
+    /// Each of `signals` in a cycle, in its unit (`None` where the cycle has none): from the
+    /// cycle's row, made once.
+    pub fn values(signals: &[Signal], t: &Telemetry) -> Vec<Option<f64>> {
+        let row = row(t);
+        signals.iter().map(|s| row[s.column].parse::<f64>().ok().map(|v| v * s.scale)).collect()
     }
 }
 

@@ -544,7 +544,8 @@ impl Session {
         let mut drawn = false;
         loop {
             if let Some(t) = status.telemetry.as_ref() {
-                let values: Vec<Option<f64>> = signals.iter().map(|s| s.value(t)).collect();
+                let values = Signal::values(signals, t);
+                let shown = |v: &Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.4}"));
                 if self.json {
                     let row: serde_json::Map<String, Value> =
                         signals.iter().zip(&values).map(|(s, v)| (s.name().to_string(), json!(v))).collect();
@@ -559,10 +560,10 @@ impl Session {
                     let mut block = if drawn { format!("\x1b[{}A", signals.len() + 1) } else { String::new() };
                     block.push_str(&format!("\x1b[2Kt = {:.3} s, {}\n", t.t_s, t.state));
                     for ((s, v), h) in signals.iter().zip(&values).zip(&history) {
-                        let value = v.map_or("—".to_string(), |v| format!("{v:.4}"));
                         block.push_str(&format!(
-                            "\x1b[2K{:<10} {value:>12} {:<4} {}\n",
+                            "\x1b[2K{:<10} {:>12} {:<4} {}\n",
                             s.name(),
+                            shown(v),
                             s.unit(),
                             sparkline(h)
                         ));
@@ -573,9 +574,7 @@ impl Session {
                     let fields: Vec<String> = signals
                         .iter()
                         .zip(&values)
-                        .map(|(s, v)| {
-                            format!("{} {} {}", s.name(), v.map_or("—".to_string(), |v| format!("{v:.4}")), s.unit())
-                        })
+                        .map(|(s, v)| format!("{} {} {}", s.name(), shown(v), s.unit()))
                         .collect();
                     say(format!("t {:.3} s  {}", t.t_s, fields.join("  ")))?;
                 }
