@@ -790,16 +790,16 @@ fn identify(args: &IdentifyArgs, socket: PathBuf, json: bool, rad: bool) -> Resu
             let plan = session.request(&PlanIdentify(params))?;
             if !json {
                 say(format!(
-                    "identify joint {}: {:.1}..{:.1} Hz for {:.2} s, peak torque {:.2} N m, excursion at most {:.2}° \
-                     (it ends early outside {:.1}°..{:.1}°): running",
+                    "identify joint {}: {:.1}..{:.1} Hz for {:.2} s, peak torque {:.2} N m, excursion at most {} \
+                     (it ends early outside {}..{}): running",
                     plan.joint,
                     plan.band_hz[0],
                     plan.band_hz[1],
                     plan.duration_s,
                     plan.peak_torque_nm,
-                    plan.excursion_bound_deg,
-                    plan.allowed_deg[0],
-                    plan.allowed_deg[1]
+                    angles::angle(plan.excursion_bound_deg.to_radians()),
+                    angles::angle(plan.allowed_deg[0].to_radians()),
+                    angles::angle(plan.allowed_deg[1].to_radians())
                 ))?;
             }
             // The run blocks its connection; Ctrl-C meanwhile stops it through another.
