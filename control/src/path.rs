@@ -360,7 +360,7 @@ impl Path {
             cut[k] = radius * half.tan();
             fillets[k] = Some((radius, turn));
         }
-        let mut segments = [Segment::UNUSED; 2 * MAX_SEGMENTS];
+        let mut segments = [Segment::UNUSED; MAX_SEGMENTS];
         let mut count = 0;
         let mut push = |segment: Segment| -> Result<(), PathError> {
             if count == MAX_SEGMENTS {
