@@ -948,6 +948,22 @@ mod tests {
         assert!(e.contains("`bus.kind`") && e.contains("without the embedded simulated arm"), "{e}");
     }
 
+    /// The embedded arm's drives and master forgive each other a stalled PC; a real bus keeps
+    /// the configured heartbeat times.
+    #[cfg(feature = "sim")]
+    #[test]
+    fn heartbeat_times_are_at_least_the_stall_allowance_on_the_embedded_arm_only() {
+        let sim = Config::parse(SIM, Path::new("scarad-sim.toml")).unwrap();
+        assert_eq!((sim.drives.heartbeat_timeout_ms, sim.drives.master_heartbeat_timeout_ms), (300, 300));
+        let drive = sim.drive_config(0).unwrap();
+        assert_eq!(drive.heartbeat_timeout, SIM_STALL_ALLOWANCE);
+        assert_eq!(drive.master_heartbeat.unwrap().timeout, SIM_STALL_ALLOWANCE);
+        let real = Config::parse(REAL_ARM, Path::new("systemd/scarad.toml")).unwrap();
+        let drive = real.drive_config(0).unwrap();
+        assert_eq!(drive.heartbeat_timeout, Duration::from_millis(real.drives.heartbeat_timeout_ms));
+        assert_eq!(drive.master_heartbeat.unwrap().timeout, Duration::from_millis(150));
+    }
+
     /// The refusal of the real-arm configuration with `key = value` in place of its line.
     fn refusal(line_start: &str, replacement: &str) -> String {
         let line = REAL_ARM.lines().find(|l| l.starts_with(line_start)).unwrap_or_else(|| panic!("{line_start}"));
