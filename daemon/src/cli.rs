@@ -74,7 +74,7 @@ pub enum Command {
         /// SCHED_FIFO priority of the control thread (1 to 99).
         #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(i32).range(1..=99))]
         priority: i32,
-        /// Pin the control thread to this CPU (default: not pinned).
+        /// Pin the control thread and the simulated drives to this CPU (default: the last one).
         #[arg(long)]
         cpu: Option<usize>,
         /// Print the summary as one JSON document.

@@ -363,7 +363,8 @@ pub enum Pacing {
 pub struct RealtimeSection {
     /// SCHED_FIFO priority of the control thread (1..=99).
     pub priority: i32,
-    /// CPU the control thread is pinned to (none: not pinned).
+    /// CPU the control thread is pinned to (none: not pinned; with the embedded simulated arm
+    /// on the wall clock, the last CPU, shared with its drives).
     #[serde(default)]
     pub cpu: Option<usize>,
     /// mlockall the process and pre-fault the stack.

@@ -39,6 +39,36 @@ const SLOWING_FRACTION: f64 = 0.02;
 /// a daemon that no longer reads it neither answers clients nor records.
 const TELEMETRY_CONSUMER_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// How long a shutdown has taken on the arm's clock, which its limits are for. Clock-paced
+/// that is the wall clock. In lockstep it is the simulated time, which a loaded machine slows
+/// down (a slow simulated stop is not cut short), but a cycle the drives did not answer in
+/// counts the wall time it took (silent drives end the shutdown in time).
+#[derive(Debug, Clone, Copy)]
+struct ShutdownClock {
+    asked: Instant,
+    simulated: Duration,
+    counted_to: Instant,
+}
+
+impl ShutdownClock {
+    fn new(asked: Instant) -> Self {
+        ShutdownClock { asked, simulated: Duration::ZERO, counted_to: asked }
+    }
+
+    /// Counts a cycle that ended `now`, in which the drives `answered` or not.
+    fn count_cycle(&mut self, period: Duration, answered: bool, now: Instant) {
+        self.simulated += if answered { period } else { now.saturating_duration_since(self.counted_to) };
+        self.counted_to = now;
+    }
+
+    fn elapsed(&self, pacing: Pacing, now: Instant) -> Duration {
+        match pacing {
+            Pacing::Clock => now.saturating_duration_since(self.asked),
+            Pacing::Lockstep => self.simulated,
+        }
+    }
+}
+
 /// What the supervisor checks, in the control thread's units.
 #[derive(Debug, Clone, Copy)]
 pub struct Supervision {
@@ -101,8 +131,8 @@ pub struct ControlLoop<B: CanBus> {
     telemetry_free: usize,
     telemetry_taken_at: Instant,
     settled_cycles: u32,
-    /// When the shutdown was asked for.
-    shutdown_at: Option<Instant>,
+    /// The shutdown, once asked for.
+    shutdown: Option<ShutdownClock>,
     /// During a stop: the lowest speed seen (rad/s, the faster joint's) and the cycle it was
     /// seen in.
     stop_progress: (f64, u64),
@@ -171,7 +201,7 @@ impl<B: CanBus> ControlLoop<B> {
             telemetry_free: usize::MAX,
             telemetry_taken_at: Instant::now(),
             settled_cycles: 0,
-            shutdown_at: None,
+            shutdown: None,
             stop_progress: (f64::INFINITY, 0),
             traffic_at_start,
             replan_asked_in: None,
@@ -235,17 +265,20 @@ impl<B: CanBus> ControlLoop<B> {
                 }
             };
             let latency = woke.saturating_duration_since(deadline);
-            if stop.load(Ordering::Relaxed) && self.shutdown_at.is_none() {
-                self.shutdown_at = Some(woke);
+            if stop.load(Ordering::Relaxed) && self.shutdown.is_none() {
+                self.shutdown = Some(ShutdownClock::new(woke));
             }
             self.handle_commands(queues);
-            let shutting_down = self.shutdown_at.map(|at| woke.saturating_duration_since(at));
+            let shutting_down = self.shutdown.map(|s| s.elapsed(self.pacing, woke));
             if shutting_down.is_some_and(|t| t > SHUTDOWN_STOP_LIMIT) && !self.supervisor.is_shut_down() {
                 // The stop takes too long: torque off now.
                 let effects = self.supervisor.power_off();
                 self.carry_out(effects, None);
             }
             let telemetry = self.cycle_once(woke, latency);
+            if let Some(shutdown) = self.shutdown.as_mut() {
+                shutdown.count_cycle(self.period, telemetry.missing.iter().all(|m| !m), Instant::now());
+            }
             self.idle = telemetry.motion == MotionKind::Hold
                 && matches!(
                     telemetry.state,
@@ -287,7 +320,7 @@ impl<B: CanBus> ControlLoop<B> {
         self.telemetry_free = queues.telemetry.slots();
         let lost = now.saturating_duration_since(self.telemetry_taken_at) > TELEMETRY_CONSUMER_TIMEOUT;
         // Shutting down, the main thread stops taking it on purpose while this thread stops.
-        if lost && self.supervisor.is_powered() && self.shutdown_at.is_none() {
+        if lost && self.supervisor.is_powered() && self.shutdown.is_none() {
             self.raise(Fault::TelemetryLost);
         }
     }
@@ -479,7 +512,7 @@ impl<B: CanBus> ControlLoop<B> {
     /// run is a fault (the run has left its drive disabled).
     fn run_homing(&mut self, now: Instant, statuswords: &[Option<Statusword>; 2]) {
         let stopping = self.supervisor.fault().is_some() || self.supervisor.state() == ArmState::EStop;
-        if stopping || self.shutdown_at.is_some() {
+        if stopping || self.shutdown.is_some() {
             self.end_homing();
         }
         if self.master.homing_axis().is_none() {
@@ -752,7 +785,7 @@ impl<B: CanBus> ControlLoop<B> {
             motion_stopping: stopping,
             outside_limits: self.outside_limits(&q),
             slowing: self.slowing(stopping),
-            shutdown: self.shutdown_at.is_some(),
+            shutdown: self.shutdown.is_some(),
         };
         let effects = self.supervisor.on_feedback(&seen);
         self.carry_out(effects, None);
@@ -861,5 +894,27 @@ fn wait_for_answer<B: CanBus>(
         if master.idle(now + SLICE).is_err() {
             std::thread::sleep(SLICE);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lockstep_shutdown_counts_simulated_time_and_the_wall_time_of_unanswered_cycles() {
+        let asked = Instant::now();
+        let period = Duration::from_millis(1);
+        let mut clock = ShutdownClock::new(asked);
+        // Three answered cycles on a machine so loaded each took 50 ms.
+        for i in 1..=3 {
+            clock.count_cycle(period, true, asked + Duration::from_millis(50 * i));
+        }
+        let now = asked + Duration::from_millis(150);
+        assert_eq!(clock.elapsed(Pacing::Lockstep, now), Duration::from_millis(3));
+        assert_eq!(clock.elapsed(Pacing::Clock, now), Duration::from_millis(150));
+        // A cycle that waited 200 ms for silent drives counts those 200 ms.
+        clock.count_cycle(period, false, now + Duration::from_millis(200));
+        assert_eq!(clock.elapsed(Pacing::Lockstep, now), Duration::from_millis(203));
     }
 }

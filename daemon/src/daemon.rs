@@ -253,10 +253,11 @@ fn run_on<B: CanBus + Send + 'static>(
     let shared = Shared::new(&config, zeros, recordings, budget, command_tx)?;
 
     let rt = config.realtime.clone();
+    let cpu = control_cpu(&config);
     let (report_tx, report_rx) = std::sync::mpsc::channel();
     let stop_rt = Arc::clone(&stop);
     let control_thread = std::thread::Builder::new().name("control".into()).spawn(move || {
-        let report = make_current_thread_realtime(rt.priority, rt.cpu, rt.lock_memory);
+        let report = make_current_thread_realtime(rt.priority, cpu, rt.lock_memory);
         let go = report.is_complete() || !rt.required;
         // The drives come up on this thread, once it is set up: its cycles follow at once.
         let up = go.then(|| {
@@ -303,6 +304,20 @@ fn run_on<B: CanBus + Send + 'static>(
         tracing::info!("stopped; drives {:?}", t.drive_state);
     }
     result.map(|()| last)
+}
+
+/// The CPU the control thread is pinned to: `realtime.cpu`, or with the embedded simulated arm
+/// the one its drives run on ([`crate::embedded_sim::shared_cpu`]).
+fn control_cpu(config: &Config) -> Option<usize> {
+    #[cfg(feature = "sim")]
+    if config.bus.kind == BusKind::Sim {
+        let cpu = crate::embedded_sim::shared_cpu(config);
+        if let (Some(cpu), None) = (cpu, config.realtime.cpu) {
+            tracing::info!("the control thread and the simulated drives share CPU {cpu}");
+        }
+        return cpu.or(config.realtime.cpu);
+    }
+    config.realtime.cpu
 }
 
 /// Serves the socket and pumps the control thread's telemetry and replies until `stop` is set

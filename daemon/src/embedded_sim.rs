@@ -3,13 +3,26 @@
 //! and the measurements.
 
 use crate::config::{Config, Pacing};
-use crate::realtime::make_current_thread_realtime;
+use crate::realtime::{last_allowed_cpu, make_current_thread_realtime};
 use anyhow::Context;
 use scarad_drivers::bus::MemoryBus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 use vcan_sim::sim::{Sim, TimeMode};
+
+/// The CPU the simulated drives and the control thread share, clock-paced: `realtime.cpu`, or
+/// the last CPU the process may use. Each cycle hands frames from one thread to the other and
+/// back; on one CPU a hand-off is a context switch, across two it wakes the other CPU, which
+/// on a virtual machine can take milliseconds (measured here: 180 overrun cycles a second and
+/// a quarter of the CPU time stolen by the host across CPUs, 1 a second on one). In lockstep
+/// both sides spin for the answer and must not share one.
+pub fn shared_cpu(config: &Config) -> Option<usize> {
+    match config.cycle.pacing {
+        Pacing::Clock => config.realtime.cpu.or_else(last_allowed_cpu),
+        Pacing::Lockstep => None,
+    }
+}
 
 /// The simulated arm and its drives on the in-memory bus, in their own thread.
 pub struct EmbeddedSim {
@@ -41,11 +54,12 @@ impl EmbeddedSim {
         // Clock-paced, the simulated drives stand in for hardware, which answers on time
         // whatever else the controller PC does: just below the control thread's priority.
         let priority = (config.cycle.pacing == Pacing::Clock).then(|| (config.realtime.priority - 1).max(1));
+        let cpu = shared_cpu(config);
         let thread = std::thread::Builder::new()
             .name("embedded-sim".into())
             .spawn(move || {
                 if let Some(priority) = priority {
-                    let report = make_current_thread_realtime(priority, None, false);
+                    let report = make_current_thread_realtime(priority, cpu, false);
                     if !report.is_complete() {
                         tracing::warn!("simulated drives without real-time priority: {}", report.problems().join("; "));
                     }

@@ -33,7 +33,7 @@ pub struct Report {
     pub duration_s: f64,
     /// SCHED_FIFO priority asked for.
     pub priority: i32,
-    /// CPU asked for.
+    /// The CPU the control thread and the simulated drives ran on (`None`: any).
     pub cpu: Option<usize>,
     /// Cycles that overran their period.
     pub overruns: u64,
@@ -50,6 +50,7 @@ pub struct Report {
 pub fn run(settings: Settings, mut progress: impl FnMut(f64, u64)) -> anyhow::Result<Report> {
     let mut config = inprocess::clock_config(settings.period, settings.priority)?;
     config.realtime.cpu = settings.cpu;
+    let cpu = crate::embedded_sim::shared_cpu(&config);
     let scenario = inprocess::paper_line()?;
     let mut daemon = InProcess::start(&config)?;
     let started = Instant::now();
@@ -68,7 +69,7 @@ pub fn run(settings: Settings, mut progress: impl FnMut(f64, u64)) -> anyhow::Re
         period_us: settings.period.as_micros() as u64,
         duration_s: started.elapsed().as_secs_f64(),
         priority: settings.priority,
-        cpu: settings.cpu,
+        cpu,
         overruns: status.overruns,
         moves: rounds.moves,
         faults: rounds.faults,

@@ -63,6 +63,18 @@ pub fn make_current_thread_realtime(priority: i32, cpu: Option<usize>, lock_memo
     report
 }
 
+/// The highest-numbered CPU the calling thread may run on (`None` if the kernel does not say).
+pub fn last_allowed_cpu() -> Option<usize> {
+    // SAFETY: the cpu_set_t is zero-initialised and only touched through the libc macros.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        (0..libc::CPU_SETSIZE as usize).rev().find(|&cpu| libc::CPU_ISSET(cpu, &set))
+    }
+}
+
 /// Touches 256 KiB of stack so the cycle never page-faults on it.
 fn prefault_stack() {
     let mut buffer = [0u8; 256 * 1024];
@@ -104,6 +116,18 @@ mod tests {
             sleep_until(deadline);
             assert!(Instant::now() >= deadline);
         }
+    }
+
+    #[test]
+    fn the_last_allowed_cpu_is_one_this_thread_may_run_on() {
+        let cpu = last_allowed_cpu().expect("the kernel reports the affinity");
+        // On a thread of its own, which ends with its affinity.
+        let pinned = std::thread::spawn(move || {
+            let report = make_current_thread_realtime(1, Some(cpu), false);
+            // SAFETY: sched_getcpu has no preconditions.
+            (report.affinity, unsafe { libc::sched_getcpu() })
+        });
+        assert_eq!(pinned.join().unwrap(), (None, cpu as i32));
     }
 
     #[test]

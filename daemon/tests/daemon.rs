@@ -58,7 +58,6 @@ fn bring_up_enable_move_line_and_disable() {
     enable(&mut c);
     // Point-to-point in Cartesian space.
     move_to(&mut c, xy([0.45, 0.3]));
-    wait_state(&mut c, ArmState::Moving);
     let held = wait_state(&mut c, ArmState::Holding);
     let tip = held.tip_m;
     assert!((tip[0] - 0.45).hypot(tip[1] - 0.3) < 1e-4, "{tip:?}");
@@ -70,12 +69,10 @@ fn bring_up_enable_move_line_and_disable() {
     assert!((moved[0] - tip[0]).hypot(moved[1] - tip[1]) < 2e-5, "held at {tip:?}, then at {moved:?}");
     // In joint space.
     move_to(&mut c, joint_deg([-20.0, 100.0]));
-    wait_state(&mut c, ArmState::Moving);
     let q = wait_state(&mut c, ArmState::Holding).q_rad;
     assert!((q[0] - (-20f64).to_radians()).abs() < 1e-3 && (q[1] - 100f64.to_radians()).abs() < 1e-3, "{q:?}");
     // A line.
     c.request(&line([0.5, 0.1], 0.5, 5.0)).unwrap();
-    wait_state(&mut c, ArmState::Moving);
     let t = wait_state(&mut c, ArmState::Holding);
     let tip = t.tip_m;
     // 0.15 mm, not 0.1: holding, the DOB and the simulated Coulomb friction of joint 2 hunt
@@ -116,7 +113,6 @@ fn a_path_from_a_scenario_file_and_a_controlled_stop() {
         blend_tolerance_m: None,
     };
     c.request(&PathParams { path: arc, speed_m_s: 0.5, accel_m_s2: 10.0 }).unwrap();
-    wait_state(&mut c, ArmState::Moving);
     let at = wait_state(&mut c, ArmState::Holding).tip_m;
     let arc_end = [tip[0] - 0.1 + 0.1 * 60f64.to_radians().cos(), tip[1] + 0.1 * 60f64.to_radians().sin()];
     assert!((at[0] - arc_end[0]).hypot(at[1] - arc_end[1]) < 0.5e-3, "arc ended at {at:?}, not {arc_end:?}");
@@ -175,19 +171,16 @@ fn jogs_continuous_with_lease_and_incremental() {
     let jog = |space, velocity, lease_ms, increment| JogParams { space, velocity, lease_ms, increment, recover: None };
     // Continuous: the lease lapses and the jog ramps down to Holding by itself.
     c.request(&jog(JogSpaceName::Joint, Some([0.05, 0.0]), Some(50), None)).unwrap();
-    wait_state(&mut c, ArmState::Jogging);
     let q1 = wait_state(&mut c, ArmState::Holding).q_rad;
     assert!(q1[0] - q0[0] > 1e-4, "joint 1 moved: {q0:?} → {q1:?}");
     assert!((q1[1] - q0[1]).abs() < 1e-3, "joint 2 stayed");
     // Incremental joint and Cartesian jogs end where asked.
     c.request(&jog(JogSpaceName::Joint, None, None, Some([0.0, 0.02]))).unwrap();
-    wait_state(&mut c, ArmState::Moving);
     let t = wait_state(&mut c, ArmState::Holding);
     let q2 = t.q_rad;
     assert!((q2[1] - q1[1] - 0.02).abs() < 1e-3, "{q1:?} → {q2:?}");
     let tip = t.tip_m;
     c.request(&jog(JogSpaceName::Cartesian, None, None, Some([0.01, 0.0]))).unwrap();
-    wait_state(&mut c, ArmState::Moving);
     let tip2 = wait_state(&mut c, ArmState::Holding).tip_m;
     assert!((tip2[0] - tip[0] - 0.01).abs() < 1e-4 && (tip2[1] - tip[1]).abs() < 1e-4, "{tip:?} → {tip2:?}");
     // Too fast is refused.
@@ -253,8 +246,9 @@ fn malformed_lines_get_errors_while_a_move_continues() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.request(&line([0.5, 0.0], 0.3, 3.0)).unwrap();
-    wait_state(&mut c, ArmState::Moving);
+    // Slow enough (3 s) that the move goes on through the requests, fast as lockstep is.
+    c.request(&line([0.5, 0.0], 0.1, 3.0)).unwrap();
+    assert_eq!(state(&mut c), ArmState::Moving);
     for (line, code) in [("{not json", ErrorCode::ParseError), (r#"{"id": 7}"#, ErrorCode::InvalidRequest)] {
         c.send_raw(line).unwrap();
         let response = c.read().unwrap();
@@ -327,8 +321,8 @@ fn stopping_the_daemon_disables_the_drives() {
     let daemon = Daemon::start();
     let mut c = daemon.client();
     enable(&mut c);
-    c.request(&line([0.5, 0.0], 0.3, 3.0)).unwrap();
-    wait_state(&mut c, ArmState::Moving);
+    c.request(&line([0.5, 0.0], 0.1, 3.0)).unwrap();
+    assert_eq!(state(&mut c), ArmState::Moving);
     let last = daemon.shut_down();
     assert_eq!(last.torque_nm, [0.0, 0.0]);
     assert_eq!(last.drive_state, [Some(DriveState::SwitchOnDisabled); 2]);
@@ -390,7 +384,6 @@ fn identify_measures_each_joints_inertia_within_five_percent() {
     wait_state(&mut c, ArmState::Disabled);
     enable(&mut c);
     move_to(&mut c, joint_deg([0.0, 90.0]));
-    wait_state(&mut c, ArmState::Moving);
     wait_state(&mut c, ArmState::Holding);
     for (joint, truth) in [(2, M22), (1, M11_AT_90)] {
         let start = telemetry(&mut c).q_rad;

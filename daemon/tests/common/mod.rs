@@ -134,7 +134,9 @@ pub fn wait_for(c: &mut Client, what: &str, done: impl Fn(&Status) -> bool) -> S
     }
 }
 
-/// Waits for the arm to be in `want`; its telemetry then.
+/// Waits for the arm to be in `want`; its telemetry then. A motion's reply comes once the
+/// status shows the motion under way, so `Holding` after it is the motion's end; a state on
+/// the way may pass unseen (lockstep runs a short motion in milliseconds).
 pub fn wait_state(c: &mut Client, want: ArmState) -> Telemetry {
     let s = wait_for(c, want.name(), |s| s.telemetry.is_some_and(|t| t.state == want));
     s.telemetry.expect("telemetry")
