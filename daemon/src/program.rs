@@ -244,8 +244,11 @@ async fn steps(shared: &Shared, program: &PlannedProgram) -> Result<(), Ended> {
                 loop {
                     tokio::time::sleep(POLL).await;
                     let t = latest(shared)?;
-                    // A stop that came between the check above and this motion's start stopped
-                    // nothing, and the arm moves on: it is stopped here.
+                    // No stop comes between the check above and this motion's start: on the
+                    // runtime's one thread nothing else runs before the start is queued, and a
+                    // later stop is queued behind it. But a stop whose command found the
+                    // control thread's queue full ended the program and left the arm moving:
+                    // it is stopped here.
                     if shared.program_cancelled() && t.state == ArmState::Moving && !stop_sent {
                         if let Err(e) = shared.command(Command::Stop).await {
                             tracing::warn!("program {}: stopping line {line}: {}", program.name, e.message);
