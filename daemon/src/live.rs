@@ -38,11 +38,6 @@ impl Live {
         Live { bar }
     }
 
-    /// Whether it is drawn.
-    pub fn is_drawn(&self) -> bool {
-        !self.bar.is_hidden()
-    }
-
     /// Shows `fraction` (0 to 1) done, and `message`.
     pub fn show(&self, fraction: f64, message: String) {
         self.bar.set_position((fraction.clamp(0.0, 1.0) * BAR_STEPS as f64).round() as u64);

@@ -466,13 +466,11 @@ impl Shared {
             .identify(p, &self.motion_from(true)?)
             .map_err(|m| ErrorObject::new(ErrorCode::Rejected, m))?;
         let inertia = self.validator.controller().dob.nominal_inertia_kgm2[id.joint];
-        let period = u64::from(id.excitation.period_samples());
-        let peak = (0..period).map(|k| id.excitation.sample_nm(k).abs()).fold(0.0, f64::max);
         Ok(IdentifyPlan {
             joint: p.joint,
             band_hz: id.band_hz,
             duration_s: id.duration_s(),
-            peak_torque_nm: peak,
+            peak_torque_nm: id.excitation.peak_nm(),
             excursion_bound_deg: id.excitation.excursion_bound_rad(inertia).to_degrees(),
             allowed_deg: id.allowed_rad.map(f64::to_degrees),
         })

@@ -131,6 +131,17 @@ impl Daemon {
         scaractl(&all)
     }
 
+    /// Starts `scaractl --socket SOCKET ARGS…` in the background, its output piped.
+    fn spawn_ctl(&self, args: &[&str]) -> Child {
+        Command::new(SCARACTL)
+            .args(["--socket", self.socket().to_str().expect("a UTF-8 path")])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("scaractl starts")
+    }
+
     /// Runs scaractl and asserts success; the daemon's log helps when it fails.
     fn ok(&self, args: &[&str]) -> String {
         let ran = self.ctl(args);
@@ -467,13 +478,7 @@ fn jog_by_steps_and_continuously_until_interrupted() {
     assert!(after[0] - before[0] > 1e-3 && (after[1] - before[1]).abs() < 1e-3, "{before:?} -> {after:?}");
 
     // An open-ended jog ends with Ctrl-C: the arm is stopped and scaractl succeeds.
-    let socket = daemon.socket();
-    let mut jog = Command::new(SCARACTL)
-        .args(["--socket", socket.to_str().unwrap(), "jog", "--joint", "1", "--velocity", "3"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("scaractl starts");
+    let mut jog = daemon.spawn_ctl(&["jog", "--joint", "1", "--velocity", "3"]);
     let deadline = Instant::now() + Duration::from_secs(10);
     while daemon.state() != ArmState::Jogging {
         assert!(Instant::now() < deadline, "the jog did not start");
@@ -849,13 +854,7 @@ fn while_a_program_runs_nothing_else_moves_the_arm_and_stop_ends_it() {
     let circle = std::fs::read_to_string(format!("{EXAMPLES}/circle.ngc")).unwrap().replace("F6000", "F600");
     let file = daemon.dir.path().join("slow-circle.ngc");
     std::fs::write(&file, circle).unwrap();
-    let socket = daemon.socket();
-    let run = Command::new(SCARACTL)
-        .args(["--socket", socket.to_str().unwrap(), "run", file.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("scaractl starts");
+    let run = daemon.spawn_ctl(&["run", file.to_str().unwrap()]);
     let deadline = Instant::now() + Duration::from_secs(10);
     // On the circle (line 7), after the rapid of a few micrometres from where the move ended.
     while daemon.status().program.is_none_or(|p| p.state != scarad::protocol::ProgramState::Running || p.line != 7) {

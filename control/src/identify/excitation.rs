@@ -58,9 +58,13 @@ impl Multisine {
         }
         let mut m =
             Multisine { harmonics, phases_rad: phases, count, amplitude_nm: 1.0, period_samples, sample_period_s };
-        let peak = (0..u64::from(period_samples)).map(|k| m.sample_nm(k).abs()).fold(0.0, f64::max);
-        m.amplitude_nm = peak_nm / peak;
+        m.amplitude_nm = peak_nm / m.peak_nm();
         m
+    }
+
+    /// The largest torque over a period (N m, magnitude).
+    pub fn peak_nm(&self) -> f64 {
+        (0..u64::from(self.period_samples)).map(|k| self.sample_nm(k).abs()).fold(0.0, f64::max)
     }
 
     /// The torque at control sample `k` after the start (N m).

@@ -176,10 +176,9 @@ mod angles {
         format!("q1 {}, q2 {}", angle(q[0]), angle(q[1]))
     }
 }
-use angles::joints as degrees;
 
 fn position(t: &Telemetry) -> String {
-    format!("x {:.4} m, y {:.4} m ({})", t.tip_m[0], t.tip_m[1], degrees(t.q_rad))
+    format!("x {:.4} m, y {:.4} m ({})", t.tip_m[0], t.tip_m[1], angles::joints(t.q_rad))
 }
 
 fn latency(l: &Option<LatencySummary>) -> String {
@@ -214,7 +213,7 @@ fn describe(s: &Status) -> String {
         format!("fault      {}", s.fault_text.as_deref().unwrap_or("none")),
         format!("mode       {}", t.mode),
         format!("motion     {}", t.motion.name()),
-        format!("joints     {}", degrees(t.q_rad)),
+        format!("joints     {}", angles::joints(t.q_rad)),
         format!("tip        x {:.4} m, y {:.4} m", t.tip_m[0], t.tip_m[1]),
         format!("drives     joint 1 {}, joint 2 {}", drive(0), drive(1)),
         format!("encoders   joint 1 {}; joint 2 {}", encoder(s, 0), encoder(s, 1)),
@@ -257,6 +256,11 @@ fn summary(s: &Status) -> String {
         t.tip_m[1],
         s.overruns
     )
+}
+
+/// How close to its path a motion kept the tip, `max_deviation_m` at most.
+fn within_the_path(max_deviation_m: f64) -> String {
+    format!("the tip within {:.3} mm of the path", max_deviation_m * 1e3)
 }
 
 /// How many of each signal's last values `watch --signals` draws as a sparkline.
@@ -453,10 +457,7 @@ impl Session {
         })?;
         drop(live);
         match (along_a_path, s.status.path) {
-            (true, Some(p)) => {
-                let deviation = format!("the tip within {:.3} mm of the path", p.max_deviation_m * 1e3);
-                self.arrived(&format!("{}: done, {deviation}", M::NAME), &s)
-            }
+            (true, Some(p)) => self.arrived(&format!("{}: done, {}", M::NAME, within_the_path(p.max_deviation_m)), &s),
             _ => self.arrived(&format!("{}: done", M::NAME), &s),
         }
     }
@@ -518,9 +519,10 @@ impl Session {
         };
         drop(live);
         let p = s.status.program.as_ref().expect("matched above");
-        let deviation = format!("the tip within {:.3} mm of the path", p.max_deviation_m * 1e3);
         match p.state {
-            ProgramState::Completed => self.arrived(&format!("{name}: completed, {deviation}"), &s),
+            ProgramState::Completed => {
+                self.arrived(&format!("{name}: completed, {}", within_the_path(p.max_deviation_m)), &s)
+            }
             _ => Err(anyhow::anyhow!("{name}: {}", p.message.as_deref().unwrap_or("ended early")).into()),
         }
     }
@@ -655,7 +657,7 @@ impl Session {
                     Some(false) => "not homed",
                     None => "absolute",
                 });
-                live.say(format!("{}; joint 1 {}, joint 2 {}", degrees(t.q_rad), homed[0], homed[1]));
+                live.say(format!("{}; joint 1 {}, joint 2 {}", angles::joints(t.q_rad), homed[0], homed[1]));
             }
         })?;
         drop(live);
@@ -665,7 +667,7 @@ impl Session {
         if t.homed.contains(&Some(false)) {
             return Err(anyhow::anyhow!("the homing was stopped before every joint was homed").into());
         }
-        self.show(&s.document, format!("homed: {} (`scaractl enable` next)", degrees(t.q_rad)))
+        self.show(&s.document, format!("homed: {} (`scaractl enable` next)", angles::joints(t.q_rad)))
     }
 
     fn record(&mut self, action: RecordAction) -> Result<(), Failure> {
