@@ -21,7 +21,7 @@ Examples:
   scaractl line 0.5,0.1 --speed 0.5        a straight line of the tip from where it is
   scaractl path examples/paper-line.toml   a scenario's path and speed profile
   scaractl run examples/rounded-square.ngc a G-code program, checked whole before it moves
-  scaractl jog --joint 1 --velocity 0.2    turn joint 1 at 0.2 rad/s until Ctrl-C
+  scaractl jog --joint 1 --velocity 10     turn joint 1 at 10 °/s until Ctrl-C
   scaractl record start --name run.csv     ... then `scaractl record stop`
   scaractl plot /var/lib/scarad/recordings/run.csv --out plots
   scaractl identify --joint 2 --at 0,90 --out ident --write-config
