@@ -75,7 +75,7 @@ pub enum Command {
         #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(i32).range(1..=99))]
         priority: i32,
         /// Pin the control thread and the simulated drives to this CPU (default: the last one).
-        #[arg(long)]
+        #[arg(long, value_parser = cpu_number)]
         cpu: Option<usize>,
         /// Print the summary as one JSON document.
         #[arg(long)]
@@ -109,6 +109,16 @@ fn period(text: &str) -> Result<Duration, String> {
         Ok(d) if (Duration::from_micros(250)..=Duration::from_millis(100)).contains(&d) => Ok(d),
         Ok(d) => Err(format!("{d:?} is outside 250us..=100ms (4 kHz to 10 Hz)")),
         Err(e) => Err(format!("{e} (e.g. 1ms, 500us)")),
+    }
+}
+
+#[cfg(feature = "sim")]
+/// A CPU number a thread can be pinned to.
+fn cpu_number(text: &str) -> Result<usize, String> {
+    let limit = crate::realtime::CPU_LIMIT;
+    match text.parse::<usize>() {
+        Ok(cpu) if cpu < limit => Ok(cpu),
+        _ => Err(format!("must be a CPU number, below {limit}")),
     }
 }
 
@@ -153,5 +163,7 @@ mod tests {
         );
         assert!(Cli::try_parse_from(["scarad", "latency", "--period", "0"]).is_err());
         assert!(Cli::try_parse_from(["scarad", "latency", "--priority", "100"]).is_err());
+        let e = Cli::try_parse_from(["scarad", "latency", "--cpu", "5000"]).err().unwrap().to_string();
+        assert!(e.contains("below 1024"), "{e}");
     }
 }

@@ -713,6 +713,10 @@ impl Validated for Config {
         self.validate_cycle()?;
         self.validate_drives()?;
         check((1..=99).contains(&self.realtime.priority), "realtime.priority", || "must be in 1..=99".into())?;
+        let limit = crate::realtime::CPU_LIMIT;
+        check(self.realtime.cpu.is_none_or(|cpu| cpu < limit), "realtime.cpu", || {
+            format!("must be a CPU number, below {limit}")
+        })?;
         self.validate_controller()?;
         self.validate_drive_configs()?;
         self.validate_limits()?;
@@ -1077,6 +1081,11 @@ mod tests {
             let e = refusal(line, replacement);
             assert!(e.contains(expected), "{replacement}: {e}");
         }
+    }
+
+    #[test]
+    fn a_cpu_number_past_the_kernels_cpu_set_is_refused() {
+        assert!(refusal("cpu = 1", "cpu = 5000").ends_with("`realtime.cpu`: must be a CPU number, below 1024"));
     }
 
     #[test]

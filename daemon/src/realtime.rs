@@ -4,6 +4,9 @@
 
 use std::time::{Duration, Instant};
 
+/// The CPU numbers a thread can be pinned to are below this (the kernel's `cpu_set_t`).
+pub const CPU_LIMIT: usize = libc::CPU_SETSIZE as usize;
+
 /// What the set-up achieved; each failure is said once, by the caller, with its reason.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RealtimeReport {
@@ -44,7 +47,9 @@ pub fn make_current_thread_realtime(priority: i32, cpu: Option<usize>, lock_memo
         }
         prefault_stack();
     }
-    if let Some(cpu) = cpu {
+    if let Some(cpu) = cpu.filter(|&cpu| cpu >= CPU_LIMIT) {
+        report.affinity = Some(format!("CPU {cpu}: CPU numbers are below {CPU_LIMIT}"));
+    } else if let Some(cpu) = cpu {
         // SAFETY: the cpu_set_t is zero-initialised and only touched through the libc macros.
         let result = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -71,7 +76,7 @@ pub fn last_allowed_cpu() -> Option<usize> {
         if libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) != 0 {
             return None;
         }
-        (0..libc::CPU_SETSIZE as usize).rev().find(|&cpu| libc::CPU_ISSET(cpu, &set))
+        (0..CPU_LIMIT).rev().find(|&cpu| libc::CPU_ISSET(cpu, &set))
     }
 }
 
@@ -128,6 +133,12 @@ mod tests {
             (report.affinity, unsafe { libc::sched_getcpu() })
         });
         assert_eq!(pinned.join().unwrap(), (None, cpu as i32));
+    }
+
+    #[test]
+    fn a_cpu_past_the_kernels_cpu_set_is_reported_not_pinned() {
+        let report = std::thread::spawn(|| make_current_thread_realtime(1, Some(CPU_LIMIT), false)).join().unwrap();
+        assert_eq!(report.affinity, Some(format!("CPU {CPU_LIMIT}: CPU numbers are below {CPU_LIMIT}")));
     }
 
     #[test]
