@@ -824,6 +824,19 @@ fn on_a_terminal_a_program_and_a_path_show_their_progress_and_deviation() {
     assert!(drawn.contains("line [") && drawn.contains(" of 200 mm, deviation "), "{drawn}");
 }
 
+/// The CPUs process `pid`'s thread `name` may run on (`Cpus_allowed_list`, e.g. "1" or "0-1").
+fn allowed_cpus(pid: u32, name: &str) -> String {
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).expect("the process's threads") {
+        let task = task.expect("a thread").path();
+        if std::fs::read_to_string(task.join("comm")).is_ok_and(|comm| comm.trim() == name) {
+            let status = std::fs::read_to_string(task.join("status")).expect("the thread's status");
+            let line = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:"));
+            return line.expect("Cpus_allowed_list").trim().to_string();
+        }
+    }
+    panic!("no thread {name} in process {pid}");
+}
+
 #[test]
 fn the_example_configuration_runs_in_real_time_a_jog_turns_by_its_velocity_times_its_duration() {
     // examples/scarad-sim.toml as shipped: clock-paced, as the README starts it.
@@ -831,6 +844,11 @@ fn the_example_configuration_runs_in_real_time_a_jog_turns_by_its_velocity_times
         config["cycle"].as_table_mut().unwrap().insert("pacing".into(), "clock".into());
     });
     daemon.ok(&["enable"]);
+    // The control thread and the simulated drives hand frames to each other every cycle: on
+    // one CPU, not across two (on this VM that fell 40 % behind the wall clock).
+    let (control, drives) =
+        (allowed_cpus(daemon.child.id(), "control"), allowed_cpus(daemon.child.id(), "embedded-sim"));
+    assert!(control == drives && !control.contains([',', '-']), "control on {control}, drives on {drives}");
     let (before, started) = (daemon.telemetry(), Instant::now());
     let out = daemon.ok(&["jog", "--joint", "1", "--velocity", "11.5", "--duration", "1"]);
     let (after, took) = (daemon.telemetry(), started.elapsed());
