@@ -283,18 +283,23 @@ impl<'a, T: PathTorque> Planner<'a, T> {
     /// The backward pass from rest at the end: at each grid point the largest `ṡ²` from
     /// which the arm can still stop at the end, the boundary of the controllable set (as in
     /// TOPP-RA). Going back one step, `x_k` is the largest `x ≤` the maximum-velocity curve for
-    /// which some admissible `s̈ = u` at `(s_k, x)` lands within `0 ≤ x + 2Δs u ≤ x_{k+1}`. The
-    /// feasible `(u, x)` form a convex set containing rest, so the feasible `x` are an interval
-    /// from 0 and bisection finds its top. Every state at or below the table can stay at or
-    /// below it; riding the maximum-velocity curve itself is only kept where that holds.
+    /// which some admissible `s̈ = u` at `(s_k, x)` lands within `0 ≤ x + 2Δs u ≤ x_{k+1}`,
+    /// braking no harder than the far end allows at `x_{k+1}`. Braking weakens as the arm slows
+    /// where the velocity terms help it, and with `u` taken at the near end alone the table
+    /// let the tip pass the end by up to 0.7 of a grid step. The feasible `(u, x)` form a
+    /// convex set containing rest, so the feasible `x` are an interval from 0 and bisection
+    /// finds its top. Every state at or below the table can stay at or below it; riding the
+    /// maximum-velocity curve itself is only kept where that holds.
     pub fn backward(&self) -> Result<SpeedTable, PlanError> {
         let mvc = self.max_velocity_curve()?;
         let mut sdot_sq = [0.0; GRID_INTERVALS + 1];
         let two_ds = 2.0 * self.step_m;
         for k in (0..GRID_INTERVALS).rev() {
             let next = sdot_sq[k + 1];
+            let far_end_brake = self.interval(k + 1, next).map_or(0.0, |iv| iv.lower.min(0.0));
             let feasible = |x: f64| {
-                self.interval(k, x).is_ok_and(|iv| iv.lower.max(-x / two_ds) <= iv.upper.min((next - x) / two_ds))
+                self.interval(k, x)
+                    .is_ok_and(|iv| iv.lower.max(far_end_brake).max(-x / two_ds) <= iv.upper.min((next - x) / two_ds))
             };
             sdot_sq[k] = largest_where(0.0, mvc[k], feasible);
         }
@@ -465,8 +470,28 @@ mod tests {
                 let sddot = iv.unwrap().lower.min(0.0);
                 s += sdot * dt + 0.5 * sddot * dt * dt;
                 sdot = (sdot + sddot * dt).max(0.0);
-                prop_assert!(s <= path.length_m() + 1e-4, "passed the end by {} m", s - path.length_m());
+                prop_assert!(s <= path.length_m() + 1e-6, "passed the end by {} m", s - path.length_m());
             }
         }
+    }
+}
+#[cfg(test)]
+mod diag {
+    use super::*;
+    #[test]
+    fn diag_end() {
+        let arm = TwoLink { l1: 0.45, l2: 0.45 };
+        let path = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
+        let serd = Serd::nominal(JointVector::<2>::new(2.28, 0.1));
+        let b = TorqueBounds::symmetric(&JointVector::<2>::new(115.0 * 0.9, 15.0 * 0.9));
+        let planner = Planner::new(&path, &arm, Elbow::Up, &serd, b, 2.0).unwrap();
+        let t = planner.backward().unwrap();
+        let v = t.values();
+        for k in (0..=GRID_INTERVALS).rev().step_by(8).take(30) {
+            let near = planner.interval(k, v[k]).map(|i| i.lower).unwrap_or(f64::NAN);
+            let slope = if k > 0 { (v[k] - v[k - 1]) / (2.0 * t.step_m()) } else { 0.0 };
+            println!("k {k} x {:.5} lower {:.3} slope {:.3}", v[k], near, slope);
+        }
+        println!("time {}", t.traversal_time_s());
     }
 }
