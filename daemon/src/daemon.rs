@@ -99,10 +99,8 @@ pub(crate) fn on_the_bus<U: OnTheBus>(user: U) -> anyhow::Result<U::Output> {
                 Pacing::Lockstep => scarad_drivers::bus::MemoryBus::new(),
                 Pacing::Clock => scarad_drivers::bus::MemoryBus::blocking(),
             };
-            let sim = crate::embedded_sim::EmbeddedSim::start(config, &bus)?;
-            let result = user.run(bus.endpoint());
-            sim.stop();
-            result
+            let endpoint = crate::embedded_sim::ControllerEndpoint::start(config, &bus)?;
+            user.run(endpoint)
         }
         #[cfg(not(feature = "sim"))]
         BusKind::Sim => bail!("this scarad was built without the embedded simulated arm (cargo feature `sim`)"),

@@ -5,7 +5,8 @@
 use crate::config::{Config, Pacing};
 use crate::realtime::{last_allowed_cpu, make_current_thread_realtime};
 use anyhow::Context;
-use scarad_drivers::bus::MemoryBus;
+use scarad_drivers::bus::{BusError, BusEvent, BusFaults, CanBus, MemoryBus, MemoryEndpoint};
+use scarad_drivers::Frame;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -27,7 +28,8 @@ pub fn shared_cpu(config: &Config) -> Option<usize> {
 /// The simulated arm and its drives on the in-memory bus, in their own thread.
 pub struct EmbeddedSim {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<()>,
+    /// Gives the bus error frames the drives saw, unless the arm stopped on an error.
+    thread: std::thread::JoinHandle<Option<u64>>,
 }
 
 impl EmbeddedSim {
@@ -67,32 +69,78 @@ impl EmbeddedSim {
                 let _socket = socket;
                 let mut boot = Vec::new();
                 let mut sim = Sim::new(&sim_config, mode, Instant::now(), &mut boot);
-                if let Err(e) = vcan_sim::runner::run::<_, std::io::Sink>(
+                vcan_sim::runner::run::<_, std::io::Sink>(
                     &mut sim,
                     &mut endpoint,
                     boot,
                     &stop_thread,
                     &injections,
                     None,
-                ) {
-                    tracing::error!("embedded simulated arm stopped: {e}");
-                }
+                )
+                .inspect_err(|e| tracing::error!("embedded simulated arm stopped: {e}"))
+                .ok()
             })
             .context("spawning the simulated arm's thread")?;
         Ok(EmbeddedSim { stop, thread })
     }
 
-    /// Stops it and waits for its thread.
-    pub fn stop(self) {
+    /// Stops it and waits for its thread; how many bus error frames the drives saw, unless it
+    /// stopped on an error of its own (logged).
+    pub fn stop(self) -> Option<u64> {
         self.stop.store(true, Ordering::Relaxed);
-        let _ = self.thread.join();
+        self.thread.join().ok().flatten()
+    }
+}
+
+/// The controller's endpoint of the embedded arm's bus, which takes the arm off the bus before
+/// it leaves: alone on it, the drives' last frames would find nobody to acknowledge them, and
+/// the arm would log a bus error on every shutdown.
+pub struct ControllerEndpoint {
+    endpoint: MemoryEndpoint,
+    arm: Option<EmbeddedSim>,
+}
+
+impl ControllerEndpoint {
+    /// The controller's endpoint of `bus`, and the arm started on it; the endpoint comes first,
+    /// so that the drives' boot-up messages find it.
+    pub fn start(config: &Config, bus: &MemoryBus) -> anyhow::Result<ControllerEndpoint> {
+        let endpoint = bus.endpoint();
+        let arm = EmbeddedSim::start(config, bus)?;
+        Ok(ControllerEndpoint { endpoint, arm: Some(arm) })
+    }
+
+    /// Stops the arm, then leaves the bus; how many bus error frames the drives saw.
+    pub fn leave(mut self) -> Option<u64> {
+        self.arm.take().and_then(EmbeddedSim::stop)
+    }
+}
+
+impl Drop for ControllerEndpoint {
+    fn drop(&mut self) {
+        if let Some(arm) = self.arm.take() {
+            arm.stop();
+        }
+    }
+}
+
+impl CanBus for ControllerEndpoint {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        self.endpoint.send(frame)
+    }
+
+    fn recv_until(&mut self, deadline: Instant) -> Result<Option<BusEvent>, BusError> {
+        self.endpoint.recv_until(deadline)
+    }
+
+    fn send_error_report(&mut self, faults: BusFaults) -> Result<(), BusError> {
+        self.endpoint.send_error_report(faults)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use scarad_drivers::bus::{BusEvent, CanBus};
+    use scarad_drivers::canopen::nmt::{NmtCommand, NmtTarget};
     use scarad_drivers::canopen::{Cob, NodeId};
     use std::time::Duration;
 
@@ -117,6 +165,33 @@ mod tests {
         }
         booted.sort();
         assert_eq!(booted, [NodeId::new(5).unwrap(), NodeId::new(9).unwrap()], "the drives take the daemon's node ids");
-        sim.stop();
+        assert_eq!(sim.stop(), Some(0));
+    }
+
+    /// The controller leaves the bus only after the arm: the drives' answers to its last SYNC
+    /// still find it, as they would on a real bus, where its CAN controller acknowledges them.
+    #[test]
+    fn the_arm_leaves_the_bus_before_the_controller_and_sees_no_bus_error() {
+        let config = crate::inprocess::sim_config().unwrap();
+        for _ in 0..20 {
+            let bus = MemoryBus::new();
+            let mut controller = ControllerEndpoint::start(&config, &bus).unwrap();
+            controller.send(&NmtCommand::Start.encode(NmtTarget::All)).unwrap();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            let mut answered = false;
+            while !answered && Instant::now() < deadline {
+                controller.send(&Frame::new(Cob::Sync.id(), &[]).unwrap()).unwrap();
+                let wait = Instant::now() + Duration::from_millis(20);
+                while let Ok(Some(event)) = controller.recv_until(wait) {
+                    if let BusEvent::Frame(frame) = event {
+                        answered |= matches!(Cob::classify(frame.id()), Some(Cob::Tpdo1(_)));
+                    }
+                }
+            }
+            assert!(answered, "the drives answer a SYNC once operational");
+            // The last SYNC, answered while the arm stops.
+            controller.send(&Frame::new(Cob::Sync.id(), &[]).unwrap()).unwrap();
+            assert_eq!(controller.leave(), Some(0));
+        }
     }
 }

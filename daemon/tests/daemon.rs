@@ -311,8 +311,11 @@ fn a_drive_fault_and_a_following_error_trip_and_latch() {
             AfterStop::Hold => (ArmState::Holding, DriveState::OperationEnabled),
             AfterStop::Disable => (ArmState::Disabled, DriveState::SwitchOnDisabled),
         };
-        let t = wait_state(&mut c, state);
-        assert_eq!(t.drive_state, [Some(drives); 2], "{t:?}");
+        // The state follows the supervisor, the drives' states their statuswords a few cycles
+        // later (the drives take the disable sequence once the brake has engaged).
+        wait_for(&mut c, &format!("{} with the drives {drives:?}", state.name()), |s| {
+            s.telemetry.is_some_and(|t| t.state == state && t.drive_state == [Some(drives); 2])
+        });
     }
 }
 

@@ -101,7 +101,8 @@ fn send_all<B: CanBus>(bus: &mut B, out: &mut Vec<Frame>) {
     }
 }
 
-/// Runs until `stop` is set. `out` holds frames already due (the drives' boot-up messages).
+/// Runs until `stop` is set, or the bus has no other endpoint left; returns how many bus error
+/// frames reached the drives. `out` holds frames already due (the drives' boot-up messages).
 pub fn run<B: CanBus, W: Write>(
     sim: &mut Sim,
     bus: &mut B,
@@ -109,7 +110,7 @@ pub fn run<B: CanBus, W: Write>(
     stop: &AtomicBool,
     injections: &Receiver<InjectionRequest>,
     mut recorder: Option<&mut Recorder<W>>,
-) -> Result<(), BusError> {
+) -> Result<u64, BusError> {
     let mut faults_seen = 0u64;
     let mut last_poll = None;
     'run: while !stop.load(Ordering::Relaxed) {
@@ -168,7 +169,7 @@ pub fn run<B: CanBus, W: Write>(
         }
     }
     tracing::info!("stopped after {:.3} s of simulated time ({faults_seen} bus error frames)", sim.time_s());
-    Ok(())
+    Ok(faults_seen)
 }
 
 /// Hands one received event to the simulator, records the sample a SYNC gives and sends the
