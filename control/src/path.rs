@@ -85,6 +85,17 @@ fn positive(what: &'static str, value: f64) -> Result<f64, PathError> {
     }
 }
 
+/// Refuses an arc sweep that is not finite and positive in magnitude, or over one turn (but for
+/// rounding: a full circle computed from its end points may come out a few ulps over 2π).
+fn within_a_turn(sweep_rad: f64) -> Result<f64, PathError> {
+    positive("arc sweep (rad)", sweep_rad.abs())?;
+    let left_rad = 2.0 * PI - sweep_rad.abs();
+    if left_rad < -1e-12 {
+        return Err(PathError::NotPositive { what: "2π minus the arc sweep (rad)", value: left_rad });
+    }
+    Ok(sweep_rad)
+}
+
 fn finite_point(what: &'static str, p: Cartesian) -> Result<Cartesian, PathError> {
     if p.iter().all(|v| v.is_finite()) {
         Ok(p)
@@ -153,8 +164,7 @@ impl Segment {
                 if !start_angle_rad.is_finite() {
                     return Err(PathError::NotFinite { what: "arc start angle" });
                 }
-                positive("arc sweep (rad)", sweep_rad.abs())?;
-                positive("2π minus the arc sweep (rad)", 2.0 * PI + 1e-12 - sweep_rad.abs()).map(drop)
+                within_a_turn(sweep_rad).map(drop)
             }
         }
     }
@@ -272,13 +282,7 @@ impl Path {
     pub fn arc(start: Cartesian, center: Cartesian, sweep_rad: f64) -> Result<Path, PathError> {
         let start = finite_point("arc start", start)?;
         let center = finite_point("arc centre", center)?;
-        positive("arc sweep (rad)", sweep_rad.abs())?;
-        if sweep_rad.abs() > 2.0 * PI {
-            return Err(PathError::NotPositive {
-                what: "2π minus the arc sweep (rad)",
-                value: 2.0 * PI - sweep_rad.abs(),
-            });
-        }
+        within_a_turn(sweep_rad)?;
         let r = start - center;
         if r.norm() == 0.0 {
             return Err(PathError::ZeroRadius);
@@ -719,6 +723,23 @@ mod tests {
         assert_eq!(spec.build().unwrap_err().to_string(), "a line path needs `length_m`");
         let many: Vec<Cartesian> = (0..40).map(|i| p(i as f64 * 0.01, (i % 2) as f64 * 0.01)).collect();
         assert!(matches!(Path::polyline(&many, 0.001), Err(PathError::TooManySegments(_))));
+    }
+
+    #[test]
+    fn an_arc_takes_one_turn_to_rounding_alone_or_in_a_chain() {
+        // A full circle computed from its end points may come out a few ulps over 2π.
+        let full = 2.0 * PI * (1.0 + 4.0 * f64::EPSILON);
+        let (start, center) = (p(0.5, 0.0), p(0.3, 0.0));
+        let segment = |sweep_rad| Segment::Arc { center, radius_m: 0.2, start_angle_rad: 0.0, sweep_rad };
+        for sweep in [full, -full] {
+            assert!(Path::arc(start, center, sweep).is_ok());
+            assert!(Path::blended(&[segment(sweep)], 1e-3).is_ok());
+        }
+        for sweep in [2.0 * PI + 1e-9, f64::NAN, 0.0] {
+            let alone = Path::arc(start, center, sweep).unwrap_err();
+            assert!(matches!(alone, PathError::NotPositive { .. }), "{sweep}: {alone:?}");
+            assert_eq!(Path::blended(&[segment(sweep)], 1e-3).unwrap_err().to_string(), alone.to_string(), "{sweep}");
+        }
     }
 
     #[test]
