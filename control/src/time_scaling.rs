@@ -475,23 +475,3 @@ mod tests {
         }
     }
 }
-#[cfg(test)]
-mod diag {
-    use super::*;
-    #[test]
-    fn diag_end() {
-        let arm = TwoLink { l1: 0.45, l2: 0.45 };
-        let path = Path::line(Cartesian::new(0.4, 0.4), Cartesian::new(18.0, -80.0), 0.8).unwrap();
-        let serd = Serd::nominal(JointVector::<2>::new(2.28, 0.1));
-        let b = TorqueBounds::symmetric(&JointVector::<2>::new(115.0 * 0.9, 15.0 * 0.9));
-        let planner = Planner::new(&path, &arm, Elbow::Up, &serd, b, 2.0).unwrap();
-        let t = planner.backward().unwrap();
-        let v = t.values();
-        for k in (0..=GRID_INTERVALS).rev().step_by(8).take(30) {
-            let near = planner.interval(k, v[k]).map(|i| i.lower).unwrap_or(f64::NAN);
-            let slope = if k > 0 { (v[k] - v[k - 1]) / (2.0 * t.step_m()) } else { 0.0 };
-            println!("k {k} x {:.5} lower {:.3} slope {:.3}", v[k], near, slope);
-        }
-        println!("time {}", t.traversal_time_s());
-    }
-}

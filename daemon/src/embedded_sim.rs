@@ -94,7 +94,7 @@ impl EmbeddedSim {
 
 /// The controller's endpoint of the embedded arm's bus, which takes the arm off the bus before
 /// it leaves: alone on it, the drives' last frames would find nobody to acknowledge them, and
-/// the arm would log a bus error on every shutdown.
+/// the arm would log a bus error on some shutdowns.
 pub struct ControllerEndpoint {
     endpoint: MemoryEndpoint,
     arm: Option<EmbeddedSim>,
